@@ -1,0 +1,170 @@
+"""The ``gsom-env`` command. Each subcommand is a small function registered in ``COMMANDS``.
+
+    gsom-env demo
+    gsom-env simulate --scenario hv_av1 --vehicles 22 --duration-s 600 --out traj.parquet
+    gsom-env reconstruct traj.parquet --dx-m 30 --dt-s 30 --out cells.csv
+    gsom-env import-ngsim data.mat --out ngsim.parquet
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+from typing import Callable
+
+__all__ = ["main", "COMMANDS"]
+
+COMMANDS: dict[str, tuple[Callable[[argparse.ArgumentParser], None], Callable[[argparse.Namespace], int], str]] = {}
+
+
+def command(name: str, help: str):
+    def register(fn):
+        COMMANDS[name] = (fn.configure, fn, help)
+        return fn
+
+    return register
+
+
+def _configure(configure):
+    def deco(fn):
+        fn.configure = configure
+        return fn
+
+    return deco
+
+
+# --------------------------------------------------------------------------------------------- simulate
+def _simulate_args(p: argparse.ArgumentParser) -> None:
+    from .micro.scenarios import SCENARIOS
+
+    p.add_argument("--scenario", required=True, choices=list(SCENARIOS), help="vehicle mix (Appendix C)")
+    p.add_argument("--vehicles", type=int, required=True, help="number of vehicles N")
+    p.add_argument("--duration-s", type=float, required=True, help="simulated time (s)")
+    p.add_argument("--out", type=Path, required=True, help="trajectory file (.parquet or .csv)")
+    p.add_argument("--dt-s", type=float, default=0.1, help="integration step (s)")
+    p.add_argument("--sample-dt-s", type=float, default=0.5, help="recording interval (s), a multiple of dt")
+    p.add_argument("--ring-length-m", type=float, default=None, help="ring length (default: the scenario's 600 m)")
+    p.add_argument("--wrap", action="store_true", help="write positions modulo the ring length")
+    p.add_argument("--render", type=Path, default=None, help="also write a video (.gif or .mp4) of the run")
+
+
+@command("simulate", "simulate a ring scenario and write its trajectory table")
+@_configure(_simulate_args)
+def _simulate(a: argparse.Namespace) -> int:
+    from dataclasses import replace
+
+    from .micro.ring import simulate
+    from .micro.scenarios import get_scenario
+    from .micro.trajectory import trajectory_from_simulation, write_trajectory
+
+    sc = get_scenario(a.scenario)
+    if a.ring_length_m is not None:
+        sc = replace(sc, ring_length_m=a.ring_length_m)
+    every = int(round(a.sample_dt_s / a.dt_s))
+    if every < 1 or abs(every * a.dt_s - a.sample_dt_s) > 1e-9:
+        raise SystemExit(f"--sample-dt-s {a.sample_dt_s} must be a positive multiple of --dt-s {a.dt_s}")
+    n_steps = int(round(a.duration_s / a.dt_s))
+    sim = simulate(sc.initial_state(a.vehicles), sc.params(a.vehicles).broadcast((1, a.vehicles)), sc.ring_length_m,
+                   a.dt_s, n_steps, record_every=every)
+    df = trajectory_from_simulation(sim, vehicle_types=sc.vehicle_types(a.vehicles), wrap=a.wrap)
+    write_trajectory(df, a.out)
+    status = {"out": str(a.out), "rows": len(df), "vehicles": a.vehicles, "ring_length_m": sc.ring_length_m,
+              "collided": bool(sim.collided[0]), "min_gap_m": float(sim.min_gap_m[0]),
+              "string_unstable": sc.is_string_unstable(a.vehicles)}
+    if a.render is not None:
+        from .envs.render import render_simulation_video
+
+        render_simulation_video(sim, a.render, vehicle_types=sc.vehicle_types(a.vehicles))
+        status["render"] = str(a.render)
+    print(json.dumps(status))
+    return 1 if sim.collided[0] else 0
+
+
+# ------------------------------------------------------------------------------------------ reconstruct
+def _reconstruct_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("traj", type=Path, help="trajectory table (.parquet, .csv, .csv.gz)")
+    p.add_argument("--dx-m", type=float, required=True, help="cell length (m)")
+    p.add_argument("--dt-s", type=float, required=True, help="cell duration (s)")
+    p.add_argument("--ring-length-m", type=float, default=None, help="ring length (default: from the file)")
+    p.add_argument("--lane", type=int, default=None, help="only this lane_id")
+    p.add_argument("--drop-bad", action="store_true", help="drop bad rows (NaN, duplicates) and report counts")
+    p.add_argument("--out", type=Path, required=True, help="cells table (.csv or .parquet)")
+
+
+@command("reconstruct", "exact Edie cells of a trajectory table")
+@_configure(_reconstruct_args)
+def _reconstruct(a: argparse.Namespace) -> int:
+    from .micro.trajectory import read_trajectory
+    from .recon.edie import reconstruct
+
+    df, report = read_trajectory(a.traj, drop_bad=a.drop_bad, ring_length_m=a.ring_length_m)
+    cells = reconstruct(df, dx_m=a.dx_m, dt_s=a.dt_s, lane=a.lane).to_frame()
+    a.out.parent.mkdir(parents=True, exist_ok=True)
+    if a.out.suffix == ".parquet":
+        cells.to_parquet(a.out, index=False)
+    else:
+        cells.to_csv(a.out, index=False)
+    print(json.dumps({"out": str(a.out), "cells": len(cells), "validation": report.summary()}))
+    return 0
+
+
+# ----------------------------------------------------------------------------------------- import-ngsim
+def _import_ngsim_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("src", type=Path, help="NGSIM file (.mat with 'data', or CSV/TXT with NGSIM headers)")
+    p.add_argument("--out", type=Path, required=True, help="trajectory table (.parquet or .csv)")
+    p.add_argument("--frame-s", type=float, default=0.1, help="frame period (s)")
+    p.add_argument("--drop-bad", action="store_true")
+
+
+@command("import-ngsim", "convert NGSIM (feet, frames) to the SI trajectory table")
+@_configure(_import_ngsim_args)
+def _import_ngsim(a: argparse.Namespace) -> int:
+    from .micro.ngsim import import_ngsim
+    from .micro.trajectory import write_trajectory
+
+    df, report = import_ngsim(a.src, frame_s=a.frame_s, drop_bad=a.drop_bad)
+    write_trajectory(df, a.out)
+    print(json.dumps({"out": str(a.out), "rows": len(df), "validation": report.summary()}))
+    return 0
+
+
+# ------------------------------------------------------------------------------------------------- demo
+def _demo_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--out", type=Path, default=Path("runs/demo"), help="output folder")
+    p.add_argument("--quick", action="store_true", help="a smaller run")
+
+
+@command("demo", "the main job on its embedded default (no data files needed)")
+@_configure(_demo_args)
+def _demo(a: argparse.Namespace) -> int:
+    from .experiments.appendix_c import AppendixCConfig, run_appendix_c
+
+    cfg = AppendixCConfig.quick() if a.quick else AppendixCConfig()
+    metrics = run_appendix_c(a.out, cfg)
+    print(json.dumps({k: round(v["spread"], 2) for k, v in metrics.items()}))
+    print(f"report: {a.out / 'summary.md'}")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="gsom-env", description="Mixed-autonomy traffic: micro to macro.")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    for name, (configure, _, help_text) in COMMANDS.items():
+        configure(sub.add_parser(name, help=help_text, description=help_text))
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    _, run, _ = COMMANDS[args.command]
+    try:
+        return run(args)
+    except (ValueError, FileNotFoundError) as err:
+        print(f"gsom-env {args.command}: error: {err}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,360 @@
+"""Batched single-lane ring-road simulator: OVM human drivers plus externally controlled vehicles.
+
+State arrays have shape (E, N) = (num_envs, num_vehicles), float64:
+``position_m`` (unwrapped, m), ``speed_mps``, ``accel_mps2``. Vehicle k follows vehicle
+k + 1 (mod N): indices increase in the driving direction and the last vehicle follows the
+first across the wrap-around, so its gap is ``x[0] + L - x[N-1] - l[0]``. Ring length L is
+per env, shape (E,).
+
+One step (explicit, dt fixed):
+
+1. gaps s_k = x_{k+1} - x_k - l_{k+1} (wrap-around for the last vehicle);
+2. a_k = OVM acceleration (DESIGN 2.1) plus optional additive noise for human drivers, or the
+   given external acceleration for controlled vehicles; then clipped to
+   [accel_min_mps2, accel_max_mps2];
+3. ballistic integration with speed kept >= 0: v' = v + a dt, x' = x + (v + v') dt / 2; if
+   v' < 0 the vehicle stops inside the step at x + v^2 / (2 |a|) and v' = 0 (the stored
+   acceleration is then the effective one, -v / dt);
+4. gaps after the move; an env with any gap < 0 has collided. Collisions are reported
+   (``collided``, ``min_gap_m``), never corrected.
+
+The hot loop is one compiled pass over envs and vehicles (numba); the readable reference it must
+match lives in ``tests/micro/reference.py``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numba import njit
+
+from .ovm import OVMParams
+
+__all__ = ["RingState", "StepReport", "ring_gaps", "ring_step", "simulate", "RingBuffers"]
+
+
+@dataclass(frozen=True)
+class RingState:
+    """Vehicle states, each (E, N) float64. ``position_m`` is unwrapped (never taken mod L)."""
+
+    position_m: np.ndarray
+    speed_mps: np.ndarray
+    accel_mps2: np.ndarray
+
+    def copy(self) -> "RingState":
+        return RingState(self.position_m.copy(), self.speed_mps.copy(), self.accel_mps2.copy())
+
+
+@dataclass(frozen=True)
+class StepReport:
+    """Per-env outcome of a step: ``collided`` (E,) bool, ``min_gap_m`` (E,) after the move."""
+
+    collided: np.ndarray
+    min_gap_m: np.ndarray
+
+
+def ring_gaps(position_m: np.ndarray, length_m: np.ndarray, ring_length_m: np.ndarray) -> np.ndarray:
+    """Net gap of every vehicle to its leader (m), shape (E, N); numpy, for checks and resets."""
+    position_m = np.atleast_2d(position_m)
+    lead = np.roll(position_m, -1, axis=-1)
+    lead[..., -1] += np.asarray(ring_length_m, dtype=np.float64).reshape(-1)
+    return lead - position_m - np.roll(np.broadcast_to(length_m, position_m.shape), -1, axis=-1)
+
+
+# Floating-point flags for the hot loops: contraction to FMA, reciprocal and reassociation are
+# allowed (results differ from the reference by round-off only); no-NaN / no-inf are NOT assumed,
+# because acceleration bounds may be +-inf and bad inputs must stay visible.
+_FASTMATH = {"contract", "arcp", "reassoc", "nsz", "afn"}
+
+
+@njit(inline="always", fastmath=_FASTMATH, error_model="numpy")
+def _advance(x, v, xl, vl, leader_len, s0, inv_tg, vf, inv_tau, beta, noise, ext, ctrl, amin, amax, dt,
+             use_noise, use_ctrl):  # pragma: no cover - compiled
+    """One vehicle's step; returns (x', v', a_effective). Branch-free so the env loop vectorises."""
+    s = xl - x - leader_len
+    vo = min(max((s - s0) * inv_tg, 0.0), vf)
+    a = (vo - v) * inv_tau + beta * (vl - v)
+    if use_noise:
+        a += noise
+    if use_ctrl:
+        a = ext if ctrl else a
+    a = min(max(a, amin), amax)
+    vn = v + a * dt
+    stop = vn < 0.0
+    d_stop = (v * v) / (-2.0 * a) if a < 0.0 else 0.0
+    xn = x + (d_stop if stop else 0.5 * (v + vn) * dt)
+    an = (-v / dt) if stop else a
+    return xn, (0.0 if stop else vn), an
+
+
+@njit(fastmath=_FASTMATH, error_model="numpy", cache=True)
+def _advance_column(pos, speed, accel, inv_tau, beta, s0, inv_tg, vf, length, controlled, ext, noise, amin, amax,
+                    dt, k, ld, lead_x, lead_v, wrap, use_noise, use_ctrl):  # pragma: no cover - compiled
+    """Advance vehicle k of every env; its leader is column ``ld`` (or the saved wrap-around state)."""
+    for e in range(pos.shape[0]):
+        xl = lead_x[e] if wrap else pos[e, ld]
+        vl = lead_v[e] if wrap else speed[e, ld]
+        xn, vn, an = _advance(pos[e, k], speed[e, k], xl, vl, length[e, ld], s0[e, k], inv_tg[e, k], vf[e, k],
+                              inv_tau[e, k], beta[e, k], noise[e, k], ext[e, k], controlled[e, k], amin, amax, dt,
+                              use_noise, use_ctrl)
+        pos[e, k] = xn
+        speed[e, k] = vn
+        accel[e, k] = an
+
+
+@njit(fastmath=_FASTMATH, error_model="numpy", cache=True)
+def _step_kernel(pos, speed, accel, gap, inv_tau, beta, s0, inv_tg, vf, length, ring, controlled, ext, noise,
+                 amin, amax, dt, collided, min_gap, lead_x, lead_v, use_noise, use_ctrl):  # pragma: no cover
+    """All envs, all vehicles, one step. Vehicles are advanced in increasing k, so vehicle k reads
+    its leader k + 1 before that one moves; the last vehicle reads vehicle 0's saved old state.
+    Arrays are fastest in Fortran order (column k of all envs contiguous)."""
+    n_env, n_veh = pos.shape
+    for e in range(n_env):
+        lead_x[e] = pos[e, 0] + ring[e]
+        lead_v[e] = speed[e, 0]
+    for k in range(n_veh - 1):
+        _advance_column(pos, speed, accel, inv_tau, beta, s0, inv_tg, vf, length, controlled, ext, noise, amin,
+                        amax, dt, k, k + 1, lead_x, lead_v, False, use_noise, use_ctrl)
+    _advance_column(pos, speed, accel, inv_tau, beta, s0, inv_tg, vf, length, controlled, ext, noise, amin, amax,
+                    dt, n_veh - 1, 0, lead_x, lead_v, True, use_noise, use_ctrl)
+    for e in range(n_env):
+        g = pos[e, 0] + ring[e] - pos[e, n_veh - 1] - length[e, 0]
+        gap[e, n_veh - 1] = g
+        min_gap[e] = g
+    for k in range(n_veh - 1):
+        for e in range(n_env):
+            g = pos[e, k + 1] - pos[e, k] - length[e, k + 1]
+            gap[e, k] = g
+            min_gap[e] = min(min_gap[e], g)
+    for e in range(n_env):
+        collided[e] = min_gap[e] < 0.0
+
+
+@njit(cache=True)
+def _simulate_kernel(pos, speed, accel, gap, inv_tau, beta, s0, inv_tg, vf, length, ring, controlled, ext, noise,
+                     amin, amax, dt, n_steps, record_every, rec_pos, rec_speed, rec_accel, collided, min_gap,
+                     first_collision_step, use_noise, use_ctrl):  # pragma: no cover - compiled
+    n_env = pos.shape[0]
+    step_collided = np.zeros(n_env, dtype=np.bool_)
+    step_min_gap = np.empty(n_env)
+    lead_x = np.empty(n_env)
+    lead_v = np.empty(n_env)
+    r = 0
+    rec_pos[0] = pos
+    rec_speed[0] = speed
+    rec_accel[0] = accel
+    for step in range(n_steps):
+        _step_kernel(pos, speed, accel, gap, inv_tau, beta, s0, inv_tg, vf, length, ring, controlled, ext,
+                     noise[step if noise.shape[0] > 1 else 0], amin, amax, dt, step_collided, step_min_gap, lead_x,
+                     lead_v, use_noise, use_ctrl)
+        for e in range(n_env):
+            if step_min_gap[e] < min_gap[e]:
+                min_gap[e] = step_min_gap[e]
+            if step_collided[e] and not collided[e]:
+                collided[e] = True
+                first_collision_step[e] = step + 1
+        if (step + 1) % record_every == 0:
+            r += 1
+            rec_pos[r] = pos
+            rec_speed[r] = speed
+            rec_accel[r] = accel
+
+
+def _fortran(a, dtype=np.float64):
+    return np.asfortranarray(a, dtype=dtype)
+
+
+class RingBuffers:
+    """Preallocated arrays for stepping a batch in place (what environments hold).
+
+    Parameters are expanded to (E, N) once and stored column-major (Fortran order), with the
+    reciprocals 1/tau and 1/T precomputed, so the kernel streams one contiguous column of all
+    envs per vehicle index. State arrays passed to :meth:`step` are fastest in the same order
+    (``new_state`` allocates them so). ``controlled``, ``external_accel_mps2`` and ``noise_mps2``
+    are read only when ``use_control`` / ``use_noise`` are on (set automatically by the pure
+    functions; environments set them once).
+    """
+
+    def __init__(self, params: OVMParams, ring_length_m, accel_min_mps2: float = -np.inf,
+                 accel_max_mps2: float = np.inf):
+        if params.tau_s.ndim != 2:
+            raise ValueError(f"RingBuffers needs (E, N) parameters, got shape {params.shape}")
+        if accel_min_mps2 > 0 or accel_max_mps2 < 0 or accel_min_mps2 >= accel_max_mps2:
+            raise ValueError(
+                f"acceleration bounds [{accel_min_mps2}, {accel_max_mps2}] m/s^2 must satisfy min <= 0 <= max, min < max"
+            )
+        self.shape = params.shape
+        n_env, n_veh = self.shape
+        self.params = params
+        self.ring_length_m = np.ascontiguousarray(np.broadcast_to(np.asarray(ring_length_m, np.float64), (n_env,)))
+        self.accel_min_mps2 = float(accel_min_mps2)
+        self.accel_max_mps2 = float(accel_max_mps2)
+        self.set_params(params)
+        self.gap_m = np.zeros(self.shape, order="F")
+        self.controlled = np.zeros(self.shape, dtype=np.bool_, order="F")
+        self.external_accel_mps2 = np.zeros(self.shape, order="F")
+        self.noise_mps2 = np.zeros(self.shape, order="F")
+        self.use_control = False
+        self.use_noise = False
+        self.collided = np.zeros(n_env, dtype=np.bool_)
+        self.min_gap_m = np.zeros(n_env)
+        self._lead_x = np.empty(n_env)
+        self._lead_v = np.empty(n_env)
+
+    def set_params(self, params: OVMParams, envs=None) -> None:
+        """(Re)load parameters, for all envs or only ``envs`` (an index or mask), e.g. at reset."""
+        if envs is None:
+            self.params = params
+            self.inv_tau = _fortran(1.0 / params.tau_s)
+            self.beta = _fortran(params.beta_per_s)
+            self.s0 = _fortran(params.s0_m)
+            self.inv_tg = _fortran(1.0 / params.time_gap_s)
+            self.vf = _fortran(params.v_free_mps)
+            self.length = _fortran(params.length_m)
+            return
+        for f in ("tau_s", "beta_per_s", "s0_m", "time_gap_s", "v_free_mps", "length_m"):
+            getattr(self.params, f)[envs] = getattr(params, f)
+        self.inv_tau[envs] = 1.0 / params.tau_s
+        self.beta[envs] = params.beta_per_s
+        self.s0[envs] = params.s0_m
+        self.inv_tg[envs] = 1.0 / params.time_gap_s
+        self.vf[envs] = params.v_free_mps
+        self.length[envs] = params.length_m
+
+    def new_state(self) -> RingState:
+        """Zeroed (E, N) state arrays in the kernel's preferred (Fortran) order."""
+        return RingState(*(np.zeros(self.shape, order="F") for _ in range(3)))
+
+    def step(self, position_m: np.ndarray, speed_mps: np.ndarray, accel_mps2: np.ndarray, dt_s: float) -> None:
+        """Advance the given (E, N) state arrays in place by ``dt_s``; fills gap/collision buffers."""
+        _step_kernel(position_m, speed_mps, accel_mps2, self.gap_m, self.inv_tau, self.beta, self.s0, self.inv_tg,
+                     self.vf, self.length, self.ring_length_m, self.controlled, self.external_accel_mps2,
+                     self.noise_mps2, self.accel_min_mps2, self.accel_max_mps2, float(dt_s), self.collided,
+                     self.min_gap_m, self._lead_x, self._lead_v, self.use_noise, self.use_control)
+
+
+def _as_batch(a, shape, name, dtype=np.float64):
+    a = np.asarray(a, dtype=dtype)
+    try:
+        return np.ascontiguousarray(np.broadcast_to(a, shape))
+    except ValueError:
+        raise ValueError(f"{name} has shape {a.shape}, which does not broadcast to the state shape {shape}") from None
+
+
+def _check_state(state: RingState, params: OVMParams, ring_length_m):
+    shape = state.position_m.shape
+    if len(shape) != 2:
+        raise ValueError(f"RingState arrays must be (num_envs, num_vehicles), got {shape}")
+    for name in ("speed_mps", "accel_mps2"):
+        if getattr(state, name).shape != shape:
+            raise ValueError(f"RingState.{name} has shape {getattr(state, name).shape}, expected {shape}")
+    p = params.broadcast(shape) if params.shape != shape else params
+    ring = _as_batch(ring_length_m, (shape[0],), "ring_length_m")
+    room = ring - p.length_m.sum(axis=1)
+    if np.any(room <= 0):
+        e = int(np.argmin(room))
+        raise ValueError(
+            f"ring_length_m[{e}] = {ring[e]} m is not longer than its vehicles' total length "
+            f"{p.length_m[e].sum():.2f} m; lengthen the ring or remove vehicles"
+        )
+    return p, ring
+
+
+def ring_step(state: RingState, params: OVMParams, ring_length_m, dt_s: float, *, external_accel_mps2=None,
+              controlled=None, noise_mps2=None, accel_min_mps2: float = -np.inf,
+              accel_max_mps2: float = np.inf) -> tuple[RingState, StepReport]:
+    """Pure step: return the next state and the per-env collision report; inputs are not modified.
+
+    Args:
+        state: current (E, N) state.
+        params: OVM parameters broadcastable to (E, N).
+        ring_length_m: ring length per env, scalar or (E,).
+        dt_s: time step (s).
+        external_accel_mps2: accelerations for controlled vehicles, broadcastable to (E, N).
+        controlled: boolean mask (E, N) of vehicles driven by ``external_accel_mps2``
+            (default: every vehicle for which an external acceleration is given, i.e. none).
+        noise_mps2: additive acceleration noise for human (uncontrolled) drivers, (E, N).
+        accel_min_mps2, accel_max_mps2: bounds applied to every vehicle's acceleration.
+    """
+    if not dt_s > 0:
+        raise ValueError(f"dt_s must be > 0, got {dt_s}")
+    buf = _prepare(state, params, ring_length_m, controlled, external_accel_mps2, accel_min_mps2, accel_max_mps2)
+    if noise_mps2 is not None:
+        buf.noise_mps2[:] = _as_batch(noise_mps2, state.position_m.shape, "noise_mps2")
+        buf.use_noise = True
+    new = RingState(*(_fortran(a).copy(order="F") for a in (state.position_m, state.speed_mps, state.accel_mps2)))
+    buf.step(new.position_m, new.speed_mps, new.accel_mps2, dt_s)
+    return new, StepReport(buf.collided.copy(), buf.min_gap_m.copy())
+
+
+def _prepare(state, params, ring_length_m, controlled, external_accel_mps2, accel_min_mps2, accel_max_mps2):
+    p, ring = _check_state(state, params, ring_length_m)
+    shape = state.position_m.shape
+    buf = RingBuffers(p, ring, accel_min_mps2, accel_max_mps2)
+    if controlled is not None:
+        buf.controlled[:] = _as_batch(controlled, shape, "controlled", np.bool_)
+        buf.use_control = bool(buf.controlled.any())
+    if external_accel_mps2 is not None:
+        ext = _as_batch(external_accel_mps2, shape, "external_accel_mps2")
+        if not np.all(np.isfinite(ext[buf.controlled])):
+            raise ValueError("external_accel_mps2 contains NaN or inf for a controlled vehicle; give finite values")
+        buf.external_accel_mps2[:] = ext
+    return buf
+
+
+@dataclass(frozen=True)
+class Simulation:
+    """A recorded run: ``time_s`` (R,), and (R, E, N) arrays of the recorded states."""
+
+    time_s: np.ndarray
+    position_m: np.ndarray
+    speed_mps: np.ndarray
+    accel_mps2: np.ndarray
+    ring_length_m: np.ndarray
+    params: OVMParams
+    collided: np.ndarray
+    min_gap_m: np.ndarray
+    first_collision_step: np.ndarray
+
+    @property
+    def final_state(self) -> RingState:
+        return RingState(self.position_m[-1].copy(), self.speed_mps[-1].copy(), self.accel_mps2[-1].copy())
+
+
+def simulate(state: RingState, params: OVMParams, ring_length_m, dt_s: float, n_steps: int, *,
+             record_every: int = 1, controlled=None, external_accel_mps2=None, noise_std_mps2=None,
+             seed: int | None = None, accel_min_mps2: float = -np.inf, accel_max_mps2: float = np.inf,
+             t0_s: float = 0.0) -> Simulation:
+    """Run ``n_steps`` in one compiled loop, recording every ``record_every`` steps.
+
+    Controlled vehicles hold the constant ``external_accel_mps2``; human drivers get Gaussian
+    acceleration noise of std ``noise_std_mps2`` (per vehicle, broadcastable) drawn from
+    ``numpy.random.default_rng(seed)`` when given.
+    """
+    if n_steps < 0 or record_every < 1:
+        raise ValueError("n_steps must be >= 0 and record_every >= 1")
+    if not dt_s > 0:
+        raise ValueError(f"dt_s must be > 0, got {dt_s}")
+    buf = _prepare(state, params, ring_length_m, controlled, external_accel_mps2, accel_min_mps2, accel_max_mps2)
+    shape = state.position_m.shape
+    n_env, n_veh = shape
+    if noise_std_mps2 is not None:
+        std = _as_batch(noise_std_mps2, shape, "noise_std_mps2")
+        # drawn as (step, vehicle, env) so each step's slice is column-major like the state
+        noise = np.random.default_rng(seed).standard_normal((n_steps, n_veh, n_env)).transpose(0, 2, 1) * std
+        buf.use_noise = True
+    else:
+        noise = buf.noise_mps2[None]  # one zero slice, reused every step
+    n_rec = n_steps // record_every + 1
+    rec = [np.empty((n_rec,) + shape) for _ in range(3)]
+    pos, speed, accel = (_fortran(a).copy(order="F") for a in (state.position_m, state.speed_mps, state.accel_mps2))
+    collided = np.zeros(n_env, dtype=np.bool_)
+    min_gap = np.full(n_env, np.inf)
+    first = np.full(n_env, -1, dtype=np.int64)
+    _simulate_kernel(pos, speed, accel, buf.gap_m, buf.inv_tau, buf.beta, buf.s0, buf.inv_tg, buf.vf, buf.length,
+                     buf.ring_length_m, buf.controlled, buf.external_accel_mps2, noise, buf.accel_min_mps2,
+                     buf.accel_max_mps2, float(dt_s), int(n_steps), int(record_every), rec[0], rec[1], rec[2],
+                     collided, min_gap, first, buf.use_noise, buf.use_control)
+    time_s = t0_s + np.arange(n_rec) * record_every * dt_s
+    return Simulation(time_s, rec[0], rec[1], rec[2], buf.ring_length_m, buf.params, collided, min_gap, first)

@@ -1,0 +1,41 @@
+"""Obviously-correct, slow references for the micro kernels: one Python loop per vehicle."""
+
+import math
+
+
+def ring_step_reference(pos, speed, accel, params, ring_length, dt, controlled=None, ext=None, noise=None,
+                        amin=-math.inf, amax=math.inf):
+    """Step one env (lists of floats) exactly as DESIGN 2.1 and gsom_env.micro.ring document.
+
+    Returns (new_pos, new_speed, new_accel, gaps_after, collided)."""
+    n = len(pos)
+    tau, beta, s0, T, vf, length = params
+    acc = [0.0] * n
+    for k in range(n):
+        leader = (k + 1) % n
+        dx = pos[leader] - pos[k] + (ring_length if leader == 0 else 0.0)
+        gap = dx - length[leader]
+        if controlled is not None and controlled[k]:
+            a = ext[k]
+        else:
+            v_opt = max(0.0, min(vf[k], (gap - s0[k]) / T[k]))
+            a = (v_opt - speed[k]) / tau[k] + beta[k] * (speed[leader] - speed[k])
+            if noise is not None:
+                a += noise[k]
+        acc[k] = min(max(a, amin), amax)
+    new_pos, new_speed, new_acc = list(pos), list(speed), list(acc)
+    for k in range(n):
+        v, a = speed[k], acc[k]
+        if v + a * dt < 0:
+            # stops inside the step: distance v^2 / (2|a|)
+            new_pos[k] = pos[k] + (v * v / (-2.0 * a) if a < 0 else 0.0)
+            new_speed[k] = 0.0
+            new_acc[k] = -v / dt
+        else:
+            new_speed[k] = v + a * dt
+            new_pos[k] = pos[k] + 0.5 * (v + new_speed[k]) * dt
+    gaps = []
+    for k in range(n):
+        leader = (k + 1) % n
+        gaps.append(new_pos[leader] - new_pos[k] + (ring_length if leader == 0 else 0.0) - length[leader])
+    return new_pos, new_speed, new_acc, gaps, min(gaps) < 0
