@@ -52,7 +52,7 @@ class OVMParams:
         arrays = np.broadcast_arrays(
             *(np.asarray(a, dtype=np.float64) for a in (tau_s, beta_per_s, s0_m, time_gap_s, v_free_mps, length_m))
         )
-        p = cls(*(np.ascontiguousarray(a) for a in arrays))
+        p = cls(*(np.array(a, dtype=np.float64, order="C") for a in arrays))  # keeps 0-d as 0-d
         p.validate()
         return p
 

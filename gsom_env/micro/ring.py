@@ -31,7 +31,7 @@ from numba import njit
 
 from .ovm import OVMParams
 
-__all__ = ["RingState", "StepReport", "ring_gaps", "ring_step", "simulate", "RingBuffers"]
+__all__ = ["RingState", "StepReport", "ring_gaps", "ring_step", "simulate", "RingBuffers", "advance_vehicle"]
 
 
 @dataclass(frozen=True)
@@ -69,7 +69,7 @@ _FASTMATH = {"contract", "arcp", "reassoc", "nsz", "afn"}
 
 
 @njit(inline="always", fastmath=_FASTMATH, error_model="numpy")
-def _advance(x, v, xl, vl, leader_len, s0, inv_tg, vf, inv_tau, beta, noise, ext, ctrl, amin, amax, dt,
+def advance_vehicle(x, v, xl, vl, leader_len, s0, inv_tg, vf, inv_tau, beta, noise, ext, ctrl, amin, amax, dt,
              use_noise, use_ctrl):  # pragma: no cover - compiled
     """One vehicle's step; returns (x', v', a_effective). Branch-free so the env loop vectorises."""
     s = xl - x - leader_len
@@ -95,7 +95,7 @@ def _advance_column(pos, speed, accel, inv_tau, beta, s0, inv_tg, vf, length, co
     for e in range(pos.shape[0]):
         xl = lead_x[e] if wrap else pos[e, ld]
         vl = lead_v[e] if wrap else speed[e, ld]
-        xn, vn, an = _advance(pos[e, k], speed[e, k], xl, vl, length[e, ld], s0[e, k], inv_tg[e, k], vf[e, k],
+        xn, vn, an = advance_vehicle(pos[e, k], speed[e, k], xl, vl, length[e, ld], s0[e, k], inv_tg[e, k], vf[e, k],
                               inv_tau[e, k], beta[e, k], noise[e, k], ext[e, k], controlled[e, k], amin, amax, dt,
                               use_noise, use_ctrl)
         pos[e, k] = xn

@@ -40,6 +40,7 @@ __all__ = [
     "ValidationReport",
     "validate_trajectory",
     "read_trajectory",
+    "read_table",
     "write_trajectory",
     "trajectory_from_simulation",
 ]
@@ -252,6 +253,11 @@ def _read_csv_attrs(path: Path) -> dict:
 def read_trajectory(path, *, drop_bad: bool = False, ring_length_m: float | None = None
                     ) -> tuple[pd.DataFrame, ValidationReport]:
     """Read a CSV (optionally ``.csv.gz``) or parquet trajectory table and validate it."""
+    return validate_trajectory(read_table(path), drop_bad=drop_bad, ring_length_m=ring_length_m)
+
+
+def read_table(path) -> pd.DataFrame:
+    """Read a trajectory file as it is (no validation), with its ``attrs`` (ring length)."""
     path = Path(path)
     if not path.exists():
         raise FileNotFoundError(f"trajectory file {path} does not exist")
@@ -269,7 +275,7 @@ def read_trajectory(path, *, drop_bad: bool = False, ring_length_m: float | None
         df.attrs = attrs
     else:
         raise TrajectoryError(f"{path}: unknown trajectory file type; use .csv, .csv.gz or .parquet")
-    return validate_trajectory(df, drop_bad=drop_bad, ring_length_m=ring_length_m)
+    return df
 
 
 def write_trajectory(df: pd.DataFrame, path, *, ring_length_m: float | None = None) -> Path:
