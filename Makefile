@@ -18,7 +18,7 @@ demo: $(STAMP)
 	$(VENV)/bin/gsom-env demo
 
 test: $(STAMP)
-	$(PY) -m pytest -n 2 -q
+	OMP_NUM_THREADS=1 $(PY) -m pytest -n 2 -q
 
 bench: $(STAMP)
 	$(PY) scripts/bench_sim.py --json

@@ -90,6 +90,8 @@ def _reconstruct_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--ring-length-m", type=float, default=None, help="ring length (default: from the file)")
     p.add_argument("--lane", type=int, default=None, help="only this lane_id")
     p.add_argument("--drop-bad", action="store_true", help="drop bad rows (NaN, duplicates) and report counts")
+    p.add_argument("--drivers", type=Path, default=None,
+                   help="drivers.csv (gsom-env attributes): add the cell attribute omega (DESIGN 2.5)")
     p.add_argument("--out", type=Path, required=True, help="cells table (.csv or .parquet)")
 
 
@@ -100,7 +102,18 @@ def _reconstruct(a: argparse.Namespace) -> int:
     from .recon.edie import reconstruct
 
     df, report = read_trajectory(a.traj, drop_bad=a.drop_bad, ring_length_m=a.ring_length_m)
-    cells = reconstruct(df, dx_m=a.dx_m, dt_s=a.dt_s, lane=a.lane).to_frame()
+    edie = reconstruct(df, dx_m=a.dx_m, dt_s=a.dt_s, lane=a.lane, per_vehicle=a.drivers is not None)
+    extra = {}
+    if a.drivers is not None:
+        import pandas as pd
+
+        from .recon.attribute import DriverTable, cell_omega
+
+        drivers = pd.read_csv(a.drivers)
+        if drivers["vehicle_id"].dtype != df["vehicle_id"].dtype:
+            drivers["vehicle_id"] = drivers["vehicle_id"].astype(df["vehicle_id"].dtype)
+        extra["omega"] = cell_omega(edie, DriverTable.from_frame(drivers, edie.per_vehicle.vehicle_ids)).omega
+    cells = edie.to_frame(extra=extra)
     a.out.parent.mkdir(parents=True, exist_ok=True)
     if a.out.suffix == ".parquet":
         cells.to_parquet(a.out, index=False)
@@ -160,6 +173,68 @@ def _attributes(a: argparse.Namespace) -> int:
     out.to_csv(a.out, index=False)
     counts = out["status"].value_counts().to_dict()
     print(json.dumps({"out": str(a.out), "vehicles": len(out), "status": counts}))
+    return 0
+
+
+# --------------------------------------------------------------------------------------------------- fd
+def _fd_args(p: argparse.ArgumentParser) -> None:
+    sub = p.add_subparsers(dest="fd_command", required=True, metavar="ACTION")
+    fit = sub.add_parser("fit", help="train a physics-constrained neural FD on a cells table")
+    fit.add_argument("cells", type=Path, help="cells table (.csv/.parquet) with density_vpm, speed_mps (+ omega)")
+    fit.add_argument("--inputs", choices=["rho", "rho,omega"], required=True, help="V(rho) or V(rho, omega)")
+    fit.add_argument("--out", type=Path, required=True, help="FD file (.pt)")
+    fit.add_argument("--epochs", type=int, default=50_000, help="Adam epochs (paper: 50 000)")
+    fit.add_argument("--hidden-layers", type=int, default=3)
+    fit.add_argument("--width", type=int, default=50)
+    fit.add_argument("--seed", type=int, default=0)
+    ev = sub.add_parser("eval", help="E_FD and the constraint check of an FD file on a cells table")
+    ev.add_argument("fd", type=Path, help="FD file (.pt)")
+    ev.add_argument("cells", type=Path, help="cells table")
+
+
+def _read_cells(path: Path):
+    import pandas as pd
+
+    if not path.exists():
+        raise FileNotFoundError(f"cells table {path} does not exist")
+    df = pd.read_parquet(path) if path.suffix == ".parquet" else pd.read_csv(path)
+    missing = [c for c in ("density_vpm", "speed_mps") if c not in df]
+    if missing:
+        raise ValueError(f"{path}: cells table lacks {missing}; make it with `gsom-env reconstruct`")
+    return df
+
+
+@command("fd", "fit or evaluate a fundamental diagram V(rho) / V(rho, omega)")
+@_configure(_fd_args)
+def _fd(a: argparse.Namespace) -> int:
+    from .recon import fd as fdm
+
+    cells = _read_cells(a.cells)
+    two = getattr(a, "inputs", "rho") == "rho,omega"
+    if a.fd_command == "fit":
+        if two and "omega" not in cells:
+            raise ValueError(f"{a.cells}: no omega column; add it with `gsom-env reconstruct --drivers drivers.csv`")
+        cfg = fdm.NeuralFDConfig(inputs=2 if two else 1, epochs=a.epochs, hidden_layers=a.hidden_layers,
+                                 width=a.width, seed=a.seed)
+        fd = fdm.fit_neural_fd(cells["density_vpm"].to_numpy(), cells["speed_mps"].to_numpy(),
+                               cells["omega"].to_numpy() if two else None, cfg)
+        fd.save(a.out)
+        print(json.dumps({"out": str(a.out), **fd.report.as_dict()}))
+        return 0 if fd.report.ok else 1
+    fd = fdm.load(a.fd)
+    omega = None
+    if fd.inputs == 2:
+        if "omega" not in cells:
+            raise ValueError(f"{a.fd} is V(rho, omega) but {a.cells} has no omega column")
+        omega = cells["omega"].to_numpy()
+    rho, v, omega = fdm.validate_fd_data(cells["density_vpm"].to_numpy(), cells["speed_mps"].to_numpy(), omega,
+                                         inputs=fd.inputs)
+    err, n = fdm.fd_error_pct(fd, rho, v, omega)
+    out = {"E_FD_pct": err, "cells_used": n, "cells": int(rho.size)}
+    if isinstance(fd, fdm.NeuralFD):
+        neg, ncc = fdm.constraint_check(fd)
+        out.update({"neg_speed_fraction": neg, "nonconcave_fraction": ncc, "constraints_ok": neg == 0 and ncc < 0.01})
+    print(json.dumps(out))
     return 0
 
 

@@ -55,3 +55,23 @@ def test_attributes_command_writes_one_row_per_vehicle(tmp_path, capsys):
     row = df.set_index("vehicle_id").loc["f0"]
     assert row["status"] == "ok" and row["E_v_pct"] < 1.0
     assert df.set_index("vehicle_id").loc["l0", "status"] == "no_leader"
+
+
+def test_fd_fit_and_eval(tmp_path, capsys):
+    import numpy as np
+
+    from gsom_env.recon.fd import GreenshieldsFD
+
+    rng = np.random.default_rng(0)
+    rho = rng.uniform(0.005, 0.1, 300)
+    cells = tmp_path / "cells.csv"
+    pd.DataFrame({"density_vpm": rho, "speed_mps": GreenshieldsFD(25.0, 0.14)(rho)}).to_csv(cells, index=False)
+    out = tmp_path / "fd.pt"
+    assert main(["fd", "fit", str(cells), "--inputs", "rho", "--out", str(out), "--epochs", "800"]) == 0
+    fit = json.loads(capsys.readouterr().out)
+    assert fit["ok"] is True and fit["test_error_pct"] < 10
+    assert main(["fd", "eval", str(out), str(cells)]) == 0
+    ev = json.loads(capsys.readouterr().out)
+    assert ev["constraints_ok"] is True and ev["E_FD_pct"] < 10
+    assert main(["fd", "fit", str(cells), "--inputs", "rho,omega", "--out", str(out)]) == 2
+    assert "no omega column" in capsys.readouterr().err

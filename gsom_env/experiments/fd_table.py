@@ -1,0 +1,147 @@
+"""Scarce-data pipeline (paper Sec. 5): V(rho) vs V(rho, omega_hat) with the data-driven omega.
+
+Datasets:
+
+- ``sim_ring``: the heterogeneous simulated ring (40 drivers, 800 m), cells 80 m x 5 s: shorter
+  than a vehicle's transit (80 m at ~12 m/s is 6.7 s), so most vehicles are in a cell for all of
+  its duration and the sum over vehicles of the mapping can match the cell's time-weighted mean
+  speed (with 40 m x 20 s cells most vehicles are present for a fraction of the cell, a share
+  none of the 8 features carries, and the mapping's gain shrinks: 3.5 % -> 2.4 %, measured);
+- ``ngsim_i80_0400``: NGSIM I-80 04:00-04:15 (Coifman & Li re-extraction), lanes 1-6, each
+  lane its own cells of 28 m x 5 s. The section is 84 m long, so 28 m gives 3 cells per lane
+  (3-6 vehicles at the observed densities); at the median cell speed (8.5 m/s) a vehicle needs
+  3.3 s to cross a cell, so 5 s cells mostly see whole passes while keeping 200 time rows.
+- ``highway_sim`` (when the highway-env bridge is available): multi-lane simulated highway.
+
+For each: a random 60 % of the cells trains V(rho) (neural, 1 input) and the 7 x 50 mapping
+(ALL features); errors on the other 40 %. Writes ``OUT`` (the JSON contract
+``{dataset: {"error_1d_pct", "error_2d_pct"}}``) and, next to it, ``fd_table.md`` and
+``fd_table.png``.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+from tqdm.auto import tqdm
+
+from ..recon.fd import NeuralFDConfig, fit_neural_fd
+from ..recon.mapping import (MappingConfig, build_cell_dataset, evaluate_mapping, fit_mapping, omega_targets,
+                              split_cells)
+from .hetero_ring import HeteroRingConfig, simulate_hetero_ring
+
+__all__ = ["FDTableConfig", "dataset_cells", "run_fd_table", "PAPER_TABLE"]
+
+PAPER_TABLE = {"NGSIM (3 periods)": ("8.50 / 11.16 / 12.19", "1.46 / 1.65 / 1.86"),
+               "TGSIM (3 sets)": ("11.10 / 18.21 / 21.74", "2.45 / 2.11 / 2.02")}
+
+
+@dataclass
+class FDTableConfig:
+    fd_epochs: int = 50_000
+    mapping_epochs: int = 3000
+    train_ratio: float = 0.6
+    seed: int = 0
+    datasets: tuple[str, ...] = ("sim_ring", "ngsim_i80_0400")
+
+    @classmethod
+    def quick(cls) -> "FDTableConfig":
+        return cls(fd_epochs=3000, mapping_epochs=800)
+
+
+def dataset_cells(name: str, data_dir=None):
+    """The CellDataset of a named dataset (raises FileNotFoundError where data is absent)."""
+    if name == "sim_ring":
+        ring = simulate_hetero_ring(HeteroRingConfig())
+        df = ring.table[ring.table["time_s"] >= ring.config.warmup_s]
+        df.attrs = dict(ring.table.attrs)
+        return build_cell_dataset(df, dx_m=80.0, dt_s=5.0)
+    if name == "ngsim_i80_0400":
+        from ..datasets.base import default_data_dir
+        from ..micro.ngsim import import_ngsim
+
+        path = Path(data_dir or default_data_dir()) / "ngsim_i80_coifman_li_2017" / "CoifmanAndLi2017.mat"
+        df, _ = import_ngsim(path)
+        df = df[df["lane_id"].between(1, 6)]
+        return build_cell_dataset(df, dx_m=28.0, dt_s=5.0, per_lane=True, x0_m=float(df["position_m"].min()),
+                                  x1_m=float(df["position_m"].max()))
+    if name == "highway_sim":
+        from ..envs.highway_data import highway_cell_dataset
+
+        return highway_cell_dataset()
+    raise ValueError(f"unknown dataset {name!r}")
+
+
+def fit_and_score(data, cfg: FDTableConfig, train=None, features: str = "ALL", hidden_layers: int = 7,
+                  width: int = 50, progress: bool = False) -> dict:
+    train = split_cells("random", data, ratio=cfg.train_ratio, seed=cfg.seed) if train is None else train
+    fd1 = fit_neural_fd(data.density_vpm, data.speed_mps, cfg=NeuralFDConfig(inputs=1, epochs=cfg.fd_epochs,
+                                                                           seed=cfg.seed), train_mask=train,
+                        progress=progress)
+    omega, valid = omega_targets(fd1, data)
+    mapping = fit_mapping(data, omega, train & valid, MappingConfig(features=features, hidden_layers=hidden_layers,
+                                                            width=width, epochs=cfg.mapping_epochs, seed=cfg.seed),
+                          progress=progress)
+    res = evaluate_mapping(mapping, data, fd1, ~train & valid)
+    res["fd_constraints_ok"] = bool(fd1.report.ok)
+    res["train_cells"] = int((train & valid).sum())
+    res["cells_without_omega"] = int((~valid).sum())
+    return res
+
+
+def run_fd_table(json_out, cfg: FDTableConfig | None = None, *, data_dir=None, progress: bool = True) -> dict:
+    cfg = cfg or FDTableConfig()
+    json_out = Path(json_out)
+    json_out.parent.mkdir(parents=True, exist_ok=True)
+    results, skipped = {}, {}
+    for name in tqdm(cfg.datasets, desc="FD table datasets", disable=not progress):
+        try:
+            data = dataset_cells(name, data_dir)
+        except (FileNotFoundError, ImportError) as err:
+            skipped[name] = str(err)
+            continue
+        res = fit_and_score(data, cfg, progress=progress)
+        res["cells"] = len(data)
+        res["reduction_pct"] = 100 * (1 - res["error_2d_pct"] / res["error_1d_pct"])
+        results[name] = res
+    json_out.write_text(json.dumps(results, indent=2))
+    meta = {"config": asdict(cfg), "skipped": skipped}
+    (json_out.parent / "fd_table_config.json").write_text(json.dumps(meta, indent=2))
+    _report(results, skipped, json_out.parent)
+    return results
+
+
+def _report(results: dict, skipped: dict, out: Path) -> None:
+    lines = ["# Calibration error: V(rho) vs V(rho, omega) with the data-driven omega (Sec. 5)", "",
+             "Test cells (40 %), E = sqrt(mean(((v_hat - v) / v)^2)) x 100 on cells with v >= 0.5 m/s.", "",
+             "| dataset | cells | V(rho) % | V(rho, omega) % | reduction |", "|---|---|---|---|---|"]
+    for name, r in results.items():
+        lines.append(f"| {name} | {r['cells']} | {r['error_1d_pct']:.2f} | {r['error_2d_pct']:.2f} | "
+                     f"{r['reduction_pct']:.0f} % |")
+    for name, why in skipped.items():
+        lines.append(f"| {name} | skipped: {why} | | | |")
+    lines += ["", "Paper:", "", "| data | V(rho) % | V(rho, omega) % |", "|---|---|---|"]
+    lines += [f"| {k} | {a} | {b} |" for k, (a, b) in PAPER_TABLE.items()]
+    lines += ["", "![errors](fd_table.png)"]
+    (out / "fd_table.md").write_text("\n".join(lines) + "\n")
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    if results:
+        fig, ax = plt.subplots(figsize=(6, 3.5))
+        names = list(results)
+        x = np.arange(len(names))
+        ax.bar(x - 0.2, [results[n]["error_1d_pct"] for n in names], 0.4, label="V(rho)")
+        ax.bar(x + 0.2, [results[n]["error_2d_pct"] for n in names], 0.4, label="V(rho, omega)")
+        ax.set_xticks(x, names)
+        ax.set_ylabel("test calibration error (%)")
+        ax.legend()
+        ax.grid(alpha=0.3, axis="y")
+        fig.tight_layout()
+        fig.savefig(out / "fd_table.png", dpi=110)
+        plt.close(fig)

@@ -1,0 +1,469 @@
+"""Fundamental diagrams V(rho, omega): analytic ones and the physics-constrained neural FD.
+
+Common interface (every FD here): ``fd(rho_vpm, omega=None) -> speed_mps`` on numpy arrays
+(broadcasting, vectorised), plus ``fd.flow(rho, omega)``, ``fd.inputs`` (1: V(rho), 2:
+V(rho, omega)), ``fd.rho_max_vpm`` (the density range it is defined on) and ``fd.omega_range``.
+Densities in veh/m, speeds in m/s. One-input FDs ignore omega.
+
+Analytic: :class:`GreenshieldsFD`, :class:`TriangularFD`, :class:`OVMEquilibriumFD` (uniform
+flow of one OVM vehicle type), :class:`ScaledFD` (omega x a base V(rho), the form of Sec. 5).
+
+Neural (paper Sec. 4.2, DESIGN 2.6): a fully connected tanh network of min-max normalised
+(rho, omega) (or rho alone) whose output times a speed scale is v. Loss L = L_d + p L_p,
+p = 1000: L_d is the MSE on the training cells (a random 60 %), L_p is evaluated at 200 points
+drawn uniformly (every epoch) in [0, rho_max] x [omega_min, omega_max]:
+
+    L_p = mean(min(0, V)^2) + mean(max(0, 2 V_rho + rho V_rhorho)^2)
+
+with derivatives by autograd. Besides the 200 random points, 20 points on the jam edge
+rho = rho_max (spread over omega) enter every epoch: V falls towards 0 there and a small negative
+dip, which a soft penalty at sparse random points leaves behind, is most likely there. Inputs are min-max normalised over the data, x = (rho - rho_lo) / (rho_hi - rho_lo) (and
+likewise omega), and the output is V~ = V / v_scale (v_scale = largest observed speed). The
+penalty is computed in these variables: with D = rho_hi - rho_lo,
+2 V_rho + rho V_rhorho = (v_scale / D) (2 V~_x + (rho / D) V~_xx), so the sign, which is the
+constraint, is the same and the two loss terms are of comparable size. The penalty domain
+[0, rho_max] (default rho_max = rho_hi) maps to x in [-rho_lo / D, (rho_max - rho_lo) / D]. Adam (learning rate decaying exponentially from 3e-3 to 1e-4), full batch, seeded. After training the constraints are
+checked on a dense grid (201 x 51): the fraction of points with V < 0 must be 0 and the fraction
+where the flow is not concave (2 V_rho + rho V_rhorho > 0) below 1 %, else the report says the
+training failed. E_FD = sqrt(mean(((V_hat - v) / v)^2)) x 100 % on cells with v >= 0.5 m/s
+(slower cells would dominate a relative error; their count is reported).
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+__all__ = [
+    "GreenshieldsFD", "TriangularFD", "OVMEquilibriumFD", "ScaledFD", "NeuralFD", "NeuralFDConfig", "FitReport",
+    "fit_neural_fd", "fd_error_pct", "constraint_check", "load", "save_analytic", "validate_fd_data",
+    "MIN_SPEED_FOR_ERROR_MPS", "relative_l2_pct", "constraint_penalties",
+]
+
+MIN_SPEED_FOR_ERROR_MPS = 0.5
+
+
+# ------------------------------------------------------------------------------------------ analytic FDs
+class _Analytic:
+    inputs = 1
+    omega_range = None
+    kind = "analytic"
+
+    def flow(self, rho, omega=None):
+        return np.asarray(rho, dtype=np.float64) * self(rho, omega)
+
+    def spec(self) -> dict:
+        return {"kind": self.kind, "params": dict(self.__dict__)}
+
+
+@dataclass(frozen=True)
+class GreenshieldsFD(_Analytic):
+    """V = v_f (1 - rho / rho_jam), 0 beyond jam."""
+
+    v_free_mps: float
+    rho_jam_vpm: float
+    kind = "greenshields"
+
+    @property
+    def rho_max_vpm(self) -> float:
+        return self.rho_jam_vpm
+
+    def __call__(self, rho, omega=None):
+        return self.v_free_mps * np.clip(1.0 - np.asarray(rho, dtype=np.float64) / self.rho_jam_vpm, 0.0, 1.0)
+
+
+@dataclass(frozen=True)
+class TriangularFD(_Analytic):
+    """q = min(v_f rho, w (rho_jam - rho)); V = q / rho (v_f at rho = 0)."""
+
+    v_free_mps: float
+    wave_speed_mps: float
+    rho_jam_vpm: float
+    kind = "triangular"
+
+    @property
+    def rho_max_vpm(self) -> float:
+        return self.rho_jam_vpm
+
+    @property
+    def rho_crit_vpm(self) -> float:
+        return self.wave_speed_mps * self.rho_jam_vpm / (self.v_free_mps + self.wave_speed_mps)
+
+    def __call__(self, rho, omega=None):
+        rho = np.asarray(rho, dtype=np.float64)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            cong = self.wave_speed_mps * (self.rho_jam_vpm - rho) / np.where(rho > 0, rho, 1.0)
+        return np.clip(np.where(rho > 0, np.minimum(self.v_free_mps, cong), self.v_free_mps), 0.0, None)
+
+
+@dataclass(frozen=True)
+class OVMEquilibriumFD(_Analytic):
+    """Uniform flow of one OVM type: V = V_opt(1 / rho - l) = clip((1/rho - l - s0) / T, 0, V_f)."""
+
+    s0_m: float
+    time_gap_s: float
+    v_free_mps: float
+    length_m: float = 5.0
+    kind = "ovm"
+
+    @property
+    def rho_max_vpm(self) -> float:
+        return 1.0 / (self.s0_m + self.length_m)
+
+    def __call__(self, rho, omega=None):
+        rho = np.asarray(rho, dtype=np.float64)
+        with np.errstate(divide="ignore"):
+            gap = np.where(rho > 0, 1.0 / np.where(rho > 0, rho, 1.0) - self.length_m, np.inf)
+        return np.clip((gap - self.s0_m) / self.time_gap_s, 0.0, self.v_free_mps)
+
+
+@dataclass(frozen=True)
+class ScaledFD(_Analytic):
+    """V(rho, omega) = omega x base(rho) (omega dimensionless, as in Sec. 5)."""
+
+    base: object
+    omega_min: float = 0.0
+    omega_max: float = 2.0
+    inputs = 2
+    kind = "scaled"
+
+    @property
+    def rho_max_vpm(self) -> float:
+        return self.base.rho_max_vpm
+
+    @property
+    def omega_range(self):
+        return (self.omega_min, self.omega_max)
+
+    def __call__(self, rho, omega=None):
+        if omega is None:
+            raise ValueError("ScaledFD needs omega")
+        return np.asarray(omega, dtype=np.float64) * self.base(rho)
+
+    def spec(self) -> dict:
+        return {"kind": "scaled", "params": {"omega_min": self.omega_min, "omega_max": self.omega_max},
+                "base": self.base.spec()}
+
+
+_ANALYTIC = {"greenshields": GreenshieldsFD, "triangular": TriangularFD, "ovm": OVMEquilibriumFD}
+
+
+def _analytic_from_spec(spec: dict):
+    if spec["kind"] == "scaled":
+        return ScaledFD(_analytic_from_spec(spec["base"]), **spec["params"])
+    return _ANALYTIC[spec["kind"]](**spec["params"])
+
+
+# -------------------------------------------------------------------------------------------- validation
+def validate_fd_data(rho, v, omega=None, *, inputs: int = 1):
+    """Check FD training data; raise ValueError naming the problem and the fix."""
+    rho = np.asarray(rho, dtype=np.float64).ravel()
+    v = np.asarray(v, dtype=np.float64).ravel()
+    if rho.size == 0:
+        raise ValueError("empty cells table: no (density, speed) pairs to fit; reconstruct cells with vehicles first")
+    if rho.shape != v.shape:
+        raise ValueError(f"density and speed have different lengths ({rho.size} vs {v.size})")
+    for name, a in (("density", rho), ("speed", v)):
+        if not np.all(np.isfinite(a)):
+            raise ValueError(f"{name} contains NaN or inf in {int((~np.isfinite(a)).sum())} cells; drop empty cells "
+                             "(n_vehicles = 0) before fitting")
+    if np.any(rho < 0):
+        raise ValueError("density must be >= 0")
+    if np.ptp(rho) <= 0:
+        raise ValueError(f"all cells have the same density {rho[0]:.6g} veh/m: a V(rho) curve cannot be fitted from a "
+                         "single density value; use cells from several densities")
+    if inputs == 2:
+        if omega is None:
+            raise ValueError("a two-input FD V(rho, omega) needs omega for every cell")
+        omega = np.asarray(omega, dtype=np.float64).ravel()
+        if omega.shape != rho.shape:
+            raise ValueError(f"omega has {omega.size} values for {rho.size} cells")
+        if not np.all(np.isfinite(omega)):
+            raise ValueError(f"omega contains NaN or inf in {int((~np.isfinite(omega)).sum())} cells; drop cells "
+                             "without an attribute first")
+        if np.ptp(omega) <= 0:
+            raise ValueError(f"omega has a range of zero width (all {omega[0]:.6g}): V(rho, omega) cannot use it; fit "
+                             "the one-input V(rho) instead (--inputs rho)")
+    return rho, v, omega
+
+
+def relative_l2_pct(v_hat, v) -> float:
+    """||v_hat - v|| / ||v|| x 100: a relative error that near-stopped cells cannot dominate."""
+    v_hat, v = np.asarray(v_hat, float).ravel(), np.asarray(v, float).ravel()
+    return float(np.linalg.norm(v_hat - v) / max(np.linalg.norm(v), 1e-12) * 100.0)
+
+
+def fd_error_pct(fd, rho, v, omega=None, *, min_speed_mps: float = MIN_SPEED_FOR_ERROR_MPS) -> tuple[float, int]:
+    """E_FD (%) on cells with v >= ``min_speed_mps``; returns (E_FD, cells used)."""
+    rho = np.asarray(rho, dtype=np.float64).ravel()
+    v = np.asarray(v, dtype=np.float64).ravel()
+    m = v >= min_speed_mps
+    if not np.any(m):
+        return float("nan"), 0
+    om = None if omega is None else np.asarray(omega, dtype=np.float64).ravel()[m]
+    pred = fd(rho[m], om)
+    return float(np.sqrt(np.mean(((pred - v[m]) / v[m]) ** 2)) * 100.0), int(m.sum())
+
+
+# ------------------------------------------------------------------------------------------------ neural
+@dataclass
+class NeuralFDConfig:
+    """Neural FD settings; defaults are the paper's (3 x 50, 50 000 epochs, p = 1000, 200 points)."""
+
+    inputs: int = 2
+    hidden_layers: int = 3
+    width: int = 50
+    epochs: int = 50_000
+    learning_rate: float = 3e-3
+    penalty_weight: float = 1000.0
+    penalty_points: int = 200
+    train_fraction: float = 0.6
+    seed: int = 0
+    rho_max_vpm: float | None = None  # penalty and check domain [0, rho_max]; default: the largest density seen
+    learning_rate_final_factor: float = 0.03  # Adam's rate decays exponentially to this fraction
+
+
+@dataclass
+class FitReport:
+    """What training did: losses, errors, the constraint check, and whether it passed."""
+
+    train_error_pct: float = float("nan")
+    test_error_pct: float = float("nan")
+    n_train: int = 0
+    n_test: int = 0
+    final_data_loss: float = float("nan")
+    final_penalty: float = float("nan")
+    neg_speed_fraction: float = float("nan")
+    nonconcave_fraction: float = float("nan")
+    ok: bool = False
+    message: str = ""
+    loss_history: list = field(default_factory=list)
+
+    def as_dict(self) -> dict:
+        d = asdict(self)
+        d.pop("loss_history")
+        return d
+
+
+def _torch():
+    import torch
+
+    return torch
+
+
+def _mlp(inputs: int, hidden_layers: int, width: int):
+    torch = _torch()
+    layers, d = [], inputs
+    for _ in range(hidden_layers):
+        layers += [torch.nn.Linear(d, width), torch.nn.Tanh()]
+        d = width
+    layers.append(torch.nn.Linear(d, 1))
+    return torch.nn.Sequential(*layers)
+
+
+class NeuralFD:
+    """A trained neural FD: callable V(rho, omega) on numpy arrays; ``save``/``load`` to one file."""
+
+    kind = "neural"
+
+    def __init__(self, model, cfg: NeuralFDConfig, norm: dict, report: FitReport | None = None):
+        self.model = model
+        self.config = cfg
+        self.norm = norm
+        self.report = report or FitReport()
+        self.inputs = cfg.inputs
+        self.rho_max_vpm = float(norm["rho_max"])
+        self.omega_range = (float(norm["omega_min"]), float(norm["omega_max"])) if cfg.inputs == 2 else None
+
+    def _x(self, rho, omega):
+        torch = _torch()
+        rho = np.asarray(rho, dtype=np.float64)
+        cols = [(rho - self.norm["rho_lo"]) / (self.norm["rho_hi"] - self.norm["rho_lo"])]
+        if self.inputs == 2:
+            if omega is None:
+                raise ValueError("this FD is V(rho, omega): give omega")
+            omega = np.broadcast_to(np.asarray(omega, dtype=np.float64), rho.shape)
+            cols.append((omega - self.norm["omega_min"]) / (self.norm["omega_max"] - self.norm["omega_min"]))
+        return torch.as_tensor(np.stack([np.ravel(c) for c in np.broadcast_arrays(*cols)], axis=1),
+                               dtype=torch.float32)
+
+    def __call__(self, rho, omega=None):
+        torch = _torch()
+        shape = np.broadcast(np.asarray(rho), np.asarray(0.0 if omega is None else omega)).shape
+        rho_b = np.broadcast_to(np.asarray(rho, dtype=np.float64), shape)
+        om_b = None if omega is None else np.broadcast_to(np.asarray(omega, dtype=np.float64), shape)
+        with torch.no_grad():
+            y = self.model(self._x(rho_b, om_b)).numpy().astype(np.float64).reshape(shape)
+        return y * self.norm["v_scale"]
+
+    def flow(self, rho, omega=None):
+        return np.asarray(rho, dtype=np.float64) * self(rho, omega)
+
+    def save(self, path) -> Path:
+        torch = _torch()
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        torch.save({"format": "gsom_env.neural_fd/1", "state_dict": self.model.state_dict(),
+                    "config": asdict(self.config), "normalization": dict(self.norm),
+                    "report": self.report.as_dict()}, path)
+        return path
+
+
+def _penalty_terms(model, x, rho_over_d, torch):
+    """(mean min(0,V)^2, mean max(0, 2 V_x + (rho / D) V_xx)^2) at normalised inputs x (rho first)."""
+    x = x.clone().requires_grad_(True)
+    y = model(x)
+    g = torch.autograd.grad(y.sum(), x, create_graph=True)[0][:, :1]
+    if g.requires_grad:
+        gg = torch.autograd.grad(g.sum(), x, create_graph=True, allow_unused=True)[0]
+        gg = torch.zeros_like(g) if gg is None else gg[:, :1]
+    else:  # V linear in rho: no second derivative
+        gg = torch.zeros_like(g)
+    c = 2.0 * g + rho_over_d * gg
+    return torch.clamp(y, max=0.0).pow(2).mean(), torch.clamp(c, min=0.0).pow(2).mean(), y, c
+
+
+def _penalty_domain(norm: dict) -> tuple[float, float, float]:
+    """Normalised rho interval of [0, rho_max] and rho_lo / D."""
+    d = norm["rho_hi"] - norm["rho_lo"]
+    return -norm["rho_lo"] / d, (norm["rho_max"] - norm["rho_lo"]) / d, norm["rho_lo"] / d
+
+
+EDGE_POINTS = 20
+
+
+def _sample_penalty_points(n, inputs, norm, gen, torch):
+    """``n`` uniform points in the penalty domain plus ``EDGE_POINTS`` on its jam edge rho = rho_max."""
+    a, b, off = _penalty_domain(norm)
+    u = torch.rand((n + EDGE_POINTS, inputs), generator=gen)
+    u[:n, 0] = a + (b - a) * u[:n, 0]
+    u[n:, 0] = b
+    return u, u[:, :1] + off
+
+
+def constraint_penalties(fn, rho_norm, rho_over_d=None) -> tuple[float, float]:
+    """The two penalty terms of L_p for any torch-differentiable ``fn`` of normalised inputs.
+
+    ``rho_norm`` is an (n, d) tensor of normalised inputs (rho first); ``rho_over_d`` defaults to
+    the first column (data normalised by rho itself). Returns (negativity, non-concavity)."""
+    torch = _torch()
+    x = torch.as_tensor(rho_norm, dtype=torch.float64)
+    r = x[:, :1] if rho_over_d is None else torch.as_tensor(rho_over_d, dtype=torch.float64)
+    neg, cc, _, _ = _penalty_terms(fn, x, r, torch)
+    return float(neg.detach()), float(cc.detach())
+
+
+def constraint_check(fd: NeuralFD, n_rho: int = 201, n_omega: int = 51) -> tuple[float, float]:
+    """Fractions of a dense grid over [0, rho_max] x [omega_min, omega_max] with V < 0 and with
+    non-concave flow (2 V_rho + rho V_rhorho > 0)."""
+    torch = _torch()
+    a, b, off = _penalty_domain(fd.norm)
+    r = np.linspace(a, b, n_rho)
+    if fd.inputs == 2:
+        rr, ww = np.meshgrid(r, np.linspace(0.0, 1.0, n_omega), indexing="ij")
+        x = np.stack([rr.ravel(), ww.ravel()], axis=1)
+    else:
+        x = r[:, None]
+    x = torch.as_tensor(x, dtype=torch.float32)
+    _, _, y, c = _penalty_terms(fd.model, x, x[:, :1] + off, torch)
+    y = y.detach().numpy().ravel()
+    c = c.detach().numpy().ravel()
+    tol = 1e-6 * max(1.0, float(np.abs(c).max()))
+    return float(np.mean(y < 0)), float(np.mean(c > tol))
+
+
+def fit_neural_fd(rho, v, omega=None, cfg: NeuralFDConfig | None = None, *, progress: bool = True,
+                  train_mask: np.ndarray | None = None) -> NeuralFD:
+    """Train a physics-constrained neural FD on cells (rho veh/m, v m/s, omega).
+
+    ``train_mask`` overrides the random ``train_fraction`` split (e.g. a density or time split).
+    """
+    torch = _torch()
+    from tqdm.auto import tqdm
+
+    cfg = cfg or NeuralFDConfig()
+    if cfg.inputs not in (1, 2):
+        raise ValueError(f"inputs must be 1 (V(rho)) or 2 (V(rho, omega)), got {cfg.inputs}")
+    rho, v, omega = validate_fd_data(rho, v, omega, inputs=cfg.inputs)
+    rng = np.random.default_rng(cfg.seed)
+    torch.manual_seed(cfg.seed)
+    if train_mask is None:
+        train_mask = np.zeros(rho.size, dtype=bool)
+        train_mask[rng.permutation(rho.size)[: max(2, int(round(cfg.train_fraction * rho.size)))]] = True
+    train_mask = np.asarray(train_mask, dtype=bool)
+    if train_mask.sum() < 2:
+        raise ValueError("fewer than 2 training cells")
+    norm = {"rho_lo": float(rho.min()), "rho_hi": float(rho.max()),
+            "rho_max": float(cfg.rho_max_vpm or rho.max()), "v_scale": float(max(v.max(), 1e-3)),
+            "omega_min": float(omega.min()) if omega is not None else 0.0,
+            "omega_max": float(omega.max()) if omega is not None else 1.0}
+    model = _mlp(cfg.inputs, cfg.hidden_layers, cfg.width)
+    fd = NeuralFD(model, cfg, norm)
+    x_all = fd._x(rho, omega)
+    y_all = torch.as_tensor(v / norm["v_scale"], dtype=torch.float32)[:, None]
+    xt, yt = x_all[torch.as_tensor(train_mask)], y_all[torch.as_tensor(train_mask)]
+    opt = torch.optim.Adam(model.parameters(), lr=cfg.learning_rate)
+    sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda e: cfg.learning_rate_final_factor ** (e / max(1, cfg.epochs)))
+    gen = torch.Generator().manual_seed(cfg.seed)
+    history = []
+    bar = tqdm(range(cfg.epochs), desc=f"neural FD ({cfg.inputs} input)", disable=not progress, leave=False,
+               mininterval=1.0)
+    for epoch in bar:
+        opt.zero_grad()
+        l_d = torch.mean((model(xt) - yt) ** 2)
+        xp, r_over_d = _sample_penalty_points(cfg.penalty_points, cfg.inputs, norm, gen, torch)
+        p_neg, p_cc, _, _ = _penalty_terms(model, xp, r_over_d, torch)
+        loss = l_d + cfg.penalty_weight * (p_neg + p_cc)
+        loss.backward()
+        opt.step()
+        sched.step()
+        if epoch % max(1, cfg.epochs // 200) == 0 or epoch == cfg.epochs - 1:
+            history.append((epoch, float(l_d.detach()), float((p_neg + p_cc).detach())))
+    rep = FitReport(n_train=int(train_mask.sum()), n_test=int((~train_mask).sum()),
+                    final_data_loss=history[-1][1] if history else float("nan"),
+                    final_penalty=history[-1][2] if history else float("nan"), loss_history=history)
+    om = omega if omega is not None else None
+    rep.train_error_pct, _ = fd_error_pct(fd, rho[train_mask], v[train_mask],
+                                          None if om is None else om[train_mask])
+    if (~train_mask).any():
+        rep.test_error_pct, _ = fd_error_pct(fd, rho[~train_mask], v[~train_mask],
+                                             None if om is None else om[~train_mask])
+    rep.neg_speed_fraction, rep.nonconcave_fraction = constraint_check(fd)
+    rep.ok = rep.neg_speed_fraction == 0.0 and rep.nonconcave_fraction < 0.01
+    rep.message = ("constraints hold" if rep.ok else
+                   f"training FAILED the constraint check: V < 0 on {100 * rep.neg_speed_fraction:.2f} % and "
+                   f"non-concave flow on {100 * rep.nonconcave_fraction:.2f} % of the grid (must be 0 % and < 1 %)")
+    fd.report = rep
+    return fd
+
+
+# ------------------------------------------------------------------------------------------------ files
+def save_analytic(fd, path) -> Path:
+    """Save an analytic FD to the same file format as the neural one (for ``gsom-env macro --fd``)."""
+    torch = _torch()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    torch.save({"format": "gsom_env.analytic_fd/1", "spec": fd.spec()}, path)
+    return path
+
+
+def load(path):
+    """Load an FD file (neural or analytic) and return the callable V(rho, omega)."""
+    torch = _torch()
+    path = Path(path)
+    if not path.exists():
+        raise FileNotFoundError(f"FD file {path} does not exist")
+    blob = torch.load(path, map_location="cpu", weights_only=False)
+    fmt = blob.get("format") if isinstance(blob, dict) else None
+    if fmt == "gsom_env.analytic_fd/1":
+        return _analytic_from_spec(blob["spec"])
+    if fmt != "gsom_env.neural_fd/1":
+        raise ValueError(f"{path} is not a gsom_env FD file (format {fmt!r})")
+    cfg = NeuralFDConfig(**blob["config"])
+    model = _mlp(cfg.inputs, cfg.hidden_layers, cfg.width)
+    model.load_state_dict(blob["state_dict"])
+    model.eval()
+    rep = FitReport(**{k: v for k, v in blob.get("report", {}).items() if k in FitReport.__dataclass_fields__})
+    return NeuralFD(model, cfg, blob["normalization"], rep)
