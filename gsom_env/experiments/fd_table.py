@@ -42,7 +42,7 @@ PAPER_TABLE = {"NGSIM (3 periods)": ("8.50 / 11.16 / 12.19", "1.46 / 1.65 / 1.86
 @dataclass
 class FDTableConfig:
     fd_epochs: int = 50_000
-    mapping_epochs: int = 3000
+    mapping_epochs: int = 6000  # measured on sim_ring: 3000 -> 0.47, 6000 -> 0.40, 10000 -> 0.37 of V(rho)'s error
     train_ratio: float = 0.6
     seed: int = 0
     datasets: tuple[str, ...] = ("sim_ring", "ngsim_i80_0400")
