@@ -238,6 +238,64 @@ def _fd(a: argparse.Namespace) -> int:
     return 0
 
 
+# ------------------------------------------------------------------------------------------------ macro
+def _macro_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--cells", type=Path, required=True,
+                   help="ring cells table (gsom-env reconstruct; with omega for --omega-init attribute)")
+    p.add_argument("--fd", type=Path, default=None, help="FD file (gsom-env fd fit): V(rho, omega) for gsom, "
+                                                        "V(rho) for lwr; arz calibrates its pressure on the cells")
+    p.add_argument("--model", choices=["gsom", "arz", "lwr"], required=True)
+    p.add_argument("--out", type=Path, required=True, help="output folder")
+    p.add_argument("--ring-length-m", type=float, default=None, help="default: the cells' largest x1_m")
+    p.add_argument("--sub-cells", type=int, default=4, help="solver cells per Edie cell")
+    p.add_argument("--flux", choices=["godunov", "hll", "rusanov"], default="godunov")
+    p.add_argument("--omega-init", choices=["inverted", "attribute"], default="inverted",
+                   help="GSOM initial omega: invert the FD to the observed speed, or the cells' omega column")
+
+
+@command("macro", "run GSOM / ARZ / LWR from the first cell row and compare with the later rows")
+@_configure(_macro_args)
+def _macro(a: argparse.Namespace) -> int:
+    import numpy as np
+
+    from .macro.compare import fields_from_cells_table, macro_errors, plot_space_time, predict_fields
+    from .macro.models import arz_model, calibrate_arz_pressure, gsom_model, lwr_model
+    from .recon import fd as fdm
+
+    fields = fields_from_cells_table(_read_cells(a.cells), a.ring_length_m)
+    occ = fields.density_vpm > 0
+    if a.model == "arz":
+        pres = calibrate_arz_pressure(fields.density_vpm[occ], fields.speed_mps[occ])
+        w = fields.speed_mps[occ] + pres(fields.density_vpm[occ])
+        model = arz_model(pres, (float(w.min()), float(w.max())))
+    else:
+        if a.fd is None:
+            raise ValueError(f"--model {a.model} needs --fd (a file from `gsom-env fd fit`)")
+        fd = fdm.load(a.fd)
+        if a.model == "gsom" and fd.inputs != 2:
+            raise ValueError(f"{a.fd} is V(rho); GSOM needs V(rho, omega) (fit with --inputs rho,omega)")
+        if a.model == "lwr" and fd.inputs != 1:
+            raise ValueError(f"{a.fd} is V(rho, omega); LWR needs V(rho) (fit with --inputs rho)")
+        model = gsom_model(fd) if a.model == "gsom" else lwr_model(fd)
+    pred = predict_fields(model, fields, sub=a.sub_cells, flux=a.flux, omega_init=a.omega_init)
+    errors = macro_errors(fields, pred)
+    a.out.mkdir(parents=True, exist_ok=True)
+    n_t, n_x = fields.shape
+    jj, ii = np.meshgrid(np.arange(n_t), np.arange(n_x), indexing="ij")
+    import pandas as pd
+
+    dx = fields.dx_m
+    pd.DataFrame({"t0_s": fields.t_edges_s[jj].ravel(), "t1_s": fields.t_edges_s[jj + 1].ravel(),
+                  "x0_m": (ii * dx).ravel(), "x1_m": ((ii + 1) * dx).ravel(),
+                  "density_vpm": pred.density_vpm.ravel(), "flow_vps": pred.flow_vps.ravel(),
+                  "speed_mps": pred.speed_mps.ravel()}).to_csv(a.out / "predicted_cells.csv", index=False)
+    info = {"model": a.model, "errors": errors, "flux": a.flux, "sub_cells": a.sub_cells, **model.info}
+    (a.out / "errors.json").write_text(json.dumps(info, indent=2, default=str))
+    plot_space_time(fields, pred, a.out / "space_time.png", title=f"{a.model.upper()} vs Edie cells")
+    print(json.dumps(errors))
+    return 0
+
+
 # ------------------------------------------------------------------------------------------------- demo
 def _demo_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", type=Path, default=Path("runs/demo"), help="output folder")

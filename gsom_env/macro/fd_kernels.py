@@ -229,8 +229,9 @@ def _speed_array(kind, p, rho, w, out):  # pragma: no cover - compiled
 
 def fd_speed_array(kind, params, rho, w):
     """Vectorised V for Python callers (the solver's own code)."""
-    rho = np.ascontiguousarray(rho, dtype=np.float64).ravel()
-    w = np.ascontiguousarray(np.broadcast_to(np.asarray(w, dtype=np.float64), rho.shape)).ravel()
+    rho, w = np.broadcast_arrays(np.asarray(rho, dtype=np.float64), np.asarray(w, dtype=np.float64))
+    rho = np.ascontiguousarray(rho).ravel()
+    w = np.ascontiguousarray(w).ravel()
     out = np.empty_like(rho)
     _speed_array(kind, np.ascontiguousarray(params, dtype=np.float64), rho, w, out)
     return out
