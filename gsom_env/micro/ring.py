@@ -187,7 +187,7 @@ class RingBuffers:
         self.shape = params.shape
         n_env, n_veh = self.shape
         self.params = params
-        self.ring_length_m = np.ascontiguousarray(np.broadcast_to(np.asarray(ring_length_m, np.float64), (n_env,)))
+        self.ring_length_m = np.array(np.broadcast_to(np.asarray(ring_length_m, np.float64), (n_env,)), copy=True)
         self.accel_min_mps2 = float(accel_min_mps2)
         self.accel_max_mps2 = float(accel_max_mps2)
         self.set_params(params)

@@ -1,0 +1,110 @@
+"""Observation kernel of the ring env (compiled, all envs and AV slots in one pass).
+
+Per AV slot (fixed slot count; absent slots are zero):
+
+- ``local`` (3, Flow's ring PO env): v / v_max in [0, 1]; (v_leader - v) / v_max in [-1, 1];
+  gap / L_max in [0, 1] (L_max: the longest ring of the config).
+- ``macro`` (6K): for the AV's own cell and K - 1 cells downstream, then K cells upstream, of the
+  latest completed cell row: density / rho_jam in [0, 1] (rho_jam = 1 / vehicle length),
+  speed / v_max in [0, 1], omega / omega_scale in [-1, 1]. A cell no vehicle visited reads
+  (0, 1, 0): empty, free speed, no attribute.
+- ``local+macro``: both (3 + 6K).
+- ``global``: local (3) plus the whole latest row (3 n_x_max values, rotated so it starts at the
+  AV's cell, padded with (0, 1, 0) beyond the ring's cells).
+- when the AV count varies per episode, one more value per slot: 1 if the slot holds an AV.
+
+Every value is clipped to its bounds, so the Box is honest.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+__all__ = ["OBS_MODES", "observe", "slot_size", "obs_bounds"]
+
+OBS_MODES = {"local": 0, "macro": 1, "local+macro": 2, "global": 3}
+
+
+def slot_size(mode: str, k: int, n_x_max: int, present_flag: bool) -> int:
+    base = {"local": 3, "macro": 6 * k, "local+macro": 3 + 6 * k, "global": 3 + 3 * n_x_max}[mode]
+    return base + int(present_flag)
+
+
+def obs_bounds(mode: str, k: int, n_x_max: int, present_flag: bool) -> tuple[np.ndarray, np.ndarray]:
+    """(low, high) of one AV slot."""
+    lo, hi = [], []
+    if mode in ("local", "local+macro", "global"):
+        lo += [0.0, -1.0, 0.0]
+        hi += [1.0, 1.0, 1.0]
+    cells = 2 * k if mode in ("macro", "local+macro") else (n_x_max if mode == "global" else 0)
+    lo += [0.0, 0.0, -1.0] * cells
+    hi += [1.0, 1.0, 1.0] * cells
+    if present_flag:
+        lo.append(0.0)
+        hi.append(1.0)
+    return np.array(lo, dtype=np.float32), np.array(hi, dtype=np.float32)
+
+
+@njit(cache=True, inline="always")
+def _clip(x, lo, hi):  # pragma: no cover - compiled
+    return lo if x < lo else (hi if x > hi else x)
+
+
+@njit(cache=True, error_model="numpy")
+def observe(pos, speed, gap, av_idx, ring, n_cells, dx, row_rho, row_v, row_om, row_ok, mode, k, v_max, l_max,
+            rho_jam, om_scale, present_flag, out):  # pragma: no cover - compiled
+    n_env, n_slot = av_idx.shape
+    n_veh = pos.shape[1]
+    n_x_max = row_rho.shape[1]
+    per = out.shape[1] // n_slot
+    inv_dx = 1.0 / dx
+    for e in range(n_env):
+        L = ring[e]
+        nc = n_cells[e]
+        for s in range(n_slot):
+            base = s * per
+            j = av_idx[e, s]
+            if j < 0:
+                for q in range(per):
+                    out[e, base + q] = 0.0
+                continue
+            o = base
+            if mode != 1:
+                ld = j + 1 if j + 1 < n_veh else 0
+                v = speed[e, j]
+                out[e, o] = _clip(v / v_max, 0.0, 1.0)
+                out[e, o + 1] = _clip((speed[e, ld] - v) / v_max, -1.0, 1.0)
+                out[e, o + 2] = _clip(gap[e, j] / l_max, 0.0, 1.0)
+                o += 3
+            if mode != 0:
+                x = pos[e, j]
+                xr = x - int(x / L) * L if x >= 0.0 else x - np.floor(x / L) * L  # int() floors x >= 0
+                c = int(xr * inv_dx)
+                if c >= nc:
+                    c = nc - 1
+                count = n_x_max if mode == 3 else 2 * k
+                for m in range(count):
+                    valid_slot = True
+                    if mode == 3:
+                        cell = c + m
+                        valid_slot = m < nc
+                    elif m < k:
+                        cell = c + m
+                    else:
+                        cell = c - (m - k + 1)
+                    while cell >= nc:  # wrap without Python-semantics modulo
+                        cell -= nc
+                    while cell < 0:
+                        cell += nc
+                    if valid_slot and row_ok[e, cell]:
+                        out[e, o] = _clip(row_rho[e, cell] / rho_jam, 0.0, 1.0)
+                        out[e, o + 1] = _clip(row_v[e, cell] / v_max, 0.0, 1.0)
+                        out[e, o + 2] = _clip(row_om[e, cell] / om_scale, -1.0, 1.0)
+                    else:
+                        out[e, o] = 0.0
+                        out[e, o + 1] = 1.0
+                        out[e, o + 2] = 0.0
+                    o += 3
+            if present_flag:
+                out[e, o] = 1.0

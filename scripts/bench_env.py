@@ -1,0 +1,122 @@
+"""Environment throughput (env-steps/s, one core): native SB3 VecEnv vs Gymnasium APIs, same run.
+
+    python scripts/bench_env.py --json
+
+All on the default task (sugiyama22 config, ``local+macro`` observation, default reward):
+
+- ``env_steps_per_s_vector``: the native SB3 VecEnv (``gsom_env.envs.sb3``) with 1024 envs;
+- ``env_steps_per_s_gym_vector``: the native ``gymnasium.vector.VectorEnv`` with 1024 envs;
+- ``env_steps_per_s_single``: one env through ``gymnasium.make`` (Gymnasium API);
+- ``env_steps_per_s_sync``: ``gymnasium.vector.SyncVectorEnv`` over 16 single envs.
+
+Actions come from a simple safe car-following rule on the local observation (target speed
+min(leader speed, (gap - 2 m) / 1 s), acceleration (target - v) / 1 s), computed outside the
+timed ``step`` calls, so episodes end and reset at the rate a reasonable policy sees (random
+actions make AVs crash and the env reset every few steps). Only ``step`` is timed; medians of
+--repeats blocks of --steps steps.
+"""
+
+import argparse
+import json
+import os
+import time
+
+os.environ.setdefault("NUMBA_NUM_THREADS", "1")
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+import gymnasium as gym  # noqa: E402
+import numpy as np  # noqa: E402
+
+import gsom_env  # noqa: E402,F401
+from gsom_env.envs.config import make_config  # noqa: E402
+from gsom_env.envs.sb3 import RingMixedSB3VecEnv  # noqa: E402
+from gsom_env.envs.vector import RingMixedVectorEnv  # noqa: E402
+
+
+def follow_rule(obs, cfg):
+    v = obs[..., 0] * cfg["max_speed_mps"]
+    dv = obs[..., 1] * cfg["max_speed_mps"]
+    gap = obs[..., 2] * max(np.atleast_1d(cfg["ring_length_m"]))
+    target = np.minimum(np.maximum(v + dv, 0.0), np.maximum(gap - 2.0, 0.0) / 1.0)
+    a = np.clip(target - v, -cfg["max_decel_mps2"], cfg["max_accel_mps2"])
+    return np.where(a > 0, a / cfg["max_accel_mps2"], a / cfg["max_decel_mps2"]).astype(np.float32)[..., None]
+
+
+def timed(step, obs, cfg, steps, repeats):
+    times = []
+    for _ in range(repeats):
+        total = 0.0
+        for _ in range(steps):
+            act = follow_rule(obs, cfg)
+            t0 = time.perf_counter()
+            obs = step(act)
+            total += time.perf_counter() - t0
+        times.append(total)
+    return float(np.median(times)), obs
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--json", action="store_true", help="print one JSON object (always on; kept for the contract)")
+    ap.add_argument("--num-envs", type=int, default=1024)
+    ap.add_argument("--steps", type=int, default=300)
+    ap.add_argument("--repeats", type=int, default=5)
+    a = ap.parse_args()
+    cfg = make_config()
+    out = {"num_envs": a.num_envs, "obs": cfg["obs"], "task": "sugiyama22 (default config)"}
+
+    venv = RingMixedSB3VecEnv(a.num_envs, seed=0)
+    obs = venv.reset()
+
+    def sb3_step(act):
+        o, r, d, i = venv.step(act)
+        return o[:, :3]
+
+    _, obs = timed(sb3_step, obs[:, :3], cfg, 5, 1)  # warm up / compile
+    t, _ = timed(sb3_step, obs, cfg, a.steps, a.repeats)
+    out["env_steps_per_s_vector"] = a.num_envs * a.steps / t
+
+    genv = RingMixedVectorEnv(a.num_envs)
+    obs, _ = genv.reset(seed=0)
+
+    def gym_vec_step(act):
+        return genv.step(act[:, 0, None] if act.ndim == 2 else act)[0][:, :3]
+
+    _, obs = timed(gym_vec_step, obs[:, :3], cfg, 5, 1)
+    t, _ = timed(gym_vec_step, obs, cfg, a.steps, a.repeats)
+    out["env_steps_per_s_gym_vector"] = a.num_envs * a.steps / t
+
+    env = gym.make("gsom_env/RingMixed-v0")
+    o, _ = env.reset(seed=0)
+
+    def single_step(act):
+        o, r, term, trunc, _ = env.step(act.reshape(1))
+        if term or trunc:
+            o, _ = env.reset()
+        return o[:3]
+
+    single_steps = max(200, a.steps)
+    _, _ = timed(single_step, o[:3], cfg, 5, 1)
+    t, _ = timed(single_step, o[:3], cfg, single_steps, a.repeats)
+    out["env_steps_per_s_single"] = single_steps / t
+
+    n_sync = 16
+    sync = gym.vector.SyncVectorEnv([lambda: gym.make("gsom_env/RingMixed-v0") for _ in range(n_sync)],
+                                    autoreset_mode=gym.vector.AutoresetMode.SAME_STEP)
+    o, _ = sync.reset(seed=0)
+
+    def sync_step(act):
+        return sync.step(act.reshape(n_sync, 1))[0][:, :3]
+
+    _, _ = timed(sync_step, o[:, :3], cfg, 5, 1)
+    t, _ = timed(sync_step, o[:, :3], cfg, single_steps, a.repeats)
+    out["env_steps_per_s_sync"] = n_sync * single_steps / t
+    out["sync_num_envs"] = n_sync
+    out["vector_over_sync"] = out["env_steps_per_s_vector"] / out["env_steps_per_s_sync"]
+    out["reference_env_steps_per_s"] = {"libsumo_22_vehicle_ring": 20_000, "flow_traci": 250,
+                                        "highway_env": "5-60", "source": "issue #6 (measured there, not here)"}
+    print(json.dumps(out, indent=2))
+
+
+if __name__ == "__main__":
+    main()

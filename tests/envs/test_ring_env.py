@@ -1,0 +1,201 @@
+import warnings
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env as gym_check_env
+from stable_baselines3.common.env_checker import check_env as sb3_check_env
+
+import gsom_env  # noqa: F401  (registers the env id)
+from gsom_env.envs import ENV_ID, TASKS, ConfigError
+from gsom_env.envs.ring_env import RingMixedEnv
+from gsom_env.envs.sb3 import RingMixedSB3VecEnv
+from gsom_env.micro.trajectory import validate_trajectory
+from gsom_env.recon.attribute import DriverTable, cell_omega
+from gsom_env.recon.edie import reconstruct
+
+from .reference import reward_terms_reference
+
+SHORT = {"control_steps": 60, "warmup_s": 10.0}
+
+
+@pytest.mark.parametrize("task", [None] + list(TASKS))
+@pytest.mark.parametrize("obs", ["local", "local+macro", "global"])
+def test_gymnasium_and_sb3_checkers_pass_without_warnings(task, obs):
+    env = RingMixedEnv(config={**SHORT, "obs": obs}, task=task)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        gym_check_env(env, skip_render_check=True)
+        sb3_check_env(RingMixedEnv(config={**SHORT, "obs": obs}, task=task), warn=True)
+
+
+def test_registered_id_makes_single_and_vector_envs():
+    env = gym.make(ENV_ID, config=SHORT)
+    obs, info = env.reset(seed=1)
+    assert env.observation_space.contains(obs)
+    venv = gym.make_vec(ENV_ID, num_envs=4, vectorization_mode="vector_entry_point", config=SHORT)
+    assert venv.metadata["autoreset_mode"] == gym.vector.AutoresetMode.SAME_STEP
+    o, _ = venv.reset(seed=1)
+    assert o.shape == (4,) + env.observation_space.shape
+    for _ in range(3):
+        o, r, term, trunc, infos = venv.step(venv.action_space.sample())
+        assert venv.observation_space.contains(o)
+        assert set(infos["rewards"]) == {"speed", "wave", "heterogeneity", "accel", "collision"}
+
+
+def _rollout(seed, steps=150, **cfg):
+    env = RingMixedEnv(config={**SHORT, "control_steps": 400, **cfg})
+    obs, _ = env.reset(seed=seed)
+    env.action_space.seed(seed)
+    out = [obs]
+    for _ in range(steps):
+        obs, r, term, trunc, info = env.step(env.action_space.sample() * 0.2)
+        out.append(obs)
+        if term or trunc:
+            obs, _ = env.reset()
+    return np.array(out)
+
+
+def test_same_seed_same_rollout_and_different_seeds_differ():
+    a, b, c = _rollout(3), _rollout(3), _rollout(4)
+    np.testing.assert_array_equal(a, b)
+    assert not np.array_equal(a, c)
+    noisy = {"human_accel_noise_mps2": 0.2}
+    np.testing.assert_array_equal(_rollout(5, **noisy), _rollout(5, **noisy))
+
+
+@pytest.mark.parametrize("length", [220.0, 235.0, 250.0, 270.0])
+def test_uncontrolled_sugiyama22_shows_stop_and_go_waves(length):
+    env = RingMixedEnv(task="sugiyama22", config={"av_policy": "human", "control_steps": 600})
+    env.reset(seed=0, options={"ring_length_m": length})
+    stds = []
+    for _ in range(600):
+        _, _, term, trunc, info = env.step(np.zeros(1, np.float32))
+        assert not term
+        stds.append(info["speed_std_mps"])
+    assert info["ring_length_m"] == length
+    assert np.mean(stds) > 1.0 and np.min(stds[100:]) > 1.0
+
+
+def test_streaming_edie_equals_offline_edie_and_oracle_omega():
+    env = RingMixedEnv(config={"control_steps": 500, "cell_dx_m": 17.0, "cell_dt_s": 3.0, "warmup_s": 30.0})
+    env.reset(seed=2, options={"ring_length_m": 243.0})  # 243 / 17 is not whole: the last cell is shorter
+    core = env.core
+    rows = [core.pos[0].copy()]
+    for _ in range(300):
+        env.step(np.array([0.1], np.float32))
+        rows.append(core.pos[0].copy())
+    n = core.N
+    t = np.arange(len(rows)) * core.dt
+    import pandas as pd
+
+    df = pd.DataFrame({"vehicle_id": np.repeat(np.arange(n)[None, :], len(rows), 0).T.ravel(),
+                       "time_s": np.tile(t, n), "position_m": np.array(rows).T.ravel(), "speed_mps": 0.0})
+    df, _ = validate_trajectory(df, ring_length_m=243.0)
+    cells = reconstruct(df, dx_m=17.0, dt_s=3.0, t0_s=0.0, t1_s=float(t[-1]), per_vehicle=True, max_gap_s=None)
+    k = core.hist_rows[0]
+    assert k == 10
+    hist = core.hist[0, :k, : core.n_cells[0]]
+    np.testing.assert_allclose(hist[..., 0], cells.density_vpm[:k], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(hist[..., 1], cells.flow_vps[:k], rtol=0, atol=1e-12)
+    p = core.buf.params
+    drivers = DriverTable(p.v_free_mps[0], core.omega_L[0], p.s0_m[0], p.time_gap_s[0], p.length_m[0])
+    om = cell_omega(cells, drivers).omega[:k]
+    ok = core.hist_ok[0, :k, : core.n_cells[0]]
+    np.testing.assert_allclose(hist[..., 3][ok], om[ok], rtol=0, atol=1e-9)
+
+
+def test_reward_terms_match_the_reference_and_info_is_complete():
+    venv = RingMixedSB3VecEnv(6, config={**SHORT, "control_steps": 200})
+    venv.reset()
+    rng = np.random.default_rng(0)
+    for _ in range(80):
+        venv.step(rng.uniform(-0.3, 0.3, (6, 1)).astype(np.float32))
+        np.testing.assert_allclose(venv.core.terms, reward_terms_reference(venv.core), rtol=1e-12, atol=1e-15)
+    info = venv.core.info(0)
+    for key in ("omega", "density_vpm", "flow_vps", "speed_mps", "fd_scatter", "recon_error", "recon_error_1d",
+                "rewards", "collision", "min_gap_m", "mean_speed_mps", "speed_std_mps"):
+        assert key in info
+    k = info["fd_scatter_count"]
+    assert k > 0 and (info["fd_scatter"][:k, 0] > 0).all() and (info["fd_scatter"][k:] == 0).all()
+    assert np.isfinite(info["recon_error"]) and info["recon_error"] < info["recon_error_1d"]
+
+
+def test_collision_terminates_with_info():
+    env = RingMixedEnv(config={"control_steps": 3000})
+    env.reset(seed=0)
+    for _ in range(3000):  # full throttle into the queue ahead
+        _, r, term, trunc, info = env.step(np.ones(1, np.float32))
+        if term:
+            break
+    assert term and info["collision"] is True and not trunc
+    assert info["rewards"]["collision"] == -10.0 and info["min_gap_m"] < 0
+
+
+def test_sb3_vec_env_same_step_reset_and_truncation_flags():
+    venv = RingMixedSB3VecEnv(3, config={**SHORT, "control_steps": 20})
+    obs = venv.reset()
+    for i in range(20):
+        obs, r, dones, infos = venv.step(np.zeros((3, 1), np.float32))
+    assert dones.all()
+    for info in infos:
+        assert info["TimeLimit.truncated"] is True
+        assert info["terminal_observation"].shape == obs.shape[1:]
+    assert venv.core.control_step.max() == 0  # already reset in the same step
+
+
+@pytest.mark.parametrize("cfg, kwargs, match", [
+    ({"ring_length_m": 100.0}, {}, "too short for 22 vehicles"),
+    ({"num_avs": 30}, {}, "more than num_vehicles"),
+    ({"speed_limit": 3}, {}, "unknown config key 'speed_limit'; valid keys"),
+    ({}, {"task": "nope"}, "unknown task 'nope'; valid tasks"),
+    ({"obs": "pixels"}, {}, "valid values"),
+    ({"cell_dt_s": 0.25}, {}, "whole number of time steps"),
+    ({"reward_weights": {"sped": 1.0}}, {}, "unknown config\\['reward_weights'\\] key 'sped'"),
+])
+def test_bad_configs_give_clear_errors(cfg, kwargs, match):
+    with pytest.raises(ConfigError, match=match):
+        RingMixedEnv(config=cfg, **kwargs)
+
+
+def test_bad_actions_give_clear_errors_or_are_counted():
+    env = RingMixedEnv(config=SHORT)
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match="must be finite"):
+        env.step(np.array([np.nan], np.float32))
+    with pytest.raises(ValueError, match="expected \\(1,\\)"):
+        env.step(np.zeros(2, np.float32))
+    env = RingMixedEnv(config={**SHORT, "nan_action": "zero"})
+    env.reset(seed=0)
+    _, _, _, _, info = env.step(np.array([np.inf], np.float32))
+    assert info["nan_actions"] == 1
+    assert np.isfinite(env.core.pos).all()
+    with pytest.raises(ValueError, match="ring_length_m"):
+        env.reset(options={"ring_length_m": 50.0})
+
+
+def test_hetero_task_draws_drivers_and_av_share():
+    env = RingMixedEnv(task="hetero", config=SHORT)
+    counts, vfs = set(), set()
+    for seed in range(6):
+        env.reset(seed=seed)
+        counts.add(env.core.n_avs[0])
+        vfs.add(round(float(env.core.buf.params.v_free_mps[0].std()), 6))
+    assert len(counts) > 1 and all(1 <= c <= 15 for c in counts)
+    assert all(v > 0 for v in vfs)  # every driver its own free speed
+
+
+def test_rgb_array_render_is_headless_and_shows_the_ring(tmp_path):
+    env = RingMixedEnv(config=SHORT, render_mode="rgb_array")
+    env.reset(seed=0)
+    for _ in range(55):
+        env.step(np.zeros(1, np.float32))
+    img = env.render()
+    assert img.ndim == 3 and img.shape[2] == 3 and img.dtype == np.uint8
+    assert img.std() > 10  # not a blank canvas
+    from gsom_env.cli import main
+
+    out = tmp_path / "ring.gif"
+    assert main(["simulate", "--scenario", "hv", "--vehicles", "20", "--duration-s", "20", "--out",
+                 str(tmp_path / "t.parquet"), "--render", str(out)]) == 0
+    assert out.stat().st_size > 10_000
