@@ -67,8 +67,10 @@ class EpisodeArrays:
 class RingCore:
     """E ring-road envs in arrays. Shells (single env, vector envs) call ``reset`` and ``step``."""
 
-    def __init__(self, num_envs: int, cfg: dict):
+    def __init__(self, num_envs: int, cfg: dict, *, collect_features: bool = False):
         self.cfg = cfg
+        # collect_features: keep every completed row's per-vehicle features (to train the mapping)
+        self.collected: list | None = [] if collect_features else None
         self.E = E = int(num_envs)
         self.N = N = int(cfg["num_vehicles"])
         self.variable_avs = cfg["av_share"] is not None
@@ -86,6 +88,7 @@ class RingCore:
         self.length = float(cfg["vehicle_length_m"])
         self.rho_jam = 1.0 / self.length
         self.data_driven = cfg["attributes"] == "data-driven"
+        self.use_feat = self.data_driven or collect_features
         self.om_scale = 2.0 if self.data_driven else 2.0 * self.v_max
         self.mode = OBS_MODES[cfg["obs"]]
         self.K = int(cfg["macro_cells"])
@@ -114,7 +117,7 @@ class RingCore:
         # accumulators row-major: the streaming kernel runs envs outer, each env's block stays in cache
         self.tot_t, self.tot_x = np.zeros((E, nx)), np.zeros((E, nx))
         self.veh_t, self.veh_x = np.zeros((E, N, nx)), np.zeros((E, N, nx))
-        self.feat = np.zeros((E, N, nx, N_FEATURE_SUMS) if self.data_driven else (1, 1, 1, N_FEATURE_SUMS))
+        self.feat = np.zeros((E, N, nx, N_FEATURE_SUMS) if self.use_feat else (1, 1, 1, N_FEATURE_SUMS))
         self.row_rho, self.row_v, self.row_q, self.row_om = (np.zeros((E, nx)) for _ in range(4))
         self.row_ok = np.zeros((E, nx), dtype=np.bool_)
         self.hist = np.zeros((E, self.rows_max, nx, 4))
@@ -296,14 +299,14 @@ class RingCore:
             noise = np.zeros((1, n, self.N), order="F")
         nx = self.nx_max
         acc = [np.zeros((n, nx)), np.zeros((n, nx)), np.zeros((n, self.N, nx)), np.zeros((n, self.N, nx))]
-        feat = np.zeros((n, self.N, nx, N_FEATURE_SUMS) if self.data_driven else (1, 1, 1, N_FEATURE_SUMS))
+        feat = np.zeros((n, self.N, nx, N_FEATURE_SUMS) if self.use_feat else (1, 1, 1, N_FEATURE_SUMS))
         dist = np.zeros(n)
         ncell = self.n_cells[sub].copy()
         pos_prev, accel_prev = np.zeros_like(pos), np.zeros_like(accel)
         warmup(pos, speed, accel, b.gap_m, b.inv_tau, b.beta, b.s0, b.inv_tg, b.vf, b.length, b.ring_length_m,
                b.controlled, b.external_accel_mps2, noise, use_noise, b.accel_min_mps2, b.accel_max_mps2, self.dt,
                plain, stream, b.collided, b.min_gap_m, b._lead_x, b._lead_v, ncell, self.dx, *acc, feat,
-               self.data_driven, dist, pos_prev, accel_prev)
+               self.use_feat, dist, pos_prev, accel_prev)
         for name, val in (("pos", pos), ("speed", speed), ("accel", accel)):
             getattr(self, name)[sub] = val
         self.accel_prev[sub] = accel
@@ -311,7 +314,7 @@ class RingCore:
         self.buf.collided[sub] = False
         self.buf.min_gap_m[sub] = b.min_gap_m
         self.tot_t[sub], self.tot_x[sub], self.veh_t[sub], self.veh_x[sub] = acc
-        if self.data_driven:
+        if self.use_feat:
             self.feat[sub] = feat
         self.hist_rows[sub] = 0
         self.err[sub] = 0.0
@@ -351,7 +354,7 @@ class RingCore:
         self.accel_prev[:] = self.accel
         self.buf.step(self.pos, self.speed, self.accel, self.dt)
         stream_step(self.pos_prev, self.pos, self.speed, self.accel, self.accel_prev, self.ring, self.n_cells, self.dx,
-                    self.dt, self.tot_t, self.tot_x, self.veh_t, self.veh_x, self.feat, self.data_driven,
+                    self.dt, self.tot_t, self.tot_x, self.veh_t, self.veh_x, self.feat, self.use_feat,
                     self.step_distance)
         self.step_in_row += 1
         if self.step_in_row.max() >= self.steps_per_row:
@@ -378,9 +381,17 @@ class RingCore:
         row_fields(ids, self.tot_t, self.tot_x, self.veh_t, self.veh_x, p.v_free_mps, p.s0_m, p.time_gap_s,
                    p.length_m, self.w_l, self.ring, self.n_cells, self.dx, self.steps_per_row * self.dt,
                    not self.data_driven, self.row_rho, self.row_q, self.row_v, self.row_om, self.row_ok)
-        if self.data_driven:
-            om = self._data_driven_omega(ids, self.row_rho[ids], self.row_ok[ids])
-            self.row_om[ids] = np.where(self.row_ok[ids], om, 0.0)
+        if self.data_driven or (self.collected is not None and record):
+            feats, flat = self.row_features(ids, self.row_rho[ids])
+            if self.collected is not None and record:
+                sel = self.row_ok[ids].ravel()
+                self.collected.append({"density_vpm": self.row_rho[ids].ravel()[sel],
+                                       "speed_mps": self.row_v[ids].ravel()[sel],
+                                       "flow_vps": self.row_q[ids].ravel()[sel],
+                                       "features": feats, "cell": np.cumsum(sel)[flat] - 1})
+            if self.data_driven:
+                om = self.mapping.predict(feats, flat, len(ids) * self.nx_max).reshape(len(ids), self.nx_max)
+                self.row_om[ids] = np.where(self.row_ok[ids], om, 0.0)
         analytic = self.fd1 is None and self.fd2 is None
         row_finish(ids, self.row_rho, self.row_q, self.row_v, self.row_om, self.row_ok, self.n_cells, self.pop,
                    self.hist, self.hist_ok, self.hist_rows, record, analytic, self.data_driven, self.wave_std,
@@ -391,15 +402,14 @@ class RingCore:
 
     def _clear_accumulators(self, ids):
         clear_rows(np.asarray(ids, dtype=np.int64), self.tot_t, self.tot_x, self.veh_t, self.veh_x, self.feat,
-                   self.data_driven, self.step_in_row)
+                   self.use_feat, self.step_in_row)
 
-    def _data_driven_omega(self, ids, rho, ok):
-        """DESIGN 2.7: omega_hat = sum over the cell's vehicles of the mapping network of their
-        8 streamed features (density; mean, std of speed and accel; mean, mean |.|, std of jerk)."""
+    def row_features(self, ids, rho):
+        """DESIGN 2.7 features of every (env, vehicle, cell) with samples in the finished row:
+        density; mean, std of speed and accel; mean, mean |.|, std of jerk (backward
+        difference of acceleration at dt). Returns (features (M, 8), flat cell index e * n_x + i)."""
         f = self.feat[ids]
-        n = f[..., 0]
-        has = n > 0
-        e_i, k_i, c_i = np.nonzero(has)
+        e_i, k_i, c_i = np.nonzero(f[..., 0] > 0)
         s = f[e_i, k_i, c_i]
         cnt = s[:, 0]
 
@@ -410,11 +420,8 @@ class RingCore:
         vm, vs = mean_std(s[:, 1], s[:, 2])
         am, as_ = mean_std(s[:, 3], s[:, 4])
         jm, js = mean_std(s[:, 5], s[:, 7])
-        jabs = s[:, 6] / cnt
-        feats = np.column_stack([rho[e_i, c_i], vm, vs, am, as_, jm, jabs, js])
-        flat = e_i * self.nx_max + c_i
-        om = self.mapping.predict(feats, flat, len(ids) * self.nx_max) if len(flat) else np.zeros(len(ids) * self.nx_max)
-        return om.reshape(len(ids), self.nx_max)
+        feats = np.column_stack([rho[e_i, c_i], vm, vs, am, as_, jm, s[:, 6] / cnt, js])
+        return feats, e_i * self.nx_max + c_i
 
     def fd_speeds(self, ids, rho, omega):
         """(V(rho, omega), V(rho)) of the env's FDs for the given envs and cells."""

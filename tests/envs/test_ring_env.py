@@ -199,3 +199,42 @@ def test_rgb_array_render_is_headless_and_shows_the_ring(tmp_path):
     assert main(["simulate", "--scenario", "hv", "--vehicles", "20", "--duration-s", "20", "--out",
                  str(tmp_path / "t.parquet"), "--render", str(out)]) == 0
     assert out.stat().st_size > 10_000
+
+
+def test_data_driven_attributes_from_a_mapping_trained_on_streamed_features(tmp_path):
+    import torch
+
+    from gsom_env.envs.mapping_data import train_env_mapping
+
+    torch.set_num_threads(1)
+    from gsom_env.envs.mapping_data import collect_cells
+    from gsom_env.recon import fd as fdm
+    from gsom_env.recon.mapping import OmegaMapping as _OM
+
+    res = train_env_mapping(tmp_path, task="hetero", config={"control_steps": 300}, num_envs=2, episodes=1,
+                            fd_epochs=800, mapping_epochs=300, progress=False)
+    # on its training data the mapping beats the constant omega = 1 (the 1-variable FD); a tiny
+    # budget like this one does not generalise (scripts/train_env_mapping.py is the real run)
+    data = collect_cells({"control_steps": 300}, "hetero", num_envs=2, episodes=1)
+    fd1, mapping = fdm.load(res["fd_rho"]), _OM.load(res["mapping"])
+    omega = data.speed_mps / fd1(data.density_vpm)
+    pred = mapping.predict(data.features, data.cell, len(data))
+    assert np.mean((pred - omega) ** 2) < np.mean((1.0 - omega) ** 2)
+    cfg = {**SHORT, "control_steps": 200, "attributes": "data-driven", "mapping_path": res["mapping"],
+           "fd1_path": res["fd_rho"]}
+    env = RingMixedEnv(task="hetero", config=cfg)
+    gym_check_env(env, skip_render_check=True)
+    env.reset(seed=0)
+    for _ in range(120):
+        _, _, _, _, info = env.step(np.zeros(env.action_space.shape, np.float32))
+    om = info["omega"][info["cell_valid"]]
+    assert om.size and np.all(np.abs(om - 1.0) < 1.0)  # a dimensionless ratio v / V(rho) around 1
+    assert info["recon_cells"] > 0
+    from gsom_env.recon.mapping import MappingConfig, OmegaMapping, fit_mapping  # noqa: F401
+
+    bad = tmp_path / "offline.pt"
+    m = OmegaMapping.load(res["mapping"])
+    m.report = {}
+    m.save(bad)
+    with pytest.raises(ValueError, match="streamed features"):
+        RingMixedEnv(task="hetero", config={**cfg, "mapping_path": str(bad)})
