@@ -30,7 +30,7 @@ from numbers import Real
 
 __all__ = ["default_config", "TASKS", "make_config", "ConfigError", "REWARD_TERMS"]
 
-REWARD_TERMS = ("speed", "wave", "heterogeneity", "accel", "collision")
+REWARD_TERMS = ("speed", "wave", "heterogeneity", "accel", "collision", "uniformity")
 
 
 class ConfigError(ValueError):
@@ -42,6 +42,8 @@ def default_config() -> dict:
     return {
         # ring and vehicles
         "ring_length_m": [220.0, 270.0],  # number, or [low, high] drawn uniformly per episode
+        "max_ring_length_m": None,  # longest ring a reset may ask for (sizes cell arrays); default: high end
+        "gap_scale_m": None,  # gap normalisation of the local observation; default: high end of ring_length_m
         "num_vehicles": 22,
         "num_avs": 1,
         "av_share": None,  # [low, high]: draw the AV count per episode as a share of num_vehicles
@@ -60,12 +62,21 @@ def default_config() -> dict:
         "warmup_s": 75.0,
         "control_steps": 3000,
         # AV action
-        "max_accel_mps2": 1.5,
-        "max_decel_mps2": 3.0,
+        # "accel": action -> acceleration (default); "speed": action -> target speed (a + 1) / 2 x
+        # max_speed_mps, tracked as a = (v_target - v) / speed_tracking_s (then the same bounds)
+        "action_mode": "accel",
+        "speed_tracking_s": 1.0,
+        "max_accel_mps2": 3.0,
+        "max_decel_mps2": 9.0,  # the humans' braking capability: an AV that brakes less hits their queues
         "nan_action": "raise",  # "raise" or "zero" (replaced by 0 and counted in info)
+        # "safe_velocity": cap the AV acceleration so it can always stop behind its leader's
+        # stopping point (as SUMO's safe speed did for Flow's RL vehicles); None: no safety layer
+        "av_failsafe": "safe_velocity",
+        "failsafe_min_gap_m": 2.0,
         # observation
         "obs": "local+macro",  # "local", "macro", "local+macro", "global"
         "macro_cells": 3,  # K cells downstream and K upstream of each AV
+        "obs_mean_speed_s": 0.0,  # > 0: one more value per AV: its own mean speed over this window / v_max
         "max_speed_mps": 15.0,  # normalisation of speeds
         # streaming reconstruction
         "cell_dx_m": 20.0,
@@ -75,7 +86,8 @@ def default_config() -> dict:
         "fd_path": None,  # learned FD file (2-input) for recon_error; 1-input for recon_error_1d
         "fd1_path": None,
         # reward
-        "reward_weights": {"speed": 1.0, "wave": 0.5, "heterogeneity": 0.0, "accel": 0.05, "collision": 10.0},
+        "reward_weights": {"speed": 1.0, "wave": 0.5, "heterogeneity": 0.0, "accel": 0.05, "collision": 10.0,
+                           "uniformity": 0.0},
         # rendering
         "render_mode": None,
     }
@@ -86,7 +98,7 @@ TASKS: dict[str, dict] = {
     "paper600": {
         "ring_length_m": 600.0, "num_vehicles": 24, "num_avs": 2,
         "human": {"tau_s": 1.7, "beta_per_s": 0.9, "s0_m": 15.0, "time_gap_s": 0.5, "v_free_mps": 40.0},
-        "max_speed_mps": 40.0, "cell_dx_m": 30.0, "cell_dt_s": 5.0, "max_accel_mps2": 3.0, "max_decel_mps2": 6.0,
+        "max_speed_mps": 40.0, "cell_dx_m": 30.0, "cell_dt_s": 5.0, "max_accel_mps2": 4.0, "max_decel_mps2": 9.0,
     },
     "hetero": {
         "ring_length_m": [400.0, 480.0], "num_vehicles": 30, "num_avs": None, "av_share": [0.05, 0.5],
@@ -100,6 +112,8 @@ _CHOICES = {
     "obs": ("local", "macro", "local+macro", "global"),
     "attributes": ("oracle", "data-driven"),
     "render_mode": (None, "rgb_array"),
+    "av_failsafe": (None, "safe_velocity"),
+    "action_mode": ("accel", "speed"),
 }
 
 
@@ -176,15 +190,21 @@ def _validate(cfg: dict) -> None:
     if lo <= need:
         raise ConfigError(f"config['ring_length_m'] = {cfg['ring_length_m']!r} is too short for {n} vehicles of "
                           f"{length} m ({need:.1f} m of vehicles): use a ring longer than {need:.1f} m or fewer vehicles")
+    for key in ("max_ring_length_m", "gap_scale_m"):
+        if cfg[key] is not None:
+            _number(cfg, key, 0)
+    if cfg["max_ring_length_m"] is not None and cfg["max_ring_length_m"] < hi:
+        raise ConfigError(f"config['max_ring_length_m'] = {cfg['max_ring_length_m']} is below the longest ring {hi} m")
     dt = _number(cfg, "dt_s", 0)
     for key in ("warmup_s",):
         _number(cfg, key, 0, strictly=False)
     if not isinstance(cfg["control_steps"], int) or cfg["control_steps"] < 1:
         raise ConfigError(f"config['control_steps'] must be an integer >= 1, got {cfg['control_steps']!r}")
-    for key in ("max_accel_mps2", "max_decel_mps2", "max_speed_mps", "cell_dx_m", "cell_dt_s"):
+    for key in ("max_accel_mps2", "max_decel_mps2", "max_speed_mps", "cell_dx_m", "cell_dt_s", "speed_tracking_s"):
         _number(cfg, key, 0)
     _number(cfg, "human_accel_noise_mps2", 0, strictly=False)
     _number(cfg, "initial_perturbation_m", 0, strictly=False)
+    _number(cfg, "obs_mean_speed_s", 0, strictly=False)
     steps_per_row = cfg["cell_dt_s"] / dt
     if abs(steps_per_row - round(steps_per_row)) > 1e-9 or round(steps_per_row) < 1:
         raise ConfigError(f"config['cell_dt_s'] = {cfg['cell_dt_s']} must be a whole number of time steps of "

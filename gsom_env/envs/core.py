@@ -20,9 +20,12 @@ the weighted terms and the reward is their sum):
 - ``wave`` = - spatial std of the latest row's cell speeds / v_max (stop-and-go amplitude);
 - ``heterogeneity`` = - std of the latest row's omega / omega_scale;
 - ``accel`` = - mean over AVs of (a / max_decel)^2;
-- ``collision`` = - 1 in the step an env collides (the episode then terminates).
+- ``collision`` = - 1 in the step an env collides (the episode then terminates);
+- ``uniformity`` = max(||v*|| - ||v - v*||, 0) / ||v*|| over all vehicles, v* the ring's
+  uniform-flow (equilibrium) speed: Flow's ``desired_velocity`` reward, dense in time (weight 0
+  by default; the committed PPO training uses it).
 
-Defaults (1, 0.5, 0, 0.05, 10) make a wave-damping controller score above uncontrolled traffic:
+Defaults (1, 0.5, 0, 0.05, 10, 0) make a wave-damping controller score above uncontrolled traffic:
 it raises the mean speed and lowers the wave term at a small acceleration cost
 (``tests/envs/test_ring_env.py``, ``agents``).
 
@@ -80,7 +83,9 @@ class RingCore:
         self.L_lo, self.L_hi = (float(rl), float(rl)) if np.isscalar(rl) else (float(rl[0]), float(rl[1]))
         self.dt = float(cfg["dt_s"])
         self.dx = float(cfg["cell_dx_m"])
-        self.nx_max = int(np.ceil(self.L_hi / self.dx - 1e-9))
+        self.L_cap = float(cfg["max_ring_length_m"] or self.L_hi)
+        self.gap_scale = float(cfg["gap_scale_m"] or self.L_hi)
+        self.nx_max = int(np.ceil(self.L_cap / self.dx - 1e-9))
         self.steps_per_row = int(round(cfg["cell_dt_s"] / self.dt))
         self.warmup_steps = int(round(cfg["warmup_s"] / self.dt))
         self.rows_max = (self.warmup_steps + cfg["control_steps"]) // self.steps_per_row + 2
@@ -92,17 +97,20 @@ class RingCore:
         self.om_scale = 2.0 if self.data_driven else 2.0 * self.v_max
         self.mode = OBS_MODES[cfg["obs"]]
         self.K = int(cfg["macro_cells"])
-        self.slot_dim = slot_size(cfg["obs"], self.K, self.nx_max, self.variable_avs)
+        self.mem_steps = int(round(cfg["obs_mean_speed_s"] / self.dt))
+        self.slot_dim = slot_size(cfg["obs"], self.K, self.nx_max, self.variable_avs, self.mem_steps > 0)
         self.obs_dim = self.slot_dim * self.slots
-        lo, hi = obs_bounds(cfg["obs"], self.K, self.nx_max, self.variable_avs)
+        lo, hi = obs_bounds(cfg["obs"], self.K, self.nx_max, self.variable_avs, self.mem_steps > 0)
         self.obs_low, self.obs_high = np.tile(lo, self.slots), np.tile(hi, self.slots)
         self.weights = np.array([cfg["reward_weights"][t] for t in REWARD_TERMS])
         self.external = cfg["av_policy"] == "external"
+        self.failsafe = cfg["av_failsafe"] == "safe_velocity"
+        self.speed_actions = cfg["action_mode"] == "speed"
         amin, amax = cfg["accel_bounds_mps2"]
         h = cfg["human"]
         base = OVMParams.of(tau_s=h["tau_s"], beta_per_s=h["beta_per_s"], s0_m=h["s0_m"], time_gap_s=h["time_gap_s"],
                             v_free_mps=h["v_free_mps"], length_m=self.length).broadcast((E, N))
-        self.buf = RingBuffers(base, np.full(E, self.L_hi), amin, amax)
+        self.buf = RingBuffers(base, np.full(E, self.L_cap), amin, amax)
         self.ring = self.buf.ring_length_m
         self.n_cells = np.zeros(E, dtype=np.int64)
         self.pos, self.speed, self.accel = (np.zeros((E, N), order="F") for _ in range(3))
@@ -135,11 +143,18 @@ class RingCore:
         self.terminated = np.zeros(E, dtype=np.bool_)
         self.truncated = np.zeros(E, dtype=np.bool_)
         self.ep = EpisodeArrays(*(np.zeros(E) for _ in range(7)))
+        # the AVs' own speed history for obs_mean_speed_s: a ring buffer and its running sum
+        w = max(self.mem_steps, 1)
+        self.mem = np.zeros((E, self.slots, w))
+        self.mem_sum = np.zeros((E, self.slots))
+        self.mem_head = 0
+        self.mem_mean = np.zeros((E, self.slots))
         self._slot_flat = self._av_flat = np.zeros(0, dtype=np.int64)
         self._ext_flat = self.buf.external_accel_mps2.ravel(order="F")
         self.rngs = [np.random.default_rng() for _ in range(E)]
         self.noise_rng = np.random.default_rng()
         self.pop = np.zeros((E, 4))  # mean s0, T, V_f, l of the env's drivers (population FD)
+        self.v_eq = np.zeros(E)  # uniform-flow speed of each ring (set at reset)
         self._setup_population()
         self._setup_fds()
         self._rows = np.arange(E)
@@ -204,8 +219,8 @@ class RingCore:
             raise ValueError(f"reset option ring_length_m = {fixed_L} is too short for {N} vehicles of "
                              f"{self.length} m")
         if fixed_L is not None and fixed_L / self.dx > self.nx_max + 1e-9:
-            raise ValueError(f"reset option ring_length_m = {fixed_L} needs more than the {self.nx_max} cells "
-                             f"sized for the config's longest ring {self.L_hi} m; raise ring_length_m's upper end")
+            raise ValueError(f"reset option ring_length_m = {fixed_L} needs more than the {self.nx_max} cells sized "
+                             f"for the longest ring {self.L_cap} m; set config max_ring_length_m >= {fixed_L}")
         for e in ids:
             rng = self.rngs[e]
             L = float(fixed_L) if fixed_L is not None else float(rng.uniform(self.L_lo, self.L_hi))
@@ -236,13 +251,25 @@ class RingCore:
         if self.external:
             for e in ids:
                 self.buf.controlled[e, self.av_idx[e, : self.n_avs[e]]] = True
-        self.buf.use_control = bool(self.buf.controlled.any())
         self.buf.external_accel_mps2[ids] = 0.0
+        if self.mem_steps:
+            v0 = np.take_along_axis(self.speed[ids], np.maximum(self.av_idx[ids], 0), axis=1)
+            self.mem[ids] = v0[:, :, None]
+            self.mem_sum[ids] = v0 * self.mem_steps
+            self.mem_mean[ids] = v0
+        self.reset_av_views()
+
+    def reset_av_views(self) -> None:
+        """Recompute the AV index views after ``av_idx`` / ``controlled`` changed (reset)."""
+        self.buf.use_control = bool(self.buf.controlled.any())
         valid = self.av_idx >= 0
         e_idx, s_idx = np.nonzero(valid)
         self._slot_flat = e_idx * self.slots + s_idx  # into actions.ravel() (row-major (E, slots))
         self._av_flat = self.av_idx[e_idx, s_idx] * self.E + e_idx  # into the (E, N) Fortran buffer
         self._ext_flat = self.buf.external_accel_mps2.ravel(order="F")  # a view
+        self._lead_flat = ((self.av_idx[e_idx, s_idx] + 1) % self.N) * self.E + e_idx
+        self._gap_flat = self.buf.gap_m.ravel(order="F")
+        self._speed_flat = self.speed.ravel(order="F")
         self._observe()
 
     def _draw_drivers(self, ids):
@@ -269,6 +296,7 @@ class RingCore:
             s0, T, l = p.s0_m[e], p.time_gap_s[e], p.length_m[e]
             v = (L - l.sum() - s0.sum()) / T.sum()
             v = float(np.clip(v, 0.0, p.v_free_mps[e].min()))
+            self.v_eq[e] = v
             gaps = s0 + T * v
             gaps = gaps + (L - l.sum() - gaps.sum()) / self.N
             x = np.concatenate([[0.0], np.cumsum(gaps[:-1] + l[1:])])
@@ -345,9 +373,23 @@ class RingCore:
             a = np.where(finite, a, 0.0)
         if self.external:
             a = np.clip(a, -1.0, 1.0)
-            acc = np.where(a > 0, a * self.cfg["max_accel_mps2"], a * self.cfg["max_decel_mps2"])
+            if self.speed_actions:
+                v_target = 0.5 * (a.ravel()[self._slot_flat] + 1.0) * self.v_max
+                acc = (v_target - self._speed_flat[self._av_flat]) / self.cfg["speed_tracking_s"]
+                acc = np.clip(acc, -self.cfg["max_decel_mps2"], self.cfg["max_accel_mps2"])
+            else:
+                acc = np.where(a > 0, a * self.cfg["max_accel_mps2"], a * self.cfg["max_decel_mps2"])
+                acc = acc.ravel()[self._slot_flat]
+            if self.failsafe:
+                # v_next <= sqrt(2 b (gap - s_min) + v_lead^2): the AV can stop behind the leader's stop
+                b = self.cfg["max_decel_mps2"]
+                gap = self._gap_flat[self._av_flat]
+                v = self._speed_flat[self._av_flat]
+                v_lead = self._speed_flat[self._lead_flat]
+                v_safe = np.sqrt(np.maximum(2.0 * b * (gap - self.cfg["failsafe_min_gap_m"]) + v_lead**2, 0.0))
+                acc = np.minimum(acc, (v_safe - v) / self.dt)
             # AV slots' positions in the column-major buffer (set at reset): no mask indexing per step
-            self._ext_flat[self._av_flat] = acc.ravel()[self._slot_flat]
+            self._ext_flat[self._av_flat] = acc
         if self.buf.use_noise:
             self.buf.noise_mps2[:] = self.noise_rng.standard_normal((E, self.N)) * self.noise_std
         self.pos_prev[:] = self.pos
@@ -365,14 +407,21 @@ class RingCore:
         ep = self.ep
         step_stats(self.speed, self.accel, self.accel_prev, self.av_idx, self.step_distance, self.terminated,
                    self.wave_std, self.omega_spread, self.buf.min_gap_m, self.weights, self.dt, self.v_max,
-                   self.om_scale, float(self.cfg["max_decel_mps2"]), self.terms, self.reward, ep.steps, ep.speed_sum,
+                   self.om_scale, float(self.cfg["max_decel_mps2"]), self.v_eq, self.terms, self.reward, ep.steps,
+                   ep.speed_sum,
                    ep.speed_std_sum, ep.min_gap, ep.abs_accel_sum, ep.abs_jerk_sum)
+        if self.mem_steps:
+            v = np.take_along_axis(self.speed, np.maximum(self.av_idx, 0), axis=1)
+            self.mem_sum += v - self.mem[:, :, self.mem_head]
+            self.mem[:, :, self.mem_head] = v
+            self.mem_head = (self.mem_head + 1) % self.mem_steps
+            self.mem_mean[:] = self.mem_sum / self.mem_steps
         self._observe()
 
     def _observe(self):
         observe(self.pos, self.speed, self.buf.gap_m, self.av_idx, self.ring, self.n_cells, self.dx, self.row_rho,
-                self.row_v, self.row_om, self.row_ok, self.mode, self.K, self.v_max, self.L_hi, self.rho_jam,
-                self.om_scale, self.variable_avs, self.obs)
+                self.row_v, self.row_om, self.row_ok, self.mode, self.K, self.v_max, self.gap_scale, self.rho_jam,
+                self.om_scale, self.variable_avs, self.mem_mean, self.mem_steps > 0, self.obs)
 
     # --------------------------------------------------------------------------------- cell rows
     def _complete_rows(self, ids, record: bool = True):

@@ -133,7 +133,7 @@ def row_finish(ids, row_rho, row_q, row_v, row_om, row_ok, n_cells, pop, hist, h
 
 @njit(cache=True, error_model="numpy")
 def step_stats(speed, accel, accel_prev, av_idx, step_distance, terminated, wave_std, omega_spread, min_gap,
-               weights, dt, v_max, om_scale, max_decel, terms, reward, ep_steps, ep_speed, ep_std, ep_min_gap,
+               weights, dt, v_max, om_scale, max_decel, v_eq, terms, reward, ep_steps, ep_speed, ep_std, ep_min_gap,
                ep_abs_acc, ep_abs_jerk):  # pragma: no cover - compiled
     """Reward terms and the running episode statistics of every env."""
     n_env, n_veh = speed.shape
@@ -141,10 +141,13 @@ def step_stats(speed, accel, accel_prev, av_idx, step_distance, terminated, wave
     for e in range(n_env):
         s = 0.0
         s2 = 0.0
+        dev2 = 0.0
+        ve = v_eq[e]
         for k in range(n_veh):
             v = speed[e, k]
             s += v
             s2 += v * v
+            dev2 += (v - ve) * (v - ve)
         m = s / n_veh
         std = np.sqrt(max(s2 / n_veh - m * m, 0.0))
         mean_speed = step_distance[e] / (n_veh * dt)
@@ -169,7 +172,9 @@ def step_stats(speed, accel, accel_prev, av_idx, step_distance, terminated, wave
         terms[e, 2] = -weights[2] * omega_spread[e] / om_scale
         terms[e, 3] = -weights[3] * pen
         terms[e, 4] = -weights[4] * (1.0 if terminated[e] else 0.0)
-        reward[e] = terms[e, 0] + terms[e, 1] + terms[e, 2] + terms[e, 3] + terms[e, 4]
+        norm = np.sqrt(n_veh) * ve
+        terms[e, 5] = weights[5] * max(norm - np.sqrt(dev2), 0.0) / norm if norm > 0 else 0.0
+        reward[e] = terms[e, 0] + terms[e, 1] + terms[e, 2] + terms[e, 3] + terms[e, 4] + terms[e, 5]
         ep_steps[e] += 1.0
         ep_speed[e] += mean_speed
         ep_std[e] += std

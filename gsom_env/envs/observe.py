@@ -3,7 +3,7 @@
 Per AV slot (fixed slot count; absent slots are zero):
 
 - ``local`` (3, Flow's ring PO env): v / v_max in [0, 1]; (v_leader - v) / v_max in [-1, 1];
-  gap / L_max in [0, 1] (L_max: the longest ring of the config).
+  gap / L_max in [0, 1] (L_max: config ``gap_scale_m``, default the longest ring of the config).
 - ``macro`` (6K): for the AV's own cell and K - 1 cells downstream, then K cells upstream, of the
   latest completed cell row: density / rho_jam in [0, 1] (rho_jam = 1 / vehicle length),
   speed / v_max in [0, 1], omega / omega_scale in [-1, 1]. A cell no vehicle visited reads
@@ -11,6 +11,8 @@ Per AV slot (fixed slot count; absent slots are zero):
 - ``local+macro``: both (3 + 6K).
 - ``global``: local (3) plus the whole latest row (3 n_x_max values, rotated so it starts at the
   AV's cell, padded with (0, 1, 0) beyond the ring's cells).
+- with ``obs_mean_speed_s`` > 0, one more value per slot: the AV's own mean speed over that
+  window / v_max in [0, 1] (the memory PI with saturation keeps; off by default);
 - when the AV count varies per episode, one more value per slot: 1 if the slot holds an AV.
 
 Every value is clipped to its bounds, so the Box is honest.
@@ -26,12 +28,13 @@ __all__ = ["OBS_MODES", "observe", "slot_size", "obs_bounds"]
 OBS_MODES = {"local": 0, "macro": 1, "local+macro": 2, "global": 3}
 
 
-def slot_size(mode: str, k: int, n_x_max: int, present_flag: bool) -> int:
+def slot_size(mode: str, k: int, n_x_max: int, present_flag: bool, mean_speed: bool = False) -> int:
     base = {"local": 3, "macro": 6 * k, "local+macro": 3 + 6 * k, "global": 3 + 3 * n_x_max}[mode]
-    return base + int(present_flag)
+    return base + int(mean_speed) + int(present_flag)
 
 
-def obs_bounds(mode: str, k: int, n_x_max: int, present_flag: bool) -> tuple[np.ndarray, np.ndarray]:
+def obs_bounds(mode: str, k: int, n_x_max: int, present_flag: bool, mean_speed: bool = False
+               ) -> tuple[np.ndarray, np.ndarray]:
     """(low, high) of one AV slot."""
     lo, hi = [], []
     if mode in ("local", "local+macro", "global"):
@@ -40,6 +43,9 @@ def obs_bounds(mode: str, k: int, n_x_max: int, present_flag: bool) -> tuple[np.
     cells = 2 * k if mode in ("macro", "local+macro") else (n_x_max if mode == "global" else 0)
     lo += [0.0, 0.0, -1.0] * cells
     hi += [1.0, 1.0, 1.0] * cells
+    if mean_speed:
+        lo.append(0.0)
+        hi.append(1.0)
     if present_flag:
         lo.append(0.0)
         hi.append(1.0)
@@ -53,7 +59,7 @@ def _clip(x, lo, hi):  # pragma: no cover - compiled
 
 @njit(cache=True, error_model="numpy")
 def observe(pos, speed, gap, av_idx, ring, n_cells, dx, row_rho, row_v, row_om, row_ok, mode, k, v_max, l_max,
-            rho_jam, om_scale, present_flag, out):  # pragma: no cover - compiled
+            rho_jam, om_scale, present_flag, mean_speed, use_mean_speed, out):  # pragma: no cover - compiled
     n_env, n_slot = av_idx.shape
     n_veh = pos.shape[1]
     n_x_max = row_rho.shape[1]
@@ -106,5 +112,8 @@ def observe(pos, speed, gap, av_idx, ring, n_cells, dx, row_rho, row_v, row_om, 
                         out[e, o + 1] = 1.0
                         out[e, o + 2] = 0.0
                     o += 3
+            if use_mean_speed:
+                out[e, o] = _clip(mean_speed[e, s] / v_max, 0.0, 1.0)
+                o += 1
             if present_flag:
                 out[e, o] = 1.0

@@ -11,7 +11,12 @@ here; the vector envs use the same core).
 
 ## Action Space
 ``Box(-1, 1, (slots,), float32)``: one value per AV slot, scaled to an acceleration of
-``a * max_accel_mps2`` (a > 0) or ``a * max_decel_mps2`` (a < 0), then bounded by
+``a * max_accel_mps2`` (a > 0) or ``a * max_decel_mps2`` (a < 0) (``action_mode="accel"``,
+default; with ``action_mode="speed"`` the value is a target speed (a + 1) / 2 x max_speed_mps
+tracked as (v_target - v) / speed_tracking_s, bounded the same way); with ``av_failsafe =
+"safe_velocity"`` (default) capped so the AV can always stop behind its leader's stopping point
+(v_next <= sqrt(2 b (gap - s_min) + v_lead^2), b = max_decel_mps2, s_min =
+``failsafe_min_gap_m``), as SUMO's safe speed did for Flow's RL vehicles; then bounded by
 ``accel_bounds_mps2``. Non-finite actions raise ``ValueError`` (``nan_action="raise"``) or are
 replaced by 0 and counted in ``info["nan_actions"]`` (``nan_action="zero"``).
 

@@ -16,10 +16,30 @@ from stable_baselines3.common.vec_env.base_vec_env import VecEnv
 from .config import make_config
 from .core import RingCore
 
-__all__ = ["RingMixedSB3VecEnv"]
+__all__ = ["RingMixedSB3VecEnv", "CoreVecEnvMixin"]
 
 
-class RingMixedSB3VecEnv(VecEnv):
+class CoreVecEnvMixin:
+    """VecEnv plumbing for envs that are one batched core, not a list of sub-env objects: attributes
+    and methods are the VecEnv's own, for every index."""
+
+    def close(self) -> None:
+        pass
+
+    def get_attr(self, attr_name, indices=None):
+        return [getattr(self, attr_name) for _ in self._get_indices(indices)]
+
+    def set_attr(self, attr_name, value, indices=None) -> None:
+        setattr(self, attr_name, value)
+
+    def env_method(self, method_name, *method_args, indices=None, **method_kwargs):
+        return [getattr(self, method_name)(*method_args, **method_kwargs) for _ in self._get_indices(indices)]
+
+    def env_is_wrapped(self, wrapper_class, indices=None):
+        return [False for _ in self._get_indices(indices)]
+
+
+class RingMixedSB3VecEnv(CoreVecEnvMixin, VecEnv):
     def __init__(self, num_envs: int = 1, config: dict | None = None, task: str | None = None, seed: int | None = 0,
                  **kwargs):
         self.config = make_config(config, task, **kwargs)
@@ -63,21 +83,6 @@ class RingMixedSB3VecEnv(VecEnv):
             c.reset(done)
             obs[done] = c.obs[done]
         return obs, rewards, dones, infos
-
-    def close(self) -> None:
-        pass
-
-    def get_attr(self, attr_name, indices=None):
-        return [getattr(self, attr_name) for _ in self._get_indices(indices)]
-
-    def set_attr(self, attr_name, value, indices=None) -> None:
-        setattr(self, attr_name, value)
-
-    def env_method(self, method_name, *method_args, indices=None, **method_kwargs):
-        return [getattr(self, method_name)(*method_args, **method_kwargs) for _ in self._get_indices(indices)]
-
-    def env_is_wrapped(self, wrapper_class, indices=None):
-        return [False for _ in self._get_indices(indices)]
 
     def get_images(self):
         from .render import render_frame

@@ -40,7 +40,7 @@ def test_registered_id_makes_single_and_vector_envs():
     for _ in range(3):
         o, r, term, trunc, infos = venv.step(venv.action_space.sample())
         assert venv.observation_space.contains(o)
-        assert set(infos["rewards"]) == {"speed", "wave", "heterogeneity", "accel", "collision"}
+        assert set(infos["rewards"]) == {"speed", "wave", "heterogeneity", "accel", "collision", "uniformity"}
 
 
 def _rollout(seed, steps=150, **cfg):
@@ -106,7 +106,7 @@ def test_streaming_edie_equals_offline_edie_and_oracle_omega():
 
 
 def test_reward_terms_match_the_reference_and_info_is_complete():
-    venv = RingMixedSB3VecEnv(6, config={**SHORT, "control_steps": 200})
+    venv = RingMixedSB3VecEnv(6, config={**SHORT, "control_steps": 200, "reward_weights": {"uniformity": 0.7}})
     venv.reset()
     rng = np.random.default_rng(0)
     for _ in range(80):
@@ -122,7 +122,7 @@ def test_reward_terms_match_the_reference_and_info_is_complete():
 
 
 def test_collision_terminates_with_info():
-    env = RingMixedEnv(config={"control_steps": 3000})
+    env = RingMixedEnv(config={"control_steps": 3000, "av_failsafe": None})
     env.reset(seed=0)
     for _ in range(3000):  # full throttle into the queue ahead
         _, r, term, trunc, info = env.step(np.ones(1, np.float32))
@@ -130,6 +130,12 @@ def test_collision_terminates_with_info():
             break
     assert term and info["collision"] is True and not trunc
     assert info["rewards"]["collision"] == -10.0 and info["min_gap_m"] < 0
+    safe = RingMixedEnv(config={"control_steps": 3000})  # the default safety layer prevents it
+    safe.reset(seed=0)
+    for _ in range(3000):
+        _, _, term, trunc, info = safe.step(np.ones(1, np.float32))
+        assert not term
+    assert info["min_gap_m"] > 0
 
 
 def test_sb3_vec_env_same_step_reset_and_truncation_flags():
@@ -238,3 +244,21 @@ def test_data_driven_attributes_from_a_mapping_trained_on_streamed_features(tmp_
     m.save(bad)
     with pytest.raises(ValueError, match="streamed features"):
         RingMixedEnv(task="hetero", config={**cfg, "mapping_path": str(bad)})
+
+
+def test_default_reward_ranks_a_wave_damping_controller_above_uncontrolled_traffic():
+    from agents.controllers import make_controller
+
+    returns = {}
+    for name in ("human", "pi_saturation", "followerstopper"):
+        venv = RingMixedSB3VecEnv(2, config={"control_steps": 1500}, seed=5)
+        venv._options = [{"ring_length_m": 255.0}] * 2
+        obs = venv.reset()
+        ctl = make_controller(name, venv.config, env=venv)
+        total = np.zeros(2)
+        for _ in range(1500):
+            obs, r, d, _ = venv.step(ctl(obs))
+            total += r
+        returns[name] = total.mean()
+    assert returns["pi_saturation"] > returns["human"]
+    assert returns["followerstopper"] > returns["human"]
