@@ -7,7 +7,9 @@ All on the default task (sugiyama22 config, ``local+macro`` observation, default
 - ``env_steps_per_s_vector``: the native SB3 VecEnv (``gsom_env.envs.sb3``) with 1024 envs;
 - ``env_steps_per_s_gym_vector``: the native ``gymnasium.vector.VectorEnv`` with 1024 envs;
 - ``env_steps_per_s_single``: one env through ``gymnasium.make`` (Gymnasium API);
-- ``env_steps_per_s_sync``: ``gymnasium.vector.SyncVectorEnv`` over 16 single envs.
+- ``env_steps_per_s_sync``: ``gymnasium.vector.SyncVectorEnv`` over 16 single envs;
+- ``highway_wrapper``: highway-env (``highway-v0``, 30 OVM vehicles) steps/s without and with the
+  MacroViewWrapper, and the wrapper's overhead in %.
 
 Actions come from a simple safe car-following rule on the local observation (target speed
 min(leader speed, (gap - 2 m) / 1 s), acceleration (target - v) / 1 s), computed outside the
@@ -53,6 +55,31 @@ def timed(step, obs, cfg, steps, repeats):
             total += time.perf_counter() - t0
         times.append(total)
     return float(np.median(times)), obs
+
+
+def highway_wrapper_bench(repeats, steps=40):
+    """highway-env steps/s with OVM traffic, with and without the MacroViewWrapper (same run)."""
+    import highway_env  # noqa: F401
+
+    from gsom_env.envs.highway import MacroViewWrapper
+
+    cfg = {"other_vehicles_type": "gsom_env.envs.highway.OVMVehicle", "vehicles_count": 30, "duration": 1000}
+    res = {}
+    for label in ("plain", "wrapped"):
+        rates = []
+        for r in range(repeats):
+            env = gym.make("highway-v0", config=cfg)
+            if label == "wrapped":
+                env = MacroViewWrapper(env, max_steps=steps + 5)
+            env.reset(seed=r)
+            t0 = time.perf_counter()
+            for _ in range(steps):
+                env.step(1)
+            rates.append(steps / (time.perf_counter() - t0))
+            env.close()
+        res[f"{label}_steps_per_s"] = float(np.median(rates))
+    res["overhead_pct"] = 100.0 * (res["plain_steps_per_s"] / res["wrapped_steps_per_s"] - 1.0)
+    return res
 
 
 def main():
@@ -113,6 +140,7 @@ def main():
     out["env_steps_per_s_sync"] = n_sync * single_steps / t
     out["sync_num_envs"] = n_sync
     out["vector_over_sync"] = out["env_steps_per_s_vector"] / out["env_steps_per_s_sync"]
+    out["highway_wrapper"] = highway_wrapper_bench(a.repeats)
     out["reference_env_steps_per_s"] = {"libsumo_22_vehicle_ring": 20_000, "flow_traci": 250,
                                         "highway_env": "5-60", "source": "issue #6 (measured there, not here)"}
     print(json.dumps(out, indent=2))

@@ -45,7 +45,7 @@ class FDTableConfig:
     mapping_epochs: int = 6000  # measured on sim_ring: 3000 -> 0.47, 6000 -> 0.40, 10000 -> 0.37 of V(rho)'s error
     train_ratio: float = 0.6
     seed: int = 0
-    datasets: tuple[str, ...] = ("sim_ring", "ngsim_i80_0400")
+    datasets: tuple[str, ...] = ("sim_ring", "ngsim_i80_0400", "highway_sim")
 
     @classmethod
     def quick(cls) -> "FDTableConfig":
@@ -96,7 +96,7 @@ def run_fd_table(json_out, cfg: FDTableConfig | None = None, *, data_dir=None, p
     cfg = cfg or FDTableConfig()
     json_out = Path(json_out)
     json_out.parent.mkdir(parents=True, exist_ok=True)
-    results, skipped = {}, {}
+    results, skipped, av_analysis = {}, {}, {}
     for name in tqdm(cfg.datasets, desc="FD table datasets", disable=not progress):
         try:
             data = dataset_cells(name, data_dir)
@@ -107,14 +107,44 @@ def run_fd_table(json_out, cfg: FDTableConfig | None = None, *, data_dir=None, p
         res["cells"] = len(data)
         res["reduction_pct"] = 100 * (1 - res["error_2d_pct"] / res["error_1d_pct"])
         results[name] = res
+        if "is_av" in data.meta:
+            av_analysis[name] = _av_vs_hv(data, json_out.parent / f"av_vs_hv_{name}.png")
     json_out.write_text(json.dumps(results, indent=2))
-    meta = {"config": asdict(cfg), "skipped": skipped}
+    meta = {"config": asdict(cfg), "skipped": skipped, "av_vs_hv_cells": av_analysis}
     (json_out.parent / "fd_table_config.json").write_text(json.dumps(meta, indent=2))
-    _report(results, skipped, json_out.parent)
+    _report(results, skipped, json_out.parent, av_analysis)
     return results
 
 
-def _report(results: dict, skipped: dict, out: Path) -> None:
+def _av_vs_hv(data, png) -> dict:
+    """Paper Sec. 5.3: FD scatter of cells with AVs vs HV-only cells, and their spread."""
+    from ..recon.scatter import fd_spread
+
+    is_av = np.asarray(data.meta["is_av"], dtype=bool)
+    out = {}
+    for label, m in (("with_av", is_av), ("hv_only", ~is_av)):
+        r, q, v = data.density_vpm[m] * 1000, data.flow_vps[m] * 3600, data.speed_mps[m]
+        out[label] = {"cells": int(m.sum()), "mean_speed_mps": float(v.mean()) if m.any() else float("nan"),
+                      "mean_density_vpkm": float(r.mean()) if m.any() else float("nan"),
+                      "fd_spread_vph": fd_spread(r, q, 2.0) if m.sum() > 2 else float("nan")}
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6, 4))
+    ax.scatter(data.density_vpm[~is_av] * 1000, data.flow_vps[~is_av] * 3600, s=5, alpha=0.5, label="HV-only cells")
+    ax.scatter(data.density_vpm[is_av] * 1000, data.flow_vps[is_av] * 3600, s=9, c="red", label="cells with AVs")
+    ax.set_xlabel("density (veh/km)")
+    ax.set_ylabel("flow (veh/h)")
+    ax.legend()
+    ax.grid(alpha=0.3)
+    fig.savefig(png, dpi=110, bbox_inches="tight")
+    plt.close(fig)
+    return out
+
+
+def _report(results: dict, skipped: dict, out: Path, av_analysis: dict | None = None) -> None:
     lines = ["# Calibration error: V(rho) vs V(rho, omega) with the data-driven omega (Sec. 5)", "",
              "Test cells (40 %), E = sqrt(mean(((v_hat - v) / v)^2)) x 100 on cells with v >= 0.5 m/s.", "",
              "| dataset | cells | V(rho) % | V(rho, omega) % | reduction |", "|---|---|---|---|---|"]
@@ -125,6 +155,13 @@ def _report(results: dict, skipped: dict, out: Path) -> None:
         lines.append(f"| {name} | skipped: {why} | | | |")
     lines += ["", "Paper:", "", "| data | V(rho) % | V(rho, omega) % |", "|---|---|---|"]
     lines += [f"| {k} | {a} | {b} |" for k, (a, b) in PAPER_TABLE.items()]
+    for name, a in (av_analysis or {}).items():
+        lines += ["", f"AV vs HV cells ({name}, paper Sec. 5.3):", "", "| cells | count | mean speed (m/s) | "
+                  "mean density (veh/km) | FD spread (veh/h) |", "|---|---|---|---|---|"]
+        for label, st in a.items():
+            lines.append(f"| {label} | {st['cells']} | {st['mean_speed_mps']:.2f} | {st['mean_density_vpkm']:.1f} | "
+                         f"{st['fd_spread_vph']:.1f} |")
+        lines.append(f"\n![AV vs HV cells](av_vs_hv_{name}.png)")
     lines += ["", "![errors](fd_table.png)"]
     (out / "fd_table.md").write_text("\n".join(lines) + "\n")
     import matplotlib

@@ -1,0 +1,182 @@
+"""Multi-AV decentralised control on one ring: a PettingZoo ``ParallelEnv``, and a shared-policy
+SB3 VecEnv that puts every AV of every ring in one batch.
+
+Agents ``av_0 .. av_{A-1}`` are the AVs of the ring (``num_avs``, any count; they are evenly
+spaced, or placed at ``options["av_positions"]`` on reset). Each sees its own slot of the ring
+observation (``local+macro`` by default: its speed, relative speed and gap, and the cells around
+it) and acts with one value in [-1, 1] (its acceleration, as in the single-agent env).
+``reset(options=...)`` uses ``ring_length_m``, ``num_avs`` and ``av_positions`` and ignores
+other keys (PettingZoo's API test passes arbitrary ones).
+
+Per-agent reward (documented split): the shared system term, i.e. the env's speed, wave,
+heterogeneity, uniformity and collision terms (the same for every AV of the ring), plus the
+agent's own term, its own acceleration penalty -w_accel (a_i / max_decel)^2.
+"""
+
+from __future__ import annotations
+
+import functools
+
+import numpy as np
+from gymnasium import spaces
+from pettingzoo import ParallelEnv
+from stable_baselines3.common.vec_env.base_vec_env import VecEnv
+
+from .config import REWARD_TERMS, ConfigError, make_config
+from .core import RingCore
+from .sb3 import CoreVecEnvMixin
+
+__all__ = ["RingMultiAgentEnv", "SharedPolicyVecEnv", "agent_rewards"]
+
+_ACCEL = REWARD_TERMS.index("accel")
+
+
+def _config(config, task, kwargs):
+    cfg = make_config(config, task, **kwargs)
+    if cfg["av_share"] is not None:
+        raise ConfigError("the multi-agent env needs a fixed number of AVs: set num_avs (and av_share=None)")
+    if cfg["num_avs"] < 1 or cfg["av_policy"] != "external":
+        raise ConfigError("the multi-agent env needs num_avs >= 1 and av_policy='external'")
+    return cfg
+
+
+def agent_rewards(core: RingCore) -> np.ndarray:
+    """(E, A) per-agent rewards: shared system terms + own acceleration penalty."""
+    shared = core.reward - core.terms[:, _ACCEL]
+    valid = core.av_idx >= 0
+    a = np.take_along_axis(core.accel, np.where(valid, core.av_idx, 0), axis=1)
+    own = -core.weights[_ACCEL] * (a / core.cfg["max_decel_mps2"]) ** 2
+    return np.where(valid, shared[:, None] + own, 0.0)
+
+
+class RingMultiAgentEnv(ParallelEnv):
+    metadata = {"name": "gsom_ring_multiagent_v0", "render_modes": ["rgb_array"]}
+
+    def __init__(self, config: dict | None = None, task: str | None = None, render_mode: str | None = None,
+                 **kwargs):
+        self.config = _config(config, task, kwargs)
+        self.core = RingCore(1, self.config)
+        self.render_mode = render_mode
+        self.possible_agents = [f"av_{i}" for i in range(self.core.slots)]
+        self.agents = []
+        d = self.core.slot_dim
+        self._obs_space = spaces.Box(self.core.obs_low[:d], self.core.obs_high[:d], dtype=np.float32)
+        self._act_space = spaces.Box(-1.0, 1.0, (1,), dtype=np.float32)
+        self._seeded = False
+
+    @functools.lru_cache(maxsize=None)
+    def observation_space(self, agent):
+        return self._obs_space
+
+    @functools.lru_cache(maxsize=None)
+    def action_space(self, agent):
+        return self._act_space
+
+    def _obs(self):
+        o = self.core.obs[0].reshape(self.core.slots, self.core.slot_dim)
+        return {a: o[i].copy() for i, a in enumerate(self.agents)}
+
+    def reset(self, seed=None, options=None):
+        if seed is not None or not self._seeded:
+            self.core.seed(0 if seed is None else seed, [0])
+            self._seeded = True
+        options = dict(options or {})
+        positions = options.pop("av_positions", None)
+        # PettingZoo's API test passes arbitrary options: only the known keys are used here
+        self.core.reset([0], {k: v for k, v in options.items() if k in ("ring_length_m", "num_avs")})
+        if positions is not None:
+            self._place(positions)
+        self.agents = list(self.possible_agents)
+        return self._obs(), {a: {} for a in self.agents}
+
+    def _place(self, positions):
+        c = self.core
+        pos = np.asarray(positions, dtype=np.int64)
+        if pos.shape != (c.slots,) or np.any(pos < 0) or np.any(pos >= c.N) or len(set(pos.tolist())) != pos.size:
+            raise ValueError(f"av_positions must be {c.slots} distinct vehicle indices in [0, {c.N})")
+        c.buf.controlled[0] = False
+        c.av_idx[0] = pos
+        c.buf.controlled[0, pos] = True
+        c.reset_av_views()
+
+    def step(self, actions):
+        c = self.core
+        act = np.zeros((1, c.slots))
+        for i, a in enumerate(self.possible_agents):
+            if a in actions:
+                act[0, i] = np.asarray(actions[a], dtype=np.float64).reshape(-1)[0]
+        c.step(act)
+        r = agent_rewards(c)[0]
+        term, trunc = bool(c.terminated[0]), bool(c.truncated[0])
+        obs = self._obs()
+        rewards = {a: float(r[i]) for i, a in enumerate(self.agents)}
+        info = c.info(0)
+        infos = {a: {"rewards": info["rewards"], "collision": info["collision"]} for a in self.agents}
+        terminations = {a: term for a in self.agents}
+        truncations = {a: trunc for a in self.agents}
+        if term or trunc:
+            self.agents = []
+        return obs, rewards, terminations, truncations, infos
+
+    def render(self):
+        from .render import render_frame
+
+        return render_frame(self.core, 0)
+
+    def close(self):
+        pass
+
+
+class SharedPolicyVecEnv(CoreVecEnvMixin, VecEnv):
+    """SB3 VecEnv with one entry per AV of every ring: ``num_rings x num_avs`` entries, each with
+    the AV's slot observation and its own reward (``agent_rewards``). A ring that ends resets in
+    the same step; all its AVs' entries are done, with ``terminal_observation`` and
+    ``TimeLimit.truncated`` in their infos. One policy drives all AVs of all rings."""
+
+    def __init__(self, num_rings: int = 1, config: dict | None = None, task: str | None = None, seed: int | None = 0,
+                 **kwargs):
+        self.config = _config(config, task, kwargs)
+        self.core = RingCore(int(num_rings), self.config)
+        self.A = self.core.slots
+        d = self.core.slot_dim
+        obs_space = spaces.Box(self.core.obs_low[:d], self.core.obs_high[:d], dtype=np.float32)
+        self.render_mode = None
+        super().__init__(int(num_rings) * self.A, obs_space, spaces.Box(-1.0, 1.0, (1,), dtype=np.float32))
+        self._base_seed, self._seeded, self._actions = seed, False, None
+
+    def _flat_obs(self):
+        return self.core.obs.reshape(-1, self.core.slot_dim).copy()
+
+    def reset(self):
+        seed = self._seeds[0] if any(s is not None for s in self._seeds) else None
+        if seed is not None or not self._seeded:
+            self.core.seed(seed if seed is not None else self._base_seed, np.arange(self.core.E))
+            self._seeded = True
+        self._reset_seeds()
+        self.core.reset()
+        return self._flat_obs()
+
+    def step_async(self, actions):
+        self._actions = np.asarray(actions, dtype=np.float64).reshape(self.core.E, self.A)
+
+    def step_wait(self):
+        c = self.core
+        c.step(self._actions)
+        obs = self._flat_obs()
+        rewards = agent_rewards(c).reshape(-1).astype(np.float32)
+        term, trunc = c.terminated.copy(), c.truncated.copy()
+        ring_done = term | trunc
+        dones = np.repeat(ring_done, self.A)
+        shared: dict = {}
+        infos = [shared] * self.num_envs
+        done_rings = np.flatnonzero(ring_done)
+        if done_rings.size:
+            for r in done_rings:
+                for a in range(self.A):
+                    i = r * self.A + a
+                    infos[i] = {"terminal_observation": obs[i].copy(),
+                                "TimeLimit.truncated": bool(trunc[r] and not term[r])}
+            c.reset(done_rings)
+            obs = self._flat_obs()
+        return obs, rewards, dones, infos
+
