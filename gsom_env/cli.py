@@ -296,6 +296,83 @@ def _macro(a: argparse.Namespace) -> int:
     return 0
 
 
+# ------------------------------------------------------------------------------------------------ train
+def _train_args(p: argparse.ArgumentParser) -> None:
+    from gsom_env.envs.config import TASKS
+
+    p.add_argument("--task", choices=list(TASKS), required=True)
+    p.add_argument("--algo", choices=["ppo", "sac"], default="ppo")
+    p.add_argument("--timesteps", type=int, required=True, help="total environment steps")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", type=Path, required=True, help="output folder (model, logs, config)")
+    p.add_argument("--num-envs", type=int, default=32, help="rings in the batched training env")
+    p.add_argument("--resume", action="store_true", help="continue from the latest checkpoint in OUT")
+    p.add_argument("--multi-agent", action="store_true", help="shared policy over every AV of every ring")
+    p.add_argument("--config", type=json.loads, default={}, help='env config overrides as JSON, e.g. \'{"num_avs": 2}\'')
+    p.add_argument("--train-config", type=json.loads, default={},
+                   help='TrainConfig field overrides as JSON, e.g. \'{"gamma": 0.999, "log_std_init": -1}\'')
+    p.add_argument("--no-progress", action="store_true")
+
+
+@command("train", "train an AV policy with Stable-Baselines3 on the batched env")
+@_configure(_train_args)
+def _train(a: argparse.Namespace) -> int:
+    from agents.train import TrainConfig, train
+
+    cfg = TrainConfig(task=a.task, algo=a.algo, timesteps=a.timesteps, seed=a.seed, num_envs=a.num_envs,
+                      multi_agent=a.multi_agent, env_config=a.config)
+    for k, v in a.train_config.items():
+        if not hasattr(cfg, k) or k in ("task", "algo", "timesteps", "seed", "num_envs", "multi_agent", "env_config"):
+            raise ValueError(f"--train-config key {k!r} is not a TrainConfig field (or has its own flag)")
+        setattr(cfg, k, type(getattr(cfg, k))(v) if not isinstance(getattr(cfg, k), tuple) else tuple(v))
+    print(json.dumps(train(cfg, a.out, resume=a.resume, progress=not a.no_progress)))
+    return 0
+
+
+# --------------------------------------------------------------------------------------------- evaluate
+def _evaluate_args(p: argparse.ArgumentParser) -> None:
+    from gsom_env.envs.config import TASKS
+
+    p.add_argument("--task", choices=list(TASKS), required=True)
+    p.add_argument("--policy", required=True, help="controller name or a trained policy folder / model.zip")
+    p.add_argument("--episodes", type=int, default=10, help="episodes per ring length (fixed seeds)")
+    p.add_argument("--json", type=Path, required=True, dest="json_out")
+    p.add_argument("--config", type=json.loads, default={}, help="env config overrides as JSON")
+    p.add_argument("--allow-task-mismatch", action="store_true")
+
+
+@command("evaluate", "the fixed evaluation protocol for one policy on one task")
+@_configure(_evaluate_args)
+def _evaluate(a: argparse.Namespace) -> int:
+    from agents.evaluate import evaluate
+
+    res = evaluate(a.task, a.policy, episodes=a.episodes, config=a.config, allow_task_mismatch=a.allow_task_mismatch)
+    a.json_out.parent.mkdir(parents=True, exist_ok=True)
+    a.json_out.write_text(json.dumps(res, indent=2))
+    agg = res["aggregate"]
+    print(json.dumps({k: agg[k] for k in ("mean_speed_mps", "speed_std_mps", "collision")}))
+    return 0
+
+
+# ------------------------------------------------------------------------------------------ leaderboard
+def _leaderboard_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--out", type=Path, default=Path("results"), help="folder for leaderboard.md / .json")
+    p.add_argument("--registry", type=Path, default=Path("results/policies.json"), help="trained policies")
+    p.add_argument("--episodes", type=int, default=10)
+    p.add_argument("--tasks", nargs="+", default=None)
+    p.add_argument("--backend", choices=["local", "ray"], default="local")
+
+
+@command("leaderboard", "evaluate every baseline and registered policy on every task preset")
+@_configure(_leaderboard_args)
+def _leaderboard(a: argparse.Namespace) -> int:
+    from agents.leaderboard import run_leaderboard
+
+    entries = run_leaderboard(a.out, registry=a.registry, episodes=a.episodes, tasks=a.tasks, backend=a.backend)
+    print(json.dumps({"entries": len(entries), "out": str(a.out / "leaderboard.md")}))
+    return 0
+
+
 # ------------------------------------------------------------------------------------------------- demo
 def _demo_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", type=Path, default=Path("runs/demo"), help="output folder")
@@ -305,12 +382,12 @@ def _demo_args(p: argparse.ArgumentParser) -> None:
 @command("demo", "the main job on its embedded default (no data files needed)")
 @_configure(_demo_args)
 def _demo(a: argparse.Namespace) -> int:
-    from .experiments.appendix_c import AppendixCConfig, run_appendix_c
+    from agents.demo import run_demo
 
-    cfg = AppendixCConfig.quick() if a.quick else AppendixCConfig()
-    metrics = run_appendix_c(a.out, cfg)
-    print(json.dumps({k: round(v["spread"], 2) for k, v in metrics.items()}))
-    print(f"report: {a.out / 'summary.md'}")
+    metrics = run_demo(a.out, episodes=2 if a.quick else 5)
+    print(json.dumps({n: {k: round(m["aggregate"][k]["mean"], 3) for k in ("mean_speed_mps", "speed_std_mps")}
+                      for n, m in metrics.items()}))
+    print(f"report: {a.out / 'report.md'}")
     return 0
 
 

@@ -1,0 +1,228 @@
+"""Classic AV controllers as policies on the ring env's observation (single or batched).
+
+Every controller reads the ``local`` part of each AV slot of the observation (v / v_max,
+(v_leader - v) / v_max, gap / L_max; see ``gsom_env.envs.observe``), turns it back into SI
+units with the env config, computes an acceleration and returns the env action in [-1, 1]
+(a / max_accel_mps2 for a > 0, a / max_decel_mps2 for a < 0). They work on one observation
+(obs_dim,) or a batch (E, obs_dim), for every AV slot; stateful ones (PI) keep per-env state
+and must be ``reset(mask)`` when episodes restart (the evaluation does this).
+
+Velocity commands are tracked as in Flow's implementations: a = (v_cmd - v) / dt, then bounded
+by the action range. Like Flow's ``fail_safe="safe_velocity"`` (the controllers were published on
+simulators with such a layer, SUMO's safe speed), every controller's acceleration is capped so
+that the AV could still stop behind the point where its leader would stop braking at
+``max_decel_mps2``: v_next <= sqrt(2 b (gap - s_min) + v_lead^2), s_min = 2 m
+(``failsafe=False`` turns it off).
+
+- ``followerstopper`` (Stern et al. 2018, Sec. 4.1): with dv = v_lead - v, dv- = min(dv, 0),
+  dx_k = dx0_k + dv-^2 / (2 d_k), dx0 = (4.5, 5.25, 6.0) m, d = (1.5, 1.0, 0.5) m/s^2, and
+  v~ = min(max(v_lead, 0), U):  v_cmd = 0 (gap <= dx1); v~ (gap - dx1) / (dx2 - dx1) (<= dx2);
+  v~ + (U - v~) (gap - dx2) / (dx3 - dx2) (<= dx3); U beyond. U = 7 m/s by default (about the
+  uniform-flow speed of the sugiyama22 rings, 5-11 m/s).
+- ``pi_saturation`` (Stern et al. 2018, Sec. 4.2): U = mean own speed over the last 38 s;
+  v_target = U + v_catch min(max((gap - g_l) / (g_u - g_l), 0), 1), g_l = 7 m, g_u = 30 m,
+  v_catch = 1 m/s; alpha = min(max((gap - max(2 dv, 4)) / gamma, 0), 1), gamma = 2 m;
+  beta = 1 - alpha / 2; v_cmd <- beta (alpha v_target + (1 - alpha) v_lead) + (1 - beta) v_cmd.
+- ``av1``, ``av2``: the paper's OVM AV types (Appendix C) as controllers.
+- ``acc``: constant-time-gap ACC, a = k_s (gap - s0 - h v) + k_v (v_lead - v) capped at the
+  set speed: h = 1.5 s, s0 = 3 m, k_s = 0.2 1/s^2, k_v = 0.6 1/s, set speed v_max.
+- ``human``: the AV drives with the env's human OVM parameters (``config["human"]``).
+
+Registry: :data:`CONTROLLERS` (``make_controller(name, config)``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from gsom_env.micro.scenarios import VEHICLE_TYPES
+
+__all__ = ["CONTROLLERS", "make_controller", "Controller", "FollowerStopper", "PISaturation", "OVMController",
+           "ACC"]
+
+
+class Controller:
+    """Base: decode local observations, compute accelerations, encode actions."""
+
+    stateful = False
+
+    s_min_m = 2.0
+
+    def __init__(self, config: dict, *, failsafe: bool = True):
+        self.cfg = config
+        self.failsafe = failsafe
+        self.v_max = float(config["max_speed_mps"])
+        self.l_max = float(config["gap_scale_m"] or max(np.atleast_1d(config["ring_length_m"])))
+        self.dt = float(config["dt_s"])
+        self.a_up = float(config["max_accel_mps2"])
+        self.a_down = float(config["max_decel_mps2"])
+        self.slot = None
+
+    def bind(self, obs_dim: int, slots: int) -> None:
+        if obs_dim % slots:
+            raise ValueError(f"observation size {obs_dim} is not a multiple of the {slots} AV slots")
+        self.slot = obs_dim // slots
+        self.slots = slots
+
+    def _decode(self, obs):
+        o = np.asarray(obs, dtype=np.float64)
+        single = o.ndim == 1
+        o = np.atleast_2d(o)
+        if self.slot is None:
+            raise RuntimeError("controller not bound to an env: use make_controller(name, config, env=...)")
+        o = o.reshape(o.shape[0], self.slots, self.slot)
+        if self.cfg["obs"] == "macro":
+            raise ValueError("classic controllers need the local observation (obs='local', 'local+macro' or 'global')")
+        v = o[..., 0] * self.v_max
+        v_lead = v + o[..., 1] * self.v_max
+        gap = o[..., 2] * self.l_max
+        present = o[..., 0:3].any(axis=-1) if o.shape[-1] else np.ones(v.shape, bool)
+        return single, v, v_lead, gap, present
+
+    def _encode(self, accel, single, present):
+        a = np.clip(accel, -self.a_down, self.a_up)
+        act = np.where(a > 0, a / self.a_up, a / self.a_down)
+        act = np.where(present, act, 0.0).astype(np.float32)
+        return act[0] if single else act
+
+    def reset(self, mask=None) -> None:
+        """Forget per-episode state of the envs in ``mask`` (all by default)."""
+
+    def accel(self, v, v_lead, gap):
+        raise NotImplementedError
+
+    def safe_accel(self, a, v, v_lead, gap):
+        """Cap ``a`` so that the next speed allows stopping behind the leader's stopping point."""
+        b = self.a_down
+        v_safe = np.sqrt(np.maximum(2.0 * b * (gap - self.s_min_m) + v_lead**2, 0.0))
+        return np.minimum(a, (v_safe - v) / self.dt)
+
+    def __call__(self, obs):
+        single, v, v_lead, gap, present = self._decode(obs)
+        a = self.accel(v, v_lead, gap)
+        if self.failsafe:
+            a = self.safe_accel(a, v, v_lead, gap)
+        return self._encode(a, single, present)
+
+
+class FollowerStopper(Controller):
+    dx0 = np.array([4.5, 5.25, 6.0])
+    d = np.array([1.5, 1.0, 0.5])
+
+    def __init__(self, config, u_mps: float = 7.0):
+        super().__init__(config)
+        self.u = float(u_mps)
+
+    def command(self, v, v_lead, gap):
+        dv_minus = np.minimum(v_lead - v, 0.0)
+        dx1, dx2, dx3 = (self.dx0[k] + dv_minus**2 / (2 * self.d[k]) for k in range(3))
+        v_tilde = np.minimum(np.maximum(v_lead, 0.0), self.u)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            r2 = v_tilde * (gap - dx1) / (dx2 - dx1)
+            r3 = v_tilde + (self.u - v_tilde) * (gap - dx2) / (dx3 - dx2)
+        return np.where(gap <= dx1, 0.0, np.where(gap <= dx2, r2, np.where(gap <= dx3, r3, self.u)))
+
+    def accel(self, v, v_lead, gap):
+        return (self.command(v, v_lead, gap) - v) / self.dt
+
+
+class PISaturation(Controller):
+    stateful = True
+    g_l, g_u, v_catch, gamma, window_s = 7.0, 30.0, 1.0, 2.0, 38.0
+
+    def __init__(self, config):
+        super().__init__(config)
+        self.w = int(round(self.window_s / self.dt))
+        self.hist = None
+
+    def _ensure(self, shape):
+        if self.hist is None or self.hist.shape[:2] != shape:
+            self.hist = np.zeros(shape + (self.w,))
+            self.count = np.zeros(shape[0], dtype=np.int64)
+            self.head = 0
+            self.v_cmd = np.zeros(shape)
+            self.fresh = np.ones(shape[0], dtype=bool)
+
+    def reset(self, mask=None) -> None:
+        if self.hist is None:
+            return
+        m = slice(None) if mask is None else np.asarray(mask)
+        self.hist[m] = 0.0
+        self.count[m] = 0
+        self.fresh[m] = True
+
+    def accel(self, v, v_lead, gap):
+        self._ensure(v.shape)
+        self.v_cmd[self.fresh] = v[self.fresh]
+        self.fresh[:] = False
+        self.hist[:, :, self.head] = v
+        self.head = (self.head + 1) % self.w
+        self.count = np.minimum(self.count + 1, self.w)
+        u = self.hist.sum(axis=2) / self.count[:, None]
+        v_target = u + self.v_catch * np.clip((gap - self.g_l) / (self.g_u - self.g_l), 0.0, 1.0)
+        dx_s = np.maximum(2.0 * (v_lead - v), 4.0)
+        alpha = np.clip((gap - dx_s) / self.gamma, 0.0, 1.0)
+        beta = 1.0 - 0.5 * alpha
+        self.v_cmd = beta * (alpha * v_target + (1 - alpha) * v_lead) + (1 - beta) * self.v_cmd
+        return (self.v_cmd - v) / self.dt
+
+
+@dataclass
+class _OVM:
+    tau_s: float
+    beta_per_s: float
+    s0_m: float
+    time_gap_s: float
+    v_free_mps: float
+
+
+class OVMController(Controller):
+    def __init__(self, config, params: _OVM):
+        super().__init__(config)
+        self.p = params
+
+    def accel(self, v, v_lead, gap):
+        p = self.p
+        v_opt = np.clip((gap - p.s0_m) / p.time_gap_s, 0.0, p.v_free_mps)
+        return (v_opt - v) / p.tau_s + p.beta_per_s * (v_lead - v)
+
+
+class ACC(Controller):
+    def __init__(self, config, time_gap_s=1.5, s0_m=3.0, k_gap=0.2, k_speed=0.6):
+        super().__init__(config)
+        self.h, self.s0, self.ks, self.kv = time_gap_s, s0_m, k_gap, k_speed
+
+    def accel(self, v, v_lead, gap):
+        a = self.ks * (gap - self.s0 - self.h * v) + self.kv * (v_lead - v)
+        return np.minimum(a, (self.v_max - v) / 1.0)
+
+
+def _ovm_type(name):
+    t = VEHICLE_TYPES[name]
+    return _OVM(t.tau_s, t.beta_per_s, t.s0_m, t.time_gap_s, t.v_free_mps)
+
+
+CONTROLLERS = {
+    "human": lambda cfg: OVMController(cfg, _OVM(**cfg["human"])),
+    "followerstopper": lambda cfg: FollowerStopper(cfg),
+    "pi_saturation": lambda cfg: PISaturation(cfg),
+    "av1": lambda cfg: OVMController(cfg, _ovm_type("AV1")),
+    "av2": lambda cfg: OVMController(cfg, _ovm_type("AV2")),
+    "acc": lambda cfg: ACC(cfg),
+}
+
+
+def make_controller(name: str, config: dict, *, env=None, slots: int | None = None, obs_dim: int | None = None):
+    """A registered controller bound to an env (or to ``obs_dim`` and ``slots``)."""
+    if name not in CONTROLLERS:
+        raise ValueError(f"unknown controller {name!r}; registered: {', '.join(CONTROLLERS)}")
+    c = CONTROLLERS[name](config)
+    if env is not None:
+        space = getattr(env, "single_observation_space", None) or env.observation_space
+        act = getattr(env, "single_action_space", None) or env.action_space
+        obs_dim, slots = space.shape[-1], act.shape[-1]
+    if obs_dim is not None:
+        c.bind(obs_dim, slots or 1)
+    return c

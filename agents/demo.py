@@ -1,0 +1,150 @@
+"""``gsom-env demo``: the sugiyama22 ring, uncontrolled vs FollowerStopper vs PI with saturation vs
+the committed PPO policy, through the evaluation protocol and the reconstruction core.
+
+Writes ``OUT/report.md`` with: the metrics table (protocol subset: 5 fixed seeds at 220, 245,
+270 m and the out-of-range 200 and 300 m), space-time speed diagrams of one episode per policy
+(vehicle trajectories coloured by speed), the FD scatter of that episode's Edie cells coloured by
+the cell attribute omega, and the ring at the end of the episode; plus ``OUT/metrics.json``.
+No data files are needed. Runs in about a minute on 2 cores.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from .evaluate import PROTOCOL, evaluate
+
+__all__ = ["run_demo", "committed_policy"]
+
+POLICIES = ("human", "followerstopper", "pi_saturation")
+SHOW_LENGTH_M = 250.0
+
+
+def committed_policy() -> Path | None:
+    """The PPO policy committed with the repository (models/ppo_sugiyama22), if present."""
+    p = Path(__file__).resolve().parents[1] / "models" / "ppo_sugiyama22"
+    return p if (p / "model.zip").exists() else None
+
+
+def _episode(policy_name, path):
+    """One sugiyama22 episode at SHOW_LENGTH_M: trajectories, final info, final frame."""
+    from gsom_env.envs.ring_env import RingMixedEnv
+    from gsom_env.envs.render import render_frame
+
+    from .evaluate import load_policy
+
+    env = RingMixedEnv(task="sugiyama22")
+    obs, _ = env.reset(seed=7, options={"ring_length_m": SHOW_LENGTH_M})
+    pol = load_policy(str(path) if path else policy_name, env.config, env.core.obs_dim, env.core.slots,
+                      task="sugiyama22")
+    pol.reset()
+    pos, spd = [], []
+    info = {}
+    for _ in range(env.config["control_steps"]):
+        obs, r, term, trunc, info = env.step(np.asarray(pol(obs[None])[0], dtype=np.float32))
+        pos.append(env.core.pos[0].copy())
+        spd.append(env.core.speed[0].copy())
+        if term or trunc:
+            break
+    av = env.core.av_idx[0][env.core.av_idx[0] >= 0]
+    return {"pos": np.array(pos), "speed": np.array(spd), "info": info, "frame": render_frame(env.core, 0),
+            "av": av, "dt": env.core.dt, "L": env.core.ring[0]}
+
+
+def _figures(runs: dict, out: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    names = list(runs)
+    fig, axes = plt.subplots(1, len(names), figsize=(4.2 * len(names), 4), sharey=True)
+    for ax, n in zip(np.atleast_1d(axes), names):
+        r = runs[n]
+        t = np.arange(len(r["pos"])) * r["dt"]
+        x = np.mod(r["pos"], r["L"])
+        sc = ax.scatter(np.repeat(t, x.shape[1])[::5], x.ravel()[::5], c=r["speed"].ravel()[::5], s=0.3,
+                        cmap="RdYlGn", vmin=0, vmax=12)
+        for j in r["av"]:
+            ax.plot(t[::5], x[::5, j], "k.", ms=0.6)
+        ax.set_title(n)
+        ax.set_xlabel("time after warm-up (s)")
+    np.atleast_1d(axes)[0].set_ylabel("position on the ring (m)")
+    fig.colorbar(sc, ax=axes, label="speed (m/s)")
+    fig.suptitle(f"space-time diagrams, {SHOW_LENGTH_M:.0f} m ring (AV in black)")
+    fig.savefig(out / "space_time.png", dpi=100, bbox_inches="tight")
+    plt.close(fig)
+
+    fig, axes = plt.subplots(1, len(names), figsize=(4.2 * len(names), 3.8), sharex=True, sharey=True)
+    for ax, n in zip(np.atleast_1d(axes), names):
+        info = runs[n]["info"]
+        k = info["fd_scatter_count"]
+        pts = info["fd_scatter"][:k]
+        sc = ax.scatter(pts[:, 0] * 1000, pts[:, 1] * 3600, c=pts[:, 3], cmap="coolwarm", s=6)
+        ax.set_title(f"{n}: recon error {info['recon_error']:.1f} % (1D {info['recon_error_1d']:.1f} %)", fontsize=8)
+        ax.set_xlabel("density (veh/km)")
+    np.atleast_1d(axes)[0].set_ylabel("flow (veh/h)")
+    fig.colorbar(sc, ax=axes, label="omega (m/s)")
+    fig.suptitle("FD scatter of the streaming Edie cells (20 m x 5 s), coloured by omega")
+    fig.savefig(out / "fd_scatter.png", dpi=100, bbox_inches="tight")
+    plt.close(fig)
+
+    fig, axes = plt.subplots(len(names), 1, figsize=(8, 3.6 * len(names)))
+    for ax, n in zip(np.atleast_1d(axes), names):
+        ax.imshow(runs[n]["frame"])
+        ax.set_axis_off()
+        ax.set_title(n)
+    fig.savefig(out / "ring.png", dpi=90, bbox_inches="tight")
+    plt.close(fig)
+
+
+def run_demo(out_dir="runs/demo", *, episodes: int = 5, progress: bool = True) -> dict:
+    from tqdm.auto import tqdm
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    ppo = committed_policy()
+    policies = {n: None for n in POLICIES}
+    if ppo is not None:
+        policies["ppo (committed)"] = ppo
+    results, runs = {}, {}
+    for name, path in tqdm(list(policies.items()), desc="demo: policies", disable=not progress):
+        results[name] = evaluate("sugiyama22", str(path) if path else name, episodes=episodes, progress=False,
+                                 lengths=PROTOCOL["sugiyama22"])
+        runs[name] = _episode(name, path)
+    _figures(runs, out)
+    metrics = {n: {"aggregate": r["aggregate"], "by_length": r["by_length"]} for n, r in results.items()}
+    (out / "metrics.json").write_text(json.dumps(metrics, indent=2))
+    _report(results, out, ppo)
+    return metrics
+
+
+def _report(results: dict, out: Path, ppo) -> None:
+    f = lambda m: "n/a" if m is None or m.get("mean") is None else f"{m['mean']:.2f} ± {m['ci95']:.2f}"  # noqa: E731
+    cols = [("mean_speed_mps", "mean speed (m/s)"), ("speed_std_mps", "speed std (m/s)"),
+            ("throughput_vph", "throughput (veh/h)"), ("av_braking_events", "AV braking events"),
+            ("fuel_l_per_100km", "fuel (L/100 km)"), ("recon_error", "recon error V(rho, omega) (%)"),
+            ("recon_error_1d", "recon error V(rho) (%)"), ("collision", "collisions")]
+    any_r = next(iter(results.values()))
+    lines = ["# gsom_env demo: wave damping on the Sugiyama ring", "",
+             "22 vehicles, 1 AV, OVM human drivers (string-unstable), 75 s warm-up then 300 s of control; seeds "
+             f"{any_r['seeds']}; ring lengths {any_r['ring_lengths']}. Mean ± 95 % interval over "
+             f"{len(any_r['episodes'])} episodes per policy.", "",
+             "| policy | " + " | ".join(c for _, c in cols) + " |", "|---|" + "---|" * len(cols)]
+    for n, r in results.items():
+        lines.append(f"| {n} | " + " | ".join(f(r["aggregate"].get(k)) for k, _ in cols) + " |")
+    lines += ["", "Per ring length (mean speed / speed std, m/s):", "",
+              "| policy | " + " | ".join(f"{float(L):.0f} m" for L in any_r["by_length"]) + " |",
+              "|---|" + "---|" * len(any_r["by_length"])]
+    for n, r in results.items():
+        cells = [f"{b['mean_speed_mps']['mean']:.2f} / {b['speed_std_mps']['mean']:.2f}" for b in r["by_length"].values()]
+        lines.append(f"| {n} | " + " | ".join(cells) + " |")
+    eq = any_r["aggregate"]["equilibrium_speed_mps"]["mean"]
+    lines += ["", f"Reference ceiling: the uniform-flow speed, {eq:.2f} m/s on average over these rings.", ""]
+    if ppo is None:
+        lines += ["(No committed PPO policy found at models/ppo_sugiyama22.)", ""]
+    lines += ["![space-time](space_time.png)", "", "![FD scatter](fd_scatter.png)", "", "![ring](ring.png)"]
+    (out / "report.md").write_text("\n".join(lines) + "\n")

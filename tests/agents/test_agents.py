@@ -1,0 +1,133 @@
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from agents.controllers import CONTROLLERS, FollowerStopper, make_controller
+from agents.evaluate import aggregate, evaluate, fuel_rate_mlps, load_policy
+from gsom_env.envs.config import make_config
+
+
+@pytest.fixture(autouse=True)
+def _one_thread():
+    torch.set_num_threads(1)
+
+
+def test_registry_names_and_unknown_controller():
+    assert set(CONTROLLERS) == {"human", "followerstopper", "pi_saturation", "av1", "av2", "acc"}
+    with pytest.raises(ValueError, match="unknown controller 'bang_bang'; registered"):
+        make_controller("bang_bang", make_config())
+
+
+def test_followerstopper_command_regions_follow_stern_2018():
+    fs = FollowerStopper(make_config(), u_mps=7.0)
+    v, v_lead = np.array([5.0]), np.array([3.0])
+    # dv- = -2: dx1 = 4.5 + 4 / 3, dx2 = 5.25 + 4 / 2, dx3 = 6 + 4 / 1
+    dx1, dx2, dx3 = 4.5 + 4 / 3, 5.25 + 2.0, 6.0 + 4.0
+    assert fs.command(v, v_lead, np.array([dx1 - 0.1]))[0] == 0.0
+    mid = 0.5 * (dx1 + dx2)
+    assert fs.command(v, v_lead, np.array([mid]))[0] == pytest.approx(3.0 * (mid - dx1) / (dx2 - dx1))
+    upper = 0.5 * (dx2 + dx3)
+    assert fs.command(v, v_lead, np.array([upper]))[0] == pytest.approx(3.0 + (7.0 - 3.0) * 0.5)
+    assert fs.command(v, v_lead, np.array([dx3 + 1]))[0] == 7.0
+
+
+def test_followerstopper_and_pi_reduce_waves_against_human():
+    lengths = {"in_range": (260.0,), "out_of_range": ()}
+    res = {p: evaluate("sugiyama22", p, episodes=2, lengths=lengths, progress=False)["aggregate"]
+           for p in ("human", "followerstopper", "pi_saturation")}
+    for p in ("followerstopper", "pi_saturation"):
+        assert res[p]["speed_std_mps"]["mean"] < 0.5 * res["human"]["speed_std_mps"]["mean"]
+        assert res[p]["collision"]["mean"] == 0.0
+    assert res["pi_saturation"]["mean_speed_mps"]["mean"] > res["human"]["mean_speed_mps"]["mean"]
+
+
+def test_evaluation_json_contract_and_intervals(tmp_path):
+    from gsom_env.cli import main
+
+    out = tmp_path / "eval.json"
+    assert main(["evaluate", "--task", "sugiyama22", "--policy", "acc", "--episodes", "2", "--json", str(out)]) == 0
+    res = json.loads(out.read_text())
+    assert len(res["episodes"]) == 2 * 5 and res["seeds"] == [1000, 1001]
+    for m in ("mean_speed_mps", "speed_std_mps"):
+        assert set(res["aggregate"][m]) == {"mean", "ci95"}
+    assert {200.0, 300.0} <= {e["ring_length_m"] for e in res["episodes"]}
+    agg = aggregate([{"mean_speed_mps": x} for x in (1.0, 2.0, 3.0)])
+    assert agg["mean_speed_mps"]["mean"] == 2.0
+    assert agg["mean_speed_mps"]["ci95"] == pytest.approx(4.302653 * 1.0 / np.sqrt(3), rel=1e-5)
+
+
+def test_fuel_model_idles_and_grows_with_power():
+    assert fuel_rate_mlps(0.0, 0.0) == pytest.approx(0.35)
+    assert fuel_rate_mlps(10.0, 1.0) > fuel_rate_mlps(10.0, 0.0) > fuel_rate_mlps(5.0, 0.0)
+    assert fuel_rate_mlps(10.0, -5.0) == pytest.approx(0.35)  # braking: idle only
+
+
+def _tiny_ppo(tmp_path, obs="local", steps=2048):
+    from agents.train import TrainConfig, train
+
+    cfg = TrainConfig(task="sugiyama22", timesteps=steps, num_envs=4, eval_envs=2, eval_freq_steps=10**9,
+                      checkpoint_freq_steps=1024, n_steps=128, batch_size=256, n_epochs=2,
+                      env_config={"obs": obs, "control_steps": 200, "warmup_s": 10.0})
+    return train(cfg, tmp_path / "run", progress=False)
+
+
+def test_training_saves_everything_and_resumes(tmp_path):
+    s = _tiny_ppo(tmp_path)
+    run = tmp_path / "run"
+    for f in ("model.zip", "vecnormalize.pkl", "config.json", "train_summary.json"):
+        assert (run / f).exists()
+    assert list((run / "checkpoints").glob("rl_model_*_steps.zip"))
+    assert list((run / "tb").iterdir())
+    meta = json.loads((run / "config.json").read_text())
+    assert meta["task"] == "sugiyama22" and meta["env_config"]["obs"] == "local"
+    from agents.train import TrainConfig, train
+
+    more = train(TrainConfig(task="sugiyama22", timesteps=4096, num_envs=4, eval_envs=2, eval_freq_steps=10**9,
+                             checkpoint_freq_steps=1024, n_steps=128, batch_size=256, n_epochs=2,
+                             env_config={"obs": "local", "control_steps": 200, "warmup_s": 10.0}),
+                 run, resume=True, progress=False)
+    assert more["timesteps"] >= 4096 > s["timesteps"]
+    assert "rl_model_" in json.loads((run / "config.json").read_text())["resumed_from"]
+
+
+def test_bad_policy_files_give_clear_errors(tmp_path):
+    _tiny_ppo(tmp_path, obs="local")
+    run = str(tmp_path / "run")
+    cfg = make_config({"obs": "local+macro"})
+    with pytest.raises(ValueError, match="expects observations of shape \\(3,\\)"):
+        load_policy(run, cfg, obs_dim=21, slots=1)
+    with pytest.raises(ValueError, match="trained on task 'sugiyama22', not 'hetero'"):
+        load_policy(run, cfg, obs_dim=3, slots=1, task="hetero")
+    with pytest.raises(ValueError, match="unknown policy"):
+        load_policy(str(tmp_path / "nothing"), cfg, obs_dim=3, slots=1)
+
+
+def test_learning_sanity_tiny_ppo_improves_return():
+    """PPO on a small task (speed reward only, 150-step episodes) must raise the mean episode
+    return of its deterministic policy by at least 5 % over the untrained one (fixed seed)."""
+    from stable_baselines3 import PPO
+
+    from gsom_env.envs.sb3 import RingMixedSB3VecEnv
+
+    env_cfg = {"control_steps": 150, "warmup_s": 20.0, "obs": "local",
+               "reward_weights": {"speed": 1.0, "wave": 0.0, "accel": 0.0, "collision": 10.0}}
+
+    def mean_return(model):
+        venv = RingMixedSB3VecEnv(8, config=env_cfg, seed=123)
+        obs = venv.reset()
+        total = np.zeros(8)
+        for _ in range(150):
+            act, _ = model.predict(obs, deterministic=True)
+            obs, r, d, _ = venv.step(act)
+            total += r
+        return total.mean()
+
+    venv = RingMixedSB3VecEnv(8, config=env_cfg, seed=0)
+    model = PPO("MlpPolicy", venv, n_steps=150, batch_size=300, n_epochs=5, learning_rate=1e-3, seed=0,
+                device="cpu", policy_kwargs={"net_arch": [32, 32]})
+    before = mean_return(model)
+    model.learn(total_timesteps=8 * 150 * 12)
+    after = mean_return(model)
+    assert after > 1.05 * before, (before, after)
