@@ -105,14 +105,17 @@ def test_bad_policy_files_give_clear_errors(tmp_path):
 
 
 def test_learning_sanity_tiny_ppo_improves_return():
-    """PPO on a small task (speed reward only, 150-step episodes) must raise the mean episode
-    return of its deterministic policy by at least 5 % over the untrained one (fixed seed)."""
+    """PPO on a small task must raise the mean episode return of its deterministic policy by at
+    least 30 % over the untrained one. The task has an unambiguous optimum so the check does not hinge
+    on one machine's float rounding: 6 vehicles on an 82 m ring (human equilibrium ~10 m/s), the AV
+    sets its target speed (action 0 -> 7.5 m/s, a bottleneck) and the reward is the mean speed, so
+    the optimum is "drive as fast as the leader allows" (+78 % here over seeds 0-7, each reaching it)."""
     from stable_baselines3 import PPO
 
     from gsom_env.envs.sb3 import RingMixedSB3VecEnv
 
-    env_cfg = {"control_steps": 150, "warmup_s": 20.0, "obs": "local",
-               "reward_weights": {"speed": 1.0, "wave": 0.0, "accel": 0.0, "collision": 10.0}}
+    env_cfg = {"control_steps": 150, "warmup_s": 20.0, "obs": "local", "ring_length_m": 82.0, "num_vehicles": 6,
+               "action_mode": "speed", "reward_weights": {"speed": 1.0, "wave": 0.0, "accel": 0.0, "collision": 10.0}}
 
     def mean_return(model):
         venv = RingMixedSB3VecEnv(8, config=env_cfg, seed=123)
@@ -128,6 +131,6 @@ def test_learning_sanity_tiny_ppo_improves_return():
     model = PPO("MlpPolicy", venv, n_steps=150, batch_size=300, n_epochs=5, learning_rate=1e-3, seed=0,
                 device="cpu", policy_kwargs={"net_arch": [32, 32]})
     before = mean_return(model)
-    model.learn(total_timesteps=8 * 150 * 12)
+    model.learn(total_timesteps=8 * 150 * 20)
     after = mean_return(model)
-    assert after > 1.05 * before, (before, after)
+    assert after > 1.3 * before, (before, after)
