@@ -44,7 +44,7 @@ from gsom_env.recon.scatter import fd_spread
 
 from .controllers import CONTROLLERS, make_controller
 
-__all__ = ["PROTOCOL", "EVAL_SEEDS", "evaluate", "load_policy", "aggregate", "fuel_rate_mlps", "code_version"]
+__all__ = ["PROTOCOL", "EVAL_SEEDS", "INTERFACE_KEYS", "evaluate", "load_policy", "policy_interface", "aggregate", "fuel_rate_mlps", "code_version"]
 
 EVAL_SEEDS = tuple(range(1000, 1010))
 PROTOCOL = {
@@ -227,9 +227,36 @@ def aggregate(episodes: list[dict]) -> dict:
     return out
 
 
+# env keys that define a trained policy's interface (what it observes, what its action means, how
+# many AVs it drives): taken from its config.json so it is evaluated as it was trained. The
+# physics and the protocol (ring lengths, seeds, humans) stay the task's.
+INTERFACE_KEYS = ("obs", "macro_cells", "obs_mean_speed_s", "max_speed_mps", "gap_scale_m", "action_mode",
+                  "speed_tracking_s", "max_accel_mps2", "max_decel_mps2", "av_failsafe", "failsafe_min_gap_m",
+                  "num_avs", "av_share")
+
+
+def policy_interface(policy: str) -> dict:
+    """The :data:`INTERFACE_KEYS` a trained policy folder (or its model.zip) was trained with; {} for
+    a controller name or a folder without config.json."""
+    path = Path(policy)
+    if policy in CONTROLLERS or not path.exists():
+        return {}
+    meta_path = (path if path.is_dir() else path.parent) / "config.json"
+    if not meta_path.exists():
+        return {}
+    env_cfg = json.loads(meta_path.read_text()).get("env_config", {})
+    out = {k: env_cfg[k] for k in INTERFACE_KEYS if k in env_cfg}
+    if out.get("gap_scale_m") is None and "ring_length_m" in env_cfg:
+        out["gap_scale_m"] = float(max(np.atleast_1d(env_cfg["ring_length_m"])))  # the training scaling
+    return out
+
+
 def evaluate(task: str, policy: str, *, episodes: int = len(EVAL_SEEDS), config: dict | None = None,
              lengths: dict | None = None, allow_task_mismatch: bool = False, progress: bool = True) -> dict:
-    """Run the protocol; return the JSON-ready result (``episodes``, ``aggregate``, ...)."""
+    """Run the protocol; return the JSON-ready result (``episodes``, ``aggregate``, ...).
+
+    A trained policy runs with its own interface keys (:func:`policy_interface`); ``config``
+    overrides anything, those keys included."""
     from tqdm.auto import tqdm
 
     if task not in PROTOCOL:
@@ -240,14 +267,15 @@ def evaluate(task: str, policy: str, *, episodes: int = len(EVAL_SEEDS), config:
     plan = lengths or PROTOCOL[task]
     all_eps, by_length, split = [], {}, {"in_range": [], "out_of_range": []}
     jobs = [(kind, L) for kind, ls in plan.items() for L in ls]
+    cfg_over = {**policy_interface(policy), **(config or {})}
     for kind, L in tqdm(jobs, desc=f"evaluate {policy} on {task}", disable=not progress):
-        eps = _run_length(task, dict(config or {}), policy, L, seeds, allow_task_mismatch)
+        eps = _run_length(task, dict(cfg_over), policy, L, seeds, allow_task_mismatch)
         for e in eps:
             e["range"] = kind
         all_eps += eps
         split[kind] += eps
         by_length[str(L)] = aggregate(eps)
-    return {"task": task, "policy": policy, "seeds": list(seeds), "ring_lengths": {k: list(v) for k, v in plan.items()},
+    return {"task": task, "policy": policy, "config": cfg_over, "seeds": list(seeds), "ring_lengths": {k: list(v) for k, v in plan.items()},
             "code_version": code_version(), "episodes": all_eps, "aggregate": aggregate(all_eps),
             "by_length": by_length, "in_range": aggregate(split["in_range"]) if split["in_range"] else {},
             "out_of_range": aggregate(split["out_of_range"]) if split["out_of_range"] else {}}

@@ -102,6 +102,14 @@ def test_bad_policy_files_give_clear_errors(tmp_path):
         load_policy(run, cfg, obs_dim=3, slots=1, task="hetero")
     with pytest.raises(ValueError, match="unknown policy"):
         load_policy(str(tmp_path / "nothing"), cfg, obs_dim=3, slots=1)
+    # evaluate() takes the policy's own interface (obs "local" here) from its config.json ...
+    one = {"in_range": (230.0,), "out_of_range": ()}
+    res = evaluate("sugiyama22", run, episodes=1, lengths=one, progress=False, config={"control_steps": 50})
+    assert res["config"]["obs"] == "local" and res["config"]["gap_scale_m"] == 270.0
+    assert len(res["episodes"]) == 1 and np.isfinite(res["aggregate"]["mean_speed_mps"]["mean"])
+    # ... and an explicit override of it still meets the clear error
+    with pytest.raises(ValueError, match="expects observations of shape"):
+        evaluate("sugiyama22", run, episodes=1, lengths=one, progress=False, config={"obs": "local+macro"})
 
 
 def test_learning_sanity_tiny_ppo_improves_return():
