@@ -34,9 +34,9 @@ def _episode(policy_name, path):
     from gsom_env.envs.ring_env import RingMixedEnv
     from gsom_env.envs.render import render_frame
 
-    from .evaluate import load_policy
+    from .evaluate import load_policy, policy_interface
 
-    env = RingMixedEnv(task="sugiyama22")
+    env = RingMixedEnv(config=policy_interface(str(path)) if path else None, task="sugiyama22")
     obs, _ = env.reset(seed=7, options={"ring_length_m": SHOW_LENGTH_M})
     pol = load_policy(str(path) if path else policy_name, env.config, env.core.obs_dim, env.core.slots,
                       task="sugiyama22")

@@ -44,7 +44,8 @@ from gsom_env.recon.scatter import fd_spread
 
 from .controllers import CONTROLLERS, make_controller
 
-__all__ = ["PROTOCOL", "EVAL_SEEDS", "INTERFACE_KEYS", "evaluate", "load_policy", "policy_interface", "aggregate", "fuel_rate_mlps", "code_version"]
+__all__ = ["PROTOCOL", "EVAL_SEEDS", "INTERFACE_KEYS", "evaluate", "load_policy", "policy_interface", "aggregate",
+           "fuel_rate_mlps", "code_version"]
 
 EVAL_SEEDS = tuple(range(1000, 1010))
 PROTOCOL = {
@@ -235,17 +236,21 @@ INTERFACE_KEYS = ("obs", "macro_cells", "obs_mean_speed_s", "max_speed_mps", "ga
                   "num_avs", "av_share")
 
 
-def policy_interface(policy: str) -> dict:
+def policy_interface(policy: str, task: str | None = None) -> dict:
     """The :data:`INTERFACE_KEYS` a trained policy folder (or its model.zip) was trained with; {} for
-    a controller name or a folder without config.json."""
+    a controller name or a folder without config.json. On a ``task`` other than its own, the AV
+    count stays the task's (``num_avs`` and ``av_share`` are dropped)."""
     path = Path(policy)
     if policy in CONTROLLERS or not path.exists():
         return {}
     meta_path = (path if path.is_dir() else path.parent) / "config.json"
     if not meta_path.exists():
         return {}
-    env_cfg = json.loads(meta_path.read_text()).get("env_config", {})
-    out = {k: env_cfg[k] for k in INTERFACE_KEYS if k in env_cfg}
+    meta = json.loads(meta_path.read_text())
+    env_cfg = meta.get("env_config", {})
+    keys = INTERFACE_KEYS if task in (None, meta.get("task")) else tuple(k for k in INTERFACE_KEYS
+                                                                        if k not in ("num_avs", "av_share"))
+    out = {k: env_cfg[k] for k in keys if k in env_cfg}
     if out.get("gap_scale_m") is None and "ring_length_m" in env_cfg:
         out["gap_scale_m"] = float(max(np.atleast_1d(env_cfg["ring_length_m"])))  # the training scaling
     return out
@@ -267,7 +272,7 @@ def evaluate(task: str, policy: str, *, episodes: int = len(EVAL_SEEDS), config:
     plan = lengths or PROTOCOL[task]
     all_eps, by_length, split = [], {}, {"in_range": [], "out_of_range": []}
     jobs = [(kind, L) for kind, ls in plan.items() for L in ls]
-    cfg_over = {**policy_interface(policy), **(config or {})}
+    cfg_over = {**policy_interface(policy, task), **(config or {})}
     for kind, L in tqdm(jobs, desc=f"evaluate {policy} on {task}", disable=not progress):
         eps = _run_length(task, dict(cfg_over), policy, L, seeds, allow_task_mismatch)
         for e in eps:

@@ -63,9 +63,12 @@ def default_config() -> dict:
         "control_steps": 3000,
         # AV action
         # "accel": action -> acceleration (default); "speed": action -> target speed (a + 1) / 2 x
-        # max_speed_mps, tracked as a = (v_target - v) / speed_tracking_s (then the same bounds)
+        # max_speed_mps, tracked as a = (v_target - v) / speed_tracking_s (then the same bounds);
+        # "speed_offset": target speed = the AV's own mean speed over obs_mean_speed_s + a x
+        # speed_offset_mps (the structure of PI with saturation: it adapts to any ring by itself)
         "action_mode": "accel",
         "speed_tracking_s": 1.0,
+        "speed_offset_mps": 3.0,
         "max_accel_mps2": 3.0,
         "max_decel_mps2": 9.0,  # the humans' braking capability: an AV that brakes less hits their queues
         "nan_action": "raise",  # "raise" or "zero" (replaced by 0 and counted in info)
@@ -113,7 +116,7 @@ _CHOICES = {
     "attributes": ("oracle", "data-driven"),
     "render_mode": (None, "rgb_array"),
     "av_failsafe": (None, "safe_velocity"),
-    "action_mode": ("accel", "speed"),
+    "action_mode": ("accel", "speed", "speed_offset"),
 }
 
 
@@ -200,11 +203,15 @@ def _validate(cfg: dict) -> None:
         _number(cfg, key, 0, strictly=False)
     if not isinstance(cfg["control_steps"], int) or cfg["control_steps"] < 1:
         raise ConfigError(f"config['control_steps'] must be an integer >= 1, got {cfg['control_steps']!r}")
-    for key in ("max_accel_mps2", "max_decel_mps2", "max_speed_mps", "cell_dx_m", "cell_dt_s", "speed_tracking_s"):
+    for key in ("max_accel_mps2", "max_decel_mps2", "max_speed_mps", "cell_dx_m", "cell_dt_s", "speed_tracking_s",
+                "speed_offset_mps"):
         _number(cfg, key, 0)
     _number(cfg, "human_accel_noise_mps2", 0, strictly=False)
     _number(cfg, "initial_perturbation_m", 0, strictly=False)
     _number(cfg, "obs_mean_speed_s", 0, strictly=False)
+    if cfg["action_mode"] == "speed_offset" and cfg["obs_mean_speed_s"] <= 0:
+        raise ConfigError("action_mode='speed_offset' offsets the AV's own mean speed over obs_mean_speed_s: set "
+                          "obs_mean_speed_s > 0 (e.g. 38.0, PI with saturation's window)")
     steps_per_row = cfg["cell_dt_s"] / dt
     if abs(steps_per_row - round(steps_per_row)) > 1e-9 or round(steps_per_row) < 1:
         raise ConfigError(f"config['cell_dt_s'] = {cfg['cell_dt_s']} must be a whole number of time steps of "

@@ -105,7 +105,7 @@ class RingCore:
         self.weights = np.array([cfg["reward_weights"][t] for t in REWARD_TERMS])
         self.external = cfg["av_policy"] == "external"
         self.failsafe = cfg["av_failsafe"] == "safe_velocity"
-        self.speed_actions = cfg["action_mode"] == "speed"
+        self.action_mode = cfg["action_mode"]
         amin, amax = cfg["accel_bounds_mps2"]
         h = cfg["human"]
         base = OVMParams.of(tau_s=h["tau_s"], beta_per_s=h["beta_per_s"], s0_m=h["s0_m"], time_gap_s=h["time_gap_s"],
@@ -373,8 +373,12 @@ class RingCore:
             a = np.where(finite, a, 0.0)
         if self.external:
             a = np.clip(a, -1.0, 1.0)
-            if self.speed_actions:
-                v_target = 0.5 * (a.ravel()[self._slot_flat] + 1.0) * self.v_max
+            if self.action_mode != "accel":
+                if self.action_mode == "speed":
+                    v_target = 0.5 * (a.ravel()[self._slot_flat] + 1.0) * self.v_max
+                else:  # speed_offset: own mean speed over obs_mean_speed_s plus the action's offset
+                    v_target = np.clip(self.mem_mean.ravel()[self._slot_flat]
+                                       + a.ravel()[self._slot_flat] * self.cfg["speed_offset_mps"], 0.0, self.v_max)
                 acc = (v_target - self._speed_flat[self._av_flat]) / self.cfg["speed_tracking_s"]
                 acc = np.clip(acc, -self.cfg["max_decel_mps2"], self.cfg["max_accel_mps2"])
             else:

@@ -13,7 +13,9 @@ here; the vector envs use the same core).
 ``Box(-1, 1, (slots,), float32)``: one value per AV slot, scaled to an acceleration of
 ``a * max_accel_mps2`` (a > 0) or ``a * max_decel_mps2`` (a < 0) (``action_mode="accel"``,
 default; with ``action_mode="speed"`` the value is a target speed (a + 1) / 2 x max_speed_mps
-tracked as (v_target - v) / speed_tracking_s, bounded the same way); with ``av_failsafe =
+tracked as (v_target - v) / speed_tracking_s, bounded the same way; with ``"speed_offset"`` the
+target is the AV's own mean speed over ``obs_mean_speed_s`` plus a x ``speed_offset_mps``, in
+[0, max_speed_mps], the structure of PI with saturation, which carries over to any ring); with ``av_failsafe =
 "safe_velocity"`` (default) capped so the AV can always stop behind its leader's stopping point
 (v_next <= sqrt(2 b (gap - s_min) + v_lead^2), b = max_decel_mps2, s_min =
 ``failsafe_min_gap_m``), as SUMO's safe speed did for Flow's RL vehicles; then bounded by

@@ -138,6 +138,37 @@ def test_collision_terminates_with_info():
     assert info["min_gap_m"] > 0
 
 
+@pytest.mark.parametrize("mode", ["speed", "speed_offset"])
+def test_speed_action_modes_track_their_target_speed(mode):
+    """speed: v* = (a + 1) / 2 v_max; speed_offset: v* = mean(own speed over obs_mean_speed_s) +
+    a speed_offset_mps; both tracked as (v* - v) / speed_tracking_s within the action bounds."""
+    from gsom_env.envs.config import make_config
+    from gsom_env.envs.core import RingCore
+
+    cfg = make_config({**SHORT, "action_mode": mode, "obs_mean_speed_s": 2.0, "av_failsafe": None,
+                       "speed_tracking_s": 0.5})
+    core = RingCore(3, cfg)
+    core.seed(0, np.arange(3))
+    core.reset()
+    rows, av = np.arange(3), core.av_idx[:, 0]
+    rng = np.random.default_rng(1)
+    history = [core.speed[rows, av].copy()] * 20  # the window starts filled with the first speed
+    for _ in range(50):
+        a = rng.uniform(-1, 1, (3, 1))
+        v = core.speed[rows, av].copy()
+        if mode == "speed":
+            target = 0.5 * (a[:, 0] + 1) * cfg["max_speed_mps"]
+        else:
+            target = np.clip(np.mean(history[-20:], axis=0) + a[:, 0] * cfg["speed_offset_mps"], 0, cfg["max_speed_mps"])
+        want = np.clip((target - v) / 0.5, -cfg["max_decel_mps2"], cfg["max_accel_mps2"])
+        core.step(a)
+        np.testing.assert_allclose(core.accel[rows, av], want, rtol=1e-12, atol=1e-12)
+        history.append(core.speed[rows, av].copy())
+    np.testing.assert_allclose(core.mem_mean[:, 0], np.mean(history[-20:], axis=0), rtol=1e-12)
+    with pytest.raises(ConfigError, match="set obs_mean_speed_s > 0"):
+        make_config({"action_mode": "speed_offset"})
+
+
 def test_sb3_vec_env_same_step_reset_and_truncation_flags():
     venv = RingMixedSB3VecEnv(3, config={**SHORT, "control_steps": 20})
     obs = venv.reset()
