@@ -129,6 +129,10 @@ class FollowerStopper(Controller):
 
 
 class PISaturation(Controller):
+    """``offset_mps`` (0 by default; a number or one value per env and slot) is added to the
+    speed command before it is tracked, not to the command state: the hook of residual policies
+    (:mod:`agents.residual`)."""
+
     stateful = True
     g_l, g_u, v_catch, gamma, window_s = 7.0, 30.0, 1.0, 2.0, 38.0
 
@@ -136,6 +140,7 @@ class PISaturation(Controller):
         super().__init__(config)
         self.w = int(round(self.window_s / self.dt))
         self.hist = None
+        self.offset_mps = 0.0
 
     def _ensure(self, shape):
         if self.hist is None or self.hist.shape[:2] != shape:
@@ -166,7 +171,7 @@ class PISaturation(Controller):
         alpha = np.clip((gap - dx_s) / self.gamma, 0.0, 1.0)
         beta = 1.0 - 0.5 * alpha
         self.v_cmd = beta * (alpha * v_target + (1 - alpha) * v_lead) + (1 - beta) * self.v_cmd
-        return (self.v_cmd - v) / self.dt
+        return (np.maximum(self.v_cmd + self.offset_mps, 0.0) - v) / self.dt
 
 
 @dataclass

@@ -153,7 +153,13 @@ def load_policy(name_or_path: str, env_config: dict, obs_dim: int, slots: int, *
         with open(vn, "rb") as fh:
             norm = pickle.load(fh)
         norm.training = False
-    return _Trained(model, norm, per_slot)
+    trained = _Trained(model, norm, per_slot)
+    tc = meta.get("train_config", {})
+    if tc.get("residual_on"):
+        from .residual import ResidualPolicy, make_base
+
+        return ResidualPolicy(trained, make_base(tc["residual_on"], env_config, obs_dim, slots), tc["residual_mps"])
+    return trained
 
 
 def _run_length(task, cfg_over, policy_name, length, seeds, allow_task_mismatch):
@@ -232,8 +238,8 @@ def aggregate(episodes: list[dict]) -> dict:
 # many AVs it drives): taken from its config.json so it is evaluated as it was trained. The
 # physics and the protocol (ring lengths, seeds, humans) stay the task's.
 INTERFACE_KEYS = ("obs", "macro_cells", "obs_mean_speed_s", "max_speed_mps", "gap_scale_m", "action_mode",
-                  "speed_tracking_s", "max_accel_mps2", "max_decel_mps2", "av_failsafe", "failsafe_min_gap_m",
-                  "num_avs", "av_share")
+                  "speed_tracking_s", "speed_offset_mps", "max_accel_mps2", "max_decel_mps2", "av_failsafe",
+                  "failsafe_min_gap_m", "num_avs", "av_share")
 
 
 def policy_interface(policy: str, task: str | None = None) -> dict:

@@ -12,6 +12,10 @@ checkpoint (model and normalisation) up to ``--timesteps`` in total.
 
 ``--multi-agent``: shared-policy training for rings with several AVs: every AV of every ring is
 one entry of the batch (``gsom_env.envs.multiagent.SharedPolicyVecEnv``): one policy, all AVs.
+
+``--train-config '{"residual_on": "pi_saturation", "residual_mps": 2.0}'``: the policy learns a
+residual on PI with saturation's speed command (:mod:`agents.residual`); the evaluation runs it
+the same way.
 """
 
 from __future__ import annotations
@@ -47,6 +51,8 @@ class TrainConfig:
     net_arch: tuple[int, ...] = (64, 64)
     log_std_init: float = 0.0
     multi_agent: bool = False
+    residual_on: str | None = None  # "pi_saturation": learn a residual on its speed command (agents.residual)
+    residual_mps: float = 2.0
     env_config: dict = field(default_factory=dict)
 
 
@@ -69,10 +75,19 @@ def make_vec_env(cfg: TrainConfig, num_envs: int, seed: int):
     if cfg.multi_agent:
         from gsom_env.envs.multiagent import SharedPolicyVecEnv
 
-        return SharedPolicyVecEnv(num_envs, config=cfg.env_config, task=cfg.task, seed=seed)
-    from gsom_env.envs.sb3 import RingMixedSB3VecEnv
+        venv = SharedPolicyVecEnv(num_envs, config=cfg.env_config, task=cfg.task, seed=seed)
+    else:
+        from gsom_env.envs.sb3 import RingMixedSB3VecEnv
 
-    return RingMixedSB3VecEnv(num_envs, config=cfg.env_config, task=cfg.task, seed=seed)
+        venv = RingMixedSB3VecEnv(num_envs, config=cfg.env_config, task=cfg.task, seed=seed)
+    if cfg.residual_on:
+        from gsom_env.envs.config import make_config
+
+        from .residual import ResidualVecEnv
+
+        venv = ResidualVecEnv(venv, make_config(cfg.env_config, cfg.task), base=cfg.residual_on,
+                              residual_mps=cfg.residual_mps)
+    return venv
 
 
 def _latest_checkpoint(folder: Path):

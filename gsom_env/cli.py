@@ -324,7 +324,8 @@ def _train(a: argparse.Namespace) -> int:
     for k, v in a.train_config.items():
         if not hasattr(cfg, k) or k in ("task", "algo", "timesteps", "seed", "num_envs", "multi_agent", "env_config"):
             raise ValueError(f"--train-config key {k!r} is not a TrainConfig field (or has its own flag)")
-        setattr(cfg, k, type(getattr(cfg, k))(v) if not isinstance(getattr(cfg, k), tuple) else tuple(v))
+        cur = getattr(cfg, k)
+        setattr(cfg, k, tuple(v) if isinstance(cur, tuple) else v if cur is None else type(cur)(v))
     print(json.dumps(train(cfg, a.out, resume=a.resume, progress=not a.no_progress)))
     return 0
 

@@ -142,3 +142,43 @@ def test_learning_sanity_tiny_ppo_improves_return():
     model.learn(total_timesteps=8 * 150 * 20)
     after = mean_return(model)
     assert after > 1.3 * before, (before, after)
+
+
+def test_residual_on_pi_zero_residual_is_pi_and_trained_residual_evaluates(tmp_path):
+    """ResidualVecEnv with a zero residual drives exactly as PI with saturation; a (tiny) trained
+    residual policy runs through the evaluation protocol with its base controller."""
+    from agents.residual import ResidualVecEnv
+    from agents.train import TrainConfig, train
+    from gsom_env.envs.sb3 import RingMixedSB3VecEnv
+
+    short = {"control_steps": 120, "warmup_s": 10.0}
+    cfg = make_config(short)
+    plain = RingMixedSB3VecEnv(3, config=short, seed=5)
+    pi = make_controller("pi_saturation", cfg, obs_dim=plain.observation_space.shape[0], slots=1)
+    wrapped = ResidualVecEnv(RingMixedSB3VecEnv(3, config=short, seed=5), cfg, residual_mps=2.0)
+    o1, o2 = plain.reset(), wrapped.reset()
+    for _ in range(120):
+        o1, *_ = plain.step(pi(o1))
+        o2, *_ = wrapped.step(np.zeros((3, 1), np.float32))
+        np.testing.assert_array_equal(o1, o2)
+    # from the same state, a positive residual drives faster than PI does (the failsafe may cap it)
+    up = ResidualVecEnv(RingMixedSB3VecEnv(3, config=short, seed=5), cfg, residual_mps=2.0)
+    zero = ResidualVecEnv(RingMixedSB3VecEnv(3, config=short, seed=5), cfg, residual_mps=2.0)
+    up.reset(), zero.reset()
+    v_up, v_zero = up.step(np.ones((3, 1), np.float32))[0][:, 0], zero.step(np.zeros((3, 1), np.float32))[0][:, 0]
+    assert (v_up >= v_zero).all() and (v_up > v_zero).any()
+
+    tc = TrainConfig(task="sugiyama22", timesteps=1024, num_envs=4, eval_envs=2, eval_freq_steps=10**9,
+                     checkpoint_freq_steps=10**9, n_steps=128, batch_size=256, n_epochs=1,
+                     residual_on="pi_saturation", residual_mps=1.0,
+                     env_config={"control_steps": 120, "warmup_s": 10.0})
+    train(tc, tmp_path / "res", progress=False)
+    res = evaluate("sugiyama22", str(tmp_path / "res"), episodes=1, progress=False,
+                   lengths={"in_range": (240.0,), "out_of_range": ()}, config={"control_steps": 120})
+    assert res["aggregate"]["collision"]["mean"] == 0.0
+    from agents.residual import ResidualPolicy
+
+    pol = load_policy(str(tmp_path / "res"), make_config({"control_steps": 120}), obs_dim=21, slots=1)
+    assert isinstance(pol, ResidualPolicy)
+    with pytest.raises(ValueError, match="residual policies are built on pi_saturation"):
+        ResidualVecEnv(RingMixedSB3VecEnv(1, config=short), cfg, base="followerstopper")
