@@ -87,7 +87,7 @@ def run_leaderboard(out_dir, *, registry="results/policies.json", episodes: int 
             entry["error"] = err
         else:
             entry.update({"metrics": res["aggregate"], "in_range": res["in_range"], "out_of_range": res["out_of_range"],
-                          "ring_lengths": res["ring_lengths"]})
+                          "by_length": res["by_length"], "ring_lengths": res["ring_lengths"], "config": res["config"]})
         entries.append(entry)
     (out / "leaderboard.json").write_text(json.dumps(entries, indent=2))
     _markdown(entries, out / "leaderboard.md", episodes)
@@ -117,6 +117,18 @@ def _markdown(entries, path: Path, episodes: int) -> None:
             if "error" in e:
                 lines.append(f"| {e['policy']} | {e['kind']} | not evaluable here: {e['error'][:120]} |" +
                              " |" * (len(COLUMNS) - 1))
+        if ok:
+            lengths = list(ok[0]["by_length"])
+            lines += ["", "Per ring length: mean speed / speed std (m/s); uniform-flow (equilibrium) speed in the "
+                      "header.", "",
+                      "| policy | " + " | ".join(
+                          f"{float(L):.0f} m (v_eq {ok[0]['by_length'][L]['equilibrium_speed_mps']['mean']:.2f})"
+                          for L in lengths) + " |", "|---|" + "---|" * len(lengths)]
+            for e in ok:
+                bl = e["by_length"]
+                lines.append(f"| {e['policy']} | " + " | ".join(
+                    f"{bl[L]['mean_speed_mps']['mean']:.2f} / {bl[L]['speed_std_mps']['mean']:.2f}" for L in lengths)
+                    + " |")
         lines.append("")
     trained = [e for e in entries if e["kind"] == "trained"]
     if trained:

@@ -182,3 +182,22 @@ def test_residual_on_pi_zero_residual_is_pi_and_trained_residual_evaluates(tmp_p
     assert isinstance(pol, ResidualPolicy)
     with pytest.raises(ValueError, match="residual policies are built on pi_saturation"):
         ResidualVecEnv(RingMixedSB3VecEnv(1, config=short), cfg, base="followerstopper")
+
+
+def test_leaderboard_json_and_markdown_contract(tmp_path):
+    from agents.leaderboard import run_leaderboard
+
+    _tiny_ppo(tmp_path, obs="local", steps=512)
+    registry = tmp_path / "policies.json"
+    registry.write_text(json.dumps([{"name": "tiny_ppo", "path": str(tmp_path / "run"), "task": "sugiyama22",
+                                     "command": "gsom-env train ... (test)", "seed": 0}]))
+    entries = run_leaderboard(tmp_path / "lb", registry=registry, episodes=1, tasks=["sugiyama22"], progress=False)
+    assert {e["policy"] for e in entries} == set(CONTROLLERS) | {"tiny_ppo"}
+    saved = json.loads((tmp_path / "lb" / "leaderboard.json").read_text())
+    for e in saved:
+        assert {"policy", "task", "metrics", "seeds", "code_version", "command", "by_length"} <= set(e)
+        assert set(e["metrics"]["mean_speed_mps"]) == {"mean", "ci95"} and e["seeds"] == [1000]
+    trained = next(e for e in saved if e["policy"] == "tiny_ppo")
+    assert trained["kind"] == "trained" and trained["config"]["obs"] == "local"
+    md = (tmp_path / "lb" / "leaderboard.md").read_text()
+    assert "## sugiyama22" in md and "| tiny_ppo | trained |" in md and "300 m (v_eq" in md
