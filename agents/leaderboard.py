@@ -49,7 +49,7 @@ def _job(task, policy, episodes, root):
     try:
         return evaluate(task, target, episodes=episodes, progress=False, allow_task_mismatch=True), None
     except ValueError as err:
-        return None, str(err)
+        return None, str(err).replace(f"{root}/", "")  # repository-relative paths in the committed results
 
 
 def run_leaderboard(out_dir, *, registry="results/policies.json", episodes: int = 10, tasks=None,
