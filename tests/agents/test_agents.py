@@ -201,3 +201,18 @@ def test_leaderboard_json_and_markdown_contract(tmp_path):
     assert trained["kind"] == "trained" and trained["config"]["obs"] == "local"
     md = (tmp_path / "lb" / "leaderboard.md").read_text()
     assert "## sugiyama22" in md and "| tiny_ppo | trained |" in md and "300 m (v_eq" in md
+
+
+def test_committed_policies_load_and_drive_through_the_protocol():
+    """Every policy of results/policies.json loads with its own interface and drives the ring."""
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[2]
+    registry = json.loads((root / "results" / "policies.json").read_text())
+    assert {"ppo_sugiyama22", "ppo_sugiyama22_2av"} <= {e["name"] for e in registry}
+    for e in registry:
+        res = evaluate(e["task"], str(root / e["path"]), episodes=1, progress=False, config={"control_steps": 100},
+                       lengths={"in_range": (245.0,), "out_of_range": ()})
+        assert res["aggregate"]["collision"]["mean"] == 0.0, e["name"]
+        assert res["aggregate"]["mean_speed_mps"]["mean"] > 0.0
+        assert e["command"].startswith("gsom-env train --task")
