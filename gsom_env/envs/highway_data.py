@@ -4,13 +4,16 @@ highway-env bridge: a stand-in for TGSIM.
 ``highway-v0`` with 4 lanes and a heterogeneous population (``HeteroTraffic``): 60 % OVM drivers
 with their own parameters (``OVMVehicle``), 30 % IDM drivers with highway-env's randomised
 behaviour, 10 % AVs driving a constant-time-gap ACC (``ACCVehicle``, no lane changes); the ego
-vehicle keeps its lane (action IDLE) and is recorded as an AV too. Lane changes are MOBIL. The
+vehicle is replaced by one more ACC vehicle at reset (highway-env's own ego, a target-speed
+MDPVehicle, does not follow and soon rear-ends a slower car, which would end the recording) and is
+recorded as an AV too. Lane changes are MOBIL. The
 recording (5 Hz) is the trajectory table; its cells (100 m x 5 s per lane, over the 10 km road)
 are the CellDataset of ``reproduce_fd_table.py``'s ``highway_sim`` row. Seeded.
 """
 
 from __future__ import annotations
 
+import gymnasium as gym
 import numpy as np
 import pandas as pd
 
@@ -57,14 +60,27 @@ class HeteroTraffic(IDMVehicle):
         return kind.create_random(road, *args, **kwargs)
 
 
+class _EgoAsACC(gym.Wrapper):
+    """Swap highway-env's ego vehicle for an :class:`ACCVehicle` in the same state at reset, so
+    that the ego drives itself (its actions are ignored) and the episode runs its full duration."""
+
+    def reset(self, **kwargs):
+        obs, info = self.env.reset(**kwargs)
+        u = self.env.unwrapped
+        ego = u.vehicle
+        acc = ACCVehicle.create_from(ego)
+        u.road.vehicles[u.road.vehicles.index(ego)] = acc
+        u.controlled_vehicles = [acc]
+        return obs, info
+
+
 def simulate_highway(*, seed: int = 0, duration_s: float = 300.0, progress: bool = False) -> tuple[pd.DataFrame, dict]:
     """Run the scenario; return (trajectory table, metadata)."""
-    import gymnasium as gym
     import highway_env  # noqa: F401  (registers highway-v0)
     from tqdm.auto import tqdm
 
     cfg = {**HIGHWAY_CONFIG, "duration": duration_s}
-    env = MacroViewWrapper(gym.make("highway-v0", config=cfg), cell_dx_m=100.0, cell_dt_s=5.0, x0_m=0.0,
+    env = MacroViewWrapper(_EgoAsACC(gym.make("highway-v0", config=cfg)), cell_dx_m=100.0, cell_dt_s=5.0, x0_m=0.0,
                            x1_m=10_000.0, max_steps=int(duration_s * cfg["policy_frequency"]) + 5)
     env.reset(seed=seed)
     idle = env.unwrapped.action_type.actions_indexes["IDLE"]

@@ -66,3 +66,14 @@ def test_wrapper_cells_equal_offline_reconstruction_of_the_recording():
         np.testing.assert_allclose(q[lane], cells.flow_vps[:k], rtol=0, atol=1e-12)
     m = info["macro"]
     assert m["rows_completed"] == k and m["fd_scatter_count"] == int(ok.sum())
+
+
+def test_simulated_highway_dataset_runs_its_full_duration_with_lane_changes_and_avs():
+    from gsom_env.envs.highway_data import simulate_highway
+    from gsom_env.micro.trajectory import validate_trajectory
+
+    df, meta = simulate_highway(seed=0, duration_s=15.0)
+    assert df["time_s"].max() - df["time_s"].min() >= 14.5  # the ego no longer ends the recording early
+    assert meta["lane_changes"] > 0 and 0.0 < meta["av_share"] < 0.5
+    assert set(df["vehicle_type"]) == {"AV", "HV"}
+    validate_trajectory(df)
