@@ -287,6 +287,7 @@ def evaluate(task: str, policy: str, *, episodes: int = len(EVAL_SEEDS), config:
         split[kind] += eps
         by_length[str(L)] = aggregate(eps)
     return {"task": task, "policy": policy, "config": cfg_over, "seeds": list(seeds),
-            "ring_lengths": {k: list(v) for k, v in plan.items()}, "code_version": code_version(), "episodes": all_eps, "aggregate": aggregate(all_eps),
+            "ring_lengths": {k: list(v) for k, v in plan.items()}, "code_version": code_version(),
+            "episodes": all_eps, "aggregate": aggregate(all_eps),
             "by_length": by_length, "in_range": aggregate(split["in_range"]) if split["in_range"] else {},
             "out_of_range": aggregate(split["out_of_range"]) if split["out_of_range"] else {}}

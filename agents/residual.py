@@ -4,7 +4,8 @@ with its own failsafe; the env's safety layer still applies on top.
 
 PI with saturation brings the structure that carries over to any ring length (its target is the
 AV's own 38 s mean speed plus a gap-dependent catch-up); the residual learns what PI, tuned for
-the 260 m ring of Stern et al. 2018, leaves on the table for the reward at hand. ``ResidualVecEnv`` wraps an SB3 VecEnv for training; :class:`ResidualPolicy` runs a
+the 260 m ring of Stern et al. 2018, leaves on the table for the reward at hand.
+``ResidualVecEnv`` wraps an SB3 VecEnv for training; :class:`ResidualPolicy` runs a
 trained residual model in the evaluation. Single-AV and multi-AV rings alike: one offset per AV
 slot.
 """
