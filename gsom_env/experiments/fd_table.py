@@ -46,6 +46,9 @@ class FDTableConfig:
     train_ratio: float = 0.6
     seed: int = 0
     datasets: tuple[str, ...] = ("sim_ring", "ngsim_i80_0400", "highway_sim")
+    # also fit the mapping with the mean over the cell's vehicles (MappingConfig.aggregate) here:
+    # sparse multi-lane cells, whose vehicle count varies at the same density
+    mean_aggregation: tuple[str, ...] = ("highway_sim",)
 
     @classmethod
     def quick(cls) -> "FDTableConfig":
@@ -76,7 +79,10 @@ def dataset_cells(name: str, data_dir=None):
 
 
 def fit_and_score(data, cfg: FDTableConfig, train=None, features: str = "ALL", hidden_layers: int = 7,
-                  width: int = 50, progress: bool = False) -> dict:
+                  width: int = 50, progress: bool = False, also_mean: bool = False) -> dict:
+    """V(rho) and the mapping (the paper's sum aggregation) on the train cells, errors on the rest;
+    ``also_mean``: one more mapping with the mean aggregation on the same V(rho), reported as
+    ``error_2d_mean_aggregation_pct``."""
     train = split_cells("random", data, ratio=cfg.train_ratio, seed=cfg.seed) if train is None else train
     fd1 = fit_neural_fd(data.density_vpm, data.speed_mps, cfg=NeuralFDConfig(inputs=1, epochs=cfg.fd_epochs,
                                                                            seed=cfg.seed), train_mask=train,
@@ -86,6 +92,12 @@ def fit_and_score(data, cfg: FDTableConfig, train=None, features: str = "ALL", h
                                                             width=width, epochs=cfg.mapping_epochs, seed=cfg.seed),
                           progress=progress)
     res = evaluate_mapping(mapping, data, fd1, ~train & valid)
+    if also_mean:
+        mean_map = fit_mapping(data, omega, train & valid,
+                               MappingConfig(features=features, hidden_layers=hidden_layers, width=width,
+                                             epochs=cfg.mapping_epochs, seed=cfg.seed, aggregate="mean"),
+                               progress=progress)
+        res["error_2d_mean_aggregation_pct"] = evaluate_mapping(mean_map, data, fd1, ~train & valid)["error_2d_pct"]
     res["fd_constraints_ok"] = bool(fd1.report.ok)
     res["train_cells"] = int((train & valid).sum())
     res["cells_without_omega"] = int((~valid).sum())
@@ -103,7 +115,7 @@ def run_fd_table(json_out, cfg: FDTableConfig | None = None, *, data_dir=None, p
         except (FileNotFoundError, ImportError) as err:
             skipped[name] = str(err)
             continue
-        res = fit_and_score(data, cfg, progress=progress)
+        res = fit_and_score(data, cfg, progress=progress, also_mean=name in cfg.mean_aggregation)
         res["cells"] = len(data)
         res["reduction_pct"] = 100 * (1 - res["error_2d_pct"] / res["error_1d_pct"])
         results[name] = res
@@ -147,12 +159,17 @@ def _av_vs_hv(data, png) -> dict:
 def _report(results: dict, skipped: dict, out: Path, av_analysis: dict | None = None) -> None:
     lines = ["# Calibration error: V(rho) vs V(rho, omega) with the data-driven omega (Sec. 5)", "",
              "Test cells (40 %), E = sqrt(mean(((v_hat - v) / v)^2)) x 100 on cells with v >= 0.5 m/s.", "",
-             "| dataset | cells | V(rho) % | V(rho, omega) % | reduction |", "|---|---|---|---|---|"]
+             "| dataset | cells | V(rho) % | V(rho, omega) % | reduction | V(rho, omega), mean aggregation % |",
+             "|---|---|---|---|---|---|"]
     for name, r in results.items():
+        mean = r.get("error_2d_mean_aggregation_pct")
         lines.append(f"| {name} | {r['cells']} | {r['error_1d_pct']:.2f} | {r['error_2d_pct']:.2f} | "
-                     f"{r['reduction_pct']:.0f} % |")
+                     f"{r['reduction_pct']:.0f} % | {'-' if mean is None else f'{mean:.2f}'} |")
     for name, why in skipped.items():
-        lines.append(f"| {name} | skipped: {why} | | | |")
+        lines.append(f"| {name} | skipped: {why} | | | | |")
+    lines += ["", "V(rho, omega) uses the paper's omega_hat = sum_k g(f_k) over the cell's vehicles; the last column "
+              "(where fitted) the mean over them (MappingConfig.aggregate='mean'), for cells whose vehicle count "
+              "varies at the same density."]
     lines += ["", "Paper:", "", "| data | V(rho) % | V(rho, omega) % |", "|---|---|---|"]
     lines += [f"| {k} | {a} | {b} |" for k, (a, b) in PAPER_TABLE.items()]
     for name, a in (av_analysis or {}).items():

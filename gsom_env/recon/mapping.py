@@ -14,6 +14,11 @@ cut by cell). A network g (7 hidden layers x 50, tanh) maps f to a contribution 
 
     omega_hat_ji = sum_{k in N_ji} g(f_jik),     loss = mean_ji (omega_hat_ji - omega_ji)^2.
 
+``MappingConfig.aggregate = "mean"`` (not the paper's; "sum" is the default) uses the mean
+(1 / |N_ji|) sum_k g(f_jik) instead: where the number of vehicles in a cell varies a lot at the
+same density (sparse, fast multi-lane cells, 1 to 7 vehicles in a 100 m x 5 s lane cell), the sum
+cannot be normalised by any function of the features, and the mean can.
+
 Features are z-scored with the training cells' statistics. Adam (1e-3 decaying to 5e-5), full
 batch. The calibration error of
 V(rho, omega_hat) = omega_hat V(rho) against the measured cell speed, E = sqrt(mean(((v_hat - v)
@@ -221,6 +226,7 @@ class MappingConfig:
     epochs: int = 3000
     learning_rate: float = 1e-3
     seed: int = 0
+    aggregate: str = "sum"  # "sum" (the paper) or "mean" over the cell's vehicles
 
 
 class OmegaMapping:
@@ -239,7 +245,10 @@ class OmegaMapping:
             return self.model(torch.as_tensor(f, dtype=torch.float32)).numpy().astype(np.float64).ravel()
 
     def predict(self, features: np.ndarray, cell: np.ndarray, n_cells: int) -> np.ndarray:
-        return np.bincount(cell, weights=self.contributions(features), minlength=n_cells)
+        total = np.bincount(cell, weights=self.contributions(features), minlength=n_cells)
+        if self.config.aggregate == "mean":
+            return total / np.maximum(np.bincount(cell, minlength=n_cells), 1)
+        return total
 
     def save(self, path):
         import torch
@@ -277,6 +286,8 @@ def fit_mapping(data: CellDataset, omega: np.ndarray, train_mask: np.ndarray, cf
     cfg = cfg or MappingConfig()
     if cfg.features not in FEATURE_SETS:
         raise ValueError(f"unknown feature set {cfg.features!r}; use one of {list(FEATURE_SETS)}")
+    if cfg.aggregate not in ("sum", "mean"):
+        raise ValueError(f"MappingConfig.aggregate must be 'sum' (the paper) or 'mean', got {cfg.aggregate!r}")
     omega = np.asarray(omega, dtype=np.float64)
     if omega.shape != (len(data),) or not np.all(np.isfinite(omega[train_mask])):
         raise ValueError("omega must be finite for every training cell, one value per cell")
@@ -293,13 +304,16 @@ def fit_mapping(data: CellDataset, omega: np.ndarray, train_mask: np.ndarray, cf
     x = torch.as_tensor((f[entry_train] - mean) / std, dtype=torch.float32)
     idx = torch.as_tensor(remap[data.cell[entry_train]], dtype=torch.long)
     target = torch.as_tensor(omega[train_cells], dtype=torch.float32)
+    counts = np.bincount(remap[data.cell[entry_train]], minlength=train_cells.size)
+    weight = torch.as_tensor(1.0 / counts[remap[data.cell[entry_train]]] if cfg.aggregate == "mean"
+                             else np.ones(int(entry_train.sum())), dtype=torch.float32)
     model = _mlp(len(cols), cfg.hidden_layers, cfg.width)
     opt = torch.optim.Adam(model.parameters(), lr=cfg.learning_rate)
     sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda e: 0.05 ** (e / max(1, cfg.epochs)))
     for _ in tqdm(range(cfg.epochs), desc=f"omega mapping ({cfg.features})", disable=not progress, leave=False):
         opt.zero_grad()
         contrib = model(x).squeeze(1)
-        pred = torch.zeros(train_cells.size).index_add(0, idx, contrib)
+        pred = torch.zeros(train_cells.size).index_add(0, idx, weight * contrib)
         loss = torch.mean((pred - target) ** 2)
         loss.backward()
         opt.step()

@@ -58,3 +58,26 @@ def test_splits_partition_as_documented():
     assert data.t0_s[t].max() < data.t0_s[~t].min()
     d = split_cells("density", data, density_range_vpkm=(40, 60))
     assert np.all((data.density_vpm[d] >= 0.04) & (data.density_vpm[d] <= 0.06))
+
+
+def test_mean_aggregation_learns_a_cell_mean_that_a_sum_cannot(tmp_path):
+    """A target that is the mean of per-vehicle terms (speed_mean / 10) over cells holding different
+    numbers of vehicles: aggregate="mean" learns it, the paper's sum cannot (the count is no feature)."""
+    torch.set_num_threads(1)
+    df = _small_ring()
+    data = build_cell_dataset(df, dx_m=20.0, dt_s=2.0)  # small cells: 1 to 3 vehicles each
+    n = np.bincount(data.cell, minlength=len(data))
+    assert n.min() < n.max()  # the counts do vary
+    target = np.bincount(data.cell, weights=data.features[:, 1] / 10.0, minlength=len(data)) / n
+    train = split_cells("random", data, ratio=0.7, seed=0)
+    err = {}
+    for agg in ("mean", "sum"):
+        m = fit_mapping(data, target, train, MappingConfig(features="MICRO-v", hidden_layers=2, width=20, epochs=600,
+                                                           aggregate=agg))
+        pred = m.predict(data.features, data.cell, len(data))
+        err[agg] = np.median(np.abs(pred[~train] - target[~train]) / target[~train])
+    assert err["mean"] < 0.04 and err["sum"] > 0.1, err  # measured: 0.021 and 0.180
+    back = OmegaMapping.load(m.save(tmp_path / "map.pt"))  # the setting survives save / load
+    assert back.config.aggregate == "sum"
+    with np.testing.assert_raises_regex(ValueError, "aggregate must be 'sum'"):
+        fit_mapping(data, target, train, MappingConfig(aggregate="median"))
