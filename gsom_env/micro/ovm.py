@@ -9,7 +9,12 @@ Parameters per vehicle: ``tau_s`` (relaxation time, s), ``beta_per_s`` (relative
 (V_f, m/s) and ``length_m`` (l, m).
 
 Everything here is a pure function over arrays that broadcast against each other, so one call
-handles a batch of environments times vehicles, with every vehicle's parameters its own.
+handles a batch of environments times vehicles, with every vehicle's parameters its own. The law
+is written once: the compiled scalar forms (``v_opt_scalar``, ``ovm_accel_scalar``,
+``density_speed_scalar``; inlined into every kernel: the ring simulator, the calibration
+rollouts, the env's cell attribute) sit next to the numpy forms (``v_opt``, ``ovm_accel``,
+``density_speed``) used by controllers, analytic FDs and checks; ``tests/micro/test_ovm.py``
+holds them equal.
 """
 
 from __future__ import annotations
@@ -17,10 +22,16 @@ from __future__ import annotations
 from dataclasses import dataclass, fields, replace
 
 import numpy as np
+from numba import njit
 
 __all__ = [
     "OVMParams",
     "v_opt",
+    "v_opt_scalar",
+    "ovm_accel_scalar",
+    "density_speed",
+    "density_speed_scalar",
+    "ring_equilibrium_batch",
     "v_opt_slope",
     "ovm_accel",
     "equilibrium_gap_m",
@@ -98,9 +109,39 @@ class OVMParams:
         return self.s0_m + self.v_free_mps * self.time_gap_s
 
 
+@njit(cache=True, inline="always")
+def v_opt_scalar(gap_m, s0_m, inv_time_gap, v_free_mps):  # pragma: no cover - compiled
+    """V_opt(s) = min(max((s - s0) / T, 0), V_f) (m/s) for one vehicle; ``inv_time_gap`` = 1 / T."""
+    return min(max((gap_m - s0_m) * inv_time_gap, 0.0), v_free_mps)
+
+
+@njit(cache=True, inline="always")
+def ovm_accel_scalar(gap_m, speed_mps, leader_speed_mps, s0_m, inv_time_gap, v_free_mps, inv_tau,
+                     beta_per_s):  # pragma: no cover - compiled
+    """dv/dt = (V_opt(s) - v) / tau + beta (v_leader - v) (m/s^2) for one vehicle."""
+    return ((v_opt_scalar(gap_m, s0_m, inv_time_gap, v_free_mps) - speed_mps) * inv_tau
+            + beta_per_s * (leader_speed_mps - speed_mps))
+
+
+@njit(cache=True, inline="always")
+def density_speed_scalar(rho_vpm, s0_m, inv_time_gap, v_free_mps, length_m):  # pragma: no cover - compiled
+    """Uniform-flow speed at density rho: V_opt(1 / rho - l); V_f at rho = 0."""
+    if rho_vpm <= 0.0:
+        return v_free_mps
+    return v_opt_scalar(1.0 / rho_vpm - length_m, s0_m, inv_time_gap, v_free_mps)
+
+
 def v_opt(gap_m, s0_m, time_gap_s, v_free_mps):
     """Optimal velocity V_opt(s) = max(0, min(V_f, (s - s0) / T)) in m/s."""
     return np.clip((np.asarray(gap_m) - s0_m) / time_gap_s, 0.0, v_free_mps)
+
+
+def density_speed(rho_vpm, s0_m, time_gap_s, v_free_mps, length_m):
+    """Uniform-flow (equilibrium) speed at density rho (veh/m): V_opt(1 / rho - l); V_f at 0."""
+    rho = np.asarray(rho_vpm, dtype=np.float64)
+    with np.errstate(divide="ignore"):
+        gap = np.where(rho > 0, 1.0 / np.where(rho > 0, rho, 1.0) - length_m, np.inf)
+    return v_opt(gap, s0_m, time_gap_s, v_free_mps)
 
 
 def v_opt_slope(gap_m, s0_m, time_gap_s, v_free_mps):
@@ -159,6 +200,42 @@ def ring_low_frequency_growth(gaps_m, p: OVMParams, axis: int = -1):
     return np.sum(coeff, axis=axis)
 
 
+@njit(cache=True)
+def ring_equilibrium_batch(ring_length_m, s0_m, time_gap_s, v_free_mps, length_m, v_star, gaps_m):
+    """Uniform-flow equilibrium of E rings at once (see :func:`ring_equilibrium`): fills
+    ``v_star`` (E,) and ``gaps_m`` (E, N). Returns the index of the first ring whose vehicles
+    do not fit (or -1)."""  # pragma: no cover - compiled
+    n_env, n_veh = s0_m.shape
+    for e in range(n_env):
+        total_len = 0.0
+        sum_s0 = 0.0
+        sum_t = 0.0
+        vf_min = np.inf
+        for k in range(n_veh):
+            total_len += length_m[e, k]
+            sum_s0 += s0_m[e, k]
+            sum_t += time_gap_s[e, k]
+            vf_min = min(vf_min, v_free_mps[e, k])
+        free = ring_length_m[e] - total_len
+        if free <= 0.0:
+            return e
+        v = (free - sum_s0) / sum_t
+        if v <= 0.0:
+            v_star[e] = 0.0
+            for k in range(n_veh):  # jammed: the room shared in proportion to s0
+                gaps_m[e, k] = s0_m[e, k] * free / sum_s0 if sum_s0 > 0.0 else free / n_veh
+            continue
+        v = min(v, vf_min)
+        v_star[e] = v
+        sum_g = 0.0
+        for k in range(n_veh):
+            sum_g += s0_m[e, k] + time_gap_s[e, k] * v
+        extra = (free - sum_g) / n_veh
+        for k in range(n_veh):
+            gaps_m[e, k] = s0_m[e, k] + time_gap_s[e, k] * v + extra
+    return -1
+
+
 def ring_equilibrium(ring_length_m: float, p: OVMParams):
     """Uniform-flow equilibrium of a (possibly mixed) single-lane ring.
 
@@ -169,7 +246,8 @@ def ring_equilibrium(ring_length_m: float, p: OVMParams):
 
     clipped to [0, min_k V_f,k]. If v* hits the slowest V_f the gaps are not unique; the extra
     room is then shared equally. If v* = 0 the ring is jammed and the room is shared in
-    proportion to s0. ``p`` holds the vehicles of one ring (1-D fields).
+    proportion to s0 (every gap stays positive). ``p`` holds the vehicles of one ring (1-D
+    fields); :func:`ring_equilibrium_batch` is the same for E rings at once.
 
     Returns ``(v_star_mps, gaps_m)``. Raises ``ValueError`` if the vehicles do not fit.
 
@@ -179,16 +257,14 @@ def ring_equilibrium(ring_length_m: float, p: OVMParams):
     >>> round(v, 6), round(float(gaps[0]), 6)          # s* = 600/24 - 5 = 20 m
     (10.0, 20.0)
     """
-    total_len = float(np.sum(p.length_m))
-    if total_len >= ring_length_m:
+    f = [np.atleast_2d(np.asarray(a, dtype=np.float64)) for a in (p.s0_m, p.time_gap_s, p.v_free_mps, p.length_m)]
+    f = [np.ascontiguousarray(np.broadcast_to(a, f[3].shape)) for a in f]
+    v = np.zeros(1)
+    gaps = np.zeros_like(f[3])
+    bad = ring_equilibrium_batch(np.array([float(ring_length_m)]), *f, v, gaps)
+    if bad >= 0:
         raise ValueError(
-            f"ring_length_m={ring_length_m} is not longer than the vehicles' total length {total_len:.2f} m; "
+            f"ring_length_m={ring_length_m} is not longer than the vehicles' total length {float(f[3].sum()):.2f} m; "
             "use a longer ring or fewer vehicles"
         )
-    free = ring_length_m - total_len
-    v_star = (free - float(np.sum(p.s0_m))) / float(np.sum(p.time_gap_s))
-    if v_star <= 0.0:
-        return 0.0, p.s0_m * free / float(np.sum(p.s0_m))
-    v_star = min(v_star, float(np.min(p.v_free_mps)))
-    gaps = p.s0_m + p.time_gap_s * v_star
-    return v_star, gaps + (free - float(np.sum(gaps))) / gaps.size
+    return float(v[0]), gaps[0]

@@ -29,7 +29,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-from .ovm import OVMParams
+from .ovm import OVMParams, ovm_accel_scalar
 
 __all__ = ["RingState", "StepReport", "ring_gaps", "ring_step", "simulate", "RingBuffers", "advance_vehicle"]
 
@@ -72,9 +72,7 @@ _FASTMATH = {"contract", "arcp", "reassoc", "nsz", "afn"}
 def advance_vehicle(x, v, xl, vl, leader_len, s0, inv_tg, vf, inv_tau, beta, noise, ext, ctrl, amin, amax, dt,
              use_noise, use_ctrl):  # pragma: no cover - compiled
     """One vehicle's step; returns (x', v', a_effective). Branch-free so the env loop vectorises."""
-    s = xl - x - leader_len
-    vo = min(max((s - s0) * inv_tg, 0.0), vf)
-    a = (vo - v) * inv_tau + beta * (vl - v)
+    a = ovm_accel_scalar(xl - x - leader_len, v, vl, s0, inv_tg, vf, inv_tau, beta)
     if use_noise:
         a += noise
     if use_ctrl:

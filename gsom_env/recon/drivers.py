@@ -64,3 +64,33 @@ def driver_attributes(df: pd.DataFrame, *, segment_s: float = 10.0, calibration:
             out[c] = np.nan
     rest = [c for c in out.columns if c not in DRIVER_COLUMNS]
     return out[DRIVER_COLUMNS + rest]
+
+
+PARAM_COLUMNS = ("tau_s", "beta_per_s", "s0_m", "T_s", "v_free_mps")
+
+
+def read_drivers(path) -> pd.DataFrame:
+    """Read a drivers table (the output of ``gsom-env attributes``) with clear errors.
+
+    Checks: a readable CSV with ``vehicle_id`` and the five OVM parameter columns, numeric. Rows
+    whose parameters are missing are kept (their ``status`` says why); consumers filter."""
+    from ..errors import GsomError
+    from ..fileio import require_file
+
+    p = require_file(path, "drivers table")
+    try:
+        d = pd.read_csv(p)
+    except Exception as err:  # noqa: BLE001 - any parser failure is a bad file
+        raise GsomError(f"drivers table {p} could not be read as CSV ({type(err).__name__}: {err}); give the "
+                        "drivers.csv written by `gsom-env attributes`") from None
+    missing = [c for c in ("vehicle_id",) + PARAM_COLUMNS if c not in d]
+    if missing:
+        raise GsomError(f"drivers table {p} lacks column(s) {missing}; it must be the output of `gsom-env attributes`")
+    for c in PARAM_COLUMNS:
+        num = pd.to_numeric(d[c], errors="coerce")
+        bad = num.isna() & d[c].notna()
+        if bad.any():
+            row = int(bad.to_numpy().nonzero()[0][0])
+            raise GsomError(f"drivers table {p}, row {row}: column {c!r} is not a number ({d[c].iloc[row]!r})")
+        d[c] = num
+    return d

@@ -67,12 +67,22 @@ class EdieGrid:
     def regular(cls, *, dx_m: float, dt_s: float, t0_s: float, t1_s: float, x0_m: float = 0.0,
                 x1_m: float | None = None, ring_length_m: float | None = None) -> "EdieGrid":
         """Cells of dx x dt from (t0, x0); the last row/column is shorter if the span is not a multiple."""
-        if not (dx_m > 0 and dt_s > 0):
-            raise ValueError(f"cell size must be positive, got dx_m={dx_m}, dt_s={dt_s}")
+        from ..limits import require_memory
+        from ..validate import number
+
+        dx_m = number(dx_m, "cell length dx_m", lo=0, lo_open=True)
+        dt_s = number(dt_s, "cell duration dt_s", lo=0, lo_open=True)
         if ring_length_m is not None:
-            x0_m, x1_m = 0.0, float(ring_length_m)
+            x0_m, x1_m = 0.0, number(ring_length_m, "ring_length_m", lo=0, lo_open=True)
         if x1_m is None:
             raise ValueError("x1_m is required on an open road")
+        t0_s, t1_s = number(t0_s, "t0_s"), number(t1_s, "t1_s")
+        x0_m, x1_m = number(x0_m, "x0_m"), number(x1_m, "x1_m")
+        n_t = max((t1_s - t0_s) / dt_s, 1.0) + 1
+        n_x = max((x1_m - x0_m) / dx_m, 1.0) + 1
+        # four (n_t, n_x) accumulators, the cells table and its per-cell outputs: ~12 doubles per cell
+        require_memory(n_t * n_x * 12 * 8, f"an Edie grid of {n_t:.3g} x {n_x:.3g} cells (dx {dx_m} m, dt {dt_s} s)",
+                       "use larger cells (--dx-m, --dt-s)")
         return cls(_edges(t0_s, t1_s, dt_s), _edges(x0_m, x1_m, dx_m), ring_length_m)
 
     @property

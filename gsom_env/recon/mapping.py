@@ -38,11 +38,13 @@ import numpy as np
 import pandas as pd
 
 from .edie import EdieGrid, edie_cells, unwrap_ring_positions
-from .fd import MIN_SPEED_FOR_ERROR_MPS, NeuralFD, relative_l2_pct
+from .fd import MIN_SPEED_FOR_ERROR_MPS, NeuralFD, relative_l2_pct, speed_error_pct
 from .jerk import _window
 
 __all__ = ["FEATURE_NAMES", "FEATURE_SETS", "CellDataset", "build_cell_dataset", "split_cells", "MappingConfig",
-           "OmegaMapping", "fit_mapping", "evaluate_mapping", "speed_error_pct", "omega_targets"]
+           "OmegaMapping", "fit_mapping", "evaluate_mapping", "speed_error_pct", "omega_targets", "MAPPING_FORMAT"]
+
+MAPPING_FORMAT = "gsom_env.omega_mapping/2"
 
 FEATURE_NAMES = ("density", "speed_mean", "speed_std", "accel_mean", "accel_std", "jerk_mean", "jerk_absmean",
                  "jerk_std")
@@ -210,12 +212,6 @@ def omega_targets(fd1, data: CellDataset, *, min_speed_mps: float = MIN_SPEED_FO
     return omega, valid
 
 
-def speed_error_pct(v_hat, v, *, min_speed_mps: float = MIN_SPEED_FOR_ERROR_MPS) -> float:
-    v_hat, v = np.asarray(v_hat, float), np.asarray(v, float)
-    m = v >= min_speed_mps
-    return float(np.sqrt(np.mean(((v_hat[m] - v[m]) / v[m]) ** 2)) * 100.0) if m.any() else float("nan")
-
-
 @dataclass
 class MappingConfig:
     """Mapping network settings (paper: 7 x 50)."""
@@ -251,28 +247,62 @@ class OmegaMapping:
         return total
 
     def save(self, path):
-        import torch
+        """Write the mapping in the safe format (safetensors + JSON metadata, ``gsom_env.omega_mapping/2``)."""
+        from ..artifacts import save_tensors
 
-        torch.save({"format": "gsom_env.omega_mapping/1", "state_dict": self.model.state_dict(),
-                    "config": asdict(self.config), "mean": self.mean, "std": self.std, "columns": self.columns,
-                    "report": self.report}, path)
-        return path
+        tensors = {f"model.{k}": v for k, v in self.model.state_dict().items()}
+        tensors.update({"feature_mean": np.asarray(self.mean, float), "feature_std": np.asarray(self.std, float)})
+        meta = {"format": MAPPING_FORMAT, "config": asdict(self.config), "columns": [int(c) for c in self.columns],
+                "report": self.report}
+        return save_tensors(path, tensors, meta)
 
     @classmethod
-    def load(cls, path) -> "OmegaMapping":
+    def load(cls, path, *, trust_pickle: bool = False) -> "OmegaMapping":
+        """Load a mapping file; pickled ``/1`` files (gsom_env 0.1) only with ``trust_pickle``."""
         import torch
 
-        from .fd import _mlp
+        from ..artifacts import PICKLE_KINDS, file_kind, load_pickled, load_tensors
+        from ..errors import FileFormatError
+        from ..validate import integer
+        from .fd import mlp
 
-        blob = torch.load(path, map_location="cpu", weights_only=False)
-        if blob.get("format") != "gsom_env.omega_mapping/1":
-            raise ValueError(f"{path} is not a gsom_env omega-mapping file")
-        cfg = MappingConfig(**blob["config"])
-        model = _mlp(len(blob["columns"]), cfg.hidden_layers, cfg.width)
-        model.load_state_dict(blob["state_dict"])
+        where = f"omega-mapping file {path}"
+        if file_kind(path) in PICKLE_KINDS and trust_pickle:
+            blob = load_pickled(path, what="omega-mapping file", trust_pickle=True)
+            if not isinstance(blob, dict) or blob.get("format") != "gsom_env.omega_mapping/1":
+                raise FileFormatError(f"{where} is not a gsom_env omega-mapping file")
+            state = {k: torch.as_tensor(np.asarray(v)) for k, v in blob["state_dict"].items()}
+            meta, mean, std = blob, np.asarray(blob["mean"], float), np.asarray(blob["std"], float)
+        else:
+            arrays, meta = load_tensors(path, formats=(MAPPING_FORMAT,), what="omega-mapping file")
+            state = {k[len("model."):]: torch.as_tensor(v) for k, v in arrays.items() if k.startswith("model.")}
+            if "feature_mean" not in arrays or "feature_std" not in arrays:
+                raise FileFormatError(f"{where} lacks the feature normalisation (feature_mean, feature_std)")
+            mean, std = arrays["feature_mean"].astype(float), arrays["feature_std"].astype(float)
+        raw = meta.get("config")
+        if not isinstance(raw, dict):
+            raise FileFormatError(f"{where}: config must be an object")
+        cfg = MappingConfig(**{k: v for k, v in raw.items() if k in MappingConfig.__dataclass_fields__})
+        cols = meta.get("columns")
+        if (not isinstance(cols, list) or not cols or len(set(cols)) != len(cols)
+                or any(not isinstance(c, int) or not 0 <= c < len(FEATURE_NAMES) for c in cols)):
+            raise FileFormatError(f"{where}: columns must be distinct feature indices in [0, {len(FEATURE_NAMES)})")
+        integer(cfg.hidden_layers, f"{where} config.hidden_layers", lo=1, hi=64, error=FileFormatError)
+        integer(cfg.width, f"{where} config.width", lo=1, hi=4096, error=FileFormatError)
+        if cfg.aggregate not in ("sum", "mean"):
+            raise FileFormatError(f"{where}: config.aggregate must be 'sum' or 'mean', got {cfg.aggregate!r}")
+        if mean.shape != (len(cols),) or std.shape != (len(cols),) or not np.all(np.isfinite(mean)) \
+                or not np.all(std > 0):
+            raise FileFormatError(f"{where}: feature normalisation must be {len(cols)} finite means and positive stds")
+        model = mlp(len(cols), cfg.hidden_layers, cfg.width)
+        try:
+            model.load_state_dict(state)
+        except (RuntimeError, TypeError, ValueError) as err:
+            raise FileFormatError(f"{where}: network weights do not match its config ({str(err).splitlines()[0]})") \
+                from None
         model.eval()
-        return cls(model, cfg, np.asarray(blob["mean"]), np.asarray(blob["std"]), list(blob["columns"]),
-                   blob.get("report"))
+        report = meta.get("report") if isinstance(meta.get("report"), dict) else {}
+        return cls(model, cfg, mean, std, list(cols), report)
 
 
 def fit_mapping(data: CellDataset, omega: np.ndarray, train_mask: np.ndarray, cfg: MappingConfig | None = None,
@@ -281,7 +311,7 @@ def fit_mapping(data: CellDataset, omega: np.ndarray, train_mask: np.ndarray, cf
     import torch
     from tqdm.auto import tqdm
 
-    from .fd import _mlp
+    from .fd import mlp
 
     cfg = cfg or MappingConfig()
     if cfg.features not in FEATURE_SETS:
@@ -307,7 +337,7 @@ def fit_mapping(data: CellDataset, omega: np.ndarray, train_mask: np.ndarray, cf
     counts = np.bincount(remap[data.cell[entry_train]], minlength=train_cells.size)
     weight = torch.as_tensor(1.0 / counts[remap[data.cell[entry_train]]] if cfg.aggregate == "mean"
                              else np.ones(int(entry_train.sum())), dtype=torch.float32)
-    model = _mlp(len(cols), cfg.hidden_layers, cfg.width)
+    model = mlp(len(cols), cfg.hidden_layers, cfg.width)
     opt = torch.optim.Adam(model.parameters(), lr=cfg.learning_rate)
     sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda e: 0.05 ** (e / max(1, cfg.epochs)))
     for _ in tqdm(range(cfg.epochs), desc=f"omega mapping ({cfg.features})", disable=not progress, leave=False):

@@ -140,7 +140,7 @@ def test_max_gap_skips_unobserved_intervals():
 
 
 def test_grid_rejects_bad_cells():
-    with pytest.raises(ValueError, match="positive"):
+    with pytest.raises(ValueError, match="dx_m must be in"):
         EdieGrid.regular(dx_m=0.0, dt_s=1.0, t0_s=0, t1_s=1, x1_m=1)
     with pytest.raises(ValueError, match="ring"):
         EdieGrid(np.array([0.0, 1.0]), np.array([5.0, 10.0]), ring_length_m=10.0)

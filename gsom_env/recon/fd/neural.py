@@ -1,14 +1,4 @@
-"""Fundamental diagrams V(rho, omega): analytic ones and the physics-constrained neural FD.
-
-Common interface (every FD here): ``fd(rho_vpm, omega=None) -> speed_mps`` on numpy arrays
-(broadcasting, vectorised), plus ``fd.flow(rho, omega)``, ``fd.inputs`` (1: V(rho), 2:
-V(rho, omega)), ``fd.rho_max_vpm`` (the density range it is defined on) and ``fd.omega_range``.
-Densities in veh/m, speeds in m/s. One-input FDs ignore omega.
-
-Analytic: :class:`GreenshieldsFD`, :class:`TriangularFD`, :class:`OVMEquilibriumFD` (uniform
-flow of one OVM vehicle type), :class:`ScaledFD` (omega x a base V(rho), the form of Sec. 5).
-
-Neural (paper Sec. 4.2, DESIGN 2.6): a fully connected tanh network of min-max normalised
+"""Physics-constrained neural fundamental diagram (paper Sec. 4.2, DESIGN 2.6): a fully connected tanh network of min-max normalised
 (rho, omega) (or rho alone) whose output times a speed scale is v. Loss L = L_d + p L_p,
 p = 1000: L_d is the MSE on the training cells (a random 60 %), L_p is evaluated at 200 points
 drawn uniformly (every epoch) in [0, rho_max] x [omega_min, omega_max]:
@@ -17,16 +7,17 @@ drawn uniformly (every epoch) in [0, rho_max] x [omega_min, omega_max]:
 
 with derivatives by autograd. Besides the 200 random points, 20 points on the jam edge
 rho = rho_max (spread over omega) enter every epoch: V falls towards 0 there and a small negative
-dip, which a soft penalty at sparse random points leaves behind, is most likely there. Inputs are min-max normalised over the data, x = (rho - rho_lo) / (rho_hi - rho_lo) (and
+dip, which a soft penalty at sparse random points leaves behind, is most likely there.
+Inputs are min-max normalised over the data, x = (rho - rho_lo) / (rho_hi - rho_lo) (and
 likewise omega), and the output is V~ = V / v_scale (v_scale = largest observed speed). The
 penalty is computed in these variables: with D = rho_hi - rho_lo,
 2 V_rho + rho V_rhorho = (v_scale / D) (2 V~_x + (rho / D) V~_xx), so the sign, which is the
 constraint, is the same and the two loss terms are of comparable size. The penalty domain
-[0, rho_max] (default rho_max = rho_hi) maps to x in [-rho_lo / D, (rho_max - rho_lo) / D]. Adam (learning rate decaying exponentially from 3e-3 to 1e-4), full batch, seeded. After training the constraints are
-checked on a dense grid (201 x 51): the fraction of points with V < 0 must be 0 and the fraction
+[0, rho_max] (default rho_max = rho_hi) maps to x in [-rho_lo / D, (rho_max - rho_lo) / D]. Adam (learning rate
+decaying exponentially from 3e-3 to 1e-4), full batch, seeded. After training the constraints
+are checked on a dense grid (201 x 51): the fraction of points with V < 0 must be 0 and the fraction
 where the flow is not concave (2 V_rho + rho V_rhorho > 0) below 1 %, else the report says the
-training failed. E_FD = sqrt(mean(((V_hat - v) / v)^2)) x 100 % on cells with v >= 0.5 m/s
-(slower cells would dominate a relative error; their count is reported).
+training failed. E_FD = sqrt(mean(((V_hat - v) / v)^2)) (:mod:`.error`).
 """
 
 from __future__ import annotations
@@ -36,127 +27,12 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = [
-    "GreenshieldsFD", "TriangularFD", "OVMEquilibriumFD", "ScaledFD", "NeuralFD", "NeuralFDConfig", "FitReport",
-    "fit_neural_fd", "fd_error_pct", "constraint_check", "load", "save_analytic", "validate_fd_data",
-    "MIN_SPEED_FOR_ERROR_MPS", "relative_l2_pct", "constraint_penalties",
-]
+from .error import fd_error_pct
 
-MIN_SPEED_FOR_ERROR_MPS = 0.5
+__all__ = ["NeuralFD", "NeuralFDConfig", "FitReport", "fit_neural_fd", "constraint_check", "constraint_penalties",
+           "validate_fd_data", "mlp"]
 
 
-# ------------------------------------------------------------------------------------------ analytic FDs
-class _Analytic:
-    inputs = 1
-    omega_range = None
-    kind = "analytic"
-
-    def flow(self, rho, omega=None):
-        return np.asarray(rho, dtype=np.float64) * self(rho, omega)
-
-    def spec(self) -> dict:
-        return {"kind": self.kind, "params": dict(self.__dict__)}
-
-
-@dataclass(frozen=True)
-class GreenshieldsFD(_Analytic):
-    """V = v_f (1 - rho / rho_jam), 0 beyond jam."""
-
-    v_free_mps: float
-    rho_jam_vpm: float
-    kind = "greenshields"
-
-    @property
-    def rho_max_vpm(self) -> float:
-        return self.rho_jam_vpm
-
-    def __call__(self, rho, omega=None):
-        return self.v_free_mps * np.clip(1.0 - np.asarray(rho, dtype=np.float64) / self.rho_jam_vpm, 0.0, 1.0)
-
-
-@dataclass(frozen=True)
-class TriangularFD(_Analytic):
-    """q = min(v_f rho, w (rho_jam - rho)); V = q / rho (v_f at rho = 0)."""
-
-    v_free_mps: float
-    wave_speed_mps: float
-    rho_jam_vpm: float
-    kind = "triangular"
-
-    @property
-    def rho_max_vpm(self) -> float:
-        return self.rho_jam_vpm
-
-    @property
-    def rho_crit_vpm(self) -> float:
-        return self.wave_speed_mps * self.rho_jam_vpm / (self.v_free_mps + self.wave_speed_mps)
-
-    def __call__(self, rho, omega=None):
-        rho = np.asarray(rho, dtype=np.float64)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            cong = self.wave_speed_mps * (self.rho_jam_vpm - rho) / np.where(rho > 0, rho, 1.0)
-        return np.clip(np.where(rho > 0, np.minimum(self.v_free_mps, cong), self.v_free_mps), 0.0, None)
-
-
-@dataclass(frozen=True)
-class OVMEquilibriumFD(_Analytic):
-    """Uniform flow of one OVM type: V = V_opt(1 / rho - l) = clip((1/rho - l - s0) / T, 0, V_f)."""
-
-    s0_m: float
-    time_gap_s: float
-    v_free_mps: float
-    length_m: float = 5.0
-    kind = "ovm"
-
-    @property
-    def rho_max_vpm(self) -> float:
-        return 1.0 / (self.s0_m + self.length_m)
-
-    def __call__(self, rho, omega=None):
-        rho = np.asarray(rho, dtype=np.float64)
-        with np.errstate(divide="ignore"):
-            gap = np.where(rho > 0, 1.0 / np.where(rho > 0, rho, 1.0) - self.length_m, np.inf)
-        return np.clip((gap - self.s0_m) / self.time_gap_s, 0.0, self.v_free_mps)
-
-
-@dataclass(frozen=True)
-class ScaledFD(_Analytic):
-    """V(rho, omega) = omega x base(rho) (omega dimensionless, as in Sec. 5)."""
-
-    base: object
-    omega_min: float = 0.0
-    omega_max: float = 2.0
-    inputs = 2
-    kind = "scaled"
-
-    @property
-    def rho_max_vpm(self) -> float:
-        return self.base.rho_max_vpm
-
-    @property
-    def omega_range(self):
-        return (self.omega_min, self.omega_max)
-
-    def __call__(self, rho, omega=None):
-        if omega is None:
-            raise ValueError("ScaledFD needs omega")
-        return np.asarray(omega, dtype=np.float64) * self.base(rho)
-
-    def spec(self) -> dict:
-        return {"kind": "scaled", "params": {"omega_min": self.omega_min, "omega_max": self.omega_max},
-                "base": self.base.spec()}
-
-
-_ANALYTIC = {"greenshields": GreenshieldsFD, "triangular": TriangularFD, "ovm": OVMEquilibriumFD}
-
-
-def _analytic_from_spec(spec: dict):
-    if spec["kind"] == "scaled":
-        return ScaledFD(_analytic_from_spec(spec["base"]), **spec["params"])
-    return _ANALYTIC[spec["kind"]](**spec["params"])
-
-
-# -------------------------------------------------------------------------------------------- validation
 def validate_fd_data(rho, v, omega=None, *, inputs: int = 1):
     """Check FD training data; raise ValueError naming the problem and the fix."""
     rho = np.asarray(rho, dtype=np.float64).ravel()
@@ -187,24 +63,6 @@ def validate_fd_data(rho, v, omega=None, *, inputs: int = 1):
             raise ValueError(f"omega has a range of zero width (all {omega[0]:.6g}): V(rho, omega) cannot use it; fit "
                              "the one-input V(rho) instead (--inputs rho)")
     return rho, v, omega
-
-
-def relative_l2_pct(v_hat, v) -> float:
-    """||v_hat - v|| / ||v|| x 100: a relative error that near-stopped cells cannot dominate."""
-    v_hat, v = np.asarray(v_hat, float).ravel(), np.asarray(v, float).ravel()
-    return float(np.linalg.norm(v_hat - v) / max(np.linalg.norm(v), 1e-12) * 100.0)
-
-
-def fd_error_pct(fd, rho, v, omega=None, *, min_speed_mps: float = MIN_SPEED_FOR_ERROR_MPS) -> tuple[float, int]:
-    """E_FD (%) on cells with v >= ``min_speed_mps``; returns (E_FD, cells used)."""
-    rho = np.asarray(rho, dtype=np.float64).ravel()
-    v = np.asarray(v, dtype=np.float64).ravel()
-    m = v >= min_speed_mps
-    if not np.any(m):
-        return float("nan"), 0
-    om = None if omega is None else np.asarray(omega, dtype=np.float64).ravel()[m]
-    pred = fd(rho[m], om)
-    return float(np.sqrt(np.mean(((pred - v[m]) / v[m]) ** 2)) * 100.0), int(m.sum())
 
 
 # ------------------------------------------------------------------------------------------------ neural
@@ -253,7 +111,7 @@ def _torch():
     return torch
 
 
-def _mlp(inputs: int, hidden_layers: int, width: int):
+def mlp(inputs: int, hidden_layers: int, width: int):
     torch = _torch()
     layers, d = [], inputs
     for _ in range(hidden_layers):
@@ -302,13 +160,10 @@ class NeuralFD:
         return np.asarray(rho, dtype=np.float64) * self(rho, omega)
 
     def save(self, path) -> Path:
-        torch = _torch()
-        path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        torch.save({"format": "gsom_env.neural_fd/1", "state_dict": self.model.state_dict(),
-                    "config": asdict(self.config), "normalization": dict(self.norm),
-                    "report": self.report.as_dict()}, path)
-        return path
+        """Write this FD to ``path`` in the safe format (safetensors + JSON; see :mod:`.io`)."""
+        from .io import save_neural
+
+        return save_neural(self, path)
 
 
 def _penalty_terms(model, x, rho_over_d, torch):
@@ -399,7 +254,7 @@ def fit_neural_fd(rho, v, omega=None, cfg: NeuralFDConfig | None = None, *, prog
             "rho_max": float(cfg.rho_max_vpm or rho.max()), "v_scale": float(max(v.max(), 1e-3)),
             "omega_min": float(omega.min()) if omega is not None else 0.0,
             "omega_max": float(omega.max()) if omega is not None else 1.0}
-    model = _mlp(cfg.inputs, cfg.hidden_layers, cfg.width)
+    model = mlp(cfg.inputs, cfg.hidden_layers, cfg.width)
     fd = NeuralFD(model, cfg, norm)
     x_all = fd._x(rho, omega)
     y_all = torch.as_tensor(v / norm["v_scale"], dtype=torch.float32)[:, None]
@@ -439,31 +294,3 @@ def fit_neural_fd(rho, v, omega=None, cfg: NeuralFDConfig | None = None, *, prog
     return fd
 
 
-# ------------------------------------------------------------------------------------------------ files
-def save_analytic(fd, path) -> Path:
-    """Save an analytic FD to the same file format as the neural one (for ``gsom-env macro --fd``)."""
-    torch = _torch()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    torch.save({"format": "gsom_env.analytic_fd/1", "spec": fd.spec()}, path)
-    return path
-
-
-def load(path):
-    """Load an FD file (neural or analytic) and return the callable V(rho, omega)."""
-    torch = _torch()
-    path = Path(path)
-    if not path.exists():
-        raise FileNotFoundError(f"FD file {path} does not exist")
-    blob = torch.load(path, map_location="cpu", weights_only=False)
-    fmt = blob.get("format") if isinstance(blob, dict) else None
-    if fmt == "gsom_env.analytic_fd/1":
-        return _analytic_from_spec(blob["spec"])
-    if fmt != "gsom_env.neural_fd/1":
-        raise ValueError(f"{path} is not a gsom_env FD file (format {fmt!r})")
-    cfg = NeuralFDConfig(**blob["config"])
-    model = _mlp(cfg.inputs, cfg.hidden_layers, cfg.width)
-    model.load_state_dict(blob["state_dict"])
-    model.eval()
-    rep = FitReport(**{k: v for k, v in blob.get("report", {}).items() if k in FitReport.__dataclass_fields__})
-    return NeuralFD(model, cfg, blob["normalization"], rep)

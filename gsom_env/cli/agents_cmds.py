@@ -1,0 +1,114 @@
+"""Agent subcommands: train, evaluate, leaderboard, demo. The ``agents`` package is imported
+inside each command (``import gsom_env`` never imports it)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+from . import command
+from ._common import guard, json_object, positive_int
+
+
+def _tasks():
+    from ..envs.config import TASKS
+
+    return list(TASKS)
+
+
+# --------------------------------------------------------------------------------------------- train
+def _train_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--task", choices=_tasks(), required=True)
+    p.add_argument("--algo", choices=["ppo", "sac"], default="ppo")
+    p.add_argument("--timesteps", type=positive_int, required=True, help="total environment steps")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", type=Path, required=True, help="output folder (model, logs, config)")
+    p.add_argument("--num-envs", type=positive_int, default=32, help="rings in the batched training env")
+    p.add_argument("--resume", action="store_true", help="continue from the latest checkpoint in OUT")
+    p.add_argument("--multi-agent", action="store_true", help="shared policy over every AV of every ring")
+    p.add_argument("--config", type=json_object, default={}, help='env config overrides as JSON, e.g. \'{"num_avs": 2}\'')
+    p.add_argument("--train-config", type=json_object, default={},
+                   help='TrainConfig field overrides as JSON, e.g. \'{"gamma": 0.999, "log_std_init": -1}\'')
+    p.add_argument("--no-progress", action="store_true")
+
+
+@command("train", "train an AV policy with Stable-Baselines3 on the batched env", _train_args)
+def _train(a: argparse.Namespace) -> int:
+    from agents.train import TrainConfig, train
+
+    from ..errors import GsomError
+    from ._common import coerce_fields
+
+    own = ("task", "algo", "timesteps", "seed", "num_envs", "multi_agent", "env_config")
+    clash = sorted(set(a.train_config) & set(own))
+    if clash:
+        raise GsomError(f"--train-config keys {clash} have their own flags (--{clash[0].replace('_', '-')})")
+    values = {"task": a.task, "algo": a.algo, "timesteps": a.timesteps, "seed": a.seed, "num_envs": a.num_envs,
+              "multi_agent": a.multi_agent, "env_config": a.config,
+              **coerce_fields(TrainConfig, a.train_config, "--train-config")}
+    cfg = TrainConfig(**values)
+    print(json.dumps(train(cfg, a.out, resume=a.resume, progress=not a.no_progress)))
+    return 0
+
+
+# ------------------------------------------------------------------------------------------ evaluate
+def _evaluate_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--task", choices=_tasks(), required=True)
+    p.add_argument("--policy", required=True, help="controller name, a trained policy folder, or module:callable")
+    p.add_argument("--episodes", type=positive_int, default=10, help="episodes per ring length (fixed seeds)")
+    p.add_argument("--json", type=Path, required=True, dest="json_out")
+    p.add_argument("--config", type=json_object, default={}, help="env config overrides as JSON")
+    p.add_argument("--allow-task-mismatch", action="store_true")
+    p.add_argument("--trust-pickle", action="store_true", help="allow a pickled policy (SB3 model.zip from elsewhere)")
+
+
+@command("evaluate", "the fixed evaluation protocol for one policy on one task", _evaluate_args)
+def _evaluate(a: argparse.Namespace) -> int:
+    from agents.evaluate import evaluate
+
+    from ..fileio import write_json_atomic
+
+    guard([a.json_out], [a.policy if Path(a.policy).exists() else None])
+    res = evaluate(a.task, a.policy, episodes=a.episodes, config=a.config, allow_task_mismatch=a.allow_task_mismatch,
+                   trust_pickle=a.trust_pickle)
+    write_json_atomic(a.json_out, res)
+    agg = res["aggregate"]
+    print(json.dumps({k: agg[k] for k in ("mean_speed_mps", "speed_std_mps", "collision")}))
+    return 0
+
+
+# --------------------------------------------------------------------------------------- leaderboard
+def _leaderboard_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--out", type=Path, default=Path("results"), help="folder for leaderboard.md / .json")
+    p.add_argument("--registry", type=Path, default=Path("results/policies.json"), help="trained policies")
+    p.add_argument("--episodes", type=positive_int, default=10)
+    p.add_argument("--tasks", nargs="+", default=None, choices=_tasks())
+    p.add_argument("--backend", choices=["local", "ray"], default="local")
+
+
+@command("leaderboard", "evaluate every baseline and registered policy on every task preset", _leaderboard_args)
+def _leaderboard(a: argparse.Namespace) -> int:
+    from agents.leaderboard import run_leaderboard
+
+    guard([a.out / "leaderboard.json", a.out / "leaderboard.md"], [a.registry])
+    entries = run_leaderboard(a.out, registry=a.registry, episodes=a.episodes, tasks=a.tasks, backend=a.backend)
+    print(json.dumps({"entries": len(entries), "out": str(a.out / "leaderboard.md")}))
+    return 0
+
+
+# ---------------------------------------------------------------------------------------------- demo
+def _demo_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--out", type=Path, default=Path("runs/demo"), help="output folder")
+    p.add_argument("--quick", action="store_true", help="a smaller run")
+
+
+@command("demo", "the main job on its embedded default (no data files needed)", _demo_args)
+def _demo(a: argparse.Namespace) -> int:
+    from agents.demo import run_demo
+
+    metrics = run_demo(a.out, episodes=2 if a.quick else 5)
+    print(json.dumps({n: {k: round(m["aggregate"][k]["mean"], 3) for k in ("mean_speed_mps", "speed_std_mps")}
+                      for n, m in metrics.items()}))
+    print(f"report: {a.out / 'report.md'}")
+    return 0
