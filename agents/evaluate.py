@@ -263,7 +263,8 @@ def policy_interface(policy: str, task: str | None = None) -> dict:
 
 
 def evaluate(task: str, policy: str, *, episodes: int = len(EVAL_SEEDS), config: dict | None = None,
-             lengths: dict | None = None, allow_task_mismatch: bool = False, progress: bool = True) -> dict:
+             lengths: dict | None = None, allow_task_mismatch: bool = False, progress: bool = True,
+             trust_pickle: bool = False) -> dict:
     """Run the protocol; return the JSON-ready result (``episodes``, ``aggregate``, ...).
 
     A trained policy runs with its own interface keys (:func:`policy_interface`); ``config``
