@@ -1,18 +1,16 @@
 """Classic AV controllers as policies on the ring env's observation (single or batched).
 
-Every controller reads the ``local`` part of each AV slot of the observation (v / v_max,
-(v_leader - v) / v_max, gap / L_max; see ``gsom_env.envs.observe``), turns it back into SI
-units with the env config, computes an acceleration and returns the env action in [-1, 1]
-(a / max_accel_mps2 for a > 0, a / max_decel_mps2 for a < 0). They work on one observation
-(obs_dim,) or a batch (E, obs_dim), for every AV slot; stateful ones (PI) keep per-env state
-and must be ``reset(mask)`` when episodes restart (the evaluation does this).
+Every controller reads the ``local`` part of each AV slot of the observation (v / v_s,
+(v_leader - v) / v_s, gap / L_max; see ``gsom_env.envs.observe``), turns it back into SI units
+with the env config (v_s = ``EnvConfig.speed_scale``), computes an acceleration and returns the
+env action in [-1, 1] (a / max_accel_mps2 for a > 0, a / max_decel_mps2 for a < 0). They work
+on one observation (obs_dim,) or a batch (E, obs_dim), for every AV slot; stateful ones (PI) keep
+per-env state and must be ``reset(mask)`` when episodes restart (the evaluation does this).
 
 Velocity commands are tracked as in Flow's implementations: a = (v_cmd - v) / dt, then bounded
-by the action range. Like Flow's ``fail_safe="safe_velocity"`` (the controllers were published on
-simulators with such a layer, SUMO's safe speed), every controller's acceleration is capped so
-that the AV could still stop behind the point where its leader would stop braking at
-``max_decel_mps2``: v_next <= sqrt(2 b (gap - s_min) + v_lead^2), s_min = 2 m
-(``failsafe=False`` turns it off).
+by the action range. The env's own failsafe (``gsom_env.micro.safety``, on by default) caps
+whatever a controller asks for; a controller may add the same law itself (``failsafe=True``,
+default), as the controllers were published on simulators with such a layer (SUMO's safe speed).
 
 - ``followerstopper`` (Stern et al. 2018, Sec. 4.1): with dv = v_lead - v, dv- = min(dv, 0),
   dx_k = dx0_k + dv-^2 / (2 d_k), dx0 = (4.5, 5.25, 6.0) m, d = (1.5, 1.0, 0.5) m/s^2, and
@@ -25,39 +23,56 @@ that the AV could still stop behind the point where its leader would stop brakin
   beta = 1 - alpha / 2; v_cmd <- beta (alpha v_target + (1 - alpha) v_lead) + (1 - beta) v_cmd.
 - ``av1``, ``av2``: the paper's OVM AV types (Appendix C) as controllers.
 - ``acc``: constant-time-gap ACC, a = k_s (gap - s0 - h v) + k_v (v_lead - v) capped at the
-  set speed: h = 1.5 s, s0 = 3 m, k_s = 0.2 1/s^2, k_v = 0.6 1/s, set speed v_max.
-- ``human``: the AV drives with the env's human OVM parameters (``config["human"]``).
+  set speed: h = 1.5 s, s0 = 3 m, k_s = 0.2 1/s^2, k_v = 0.6 1/s, set speed v_s.
 
-Registry: :data:`CONTROLLERS` (``make_controller(name, config)``).
+Baselines (:data:`BASELINES`), the protocol's reference points:
+
+- ``human``: uncontrolled traffic. The AV slots are driven by exactly their own human driver
+  (the model and parameters of that slot's human, the drawn driver on ``hetero``), without any
+  failsafe: the evaluation runs the env with ``av_policy="human"``, so the result is the
+  all-human ring's. (An observation-based OVM controller cannot be that: the failsafe and the
+  observation's rounding would change it.)
+- ``zero``: action 0 (zero acceleration in the default action mode), behind the failsafe;
+- ``random``: uniform actions in [-1, 1], seeded, behind the failsafe.
+
+Registry: :data:`CONTROLLERS` (``make_controller(name, config)``); :func:`register_controller`
+adds one without editing this file (the evaluation also takes ``module:callable``).
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Callable
 
 import numpy as np
 
+from gsom_env.envs.config import EnvConfig, make_env_config
+from gsom_env.micro.ovm import ovm_accel, OVMParams
+from gsom_env.micro.safety import safe_accel
 from gsom_env.micro.scenarios import VEHICLE_TYPES
 
-__all__ = ["CONTROLLERS", "make_controller", "Controller", "FollowerStopper", "PISaturation", "OVMController",
-           "ACC"]
+__all__ = ["CONTROLLERS", "BASELINES", "make_controller", "register_controller", "Controller", "FollowerStopper",
+           "PISaturation", "OVMController", "ACC", "ZeroPolicy", "RandomPolicy", "HumanBaseline"]
 
 
 class Controller:
     """Base: decode local observations, compute accelerations, encode actions."""
 
     stateful = False
-
     s_min_m = 2.0
+    env_overrides: dict = {}
 
-    def __init__(self, config: dict, *, failsafe: bool = True):
-        self.cfg = config
+    def __init__(self, config, *, failsafe: bool = True):
+        cfg = config if isinstance(config, EnvConfig) else make_env_config(config)
+        self.config = cfg
+        self.cfg = cfg.as_dict()
         self.failsafe = failsafe
-        self.v_max = float(config["max_speed_mps"])
-        self.l_max = float(config["gap_scale_m"] or max(np.atleast_1d(config["ring_length_m"])))
-        self.dt = float(config["dt_s"])
-        self.a_up = float(config["max_accel_mps2"])
-        self.a_down = float(config["max_decel_mps2"])
+        self.v_max = cfg.speed_scale
+        self.l_max = cfg.gap_scale
+        self.dt = float(cfg.dt_s)
+        self.a_up = float(cfg.max_accel_mps2)
+        self.a_down = float(cfg.max_decel_mps2)
+        self.b_lead = cfg.human_decel_mps2
         self.slot = None
 
     def bind(self, obs_dim: int, slots: int) -> None:
@@ -94,10 +109,8 @@ class Controller:
         raise NotImplementedError
 
     def safe_accel(self, a, v, v_lead, gap):
-        """Cap ``a`` so that the next speed allows stopping behind the leader's stopping point."""
-        b = self.a_down
-        v_safe = np.sqrt(np.maximum(2.0 * b * (gap - self.s_min_m) + v_lead**2, 0.0))
-        return np.minimum(a, (v_safe - v) / self.dt)
+        """``a`` capped by the safe-velocity law (:mod:`gsom_env.micro.safety`)."""
+        return safe_accel(a, gap, v, v_lead, self.a_down, self.b_lead, self.s_min_m, self.dt, self.v_max)
 
     def __call__(self, obs):
         single, v, v_lead, gap, present = self._decode(obs)
@@ -184,14 +197,15 @@ class _OVM:
 
 
 class OVMController(Controller):
+    """An AV driving by the OVM law (:func:`gsom_env.micro.ovm.ovm_accel`) with given parameters."""
+
     def __init__(self, config, params: _OVM):
         super().__init__(config)
-        self.p = params
+        self.p = OVMParams.of(tau_s=params.tau_s, beta_per_s=params.beta_per_s, s0_m=params.s0_m,
+                              time_gap_s=params.time_gap_s, v_free_mps=params.v_free_mps)
 
     def accel(self, v, v_lead, gap):
-        p = self.p
-        v_opt = np.clip((gap - p.s0_m) / p.time_gap_s, 0.0, p.v_free_mps)
-        return (v_opt - v) / p.tau_s + p.beta_per_s * (v_lead - v)
+        return ovm_accel(gap, v, v_lead, self.p)
 
 
 class ACC(Controller):
@@ -204,22 +218,66 @@ class ACC(Controller):
         return np.minimum(a, (self.v_max - v) / 1.0)
 
 
+class ZeroPolicy(Controller):
+    """Action 0 for every AV (zero acceleration in the default action mode)."""
+
+    def __call__(self, obs):
+        o = np.asarray(obs)
+        return np.zeros(o.shape[:-1] + (self.slots,), dtype=np.float32)
+
+
+class RandomPolicy(Controller):
+    """Uniform actions in [-1, 1], from a seeded generator (restarted by ``reset()``)."""
+
+    stateful = True
+
+    def __init__(self, config, seed: int = 0):
+        super().__init__(config)
+        self.seed = int(seed)
+        self.rng = np.random.default_rng(self.seed)
+
+    def reset(self, mask=None) -> None:
+        if mask is None:
+            self.rng = np.random.default_rng(self.seed)
+
+    def __call__(self, obs):
+        o = np.asarray(obs)
+        return self.rng.uniform(-1.0, 1.0, o.shape[:-1] + (self.slots,)).astype(np.float32)
+
+
+class HumanBaseline(ZeroPolicy):
+    """Uncontrolled traffic: the evaluation runs the env with ``av_policy="human"``, so the AV
+    slots drive as their own humans (the actions, zeros, are ignored)."""
+
+    env_overrides = {"av_policy": "human"}
+
+
 def _ovm_type(name):
     t = VEHICLE_TYPES[name]
     return _OVM(t.tau_s, t.beta_per_s, t.s0_m, t.time_gap_s, t.v_free_mps)
 
 
-CONTROLLERS = {
-    "human": lambda cfg: OVMController(cfg, _OVM(**cfg["human"])),
+CONTROLLERS: dict[str, Callable] = {
+    "human": lambda cfg: HumanBaseline(cfg),
+    "zero": lambda cfg: ZeroPolicy(cfg),
+    "random": lambda cfg: RandomPolicy(cfg),
     "followerstopper": lambda cfg: FollowerStopper(cfg),
     "pi_saturation": lambda cfg: PISaturation(cfg),
     "av1": lambda cfg: OVMController(cfg, _ovm_type("AV1")),
     "av2": lambda cfg: OVMController(cfg, _ovm_type("AV2")),
     "acc": lambda cfg: ACC(cfg),
 }
+BASELINES = ("human", "zero", "random")
 
 
-def make_controller(name: str, config: dict, *, env=None, slots: int | None = None, obs_dim: int | None = None):
+def register_controller(name: str, factory: Callable) -> None:
+    """Add a controller ``factory(env_config) -> policy`` under ``name`` (refuses to shadow one)."""
+    if name in CONTROLLERS:
+        raise ValueError(f"controller {name!r} is already registered")
+    CONTROLLERS[name] = factory
+
+
+def make_controller(name: str, config, *, env=None, slots: int | None = None, obs_dim: int | None = None):
     """A registered controller bound to an env (or to ``obs_dim`` and ``slots``)."""
     if name not in CONTROLLERS:
         raise ValueError(f"unknown controller {name!r}; registered: {', '.join(CONTROLLERS)}")

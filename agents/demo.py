@@ -15,6 +15,8 @@ from pathlib import Path
 
 import numpy as np
 
+from gsom_env.fileio import atomic_path, write_json_atomic, write_text_atomic
+
 from .evaluate import PROTOCOL, evaluate
 
 __all__ = ["run_demo", "committed_policy"]
@@ -26,7 +28,7 @@ SHOW_LENGTH_M = 250.0
 def committed_policy() -> Path | None:
     """The PPO policy committed with the repository (models/ppo_sugiyama22), if present."""
     p = Path(__file__).resolve().parents[1] / "models" / "ppo_sugiyama22"
-    return p if (p / "model.zip").exists() else None
+    return p if (p / "policy.safetensors").exists() else None
 
 
 def _episode(policy_name, path):
@@ -34,24 +36,27 @@ def _episode(policy_name, path):
     from gsom_env.envs.ring_env import RingMixedEnv
     from gsom_env.envs.render import render_frame
 
-    from .evaluate import load_policy, policy_interface
+    from .policies import load_policy, policy_interface
+    from .protocol import FORCED_CONFIG
 
-    env = RingMixedEnv(config=policy_interface(str(path)) if path else None, task="sugiyama22")
+    spec = str(path) if path else policy_name
+    probe = RingMixedEnv(config={**policy_interface(spec), **FORCED_CONFIG}, task="sugiyama22")
+    pol = load_policy(spec, probe.config, probe.core.obs_dim, probe.core.slots, task="sugiyama22")
+    env = RingMixedEnv(config={**policy_interface(spec), **FORCED_CONFIG, **getattr(pol, "env_overrides", {})},
+                       task="sugiyama22")
     obs, _ = env.reset(seed=7, options={"ring_length_m": SHOW_LENGTH_M})
-    pol = load_policy(str(path) if path else policy_name, env.config, env.core.obs_dim, env.core.slots,
-                      task="sugiyama22")
     pol.reset()
     pos, spd = [], []
     info = {}
     for _ in range(env.config["control_steps"]):
         obs, r, term, trunc, info = env.step(np.asarray(pol(obs[None])[0], dtype=np.float32))
-        pos.append(env.core.pos[0].copy())
-        spd.append(env.core.speed[0].copy())
+        state = env.core.vehicle_state(0)
+        pos.append(state["position_m"])
+        spd.append(state["speed_mps"])
         if term or trunc:
             break
-    av = env.core.av_idx[0][env.core.av_idx[0] >= 0]
     return {"pos": np.array(pos), "speed": np.array(spd), "info": info, "frame": render_frame(env.core, 0),
-            "av": av, "dt": env.core.dt, "L": env.core.ring[0]}
+            "av": env.core.av_indices(0), "dt": env.core.dt, "L": state["ring_length_m"]}
 
 
 def _figures(runs: dict, out: Path) -> None:
@@ -75,7 +80,8 @@ def _figures(runs: dict, out: Path) -> None:
     np.atleast_1d(axes)[0].set_ylabel("position on the ring (m)")
     fig.colorbar(sc, ax=axes, label="speed (m/s)")
     fig.suptitle(f"space-time diagrams, {SHOW_LENGTH_M:.0f} m ring (AV in black)")
-    fig.savefig(out / "space_time.png", dpi=100, bbox_inches="tight")
+    with atomic_path(out / "space_time.png") as tmp:
+        fig.savefig(tmp, dpi=100, bbox_inches="tight")
     plt.close(fig)
 
     fig, axes = plt.subplots(1, len(names), figsize=(4.2 * len(names), 3.8), sharex=True, sharey=True)
@@ -89,7 +95,8 @@ def _figures(runs: dict, out: Path) -> None:
     np.atleast_1d(axes)[0].set_ylabel("flow (veh/h)")
     fig.colorbar(sc, ax=axes, label="omega (m/s)")
     fig.suptitle("FD scatter of the streaming Edie cells (20 m x 5 s), coloured by omega")
-    fig.savefig(out / "fd_scatter.png", dpi=100, bbox_inches="tight")
+    with atomic_path(out / "fd_scatter.png") as tmp:
+        fig.savefig(tmp, dpi=100, bbox_inches="tight")
     plt.close(fig)
 
     fig, axes = plt.subplots(len(names), 1, figsize=(8, 3.6 * len(names)))
@@ -97,7 +104,8 @@ def _figures(runs: dict, out: Path) -> None:
         ax.imshow(runs[n]["frame"])
         ax.set_axis_off()
         ax.set_title(n)
-    fig.savefig(out / "ring.png", dpi=90, bbox_inches="tight")
+    with atomic_path(out / "ring.png") as tmp:
+        fig.savefig(tmp, dpi=90, bbox_inches="tight")
     plt.close(fig)
 
 
@@ -117,7 +125,7 @@ def run_demo(out_dir="runs/demo", *, episodes: int = 5, progress: bool = True) -
         runs[name] = _episode(name, path)
     _figures(runs, out)
     metrics = {n: {"aggregate": r["aggregate"], "by_length": r["by_length"]} for n, r in results.items()}
-    (out / "metrics.json").write_text(json.dumps(metrics, indent=2))
+    write_json_atomic(out / "metrics.json", metrics)
     _report(results, out, ppo)
     return metrics
 
@@ -147,4 +155,4 @@ def _report(results: dict, out: Path, ppo) -> None:
     if ppo is None:
         lines += ["(No committed PPO policy found at models/ppo_sugiyama22.)", ""]
     lines += ["![space-time](space_time.png)", "", "![FD scatter](fd_scatter.png)", "", "![ring](ring.png)"]
-    (out / "report.md").write_text("\n".join(lines) + "\n")
+    write_text_atomic(out / "report.md", "\n".join(lines) + "\n")

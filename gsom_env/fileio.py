@@ -27,6 +27,12 @@ __all__ = ["atomic_path", "atomic_open", "write_text_atomic", "write_bytes_atomi
            "guard_outputs", "require_file", "require_dir_or_new", "same_file"]
 
 
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
 def _suffix(path: Path) -> str:
     return "".join(path.suffixes[-2:]) if path.name.endswith((".csv.gz", ".tar.gz")) else path.suffix
 
@@ -48,6 +54,9 @@ def atomic_path(path, *, mkdir: bool = True) -> Iterator[Path]:
         yield tmp_path
         if not tmp_path.exists():
             raise OutputError(f"nothing was written to {path}")
+        # the permissions a plain open() would give (mkstemp makes the file private)
+        mode = path.stat().st_mode & 0o777 if path.exists() else 0o666 & ~_umask()
+        os.chmod(tmp_path, mode)
         os.replace(tmp_path, path)
     finally:
         if tmp_path.exists():

@@ -56,7 +56,8 @@ def _train(a: argparse.Namespace) -> int:
 def _evaluate_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--task", choices=_tasks(), required=True)
     p.add_argument("--policy", required=True, help="controller name, a trained policy folder, or module:callable")
-    p.add_argument("--episodes", type=positive_int, default=10, help="episodes per ring length (fixed seeds)")
+    p.add_argument("--episodes", type=_episodes, default=10, help="test seeds per ring length (<= 10)")
+    p.add_argument("--dev-seeds", action="store_true", help="use the public development seeds instead (for tuning)")
     p.add_argument("--json", type=Path, required=True, dest="json_out")
     p.add_argument("--config", type=json_object, default={}, help="env config overrides as JSON")
     p.add_argument("--allow-task-mismatch", action="store_true")
@@ -70,21 +71,35 @@ def _evaluate(a: argparse.Namespace) -> int:
     from ..fileio import write_json_atomic
 
     guard([a.json_out], [a.policy if Path(a.policy).exists() else None])
+    from agents.protocol import DEV_SEEDS
+
     res = evaluate(a.task, a.policy, episodes=a.episodes, config=a.config, allow_task_mismatch=a.allow_task_mismatch,
-                   trust_pickle=a.trust_pickle)
+                   trust_pickle=a.trust_pickle, seeds=DEV_SEEDS[: a.episodes] if a.dev_seeds else None)
     write_json_atomic(a.json_out, res)
     agg = res["aggregate"]
-    print(json.dumps({k: agg[k] for k in ("mean_speed_mps", "speed_std_mps", "collision")}))
+    print(json.dumps({**{k: agg[k] for k in ("mean_speed_mps", "speed_std_mps", "collision")},
+                      "primary_score": res["primary_score"], "safe": res["safe"]}))
     return 0
 
 
 # --------------------------------------------------------------------------------------- leaderboard
+def _episodes(text: str) -> int:
+    from agents.protocol import TEST_SEEDS
+
+    v = positive_int(text)
+    if v > len(TEST_SEEDS):
+        raise argparse.ArgumentTypeError(f"at most {len(TEST_SEEDS)} (the protocol's test seeds)")
+    return v
+
+
 def _leaderboard_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--out", type=Path, default=Path("results"), help="folder for leaderboard.md / .json")
+    p.add_argument("--out", type=Path, required=True, help="folder for leaderboard.md / .json (e.g. results/)")
     p.add_argument("--registry", type=Path, default=Path("results/policies.json"), help="trained policies")
-    p.add_argument("--episodes", type=positive_int, default=10)
+    p.add_argument("--episodes", type=_episodes, default=10, help="test seeds per ring length (<= 10)")
     p.add_argument("--tasks", nargs="+", default=None, choices=_tasks())
     p.add_argument("--backend", choices=["local", "ray"], default="local")
+    p.add_argument("--address", default=None, help="Ray cluster address (--backend ray; default: a local Ray)")
+    p.add_argument("--force", action="store_true", help="replace an existing leaderboard in --out")
 
 
 @command("leaderboard", "evaluate every baseline and registered policy on every task preset", _leaderboard_args)
@@ -92,8 +107,33 @@ def _leaderboard(a: argparse.Namespace) -> int:
     from agents.leaderboard import run_leaderboard
 
     guard([a.out / "leaderboard.json", a.out / "leaderboard.md"], [a.registry])
-    entries = run_leaderboard(a.out, registry=a.registry, episodes=a.episodes, tasks=a.tasks, backend=a.backend)
+    entries = run_leaderboard(a.out, registry=a.registry, episodes=a.episodes, tasks=a.tasks, backend=a.backend,
+                              force=a.force, address=a.address)
     print(json.dumps({"entries": len(entries), "out": str(a.out / "leaderboard.md")}))
+    return 0
+
+
+# -------------------------------------------------------------------------------------------- submit
+def _submit_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--task", choices=_tasks(), required=True)
+    p.add_argument("--policy", required=True, help="a trained policy folder, or module:callable (a Python "
+                                                   "controller: a function obs -> action or a class with act(obs))")
+    p.add_argument("--name", required=True, help="the entry's name on the leaderboard")
+    p.add_argument("--out", type=Path, default=Path("results"), help="leaderboard folder")
+    p.add_argument("--episodes", type=_episodes, default=10, help="test seeds per ring length (<= 10)")
+    p.add_argument("--notes", default="", help="one line shown with the entry")
+    p.add_argument("--trust-pickle", action="store_true", help="allow a pickled policy (SB3 model.zip)")
+
+
+@command("submit", "evaluate one policy under the protocol and add it to the leaderboard", _submit_args)
+def _submit(a: argparse.Namespace) -> int:
+    from agents.leaderboard import submit
+
+    guard([a.out / "leaderboard.json", a.out / "leaderboard.md"], [a.policy if Path(a.policy).exists() else None])
+    e = submit(a.task, a.policy, a.name, out_dir=a.out, episodes=a.episodes, trust_pickle=a.trust_pickle,
+               notes=a.notes)
+    print(json.dumps({"name": e["name"], "task": e["task"], "rank": e.get("rank"), "safe": e["safe"],
+                      "primary_score": e["primary_score"], "out": str(a.out / "leaderboard.md")}))
     return 0
 
 

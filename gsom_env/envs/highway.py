@@ -31,7 +31,9 @@ from gymnasium.utils import RecordConstructorArgs
 
 from highway_env.vehicle.behavior import IDMVehicle
 
+from ..micro.ovm import ovm_accel_scalar
 from ..recon.edie import EdieGrid, edie_cells
+from ..recon.fd import MIN_SPEED_FOR_ERROR_MPS, fd_error_pct
 
 __all__ = ["OVMVehicle", "MacroViewWrapper", "DEFAULT_POPULATION"]
 
@@ -68,8 +70,8 @@ class OVMVehicle(IDMVehicle):
             v_lead = float(front_vehicle.speed)
         else:
             gap, v_lead = np.inf, v
-        v_opt = float(np.clip((gap - p["s0_m"]) / p["time_gap_s"], 0.0, p["v_free_mps"]))
-        a = (v_opt - v) / p["tau_s"] + p["beta_per_s"] * (v_lead - v)
+        a = float(ovm_accel_scalar(gap, v, v_lead, p["s0_m"], 1.0 / p["time_gap_s"], p["v_free_mps"],
+                                   1.0 / p["tau_s"], p["beta_per_s"]))
         return float(np.clip(a, *self.ACC_BOUNDS))
 
 
@@ -86,7 +88,7 @@ class MacroViewWrapper(Wrapper, RecordConstructorArgs):
     """
 
     def __init__(self, env, *, cell_dx_m: float = 50.0, cell_dt_s: float = 5.0, x0_m: float = 0.0,
-                 x1_m: float = 1000.0, max_steps: int = 2000, fd_path=None, mapping_path=None,
+                 x1_m: float = 1000.0, max_steps: int = 2000, fd_path=None, mapping_path=None, trust_pickle: bool = False,
                  ovm_population: dict | None = None):
         RecordConstructorArgs.__init__(self, cell_dx_m=cell_dx_m, cell_dt_s=cell_dt_s, x0_m=x0_m, x1_m=x1_m,
                                        max_steps=max_steps, fd_path=fd_path, mapping_path=mapping_path,
@@ -99,12 +101,12 @@ class MacroViewWrapper(Wrapper, RecordConstructorArgs):
         self.max_steps = int(max_steps)
         from ..recon import fd as fdm
 
-        self.fd = fdm.load(fd_path) if fd_path else None
+        self.fd = fdm.load(fd_path, trust_pickle=trust_pickle) if fd_path else None
         self.mapping = None
         if mapping_path:
             from ..recon.mapping import OmegaMapping
 
-            self.mapping = OmegaMapping.load(mapping_path)
+            self.mapping = OmegaMapping.load(mapping_path, trust_pickle=trust_pickle)
         self.n_x = int(np.ceil((self.x1 - self.x0) / self.dx - 1e-9))
 
     # ------------------------------------------------------------------------------- recording
@@ -192,10 +194,9 @@ class MacroViewWrapper(Wrapper, RecordConstructorArgs):
             omega = np.where(good, v / np.where(good, base, 1.0), 0.0)
             if self.mapping is not None:
                 omega[:, k - 1] = self._mapping_row(k - 1, ok[:, k - 1])
-            m = ok & (v >= 0.5)
+            m = ok & (v >= MIN_SPEED_FOR_ERROR_MPS)
             if m.any():
-                err = float(np.sqrt(np.mean(((base[m] - v[m]) / v[m]) ** 2)) * 100.0)
-                n = int(m.sum())
+                err, n = fd_error_pct(self.fd, rho[m], v[m])
         pts = np.column_stack([rho[ok], q[ok], v[ok], omega[ok]]) if k else np.zeros((0, 4))
         cap = self.n_lanes * self.grid.shape[0] * self.n_x
         scatter = np.zeros((cap, 4))

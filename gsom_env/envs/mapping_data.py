@@ -28,7 +28,7 @@ def collect_cells(config: dict | None = None, task: str | None = "hetero", *, nu
     """Cells and per-vehicle features of ``episodes`` rounds of ``num_envs`` envs."""
     cfg = make_config({"av_policy": "human", **(config or {})}, task)
     core = RingCore(num_envs, cfg, collect_features=True)
-    core.seed(seed, np.arange(num_envs))
+    core.seed(seed)
     actions = np.zeros((num_envs, core.slots))
     for _ in range(episodes):
         core.reset()

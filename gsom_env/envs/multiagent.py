@@ -22,13 +22,12 @@ from gymnasium import spaces
 from pettingzoo import ParallelEnv
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv
 
-from .config import REWARD_TERMS, ConfigError, make_config
+from ..errors import GsomError
+from .config import ConfigError, make_config
 from .core import RingCore
 from .sb3 import CoreVecEnvMixin
 
 __all__ = ["RingMultiAgentEnv", "SharedPolicyVecEnv", "agent_rewards"]
-
-_ACCEL = REWARD_TERMS.index("accel")
 
 
 def _config(config, task, kwargs):
@@ -42,11 +41,7 @@ def _config(config, task, kwargs):
 
 def agent_rewards(core: RingCore) -> np.ndarray:
     """(E, A) per-agent rewards: shared system terms + own acceleration penalty."""
-    shared = core.reward - core.terms[:, _ACCEL]
-    valid = core.av_idx >= 0
-    a = np.take_along_axis(core.accel, np.where(valid, core.av_idx, 0), axis=1)
-    own = -core.weights[_ACCEL] * (a / core.cfg["max_decel_mps2"]) ** 2
-    return np.where(valid, shared[:, None] + own, 0.0)
+    return core.agent_rewards()
 
 
 class RingMultiAgentEnv(ParallelEnv):
@@ -78,7 +73,7 @@ class RingMultiAgentEnv(ParallelEnv):
 
     def reset(self, seed=None, options=None):
         if seed is not None or not self._seeded:
-            self.core.seed(0 if seed is None else seed, [0])
+            self.core.seed(0 if seed is None else seed)
             self._seeded = True
         options = dict(options or {})
         positions = options.pop("av_positions", None)
@@ -90,28 +85,33 @@ class RingMultiAgentEnv(ParallelEnv):
         return self._obs(), {a: {} for a in self.agents}
 
     def _place(self, positions):
-        c = self.core
-        pos = np.asarray(positions, dtype=np.int64)
-        if pos.shape != (c.slots,) or np.any(pos < 0) or np.any(pos >= c.N) or len(set(pos.tolist())) != pos.size:
-            raise ValueError(f"av_positions must be {c.slots} distinct vehicle indices in [0, {c.N})")
-        c.buf.controlled[0] = False
-        c.av_idx[0] = pos
-        c.buf.controlled[0, pos] = True
-        c.reset_av_views()
+        self.core.place_avs(0, positions)
 
     def step(self, actions):
         c = self.core
+        if not isinstance(actions, dict):
+            raise GsomError(f"actions must be a dict {{agent: action}} for the agents {self.agents}, got "
+                            f"{type(actions).__name__}")
+        if not self.agents:
+            raise GsomError("the episode has ended (no live agents): call reset() before step()")
+        missing = [a for a in self.agents if a not in actions]
+        extra = [a for a in actions if a not in self.agents]
+        if missing or extra:
+            raise GsomError(f"actions must have exactly one entry per live agent {self.agents}; missing {missing}, "
+                            f"unknown {extra}")
         act = np.zeros((1, c.slots))
         for i, a in enumerate(self.possible_agents):
-            if a in actions:
-                act[0, i] = np.asarray(actions[a], dtype=np.float64).reshape(-1)[0]
+            v = np.asarray(actions[a])
+            if v.size != 1:
+                raise GsomError(f"action of {a} has shape {v.shape}; expected one value in [-1, 1] (shape (1,))")
+            act[0, i] = v.reshape(()).item() if v.dtype.kind in "fiub" else np.nan
         c.step(act)
         r = agent_rewards(c)[0]
         term, trunc = bool(c.terminated[0]), bool(c.truncated[0])
         obs = self._obs()
         rewards = {a: float(r[i]) for i, a in enumerate(self.agents)}
         info = c.info(0)
-        infos = {a: {"rewards": info["rewards"], "collision": info["collision"]} for a in self.agents}
+        infos = {a: {"rewards": dict(info["rewards"]), "collision": info["collision"]} for a in self.agents}
         terminations = {a: term for a in self.agents}
         truncations = {a: trunc for a in self.agents}
         if term or trunc:
@@ -136,7 +136,7 @@ class SharedPolicyVecEnv(CoreVecEnvMixin, VecEnv):
     def __init__(self, num_rings: int = 1, config: dict | None = None, task: str | None = None, seed: int | None = 0,
                  **kwargs):
         self.config = _config(config, task, kwargs)
-        self.core = RingCore(int(num_rings), self.config)
+        self.core = RingCore(num_rings, self.config)
         self.A = self.core.slots
         d = self.core.slot_dim
         obs_space = spaces.Box(self.core.obs_low[:d], self.core.obs_high[:d], dtype=np.float32)
@@ -150,14 +150,17 @@ class SharedPolicyVecEnv(CoreVecEnvMixin, VecEnv):
     def reset(self):
         seed = self._seeds[0] if any(s is not None for s in self._seeds) else None
         if seed is not None or not self._seeded:
-            self.core.seed(seed if seed is not None else self._base_seed, np.arange(self.core.E))
+            self.core.seed(seed if seed is not None else self._base_seed)
             self._seeded = True
         self._reset_seeds()
         self.core.reset()
         return self._flat_obs()
 
     def step_async(self, actions):
-        self._actions = np.asarray(actions, dtype=np.float64).reshape(self.core.E, self.A)
+        a = np.asarray(actions)
+        if a.shape not in ((self.num_envs, 1), (self.num_envs,)):
+            raise GsomError(f"actions have shape {a.shape}; expected ({self.num_envs}, 1): one per AV of every ring")
+        self._actions = a.reshape(self.core.E, self.A)
 
     def step_wait(self):
         c = self.core
@@ -167,8 +170,7 @@ class SharedPolicyVecEnv(CoreVecEnvMixin, VecEnv):
         term, trunc = c.terminated.copy(), c.truncated.copy()
         ring_done = term | trunc
         dones = np.repeat(ring_done, self.A)
-        shared: dict = {}
-        infos = [shared] * self.num_envs
+        infos = [{} for _ in range(self.num_envs)]
         done_rings = np.flatnonzero(ring_done)
         if done_rings.size:
             for r in done_rings:

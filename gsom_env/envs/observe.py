@@ -3,7 +3,8 @@
 Per AV slot (fixed slot count; absent slots are zero):
 
 - ``local`` (3, Flow's ring PO env): v / v_max in [0, 1]; (v_leader - v) / v_max in [-1, 1];
-  gap / L_max in [0, 1] (L_max: config ``gap_scale_m``, default the longest ring of the config).
+  gap / L_max in [0, 1] (v_max: the task's speed scale ``EnvConfig.speed_scale``, which the
+  failsafe also caps the AV speed at; L_max: config ``gap_scale_m``, default the longest ring).
 - ``macro`` (6K): for the AV's own cell and K - 1 cells downstream, then K cells upstream, of the
   latest completed cell row: density / rho_jam in [0, 1] (rho_jam = 1 / vehicle length),
   speed / v_max in [0, 1], omega / omega_scale in [-1, 1]. A cell no vehicle visited reads
@@ -23,7 +24,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-__all__ = ["OBS_MODES", "observe", "slot_size", "obs_bounds"]
+__all__ = ["OBS_MODES", "observe_env", "slot_size", "obs_bounds"]
 
 OBS_MODES = {"local": 0, "macro": 1, "local+macro": 2, "global": 3}
 
@@ -58,62 +59,64 @@ def _clip(x, lo, hi):  # pragma: no cover - compiled
 
 
 @njit(cache=True, error_model="numpy")
-def observe(pos, speed, gap, av_idx, ring, n_cells, dx, row_rho, row_v, row_om, row_ok, mode, k, v_max, l_max,
-            rho_jam, om_scale, present_flag, mean_speed, use_mean_speed, out):  # pragma: no cover - compiled
-    n_env, n_slot = av_idx.shape
+def observe_env(e, r, av, rec, out, sp, dx):  # pragma: no cover - compiled
+    """Write env ``e``'s observation row ``out[e]`` (module doc); ``dx`` the cell length (m)."""
+    pos, speed, gap = r.position_m, r.speed_mps, r.gap_m
+    n_slot = av.av_idx.shape[1]
     n_veh = pos.shape[1]
-    n_x_max = row_rho.shape[1]
+    n_x_max = rec.row_rho.shape[1]
     per = out.shape[1] // n_slot
     inv_dx = 1.0 / dx
-    for e in range(n_env):
-        L = ring[e]
-        nc = n_cells[e]
-        for s in range(n_slot):
-            base = s * per
-            j = av_idx[e, s]
-            if j < 0:
-                for q in range(per):
-                    out[e, base + q] = 0.0
-                continue
-            o = base
-            if mode != 1:
-                ld = j + 1 if j + 1 < n_veh else 0
-                v = speed[e, j]
-                out[e, o] = _clip(v / v_max, 0.0, 1.0)
-                out[e, o + 1] = _clip((speed[e, ld] - v) / v_max, -1.0, 1.0)
-                out[e, o + 2] = _clip(gap[e, j] / l_max, 0.0, 1.0)
+    L = r.ring_length_m[e]
+    nc = rec.n_cells[e]
+    mode = sp.obs_mode
+    k = sp.macro_cells
+    v_max = sp.v_scale
+    for s in range(n_slot):
+        base = s * per
+        j = av.av_idx[e, s]
+        if j < 0:
+            for q in range(per):
+                out[e, base + q] = 0.0
+            continue
+        o = base
+        if mode != 1:
+            ld = j + 1 if j + 1 < n_veh else 0
+            v = speed[e, j]
+            out[e, o] = _clip(v / v_max, 0.0, 1.0)
+            out[e, o + 1] = _clip((speed[e, ld] - v) / v_max, -1.0, 1.0)
+            out[e, o + 2] = _clip(gap[e, j] / sp.gap_scale, 0.0, 1.0)
+            o += 3
+        if mode != 0:
+            x = pos[e, j]
+            xr = x - np.floor(x / L) * L
+            c = int(xr * inv_dx) if xr == xr else 0
+            if c >= nc:
+                c = nc - 1
+            if c < 0:
+                c = 0
+            count = n_x_max if mode == 3 else 2 * k
+            for m in range(count):
+                valid_slot = True
+                if mode == 3:
+                    cell = c + m
+                    valid_slot = m < nc
+                elif m < k:
+                    cell = c + m
+                else:
+                    cell = c - (m - k + 1)
+                cell = cell % nc  # numba follows Python semantics: result in [0, nc)
+                if valid_slot and rec.row_ok[e, cell]:
+                    out[e, o] = _clip(rec.row_rho[e, cell] / sp.rho_jam, 0.0, 1.0)
+                    out[e, o + 1] = _clip(rec.row_v[e, cell] / v_max, 0.0, 1.0)
+                    out[e, o + 2] = _clip(rec.row_om[e, cell] / sp.om_scale, -1.0, 1.0)
+                else:
+                    out[e, o] = 0.0
+                    out[e, o + 1] = 1.0
+                    out[e, o + 2] = 0.0
                 o += 3
-            if mode != 0:
-                x = pos[e, j]
-                xr = x - int(x / L) * L if x >= 0.0 else x - np.floor(x / L) * L  # int() floors x >= 0
-                c = int(xr * inv_dx)
-                if c >= nc:
-                    c = nc - 1
-                count = n_x_max if mode == 3 else 2 * k
-                for m in range(count):
-                    valid_slot = True
-                    if mode == 3:
-                        cell = c + m
-                        valid_slot = m < nc
-                    elif m < k:
-                        cell = c + m
-                    else:
-                        cell = c - (m - k + 1)
-                    while cell >= nc:  # wrap without Python-semantics modulo
-                        cell -= nc
-                    while cell < 0:
-                        cell += nc
-                    if valid_slot and row_ok[e, cell]:
-                        out[e, o] = _clip(row_rho[e, cell] / rho_jam, 0.0, 1.0)
-                        out[e, o + 1] = _clip(row_v[e, cell] / v_max, 0.0, 1.0)
-                        out[e, o + 2] = _clip(row_om[e, cell] / om_scale, -1.0, 1.0)
-                    else:
-                        out[e, o] = 0.0
-                        out[e, o + 1] = 1.0
-                        out[e, o + 2] = 0.0
-                    o += 3
-            if use_mean_speed:
-                out[e, o] = _clip(mean_speed[e, s] / v_max, 0.0, 1.0)
-                o += 1
-            if present_flag:
-                out[e, o] = 1.0
+        if sp.use_mean_speed:
+            out[e, o] = _clip(av.mem_mean[e, s] / v_max, 0.0, 1.0)
+            o += 1
+        if sp.present_flag:
+            out[e, o] = 1.0

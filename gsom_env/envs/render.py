@@ -54,16 +54,18 @@ def _to_array(fig) -> np.ndarray:
 def render_frame(core, e: int = 0) -> np.ndarray:
     plt = _plt()
     fig, (a0, a1) = plt.subplots(1, 2, figsize=(8, 3.6), dpi=80, gridspec_kw={"width_ratios": [1, 1.4]})
+    state = core.vehicle_state(e)
     is_av = np.zeros(core.N, dtype=bool)
-    is_av[core.av_idx[e][core.av_idx[e] >= 0]] = True
-    t = core.control_step[e] * core.dt
-    sc = ring_axes(a0, core.pos[e], core.speed[e], core.ring[e], is_av, core.v_max,
-                   f"t = {t:.1f} s, mean speed {core.speed[e].mean():.1f} m/s")
+    is_av[core.av_indices(e)] = True
+    t = core.episode.control_step[e] * core.dt
+    L = state["ring_length_m"]
+    sc = ring_axes(a0, state["position_m"], state["speed_mps"], L, is_av, core.v_max,
+                   f"t = {t:.1f} s, mean speed {state['speed_mps'].mean():.1f} m/s")
     fig.colorbar(sc, ax=a0, fraction=0.046, label="speed (m/s)")
     hist = core.speed_history(e)
     if hist.size:
         im = a1.imshow(hist * 3.6, origin="lower", aspect="auto", cmap="RdYlGn", vmin=0, vmax=core.v_max * 3.6,
-                       extent=[0, core.ring[e], 0, hist.shape[0] * core.steps_per_row * core.dt])
+                       extent=[0, L, 0, hist.shape[0] * core.steps_per_row * core.dt])
         fig.colorbar(im, ax=a1, label="cell speed (km/h)")
     a1.set_xlabel("position (m)")
     a1.set_ylabel("time in episode (s)")

@@ -3,8 +3,10 @@
 SB3 contract: ``step_wait`` resets finished envs in the same step and returns the new episode's
 first observation; for those envs ``infos[i]`` holds ``terminal_observation`` (the last
 observation of the ended episode), ``TimeLimit.truncated`` (True when it ended by the time
-limit, not by a collision, so SB3 bootstraps its value) and ``episode_metrics``. Other envs get
-an empty dict (one shared per step: infos are built only where an episode ended).
+limit, not by a collision, so SB3 bootstraps its value) and ``episode_metrics``. Every env gets
+its own info dict. ``get_attr`` / ``set_attr`` / ``env_method`` act on the one core: attributes
+of the VecEnv itself, once per requested index (``set_attr`` with ``indices`` other than all
+envs is refused: the envs share one core). Seeding follows :mod:`gsom_env.envs.seeding`.
 """
 
 from __future__ import annotations
@@ -13,6 +15,7 @@ import numpy as np
 from gymnasium import spaces
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv
 
+from ..errors import GsomError
 from .config import make_config
 from .core import RingCore
 
@@ -20,20 +23,25 @@ __all__ = ["RingMixedSB3VecEnv", "CoreVecEnvMixin"]
 
 
 class CoreVecEnvMixin:
-    """VecEnv plumbing for envs that are one batched core, not a list of sub-env objects: attributes
-    and methods are the VecEnv's own, for every index."""
+    """VecEnv plumbing for envs that are one batched core, not a list of sub-env objects."""
 
     def close(self) -> None:
         pass
 
     def get_attr(self, attr_name, indices=None):
-        return [getattr(self, attr_name) for _ in self._get_indices(indices)]
+        value = getattr(self, attr_name)
+        return [value for _ in self._get_indices(indices)]
 
     def set_attr(self, attr_name, value, indices=None) -> None:
+        idx = list(self._get_indices(indices))
+        if sorted(idx) != list(range(self.num_envs)):
+            raise GsomError(f"set_attr({attr_name!r}) on envs {idx}: these envs share one batched core, so an "
+                            "attribute can only be set for all of them (indices=None)")
         setattr(self, attr_name, value)
 
     def env_method(self, method_name, *method_args, indices=None, **method_kwargs):
-        return [getattr(self, method_name)(*method_args, **method_kwargs) for _ in self._get_indices(indices)]
+        method = getattr(self, method_name)
+        return [method(*method_args, **method_kwargs) for _ in self._get_indices(indices)]
 
     def env_is_wrapped(self, wrapper_class, indices=None):
         return [False for _ in self._get_indices(indices)]
@@ -43,11 +51,11 @@ class RingMixedSB3VecEnv(CoreVecEnvMixin, VecEnv):
     def __init__(self, num_envs: int = 1, config: dict | None = None, task: str | None = None, seed: int | None = 0,
                  **kwargs):
         self.config = make_config(config, task, **kwargs)
-        self.core = RingCore(int(num_envs), self.config)
+        self.core = RingCore(num_envs, self.config)
         obs_space = spaces.Box(self.core.obs_low, self.core.obs_high, dtype=np.float32)
         act_space = spaces.Box(-1.0, 1.0, (self.core.slots,), dtype=np.float32)
         self.render_mode = "rgb_array"
-        super().__init__(int(num_envs), obs_space, act_space)
+        super().__init__(self.core.E, obs_space, act_space)
         self._actions = None
         self._base_seed = seed
         self._seeded = False
@@ -55,7 +63,7 @@ class RingMixedSB3VecEnv(CoreVecEnvMixin, VecEnv):
     def reset(self):
         seed = self._seeds[0] if any(s is not None for s in self._seeds) else None
         if seed is not None or not self._seeded:
-            self.core.seed(seed if seed is not None else self._base_seed, np.arange(self.num_envs))
+            self.core.seed(seed if seed is not None else self._base_seed)
             self._seeded = True
         self._reset_seeds()
         opts = self._options[0] if self._options and self._options[0] else None
@@ -73,8 +81,7 @@ class RingMixedSB3VecEnv(CoreVecEnvMixin, VecEnv):
         rewards = c.reward.astype(np.float32)
         term, trunc = c.terminated.copy(), c.truncated.copy()
         dones = term | trunc
-        shared: dict = {}
-        infos = [shared] * self.num_envs
+        infos = [{} for _ in range(self.num_envs)]
         done = np.flatnonzero(dones)
         if done.size:
             for e in done:

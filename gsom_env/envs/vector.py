@@ -4,8 +4,11 @@ env that ends is reset inside ``step``; the returned observation is the new epis
 ``infos["final_obs"]`` / ``infos["final_info"]`` (with masks ``_final_obs`` / ``_final_info``)
 hold the last observation and summary of the ended episode. Per-step infos are arrays over the
 envs (Gymnasium's dict-of-arrays convention): ``mean_speed_mps``, ``speed_std_mps``,
-``min_gap_m``, ``collision``, ``recon_error``, ``recon_error_1d`` and ``rewards`` (one array per
-term); the cell rows and FD scatter per env are available from ``self.core``.
+``min_gap_m``, ``collision``, ``recon_error``, ``recon_error_1d``, ``recon_error_valid`` and
+``rewards`` (one array per term); the cell rows and FD scatter per env are available from
+``self.core``. Seeding: ``reset(seed=s)`` gives env i the stream of :mod:`gsom_env.envs.seeding`
+(env 0 equals a single env reset with seed s); a list of seeds gives env i seed s_i (as a single
+env reset with s_i).
 """
 
 from __future__ import annotations
@@ -15,7 +18,7 @@ from gymnasium import spaces
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
-from .config import REWARD_TERMS, make_config
+from .config import make_config
 from .core import RingCore
 
 __all__ = ["RingMixedVectorEnv"]
@@ -27,8 +30,8 @@ class RingMixedVectorEnv(VectorEnv):
     def __init__(self, num_envs: int = 1, config: dict | None = None, task: str | None = None,
                  render_mode: str | None = None, **kwargs):
         self.config = make_config(config, task, **kwargs)
-        self.num_envs = int(num_envs)
-        self.core = RingCore(self.num_envs, self.config)
+        self.core = RingCore(num_envs, self.config)
+        self.num_envs = self.core.E
         self.render_mode = render_mode
         self.single_observation_space = spaces.Box(self.core.obs_low, self.core.obs_high, dtype=np.float32)
         self.single_action_space = spaces.Box(-1.0, 1.0, (self.core.slots,), dtype=np.float32)
@@ -37,24 +40,19 @@ class RingMixedVectorEnv(VectorEnv):
 
     def reset(self, *, seed=None, options=None):
         super().reset(seed=seed)
-        if seed is None and getattr(self, "_seeded", False):
-            pass
-        else:
-            base = seed if isinstance(seed, (int, np.integer)) else (seed[0] if seed is not None else
-                                                                     int(self.np_random.integers(2**31 - 1)))
-            self.core.seed(int(base), np.arange(self.num_envs))
-            self._seeded = True
+        if isinstance(seed, (list, tuple, np.ndarray)):
+            self.core.seed_each(seed)
+        elif seed is not None:
+            self.core.seed(seed)
+        elif self.core._rngs[0] is None:
+            self.core.seed(int(self.np_random.integers(2**31 - 1)))
         self.core.reset(None, options)
         return self.core.obs.copy(), {}
 
     def step(self, actions):
         c = self.core
         c.step(actions)
-        infos = {"mean_speed_mps": c.step_distance / (c.N * c.dt), "speed_std_mps": c.speed.std(axis=1),
-                 "min_gap_m": c.buf.min_gap_m.copy(), "collision": c.terminated.copy(),
-                 "rewards": {t: c.terms[:, i].copy() for i, t in enumerate(REWARD_TERMS)}}
-        e2, e1 = c.recon_error()
-        infos["recon_error"], infos["recon_error_1d"] = e2, e1
+        infos = c.step_infos()
         obs = c.obs.copy()
         reward, term, trunc = c.reward.copy(), c.terminated.copy(), c.truncated.copy()
         done = np.flatnonzero(term | trunc)

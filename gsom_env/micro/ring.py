@@ -25,13 +25,17 @@ match lives in ``tests/micro/reference.py``.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 from numba import njit
 
+from .noise import normal_draw
 from .ovm import OVMParams, ovm_accel_scalar
+from .safety import safe_speed_scalar
 
-__all__ = ["RingState", "StepReport", "ring_gaps", "ring_step", "simulate", "RingBuffers", "advance_vehicle"]
+__all__ = ["RingState", "StepReport", "ring_gaps", "ring_step", "simulate", "RingBuffers", "advance_vehicle",
+           "RingArrays", "DriverArrays", "step_ring_env", "driver_arrays"]
 
 
 @dataclass(frozen=True)
@@ -99,6 +103,94 @@ def _advance_column(pos, speed, accel, inv_tau, beta, s0, inv_tg, vf, length, co
         pos[e, k] = xn
         speed[e, k] = vn
         accel[e, k] = an
+
+
+class RingArrays(NamedTuple):
+    """Batched ring state for env kernels: (E, N) C-order arrays plus per-env values (E,).
+    ``gap_m[e, k]`` is vehicle k's gap to its leader after the last step."""
+
+    position_m: np.ndarray
+    speed_mps: np.ndarray
+    accel_mps2: np.ndarray
+    gap_m: np.ndarray
+    ring_length_m: np.ndarray
+    min_gap_m: np.ndarray
+
+
+class DriverArrays(NamedTuple):
+    """Per-vehicle OVM parameters as the kernels use them ((E, N) C-order; reciprocals of tau and
+    T precomputed), the std of each human's acceleration noise and each env's noise key (E,)."""
+
+    inv_tau: np.ndarray
+    beta: np.ndarray
+    s0_m: np.ndarray
+    inv_time_gap: np.ndarray
+    v_free_mps: np.ndarray
+    length_m: np.ndarray
+    noise_std_mps2: np.ndarray
+    noise_key: np.ndarray
+
+
+def driver_arrays(params: OVMParams, noise_std_mps2=0.0, noise_key=None) -> DriverArrays:
+    """:class:`DriverArrays` of (E, N) parameters (copies, C-order)."""
+    shape = params.shape
+    c = lambda a: np.ascontiguousarray(np.broadcast_to(np.asarray(a, dtype=np.float64), shape)).copy()  # noqa: E731
+    key = np.zeros(shape[0], dtype=np.uint64) if noise_key is None else np.asarray(noise_key, dtype=np.uint64)
+    return DriverArrays(c(1.0 / params.tau_s), c(params.beta_per_s), c(params.s0_m), c(1.0 / params.time_gap_s),
+                        c(params.v_free_mps), c(params.length_m), c(noise_std_mps2), key.copy())
+
+
+@njit(fastmath=_FASTMATH, error_model="numpy", cache=True)
+def step_ring_env(e, r, d, ext, controlled, use_ctrl, use_noise, episode, clock, amin, amax, dt,
+                  human_min_gap):  # pragma: no cover
+    """One step of ring ``e`` of :class:`RingArrays` ``r`` (same physics as the module doc, one env
+    at a time: what the env kernels call inside their loop over envs). Human k's noise is
+    ``noise_std[e, k] x normal_draw(noise_key[e], episode, clock, k)`` (batch-independent).
+
+    ``human_min_gap`` >= 0 gives the humans an emergency brake: the OVM acceleration is capped
+    by the safe-velocity law (:mod:`gsom_env.micro.safety`, both vehicles braking at up to
+    -amin, keeping ``human_min_gap`` m), so a human stops behind a stopped or hard-braking
+    leader instead of running into it; the cap never binds while OVM's own braking suffices.
+    A negative value is pure OVM. Returns the smallest gap after the move."""
+    pos, speed, accel = r.position_m, r.speed_mps, r.accel_mps2
+    n = pos.shape[1]
+    L = r.ring_length_m[e]
+    x0 = pos[e, 0] + L
+    v0 = speed[e, 0]
+    for k in range(n):
+        if k < n - 1:
+            xl = pos[e, k + 1]
+            vl = speed[e, k + 1]
+            ll = d.length_m[e, k + 1]
+        else:
+            xl = x0
+            vl = v0
+            ll = d.length_m[e, 0]
+        noise = 0.0
+        if use_noise:
+            std = d.noise_std_mps2[e, k]
+            if std > 0.0:
+                noise = std * normal_draw(d.noise_key[e], episode, clock, k)
+        a_hi = amax
+        if human_min_gap >= 0.0 and not (use_ctrl and controlled[e, k]):
+            u = safe_speed_scalar(xl - pos[e, k] - ll, speed[e, k], vl, -amin, -amin, human_min_gap, dt, np.inf)
+            a_hi = max(min(amax, (u - speed[e, k]) / dt), amin)
+        xn, vn, an = advance_vehicle(pos[e, k], speed[e, k], xl, vl, ll, d.s0_m[e, k], d.inv_time_gap[e, k],
+                                     d.v_free_mps[e, k], d.inv_tau[e, k], d.beta[e, k], noise, ext[e, k],
+                                     controlled[e, k], amin, a_hi, dt, use_noise, use_ctrl)
+        pos[e, k] = xn
+        speed[e, k] = vn
+        accel[e, k] = an
+    mg = np.inf
+    for k in range(n - 1):
+        g = pos[e, k + 1] - pos[e, k] - d.length_m[e, k + 1]
+        r.gap_m[e, k] = g
+        mg = min(mg, g)
+    g = pos[e, 0] + L - pos[e, n - 1] - d.length_m[e, 0]
+    r.gap_m[e, n - 1] = g
+    mg = min(mg, g)
+    r.min_gap_m[e] = mg
+    return mg
 
 
 @njit(fastmath=_FASTMATH, error_model="numpy", cache=True)

@@ -5,7 +5,8 @@ import pytest
 import torch
 
 from agents.controllers import CONTROLLERS, FollowerStopper, make_controller
-from agents.evaluate import aggregate, evaluate, fuel_rate_mlps, load_policy
+from agents.evaluate import aggregate, evaluate, fuel_rate_mlps
+from agents.policies import load_policy
 from gsom_env.envs.config import make_config
 
 
@@ -15,7 +16,7 @@ def _one_thread():
 
 
 def test_registry_names_and_unknown_controller():
-    assert set(CONTROLLERS) == {"human", "followerstopper", "pi_saturation", "av1", "av2", "acc"}
+    assert set(CONTROLLERS) == {"human", "zero", "random", "followerstopper", "pi_saturation", "av1", "av2", "acc"}
     with pytest.raises(ValueError, match="unknown controller 'bang_bang'; registered"):
         make_controller("bang_bang", make_config())
 
@@ -50,6 +51,9 @@ def test_evaluation_json_contract_and_intervals(tmp_path):
     assert main(["evaluate", "--task", "sugiyama22", "--policy", "acc", "--episodes", "2", "--json", str(out)]) == 0
     res = json.loads(out.read_text())
     assert len(res["episodes"]) == 2 * 5 and res["seeds"] == [1000, 1001]
+    assert res["protocol_version"] == "gsom_env-protocol-v1" and res["safe"] is True
+    assert res["primary_score"] == pytest.approx(np.mean([e["score"] for e in res["episodes"]
+                                                          if e["range"] == "in_range"]))
     for m in ("mean_speed_mps", "speed_std_mps"):
         assert set(res["aggregate"][m]) == {"mean", "ci95"}
     assert {200.0, 300.0} <= {e["ring_length_m"] for e in res["episodes"]}
@@ -76,9 +80,11 @@ def _tiny_ppo(tmp_path, obs="local", steps=2048):
 def test_training_saves_everything_and_resumes(tmp_path):
     s = _tiny_ppo(tmp_path)
     run = tmp_path / "run"
-    for f in ("model.zip", "vecnormalize.pkl", "config.json", "train_summary.json"):
+    for f in ("policy.safetensors", "normalization.json", "config.json", "train_summary.json"):
         assert (run / f).exists()
-    assert list((run / "checkpoints").glob("rl_model_*_steps.zip"))
+    assert not list(run.rglob("*.zip")) and not list(run.rglob("*.pkl"))  # nothing pickled
+    ckpts = sorted((run / "checkpoints").glob("step_*"))
+    assert ckpts and all((c / "policy.safetensors").exists() and (c / "normalization.json").exists() for c in ckpts)
     assert list((run / "tb").iterdir())
     meta = json.loads((run / "config.json").read_text())
     assert meta["task"] == "sugiyama22" and meta["env_config"]["obs"] == "local"
@@ -89,7 +95,7 @@ def test_training_saves_everything_and_resumes(tmp_path):
                              env_config={"obs": "local", "control_steps": 200, "warmup_s": 10.0}),
                  run, resume=True, progress=False)
     assert more["timesteps"] >= 4096 > s["timesteps"]
-    assert "rl_model_" in json.loads((run / "config.json").read_text())["resumed_from"]
+    assert "step_" in json.loads((run / "config.json").read_text())["resumed_from"]
 
 
 def test_bad_policy_files_give_clear_errors(tmp_path):
@@ -180,7 +186,7 @@ def test_residual_on_pi_zero_residual_is_pi_and_trained_residual_evaluates(tmp_p
 
     pol = load_policy(str(tmp_path / "res"), make_config({"control_steps": 120}), obs_dim=21, slots=1)
     assert isinstance(pol, ResidualPolicy)
-    with pytest.raises(ValueError, match="residual policies are built on pi_saturation"):
+    with pytest.raises(ValueError, match="residual policies are built on"):
         ResidualVecEnv(RingMixedSB3VecEnv(1, config=short), cfg, base="followerstopper")
 
 
@@ -192,15 +198,28 @@ def test_leaderboard_json_and_markdown_contract(tmp_path):
     registry.write_text(json.dumps([{"name": "tiny_ppo", "path": str(tmp_path / "run"), "task": "sugiyama22",
                                      "command": "gsom-env train ... (test)", "seed": 0}]))
     entries = run_leaderboard(tmp_path / "lb", registry=registry, episodes=1, tasks=["sugiyama22"], progress=False)
-    assert {e["policy"] for e in entries} == set(CONTROLLERS) | {"tiny_ppo"}
+    assert {e["name"] for e in entries} == set(CONTROLLERS) | {"tiny_ppo"}
     saved = json.loads((tmp_path / "lb" / "leaderboard.json").read_text())
     for e in saved:
-        assert {"policy", "task", "metrics", "seeds", "code_version", "command", "by_length"} <= set(e)
-        assert set(e["metrics"]["mean_speed_mps"]) == {"mean", "ci95"} and e["seeds"] == [1000]
-    trained = next(e for e in saved if e["policy"] == "tiny_ppo")
+        assert {"name", "policy", "task", "metrics", "seeds", "code_version", "command", "by_length", "protocol_version",
+                "budget", "safe", "primary_score", "rank"} <= set(e)
+        assert set(e["metrics"]["mean_speed_mps"]) == {"mean", "ci95"} and e["seeds"]["test"] == [1000]
+        assert e["protocol_version"] == "gsom_env-protocol-v1"
+    ranks = sorted(saved, key=lambda e: e["rank"])
+    safe = [e["safe"] for e in ranks]
+    assert safe == sorted(safe, reverse=True)  # every safe entry above every unsafe one
+    scores = [e["primary_score"] for e in ranks if e["safe"]]
+    assert scores == sorted(scores, reverse=True)
+    trained = next(e for e in saved if e["name"] == "tiny_ppo")
     assert trained["kind"] == "trained" and trained["config"]["obs"] == "local"
+    assert trained["budget"]["env_steps"] >= 512
     md = (tmp_path / "lb" / "leaderboard.md").read_text()
     assert "## sugiyama22" in md and "| tiny_ppo | trained |" in md and "300 m (v_eq" in md
+    assert (tmp_path / "lb" / "pareto_sugiyama22.png").stat().st_size > 5000
+    from gsom_env.errors import OutputError
+
+    with pytest.raises(OutputError, match="--force"):
+        run_leaderboard(tmp_path / "lb", registry=registry, episodes=1, tasks=["sugiyama22"], progress=False)
 
 
 def test_committed_policies_load_and_drive_through_the_protocol():

@@ -15,19 +15,35 @@ def test_pettingzoo_parallel_api():
 def test_per_agent_reward_is_shared_plus_own_and_placement():
     env = RingMultiAgentEnv(config=CFG)
     obs, _ = env.reset(seed=0, options={"av_positions": [3, 14]})
-    assert env.agents == ["av_0", "av_1"] and list(env.core.av_idx[0]) == [3, 14]
-    assert env.core.buf.controlled[0].sum() == 2
+    assert env.agents == ["av_0", "av_1"] and list(env.core.av_indices(0)) == [3, 14]
+    assert env.core.av.controlled[0].sum() == 2
     obs, rew, term, trunc, info = env.step({"av_0": np.array([0.5], np.float32), "av_1": np.array([-0.5], np.float32)})
     c = env.core
     shared = c.reward[0] - c.terms[0, 3]
+    accel = c.vehicle_state(0)["accel_mps2"]
     for i, j in enumerate((3, 14)):
-        own = -c.weights[3] * (c.accel[0, j] / c.cfg["max_decel_mps2"]) ** 2
+        own = -c.spec.weights[3] * (accel[j] / c.cfg["max_decel_mps2"]) ** 2
         assert rew[f"av_{i}"] == pytest.approx(shared + own)
     assert rew["av_0"] != rew["av_1"]
     with pytest.raises(ValueError, match="distinct vehicle indices"):
         env.reset(options={"av_positions": [3, 3]})
     with pytest.raises(ConfigError, match="fixed number of AVs"):
         RingMultiAgentEnv(task="hetero")
+
+
+def test_multiagent_rejects_arrays_missing_agents_and_bad_values():
+    env = RingMultiAgentEnv(config=CFG)
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match="must be a dict"):
+        env.step(np.zeros(2))
+    with pytest.raises(ValueError, match="missing \\['av_1'\\]"):
+        env.step({"av_0": np.zeros(1)})
+    with pytest.raises(ValueError, match="unknown \\['av_9'\\]"):
+        env.step({"av_0": np.zeros(1), "av_1": np.zeros(1), "av_9": np.zeros(1)})
+    with pytest.raises(ValueError, match="one value"):
+        env.step({"av_0": np.zeros(3), "av_1": np.zeros(1)})
+    with pytest.raises(ValueError, match="finite"):
+        env.step({"av_0": np.array([np.nan]), "av_1": np.zeros(1)})
 
 
 def test_shared_policy_vec_env_flattens_agents_into_the_batch():

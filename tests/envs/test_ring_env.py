@@ -8,13 +8,14 @@ from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
 import gsom_env  # noqa: F401  (registers the env id)
 from gsom_env.envs import ENV_ID, TASKS, ConfigError
+from gsom_env.envs.config import REWARD_TERMS
 from gsom_env.envs.ring_env import RingMixedEnv
 from gsom_env.envs.sb3 import RingMixedSB3VecEnv
 from gsom_env.micro.trajectory import validate_trajectory
 from gsom_env.recon.attribute import DriverTable, cell_omega
 from gsom_env.recon.edie import reconstruct
 
-from .reference import reward_terms_reference
+from .reference import observe_reference, reward_terms_reference
 
 SHORT = {"control_steps": 60, "warmup_s": 10.0}
 
@@ -40,7 +41,7 @@ def test_registered_id_makes_single_and_vector_envs():
     for _ in range(3):
         o, r, term, trunc, infos = venv.step(venv.action_space.sample())
         assert venv.observation_space.contains(o)
-        assert set(infos["rewards"]) == {"speed", "wave", "heterogeneity", "accel", "collision", "uniformity"}
+        assert set(infos["rewards"]) == set(REWARD_TERMS)
 
 
 def _rollout(seed, steps=150, **cfg):
@@ -81,10 +82,10 @@ def test_streaming_edie_equals_offline_edie_and_oracle_omega():
     env = RingMixedEnv(config={"control_steps": 500, "cell_dx_m": 17.0, "cell_dt_s": 3.0, "warmup_s": 30.0})
     env.reset(seed=2, options={"ring_length_m": 243.0})  # 243 / 17 is not whole: the last cell is shorter
     core = env.core
-    rows = [core.pos[0].copy()]
+    rows = [core.vehicle_state(0)["position_m"]]
     for _ in range(300):
         env.step(np.array([0.1], np.float32))
-        rows.append(core.pos[0].copy())
+        rows.append(core.vehicle_state(0)["position_m"])
     n = core.N
     t = np.arange(len(rows)) * core.dt
     import pandas as pd
@@ -93,25 +94,29 @@ def test_streaming_edie_equals_offline_edie_and_oracle_omega():
                        "time_s": np.tile(t, n), "position_m": np.array(rows).T.ravel(), "speed_mps": 0.0})
     df, _ = validate_trajectory(df, ring_length_m=243.0)
     cells = reconstruct(df, dx_m=17.0, dt_s=3.0, t0_s=0.0, t1_s=float(t[-1]), per_vehicle=True, max_gap_s=None)
-    k = core.hist_rows[0]
+    rec = core.recon
+    k = rec.hist_rows[0]
     assert k == 10
-    hist = core.hist[0, :k, : core.n_cells[0]]
+    hist = rec.hist[0, :k, : rec.n_cells[0]]
     np.testing.assert_allclose(hist[..., 0], cells.density_vpm[:k], rtol=0, atol=1e-12)
     np.testing.assert_allclose(hist[..., 1], cells.flow_vps[:k], rtol=0, atol=1e-12)
-    p = core.buf.params
-    drivers = DriverTable(p.v_free_mps[0], core.omega_L[0], p.s0_m[0], p.time_gap_s[0], p.length_m[0])
+    p = core.driver_params(0)
+    drivers = DriverTable(p.v_free_mps, np.full(core.N, 1.0), p.s0_m, p.time_gap_s, p.length_m)
     om = cell_omega(cells, drivers).omega[:k]
-    ok = core.hist_ok[0, :k, : core.n_cells[0]]
+    ok = rec.hist_ok[0, :k, : rec.n_cells[0]]
     np.testing.assert_allclose(hist[..., 3][ok], om[ok], rtol=0, atol=1e-9)
 
 
-def test_reward_terms_match_the_reference_and_info_is_complete():
-    venv = RingMixedSB3VecEnv(6, config={**SHORT, "control_steps": 200, "reward_weights": {"uniformity": 0.7}})
+def test_reward_terms_and_observation_match_the_references_and_info_is_complete():
+    weights = {t: 0.3 + 0.1 * i for i, t in enumerate(REWARD_TERMS)}
+    venv = RingMixedSB3VecEnv(6, config={**SHORT, "control_steps": 200, "reward_weights": weights})
     venv.reset()
     rng = np.random.default_rng(0)
     for _ in range(80):
-        venv.step(rng.uniform(-0.3, 0.3, (6, 1)).astype(np.float32))
+        venv.step(rng.uniform(-1.0, 1.0, (6, 1)).astype(np.float32))
         np.testing.assert_allclose(venv.core.terms, reward_terms_reference(venv.core), rtol=1e-12, atol=1e-15)
+        np.testing.assert_allclose(venv.core.obs, observe_reference(venv.core), rtol=1e-6, atol=1e-7)
+    assert np.abs(venv.core.terms).min(axis=0)[[0, 5]].min() > 0  # the terms are live, not zeros
     info = venv.core.info(0)
     for key in ("omega", "density_vpm", "flow_vps", "speed_mps", "fd_scatter", "recon_error", "recon_error_1d",
                 "rewards", "collision", "min_gap_m", "mean_speed_mps", "speed_std_mps"):
@@ -122,7 +127,7 @@ def test_reward_terms_match_the_reference_and_info_is_complete():
 
 
 def test_collision_terminates_with_info():
-    env = RingMixedEnv(config={"control_steps": 3000, "av_failsafe": None})
+    env = RingMixedEnv(config={"control_steps": 3000, "av_failsafe": None, "max_speed_mps": 30.0})
     env.reset(seed=0)
     for _ in range(3000):  # full throttle into the queue ahead
         _, r, term, trunc, info = env.step(np.ones(1, np.float32))
@@ -148,23 +153,25 @@ def test_speed_action_modes_track_their_target_speed(mode):
     cfg = make_config({**SHORT, "action_mode": mode, "obs_mean_speed_s": 2.0, "av_failsafe": None,
                        "speed_tracking_s": 0.5})
     core = RingCore(3, cfg)
-    core.seed(0, np.arange(3))
+    core.seed(0)
     core.reset()
-    rows, av = np.arange(3), core.av_idx[:, 0]
+    rows, av = np.arange(3), core.av.av_idx[:, 0]
+    speed = core.ring.speed_mps
+    v_max = core.spec.v_scale
     rng = np.random.default_rng(1)
-    history = [core.speed[rows, av].copy()] * 20  # the window starts filled with the first speed
+    history = [speed[rows, av].copy()] * 20  # the window starts filled with the first speed
     for _ in range(50):
         a = rng.uniform(-1, 1, (3, 1))
-        v = core.speed[rows, av].copy()
+        v = speed[rows, av].copy()
         if mode == "speed":
-            target = 0.5 * (a[:, 0] + 1) * cfg["max_speed_mps"]
+            target = 0.5 * (a[:, 0] + 1) * v_max
         else:
-            target = np.clip(np.mean(history[-20:], axis=0) + a[:, 0] * cfg["speed_offset_mps"], 0, cfg["max_speed_mps"])
+            target = np.clip(np.mean(history[-20:], axis=0) + a[:, 0] * cfg["speed_offset_mps"], 0, v_max)
         want = np.clip((target - v) / 0.5, -cfg["max_decel_mps2"], cfg["max_accel_mps2"])
         core.step(a)
-        np.testing.assert_allclose(core.accel[rows, av], want, rtol=1e-12, atol=1e-12)
-        history.append(core.speed[rows, av].copy())
-    np.testing.assert_allclose(core.mem_mean[:, 0], np.mean(history[-20:], axis=0), rtol=1e-12)
+        np.testing.assert_allclose(core.ring.accel_mps2[rows, av], want, rtol=1e-12, atol=1e-12)
+        history.append(speed[rows, av].copy())
+    np.testing.assert_allclose(core.av.mem_mean[:, 0], np.mean(history[-20:], axis=0), rtol=1e-12)
     with pytest.raises(ConfigError, match="set obs_mean_speed_s > 0"):
         make_config({"action_mode": "speed_offset"})
 
@@ -178,7 +185,8 @@ def test_sb3_vec_env_same_step_reset_and_truncation_flags():
     for info in infos:
         assert info["TimeLimit.truncated"] is True
         assert info["terminal_observation"].shape == obs.shape[1:]
-    assert venv.core.control_step.max() == 0  # already reset in the same step
+    assert venv.core.episode.control_step.max() == 0  # already reset in the same step
+    assert len({id(i) for i in infos}) == 3  # every env its own info dict
 
 
 @pytest.mark.parametrize("cfg, kwargs, match", [
@@ -189,6 +197,14 @@ def test_sb3_vec_env_same_step_reset_and_truncation_flags():
     ({"obs": "pixels"}, {}, "valid values"),
     ({"cell_dt_s": 0.25}, {}, "whole number of time steps"),
     ({"reward_weights": {"sped": 1.0}}, {}, "unknown config\\['reward_weights'\\] key 'sped'"),
+    ({"ring_length_m": 150.0}, {}, "minimum feasible ring length 176.0 m"),
+    ({"ring_length_m": float("nan")}, {}, "ring_length_m.*finite"),
+    ({"max_speed_mps": float("inf")}, {}, "max_speed_mps.*finite"),
+    ({"failsafe_min_gap_m": float("nan")}, {}, "failsafe_min_gap_m.*finite"),
+    ({"speed_offset_mps": float("inf")}, {}, "speed_offset_mps.*finite"),
+    ({"dt_s": -0.1}, {}, "dt_s"),
+    ({"human": {"tau_s": 0.0}}, {}, "tau_s"),
+    ({"num_vehicles": 2.5}, {}, "num_vehicles.*integer"),
 ])
 def test_bad_configs_give_clear_errors(cfg, kwargs, match):
     with pytest.raises(ConfigError, match=match):
@@ -206,9 +222,11 @@ def test_bad_actions_give_clear_errors_or_are_counted():
     env.reset(seed=0)
     _, _, _, _, info = env.step(np.array([np.inf], np.float32))
     assert info["nan_actions"] == 1
-    assert np.isfinite(env.core.pos).all()
+    assert np.isfinite(env.core.vehicle_state(0)["position_m"]).all()
     with pytest.raises(ValueError, match="ring_length_m"):
         env.reset(options={"ring_length_m": 50.0})
+    with pytest.raises(ValueError, match="ring_length_m.*finite"):
+        env.reset(options={"ring_length_m": float("nan")})
 
 
 def test_hetero_task_draws_drivers_and_av_share():
@@ -216,8 +234,8 @@ def test_hetero_task_draws_drivers_and_av_share():
     counts, vfs = set(), set()
     for seed in range(6):
         env.reset(seed=seed)
-        counts.add(env.core.n_avs[0])
-        vfs.add(round(float(env.core.buf.params.v_free_mps[0].std()), 6))
+        counts.add(int(env.core.av.n_avs[0]))
+        vfs.add(round(float(env.core.driver_params(0).v_free_mps.std()), 6))
     assert len(counts) > 1 and all(1 <= c <= 15 for c in counts)
     assert all(v > 0 for v in vfs)  # every driver its own free speed
 
@@ -269,7 +287,7 @@ def test_data_driven_attributes_from_a_mapping_trained_on_streamed_features(tmp_
     assert info["recon_cells"] > 0
     from gsom_env.recon.mapping import MappingConfig, OmegaMapping, fit_mapping  # noqa: F401
 
-    bad = tmp_path / "offline.pt"
+    bad = tmp_path / "offline.safetensors"
     m = OmegaMapping.load(res["mapping"])
     m.report = {}
     m.save(bad)

@@ -1,0 +1,90 @@
+"""AV actions -> accelerations: the action modes and the failsafe (pure functions).
+
+Per AV slot, an action a in [-1, 1] (clipped) becomes a commanded acceleration:
+
+- ``accel`` (default): a x max_accel_mps2 for a > 0, a x max_decel_mps2 for a < 0;
+- ``speed``: target speed v_t = (a + 1) / 2 x speed_scale, tracked as (v_t - v) / speed_tracking_s;
+- ``speed_offset``: v_t = the AV's own mean speed over obs_mean_speed_s + a x speed_offset_mps,
+  clipped to [0, speed_scale], tracked the same way (the structure of PI with saturation);
+
+the tracked modes bounded to [-max_decel_mps2, max_accel_mps2]. With ``av_failsafe =
+"safe_velocity"`` (default) the command is then capped, in every mode, so that the next speed is
+at most the safe speed of :mod:`gsom_env.micro.safety` (the AV can stop behind its leader's
+stopping point whatever the leader does, the step's own travel included, the leader braking at
+the humans' limit -accel_bounds_mps2[0]) and at most ``speed_scale``:
+a = min(a_cmd, (u_safe - v) / dt). The physics then bounds every vehicle to accel_bounds_mps2.
+The commanded acceleration is kept, so the reward can price how much the failsafe overrode.
+
+:func:`check_actions` validates an action batch in Python before any of this runs: exact shape,
+finite values (or replaced by 0 and counted with ``nan_action="zero"``).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+from ..errors import GsomError
+from ..micro.safety import safe_speed_scalar
+
+__all__ = ["av_accelerations_env", "check_actions", "decode_action_scalar"]
+
+
+@njit(cache=True, inline="always")
+def decode_action_scalar(a, v, mean_speed, sp):  # pragma: no cover - compiled
+    """Commanded acceleration (m/s^2) of one AV for action ``a`` (module doc)."""
+    a = min(max(a, -1.0), 1.0)
+    if sp.action_mode == 0:
+        return a * sp.max_accel if a > 0.0 else a * sp.max_decel
+    if sp.action_mode == 1:
+        v_t = 0.5 * (a + 1.0) * sp.v_scale
+    else:
+        v_t = min(max(mean_speed + a * sp.offset_mps, 0.0), sp.v_scale)
+    return min(max((v_t - v) / sp.tau_track, -sp.max_decel), sp.max_accel)
+
+
+@njit(cache=True, error_model="numpy")
+def av_accelerations_env(e, r, av, sp):  # pragma: no cover - compiled
+    """Write the applied acceleration of every AV of env ``e`` into ``av.ext_accel``."""
+    n = r.speed_mps.shape[1]
+    for q in range(av.av_idx.shape[1]):
+        j = av.av_idx[e, q]
+        if j < 0:
+            continue
+        v = r.speed_mps[e, j]
+        a = decode_action_scalar(av.actions[e, q], v, av.mem_mean[e, q], sp)
+        av.commanded[e, q] = a
+        if sp.failsafe:
+            ld = j + 1 if j + 1 < n else 0
+            u = safe_speed_scalar(r.gap_m[e, j], v, r.speed_mps[e, ld], sp.max_decel, sp.human_decel, sp.min_gap,
+                                  sp.dt, sp.v_scale)
+            a = min(a, (u - v) / sp.dt)
+        av.ext_accel[e, j] = a
+
+
+def check_actions(actions, num_envs: int, slots: int, nan_mode: str) -> tuple[np.ndarray, np.ndarray]:
+    """(E, slots) float64 actions and the count of non-finite values per env.
+
+    Accepted shapes: exactly (E, slots), or (E,) when there is one slot. Anything else (e.g. a
+    transposed array) raises instead of scrambling commands."""
+    a = np.asarray(actions)
+    if a.dtype == object or not (np.issubdtype(a.dtype, np.number) or a.dtype == np.bool_):
+        raise GsomError(f"actions must be numbers, got dtype {a.dtype}")
+    if a.shape == (num_envs, slots):
+        pass
+    elif slots == 1 and a.shape == (num_envs,):
+        a = a.reshape(num_envs, 1)
+    else:
+        raise GsomError(f"actions have shape {a.shape}; expected ({num_envs}, {slots}): one row per env, one value in "
+                        "[-1, 1] per AV slot")
+    a = a.astype(np.float64)
+    finite = np.isfinite(a)
+    bad = np.zeros(num_envs, dtype=np.int64)
+    if not finite.all():
+        if nan_mode == "raise":
+            e, q = np.argwhere(~finite)[0]
+            raise GsomError(f"action [{e}, {q}] is {a[e, q]}: actions must be finite numbers in [-1, 1] (or set config "
+                            "nan_action='zero' to replace and count them)")
+        bad = (~finite).sum(axis=1)
+        a = np.where(finite, a, 0.0)
+    return a, bad

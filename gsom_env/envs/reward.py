@@ -1,0 +1,107 @@
+"""The reward: named terms, each normalised, weighted by ``reward_weights``, summed.
+
+``info["rewards"]`` holds the weighted terms; the reward is their sum. v_s is the speed scale
+(``EnvConfig.speed_scale``); "the latest row" is the last completed row of streaming Edie cells
+(:mod:`gsom_env.recon.streaming`, ``cell_dx_m`` x ``cell_dt_s``).
+
+| term | value (before its weight) | what it pays for |
+|---|---|---|
+| ``speed`` | + system mean speed / v_s: Edie speed of the step's strip, distance driven / (N dt) | throughput (q = rho v on a closed ring) |
+| ``wave`` | - spatial std of the latest row's cell speeds / v_s | stop-and-go amplitude (macroscopic) |
+| ``heterogeneity`` | - std of the latest row's omega / omega scale | a uniform cell attribute |
+| ``accel`` | - mean over AVs of (a / max_decel)^2 | smooth AV driving |
+| ``collision`` | - 1 in the step an env collides (the episode then terminates) | safety |
+| ``uniformity`` | max(\\|v*\\| - \\|v - v*\\|, 0) / \\|v*\\| over all vehicles, v* the ring's uniform-flow speed (Flow's ``desired_velocity``) | every vehicle at the uniform-flow speed: damping and throughput at once, dense in time |
+| ``failsafe`` | - mean over AVs of \\|a_cmd - a\\| / max_decel, how far the failsafe overrode the command | driving that does not lean on the safety layer |
+| ``recon`` | - E_FD (%) of V(rho, omega) on the latest row / 100 (population FD) | traffic the macroscopic model describes |
+| ``fd_spread`` | - RMS over the latest row's cells of (v - V(rho)) / v_s, V the population FD | an FD scatter close to one curve |
+
+Defaults (speed 1, wave 0.5, accel 0.05, collision 10, the rest 0) make a wave-damping controller
+score above uncontrolled traffic (``tests/envs/test_ring_env.py``). The episode statistics of the
+evaluation protocol (speed, speed std, min gap, AV |accel| and |jerk|, fuel, braking events,
+failsafe use, wave amplitude) are accumulated in the same pass.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+from .metrics import BRAKE_THRESHOLD_MPS2, fuel_rate_scalar
+
+__all__ = ["reward_env"]
+
+
+@njit(cache=True, error_model="numpy")
+def reward_env(e, r, av, rec, ep, out, accel_prev, sp):  # pragma: no cover - compiled
+    """Reward terms of env ``e`` after its step, and the running episode statistics."""
+    speed = r.speed_mps
+    accel = r.accel_mps2
+    n_veh = speed.shape[1]
+    dt = sp.dt
+    s = 0.0
+    s2 = 0.0
+    dev2 = 0.0
+    fuel = 0.0
+    ve = ep.v_eq[e]
+    for k in range(n_veh):
+        v = speed[e, k]
+        s += v
+        s2 += v * v
+        dev2 += (v - ve) * (v - ve)
+        fuel += fuel_rate_scalar(v, accel[e, k])
+    m = s / n_veh
+    std = np.sqrt(max(s2 / n_veh - m * m, 0.0))
+    mean_speed = rec.step_distance[e] / (n_veh * dt)
+    na = 0
+    pen = 0.0
+    aa = 0.0
+    jj = 0.0
+    fs = 0.0
+    brakes = 0.0
+    for q in range(av.av_idx.shape[1]):
+        j = av.av_idx[e, q]
+        if j >= 0:
+            a = accel[e, j]
+            na += 1
+            pen += (a / sp.max_decel) ** 2
+            aa += abs(a)
+            jj += abs(a - accel_prev[e, j]) / dt
+            fs += abs(av.commanded[e, q] - av.ext_accel[e, j]) / sp.max_decel
+            braking = a < -BRAKE_THRESHOLD_MPS2
+            if braking and not av.braking[e, q]:
+                brakes += 1.0
+            av.braking[e, q] = braking
+    if na > 0:
+        pen /= na
+        aa /= na
+        jj /= na
+        fs /= na
+    w = sp.weights
+    t = out.terms
+    t[e, 0] = w[0] * mean_speed / sp.v_scale
+    t[e, 1] = -w[1] * rec.row_stats[e, 0] / sp.v_scale
+    t[e, 2] = -w[2] * rec.row_stats[e, 1] / sp.om_scale
+    t[e, 3] = -w[3] * pen
+    t[e, 4] = -w[4] * (1.0 if out.terminated[e] else 0.0)
+    norm = np.sqrt(n_veh) * ve
+    t[e, 5] = w[5] * max(norm - np.sqrt(dev2), 0.0) / norm if norm > 0 else 0.0
+    t[e, 6] = -w[6] * fs
+    t[e, 7] = -w[7] * rec.row_stats[e, 2] / 100.0
+    t[e, 8] = -w[8] * rec.row_stats[e, 3] / sp.v_scale
+    total = 0.0
+    for i in range(t.shape[1]):
+        total += t[e, i]
+    out.reward[e] = total
+    st = ep.stats[e]
+    st[0] += 1.0
+    st[1] += mean_speed
+    st[2] += std
+    if r.min_gap_m[e] < st[3]:
+        st[3] = r.min_gap_m[e]
+    st[4] += aa
+    st[5] += jj
+    st[7] += fuel * dt
+    st[8] += brakes
+    st[9] += fs
+    st[10] += rec.row_stats[e, 0]
