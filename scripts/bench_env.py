@@ -4,7 +4,9 @@
 
 All on the default task (sugiyama22 config, ``local+macro`` observation, default reward):
 
-- ``env_steps_per_s_vector``: the native SB3 VecEnv (``gsom_env.envs.sb3``) with 1024 envs;
+- ``env_steps_per_s_vector``: the native SB3 VecEnv (``gsom_env.envs.sb3``) with 1024 envs, one
+  numba thread; ``env_steps_per_s_vector_2_threads`` the same on two threads (the kernel runs the
+  envs in parallel, ``numba.prange``) and ``thread_speedup`` their ratio, measured side by side;
 - ``env_steps_per_s_gym_vector``: the native ``gymnasium.vector.VectorEnv`` with 1024 envs;
 - ``env_steps_per_s_single``: one env through ``gymnasium.make`` (Gymnasium API);
 - ``env_steps_per_s_sync``: ``gymnasium.vector.SyncVectorEnv`` over 16 single envs;
@@ -23,25 +25,26 @@ import json
 import os
 import time
 
-os.environ.setdefault("NUMBA_NUM_THREADS", "1")
+os.environ.setdefault("NUMBA_NUM_THREADS", "2")  # the 1-thread figures use numba.set_num_threads(1)
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 import gymnasium as gym  # noqa: E402
+import numba  # noqa: E402
 import numpy as np  # noqa: E402
 
 import gsom_env  # noqa: E402,F401
-from gsom_env.envs.config import make_config  # noqa: E402
+from gsom_env.envs.config import make_env_config  # noqa: E402
 from gsom_env.envs.sb3 import RingMixedSB3VecEnv  # noqa: E402
 from gsom_env.envs.vector import RingMixedVectorEnv  # noqa: E402
 
 
 def follow_rule(obs, cfg):
-    v = obs[..., 0] * cfg["max_speed_mps"]
-    dv = obs[..., 1] * cfg["max_speed_mps"]
-    gap = obs[..., 2] * max(np.atleast_1d(cfg["ring_length_m"]))
+    v = obs[..., 0] * cfg.speed_scale
+    dv = obs[..., 1] * cfg.speed_scale
+    gap = obs[..., 2] * cfg.gap_scale
     target = np.minimum(np.maximum(v + dv, 0.0), np.maximum(gap - 2.0, 0.0) / 1.0)
-    a = np.clip(target - v, -cfg["max_decel_mps2"], cfg["max_accel_mps2"])
-    return np.where(a > 0, a / cfg["max_accel_mps2"], a / cfg["max_decel_mps2"]).astype(np.float32)[..., None]
+    a = np.clip(target - v, -cfg.max_decel_mps2, cfg.max_accel_mps2)
+    return np.where(a > 0, a / cfg.max_accel_mps2, a / cfg.max_decel_mps2).astype(np.float32)[..., None]
 
 
 def timed(step, obs, cfg, steps, repeats):
@@ -89,8 +92,8 @@ def main():
     ap.add_argument("--steps", type=int, default=300)
     ap.add_argument("--repeats", type=int, default=5)
     a = ap.parse_args()
-    cfg = make_config()
-    out = {"num_envs": a.num_envs, "obs": cfg["obs"], "task": "sugiyama22 (default config)"}
+    cfg = make_env_config()
+    out = {"num_envs": a.num_envs, "obs": cfg.obs, "task": "sugiyama22 (default config)"}
 
     venv = RingMixedSB3VecEnv(a.num_envs, seed=0)
     obs = venv.reset()
@@ -100,8 +103,17 @@ def main():
         return o[:, :3]
 
     _, obs = timed(sb3_step, obs[:, :3], cfg, 5, 1)  # warm up / compile
-    t, _ = timed(sb3_step, obs, cfg, a.steps, a.repeats)
-    out["env_steps_per_s_vector"] = a.num_envs * a.steps / t
+    rates = {1: [], 2: []}
+    for _ in range(a.repeats):  # the two thread counts interleaved, so both see the same machine load
+        for threads in (1, 2):
+            numba.set_num_threads(min(threads, numba.config.NUMBA_NUM_THREADS))
+            t, obs = timed(sb3_step, obs, cfg, a.steps, 1)
+            rates[threads].append(a.num_envs * a.steps / t)
+    numba.set_num_threads(1)
+    out["env_steps_per_s_vector"] = float(np.median(rates[1]))
+    out["env_steps_per_s_vector_2_threads"] = float(np.median(rates[2]))
+    out["thread_speedup"] = out["env_steps_per_s_vector_2_threads"] / out["env_steps_per_s_vector"]
+    out["numba_threads_available"] = numba.config.NUMBA_NUM_THREADS
 
     genv = RingMixedVectorEnv(a.num_envs)
     obs, _ = genv.reset(seed=0)

@@ -30,7 +30,7 @@ from ..micro.safety import safe_speed_scalar
 __all__ = ["av_accelerations_env", "check_actions", "decode_action_scalar"]
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def decode_action_scalar(a, v, mean_speed, sp):  # pragma: no cover - compiled
     """Commanded acceleration (m/s^2) of one AV for action ``a`` (module doc)."""
     a = min(max(a, -1.0), 1.0)
@@ -46,20 +46,22 @@ def decode_action_scalar(a, v, mean_speed, sp):  # pragma: no cover - compiled
 @njit(cache=True, error_model="numpy")
 def av_accelerations_env(e, r, av, sp):  # pragma: no cover - compiled
     """Write the applied acceleration of every AV of env ``e`` into ``av.ext_accel``."""
-    n = r.speed_mps.shape[1]
-    for q in range(av.av_idx.shape[1]):
-        j = av.av_idx[e, q]
+    speed, gap = r.speed_mps, r.gap_m
+    av_idx, actions, mem_mean, commanded, ext = av.av_idx, av.actions, av.mem_mean, av.commanded, av.ext_accel
+    n = speed.shape[1]
+    for q in range(av_idx.shape[1]):
+        j = av_idx[e, q]
         if j < 0:
             continue
-        v = r.speed_mps[e, j]
-        a = decode_action_scalar(av.actions[e, q], v, av.mem_mean[e, q], sp)
-        av.commanded[e, q] = a
+        v = speed[e, j]
+        a = decode_action_scalar(actions[e, q], v, mem_mean[e, q], sp)
+        commanded[e, q] = a
         if sp.failsafe:
             ld = j + 1 if j + 1 < n else 0
-            u = safe_speed_scalar(r.gap_m[e, j], v, r.speed_mps[e, ld], sp.max_decel, sp.human_decel, sp.min_gap,
-                                  sp.dt, sp.v_scale)
+            u = safe_speed_scalar(gap[e, j], v, speed[e, ld], sp.max_decel, sp.human_decel, sp.min_gap, sp.dt,
+                                  sp.v_scale)
             a = min(a, (u - v) / sp.dt)
-        av.ext_accel[e, j] = a
+        ext[e, j] = a
 
 
 def check_actions(actions, num_envs: int, slots: int, nan_mode: str) -> tuple[np.ndarray, np.ndarray]:

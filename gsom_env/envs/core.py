@@ -37,11 +37,29 @@ from .config import REWARD_TERMS, ConfigError, EnvConfig, make_env_config
 from .kernel import run_parallel, run_serial
 from .observe import OBS_MODES, obs_bounds, slot_size
 from .seeding import env_streams
-from .state import EP_FIELDS, make_spec, new_av_arrays, new_episode_arrays, new_outputs
+from .state import EP_FIELDS, KernelState, make_spec, new_av_arrays, new_episode_arrays, new_outputs
 
-__all__ = ["RingCore", "ResetNeeded", "PARALLEL_MIN_ENVS"]
+__all__ = ["RingCore", "ResetNeeded", "PARALLEL_MIN_ENVS", "default_threads"]
 
-PARALLEL_MIN_ENVS = 64  # batches at least this large run on numba's threads
+PARALLEL_MIN_ENVS = 64  # batches at least this large may run on numba's threads
+
+
+def default_threads() -> int:
+    """Kernel threads when a core does not say: ``GSOM_ENV_NUM_THREADS`` (default 1).
+
+    One thread by default: on a shared or busy machine a parallel region waits for its slowest
+    thread, so a descheduled worker makes a step orders of magnitude slower; on a quiet machine
+    ``GSOM_ENV_NUM_THREADS=2`` (or ``threads=2``) runs the envs of a step in parallel."""
+    import os
+
+    from ..validate import integer
+
+    raw = os.environ.get("GSOM_ENV_NUM_THREADS", "1")
+    try:
+        value = int(raw)
+    except ValueError:
+        value = raw
+    return integer(value, "environment variable GSOM_ENV_NUM_THREADS", lo=1, hi=1024)
 _EP = {name: i for i, name in enumerate(EP_FIELDS)}
 
 
@@ -52,9 +70,11 @@ class ResetNeeded(GsomError):
 class RingCore:
     """E ring-road envs in arrays. Shells call :meth:`seed`, :meth:`reset` and :meth:`step`."""
 
-    def __init__(self, num_envs: int, config: dict | EnvConfig | None = None, *, collect_features: bool = False):
+    def __init__(self, num_envs: int, config: dict | EnvConfig | None = None, *, collect_features: bool = False,
+                 threads: int | None = None):
         from ..validate import integer
 
+        self.threads = default_threads() if threads is None else integer(threads, "threads", lo=1, hi=1024)
         self.config = cfg = make_env_config(config)
         self.cfg = cfg.as_dict()
         self.E = E = integer(num_envs, "num_envs", lo=1, hi=10_000_000)
@@ -106,6 +126,9 @@ class RingCore:
         self._all = np.arange(E, dtype=np.int64)
         self._row_info_cache: dict = {}
         self._distribution = self._population(cfg)
+        self._use_noise = bool(np.any(self.drivers.noise_std_mps2 > 0))
+        self._state = KernelState(self.ring, self.drivers, self.av, self.recon, self.episode, self.out, self._pending,
+                                  self._pos_prev, self._accel_prev, self.spec, self.rspec)
 
     # ------------------------------------------------------------------------------ set-up
     def _load_models(self, cfg: EnvConfig) -> None:
@@ -240,6 +263,7 @@ class RingCore:
             d.length_m[ids] = p.length_m[ids]
         self.recon.pop[ids] = np.column_stack([p.s0_m[ids].mean(1), p.time_gap_s[ids].mean(1),
                                                p.v_free_mps[ids].mean(1), p.length_m[ids].mean(1)])
+        self._use_noise = bool(np.any(d.noise_std_mps2 > 0))
 
     def _initial_state(self, ids) -> None:
         p, r = self._params, self.ring
@@ -296,10 +320,13 @@ class RingCore:
         self._pending[ids] = False
 
     def _run(self, ids, n_steps, phase, control, record, stream_from):
-        run = run_parallel if ids.size >= PARALLEL_MIN_ENVS else run_serial
-        run(ids, n_steps, phase, control, record, stream_from, bool(np.any(self.drivers.noise_std_mps2 > 0)),
-            self.ring, self.drivers, self.av, self.recon, self.episode, self.out, self._pending, self._pos_prev,
-            self._accel_prev, self.spec, self.rspec)
+        parallel = self.threads > 1 and ids.size >= PARALLEL_MIN_ENVS
+        if parallel:
+            import numba
+
+            numba.set_num_threads(min(self.threads, numba.config.NUMBA_NUM_THREADS))
+        run = run_parallel if parallel else run_serial
+        run(ids, n_steps, phase, control, record, stream_from, self._use_noise, self._state)
 
     def _warmup(self, ids) -> None:
         stream = min(self.steps_per_row, self.warmup_steps)

@@ -43,30 +43,34 @@ def _tail(e, control, r, av, rec, ep, out, accel_prev, sp, rsp):  # pragma: no c
         out.truncated[e] = ep.control_step[e] >= sp.control_steps and not collided
         reward_env(e, r, av, rec, ep, out, accel_prev, sp)
         if sp.use_mean_speed:
+            mem, mem_sum, mem_mean, av_idx, speed = av.mem, av.mem_sum, av.mem_mean, av.av_idx, r.speed_mps
             h = av.mem_head[e]
-            for q in range(av.av_idx.shape[1]):
-                j = av.av_idx[e, q]
-                v = r.speed_mps[e, j] if j >= 0 else 0.0
-                av.mem_sum[e, q] += v - av.mem[e, q, h]
-                av.mem[e, q, h] = v
-                av.mem_mean[e, q] = av.mem_sum[e, q] / sp.mem_steps
+            for q in range(av_idx.shape[1]):
+                j = av_idx[e, q]
+                v = speed[e, j] if j >= 0 else 0.0
+                mem_sum[e, q] += v - mem[e, q, h]
+                mem[e, q, h] = v
+                mem_mean[e, q] = mem_sum[e, q] / sp.mem_steps
             av.mem_head[e] = (h + 1) % sp.mem_steps
     observe_env(e, r, av, rec, out.obs, sp, rsp.dx_m)
 
 
 @njit(cache=True, error_model="numpy")
-def env_steps(e, n_steps, phase, control, record, stream_from, use_noise, r, d, av, rec, ep, out, pending, pos_prev,
-              accel_prev, sp, rsp):  # pragma: no cover - compiled
-    """``n_steps`` steps of env ``e`` (module doc). Returns nothing; everything is written in place."""
+def env_steps(e, n_steps, phase, control, record, stream_from, use_noise, st):  # pragma: no cover - compiled
+    """``n_steps`` steps of env ``e`` of the :class:`~gsom_env.envs.state.KernelState` ``st``
+    (module doc). Everything is written in place; the per-env functions are compiled separately."""
+    r, d, av, rec, ep, out = st.ring, st.drivers, st.av, st.recon, st.episode, st.out
+    pending, pos_prev, accel_prev, sp, rsp = st.pending, st.pos_prev, st.accel_prev, st.spec, st.rspec
     use_ctrl = control and sp.external
-    n_veh = r.position_m.shape[1]
+    pos, accel = r.position_m, r.accel_mps2
+    n_veh = pos.shape[1]
     for s in range(n_steps):
         if phase != 2:
             if use_ctrl:
                 av_accelerations_env(e, r, av, sp)
             for k in range(n_veh):
-                pos_prev[e, k] = r.position_m[e, k]
-                accel_prev[e, k] = r.accel_mps2[e, k]
+                pos_prev[e, k] = pos[e, k]
+                accel_prev[e, k] = accel[e, k]
             step_ring_env(e, r, d, av.ext_accel, av.controlled, use_ctrl, use_noise, ep.episode[e], ep.clock[e],
                           sp.amin, sp.amax, sp.dt, sp.human_min_gap)
             ep.clock[e] += 1
@@ -94,16 +98,12 @@ def env_steps(e, n_steps, phase, control, record, stream_from, use_noise, r, d, 
 
 
 @njit(cache=True)
-def run_serial(ids, n_steps, phase, control, record, stream_from, use_noise, r, d, av, rec, ep, out, pending, pos_prev,
-               accel_prev, sp, rsp):  # pragma: no cover - compiled
+def run_serial(ids, n_steps, phase, control, record, stream_from, use_noise, st):  # pragma: no cover - compiled
     for t in range(ids.size):
-        env_steps(ids[t], n_steps, phase, control, record, stream_from, use_noise, r, d, av, rec, ep, out, pending,
-                  pos_prev, accel_prev, sp, rsp)
+        env_steps(ids[t], n_steps, phase, control, record, stream_from, use_noise, st)
 
 
 @njit(cache=True, parallel=True)
-def run_parallel(ids, n_steps, phase, control, record, stream_from, use_noise, r, d, av, rec, ep, out, pending,
-                 pos_prev, accel_prev, sp, rsp):  # pragma: no cover - compiled
+def run_parallel(ids, n_steps, phase, control, record, stream_from, use_noise, st):  # pragma: no cover - compiled
     for t in prange(ids.size):
-        env_steps(ids[t], n_steps, phase, control, record, stream_from, use_noise, r, d, av, rec, ep, out, pending,
-                  pos_prev, accel_prev, sp, rsp)
+        env_steps(ids[t], n_steps, phase, control, record, stream_from, use_noise, st)

@@ -53,7 +53,7 @@ def obs_bounds(mode: str, k: int, n_x_max: int, present_flag: bool, mean_speed: 
     return np.array(lo, dtype=np.float32), np.array(hi, dtype=np.float32)
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _clip(x, lo, hi):  # pragma: no cover - compiled
     return lo if x < lo else (hi if x > hi else x)
 
@@ -62,9 +62,11 @@ def _clip(x, lo, hi):  # pragma: no cover - compiled
 def observe_env(e, r, av, rec, out, sp, dx):  # pragma: no cover - compiled
     """Write env ``e``'s observation row ``out[e]`` (module doc); ``dx`` the cell length (m)."""
     pos, speed, gap = r.position_m, r.speed_mps, r.gap_m
-    n_slot = av.av_idx.shape[1]
+    av_idx, mem_mean = av.av_idx, av.mem_mean
+    row_rho, row_v, row_om, row_ok = rec.row_rho, rec.row_v, rec.row_om, rec.row_ok
+    n_slot = av_idx.shape[1]
     n_veh = pos.shape[1]
-    n_x_max = rec.row_rho.shape[1]
+    n_x_max = row_rho.shape[1]
     per = out.shape[1] // n_slot
     inv_dx = 1.0 / dx
     L = r.ring_length_m[e]
@@ -74,7 +76,7 @@ def observe_env(e, r, av, rec, out, sp, dx):  # pragma: no cover - compiled
     v_max = sp.v_scale
     for s in range(n_slot):
         base = s * per
-        j = av.av_idx[e, s]
+        j = av_idx[e, s]
         if j < 0:
             for q in range(per):
                 out[e, base + q] = 0.0
@@ -106,17 +108,17 @@ def observe_env(e, r, av, rec, out, sp, dx):  # pragma: no cover - compiled
                 else:
                     cell = c - (m - k + 1)
                 cell = cell % nc  # numba follows Python semantics: result in [0, nc)
-                if valid_slot and rec.row_ok[e, cell]:
-                    out[e, o] = _clip(rec.row_rho[e, cell] / sp.rho_jam, 0.0, 1.0)
-                    out[e, o + 1] = _clip(rec.row_v[e, cell] / v_max, 0.0, 1.0)
-                    out[e, o + 2] = _clip(rec.row_om[e, cell] / sp.om_scale, -1.0, 1.0)
+                if valid_slot and row_ok[e, cell]:
+                    out[e, o] = _clip(row_rho[e, cell] / sp.rho_jam, 0.0, 1.0)
+                    out[e, o + 1] = _clip(row_v[e, cell] / v_max, 0.0, 1.0)
+                    out[e, o + 2] = _clip(row_om[e, cell] / sp.om_scale, -1.0, 1.0)
                 else:
                     out[e, o] = 0.0
                     out[e, o + 1] = 1.0
                     out[e, o + 2] = 0.0
                 o += 3
         if sp.use_mean_speed:
-            out[e, o] = _clip(av.mem_mean[e, s] / v_max, 0.0, 1.0)
+            out[e, o] = _clip(mem_mean[e, s] / v_max, 0.0, 1.0)
             o += 1
         if sp.present_flag:
             out[e, o] = 1.0

@@ -35,8 +35,11 @@ __all__ = ["reward_env"]
 @njit(cache=True, error_model="numpy")
 def reward_env(e, r, av, rec, ep, out, accel_prev, sp):  # pragma: no cover - compiled
     """Reward terms of env ``e`` after its step, and the running episode statistics."""
+    # tuple fields unpacked once (LLVM does not hoist loads through the tuple)
     speed = r.speed_mps
     accel = r.accel_mps2
+    av_idx, commanded, ext_accel, braking_state = av.av_idx, av.commanded, av.ext_accel, av.braking
+    row_stats = rec.row_stats
     n_veh = speed.shape[1]
     dt = sp.dt
     s = 0.0
@@ -59,19 +62,19 @@ def reward_env(e, r, av, rec, ep, out, accel_prev, sp):  # pragma: no cover - co
     jj = 0.0
     fs = 0.0
     brakes = 0.0
-    for q in range(av.av_idx.shape[1]):
-        j = av.av_idx[e, q]
+    for q in range(av_idx.shape[1]):
+        j = av_idx[e, q]
         if j >= 0:
             a = accel[e, j]
             na += 1
             pen += (a / sp.max_decel) ** 2
             aa += abs(a)
             jj += abs(a - accel_prev[e, j]) / dt
-            fs += abs(av.commanded[e, q] - av.ext_accel[e, j]) / sp.max_decel
+            fs += abs(commanded[e, q] - ext_accel[e, j]) / sp.max_decel
             braking = a < -BRAKE_THRESHOLD_MPS2
-            if braking and not av.braking[e, q]:
+            if braking and not braking_state[e, q]:
                 brakes += 1.0
-            av.braking[e, q] = braking
+            braking_state[e, q] = braking
     if na > 0:
         pen /= na
         aa /= na
@@ -80,15 +83,15 @@ def reward_env(e, r, av, rec, ep, out, accel_prev, sp):  # pragma: no cover - co
     w = sp.weights
     t = out.terms
     t[e, 0] = w[0] * mean_speed / sp.v_scale
-    t[e, 1] = -w[1] * rec.row_stats[e, 0] / sp.v_scale
-    t[e, 2] = -w[2] * rec.row_stats[e, 1] / sp.om_scale
+    t[e, 1] = -w[1] * row_stats[e, 0] / sp.v_scale
+    t[e, 2] = -w[2] * row_stats[e, 1] / sp.om_scale
     t[e, 3] = -w[3] * pen
     t[e, 4] = -w[4] * (1.0 if out.terminated[e] else 0.0)
     norm = np.sqrt(n_veh) * ve
     t[e, 5] = w[5] * max(norm - np.sqrt(dev2), 0.0) / norm if norm > 0 else 0.0
     t[e, 6] = -w[6] * fs
-    t[e, 7] = -w[7] * rec.row_stats[e, 2] / 100.0
-    t[e, 8] = -w[8] * rec.row_stats[e, 3] / sp.v_scale
+    t[e, 7] = -w[7] * row_stats[e, 2] / 100.0
+    t[e, 8] = -w[8] * row_stats[e, 3] / sp.v_scale
     total = 0.0
     for i in range(t.shape[1]):
         total += t[e, i]
@@ -104,4 +107,4 @@ def reward_env(e, r, av, rec, ep, out, accel_prev, sp):  # pragma: no cover - co
     st[7] += fuel * dt
     st[8] += brakes
     st[9] += fs
-    st[10] += rec.row_stats[e, 0]
+    st[10] += row_stats[e, 0]

@@ -10,6 +10,11 @@ written in place; kernels receive them as named tuples (numba passes those witho
 - :class:`EpisodeArrays`: per-env episode statistics (the protocol's metrics come from here);
 - :class:`StepOutputs`: observation, reward, its named terms, terminated / truncated;
 - :class:`StepSpec`: the config's scalars in kernel form (no arrays but the reward weights).
+
+:class:`KernelState` bundles them (the same array objects, nothing copied) into one numba
+structref, built once per core: handing the kernel one object costs about a microsecond, where
+the named tuples themselves would cost about 0.2 us per array at every call (the single env is
+dispatch-bound).
 """
 
 from __future__ import annotations
@@ -17,11 +22,13 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import numpy as np
+from numba import types
+from numba.experimental import structref
 
 from .config import REWARD_TERMS, EnvConfig
 
 __all__ = ["AVArrays", "EpisodeArrays", "StepOutputs", "StepSpec", "EP_FIELDS", "new_av_arrays",
-           "new_episode_arrays", "new_outputs", "make_spec", "ACTION_MODES"]
+           "new_episode_arrays", "new_outputs", "make_spec", "ACTION_MODES", "KernelState", "KERNEL_FIELDS"]
 
 ACTION_MODES = {"accel": 0, "speed": 1, "speed_offset": 2}
 
@@ -126,4 +133,22 @@ def make_spec(cfg: EnvConfig, obs_mode: int, analytic_err: bool, data_driven: bo
         weights=np.array(cfg.weights, dtype=np.float64))
 
 
+KERNEL_FIELDS = ("ring", "drivers", "av", "recon", "episode", "out", "pending", "pos_prev", "accel_prev", "spec", "rspec")
+
+
+@structref.register
+class KernelStateType(types.StructRef):
+    def preprocess_fields(self, fields):
+        return tuple((name, types.unliteral(typ)) for name, typ in fields)
+
+
+class KernelState(structref.StructRefProxy):
+    """One handle on everything the kernel reads and writes (fields :data:`KERNEL_FIELDS`)."""
+
+    def __new__(cls, ring, drivers, av, recon, episode, out, pending, pos_prev, accel_prev, spec, rspec):
+        return structref.StructRefProxy.__new__(cls, ring, drivers, av, recon, episode, out, pending, pos_prev,
+                                                accel_prev, spec, rspec)
+
+
+structref.define_proxy(KernelState, KernelStateType, list(KERNEL_FIELDS))
 assert len(REWARD_TERMS) == 9

@@ -152,42 +152,52 @@ def step_ring_env(e, r, d, ext, controlled, use_ctrl, use_noise, episode, clock,
     -amin, keeping ``human_min_gap`` m), so a human stops behind a stopped or hard-braking
     leader instead of running into it; the cap never binds while OVM's own braking suffices.
     A negative value is pure OVM. Returns the smallest gap after the move."""
-    pos, speed, accel = r.position_m, r.speed_mps, r.accel_mps2
+    pos, speed, accel, gap = r.position_m, r.speed_mps, r.accel_mps2, r.gap_m
+    length, s0, inv_tg, vf, inv_tau, beta = d.length_m, d.s0_m, d.inv_time_gap, d.v_free_mps, d.inv_tau, d.beta
+    noise_std = d.noise_std_mps2
+    key = d.noise_key[e]
     n = pos.shape[1]
     L = r.ring_length_m[e]
     x0 = pos[e, 0] + L
     v0 = speed[e, 0]
+    b = -amin
+    guard = human_min_gap >= 0.0
     for k in range(n):
         if k < n - 1:
             xl = pos[e, k + 1]
             vl = speed[e, k + 1]
-            ll = d.length_m[e, k + 1]
+            ll = length[e, k + 1]
         else:
             xl = x0
             vl = v0
-            ll = d.length_m[e, 0]
+            ll = length[e, 0]
+        v = speed[e, k]
         noise = 0.0
         if use_noise:
-            std = d.noise_std_mps2[e, k]
+            std = noise_std[e, k]
             if std > 0.0:
-                noise = std * normal_draw(d.noise_key[e], episode, clock, k)
+                noise = std * normal_draw(key, episode, clock, k)
         a_hi = amax
-        if human_min_gap >= 0.0 and not (use_ctrl and controlled[e, k]):
-            u = safe_speed_scalar(xl - pos[e, k] - ll, speed[e, k], vl, -amin, -amin, human_min_gap, dt, np.inf)
-            a_hi = max(min(amax, (u - speed[e, k]) / dt), amin)
-        xn, vn, an = advance_vehicle(pos[e, k], speed[e, k], xl, vl, ll, d.s0_m[e, k], d.inv_time_gap[e, k],
-                                     d.v_free_mps[e, k], d.inv_tau[e, k], d.beta[e, k], noise, ext[e, k],
-                                     controlled[e, k], amin, a_hi, dt, use_noise, use_ctrl)
+        if guard and not (use_ctrl and controlled[e, k]):
+            # the emergency brake binds only if even the largest acceleration would not be safe
+            u = v + amax * dt
+            room = xl - pos[e, k] - ll + vl * vl / (2.0 * b) - human_min_gap
+            if (v + u) * 0.5 * dt + u * u / (2.0 * b) > room:
+                us = safe_speed_scalar(xl - pos[e, k] - ll, v, vl, b, b, human_min_gap, dt, np.inf)
+                a_hi = max(min(amax, (us - v) / dt), amin)
+        xn, vn, an = advance_vehicle(pos[e, k], v, xl, vl, ll, s0[e, k], inv_tg[e, k], vf[e, k], inv_tau[e, k],
+                                     beta[e, k], noise, ext[e, k], controlled[e, k], amin, a_hi, dt, use_noise,
+                                     use_ctrl)
         pos[e, k] = xn
         speed[e, k] = vn
         accel[e, k] = an
     mg = np.inf
     for k in range(n - 1):
-        g = pos[e, k + 1] - pos[e, k] - d.length_m[e, k + 1]
-        r.gap_m[e, k] = g
+        g = pos[e, k + 1] - pos[e, k] - length[e, k + 1]
+        gap[e, k] = g
         mg = min(mg, g)
-    g = pos[e, 0] + L - pos[e, n - 1] - d.length_m[e, 0]
-    r.gap_m[e, n - 1] = g
+    g = pos[e, 0] + L - pos[e, n - 1] - length[e, 0]
+    gap[e, n - 1] = g
     mg = min(mg, g)
     r.min_gap_m[e] = mg
     return mg

@@ -94,6 +94,9 @@ def new_recon_arrays(n_env: int, n_veh: int, n_x: int, rows_max: int, use_feat: 
 @njit(cache=True, error_model="numpy")
 def stream_env(e, pos_prev, pos, speed, accel, accel_prev, ring_length, rec, sp):  # pragma: no cover - compiled
     """Add one step of every vehicle of env ``e`` to its current row (module doc)."""
+    # tuple fields unpacked once: LLVM does not hoist loads through the tuple (4x slower otherwise)
+    tot_t, tot_x, veh_t, veh_x, f = rec.tot_t, rec.tot_x, rec.veh_t, rec.veh_x, rec.feat
+    use_feat = sp.use_feat
     n_veh = pos.shape[1]
     dx = sp.dx_m
     dt = sp.dt_s
@@ -117,8 +120,8 @@ def stream_env(e, pos_prev, pos, speed, accel, accel_prev, ring_length, rec, sp)
         if i < 0:
             i = 0
         if d == 0.0:
-            rec.tot_t[e, i] += dt
-            rec.veh_t[e, k, i] += dt
+            tot_t[e, i] += dt
+            veh_t[e, k, i] += dt
         else:
             rem = d
             p = xr
@@ -128,23 +131,23 @@ def stream_env(e, pos_prev, pos, speed, accel, accel_prev, ring_length, rec, sp)
                 room = edge - p
                 if rem <= room:
                     tp = rate * rem
-                    rec.tot_t[e, i] += tp
-                    rec.tot_x[e, i] += rem
-                    rec.veh_t[e, k, i] += tp
-                    rec.veh_x[e, k, i] += rem
+                    tot_t[e, i] += tp
+                    tot_x[e, i] += rem
+                    veh_t[e, k, i] += tp
+                    veh_x[e, k, i] += rem
                     break
                 tp = rate * room
-                rec.tot_t[e, i] += tp
-                rec.tot_x[e, i] += room
-                rec.veh_t[e, k, i] += tp
-                rec.veh_x[e, k, i] += room
+                tot_t[e, i] += tp
+                tot_x[e, i] += room
+                veh_t[e, k, i] += tp
+                veh_x[e, k, i] += room
                 rem -= room
                 p = edge
                 i += 1
                 if i == nc:
                     i = 0
                     p = 0.0
-        if sp.use_feat:
+        if use_feat:
             xn = pos[e, k] - np.floor(pos[e, k] * inv_L) * L
             c = int(xn * inv_dx) if xn == xn else 0
             if c >= nc:
@@ -154,7 +157,6 @@ def stream_env(e, pos_prev, pos, speed, accel, accel_prev, ring_length, rec, sp)
             v = speed[e, k]
             a = accel[e, k]
             j = (a - accel_prev[e, k]) / dt
-            f = rec.feat
             f[e, k, c, 0] += 1.0
             f[e, k, c, 1] += v
             f[e, k, c, 2] += v * v
@@ -169,48 +171,55 @@ def stream_env(e, pos_prev, pos, speed, accel, accel_prev, ring_length, rec, sp)
 @njit(cache=True, error_model="numpy")
 def complete_row_env(e, rec, ring_length, s0, inv_tg, vf, length, sp):  # pragma: no cover - compiled
     """Edie density, flow, speed of env ``e``'s finished row and (oracle) omega (module doc)."""
-    n_veh = rec.veh_t.shape[1]
+    tot_t, tot_x, veh_t, veh_x, w_l = rec.tot_t, rec.tot_x, rec.veh_t, rec.veh_x, rec.w_l
+    row_rho, row_q, row_v, row_om, row_ok = rec.row_rho, rec.row_q, rec.row_v, rec.row_om, rec.row_ok
+    oracle = sp.oracle
+    n_veh = veh_t.shape[1]
     nc = rec.n_cells[e]
     dx = sp.dx_m
-    for i in range(rec.row_rho.shape[1]):
+    for i in range(row_rho.shape[1]):
         width = dx if i < nc - 1 else (ring_length[e] - (nc - 1) * dx if i == nc - 1 else 0.0)
-        T = rec.tot_t[e, i]
+        T = tot_t[e, i]
         ok = T > 0.0 and width > 0.0
-        rec.row_ok[e, i] = ok
+        row_ok[e, i] = ok
         if not ok:
-            rec.row_rho[e, i] = 0.0
-            rec.row_q[e, i] = 0.0
-            rec.row_v[e, i] = 0.0
-            rec.row_om[e, i] = 0.0
+            row_rho[e, i] = 0.0
+            row_q[e, i] = 0.0
+            row_v[e, i] = 0.0
+            row_om[e, i] = 0.0
             continue
         area = width * sp.cell_dt_s
         rho = T / area
-        rec.row_rho[e, i] = rho
-        rec.row_q[e, i] = rec.tot_x[e, i] / area
-        rec.row_v[e, i] = rec.tot_x[e, i] / T
-        if sp.oracle:
+        row_rho[e, i] = rho
+        row_q[e, i] = tot_x[e, i] / area
+        row_v[e, i] = tot_x[e, i] / T
+        if oracle:
             cnt = 0.0
             s_vf = 0.0
             s_w = 0.0
             s_dev = 0.0
             for k in range(n_veh):
-                t = rec.veh_t[e, k, i]
+                t = veh_t[e, k, i]
                 if t > 0.0:
-                    vk = rec.veh_x[e, k, i] / t
+                    vk = veh_x[e, k, i] / t
                     vd = v_opt_scalar(1.0 / rho - length[e, k], s0[e, k], inv_tg[e, k], vf[e, k])
-                    w = rec.w_l[e, k]
+                    w = w_l[e, k]
                     cnt += 1.0
                     s_vf += vf[e, k]
                     s_w += w
                     s_dev += w * (vk - vd)
-            rec.row_om[e, i] = s_vf / cnt + s_dev / s_w if cnt > 0 else 0.0
+            row_om[e, i] = s_vf / cnt + s_dev / s_w if cnt > 0 else 0.0
 
 
 @njit(cache=True, error_model="numpy")
 def finish_row_env(e, rec, record, analytic_err, sp):  # pragma: no cover - compiled
     """Row statistics, the episode history and the analytic E_FD sums of env ``e`` (module doc)."""
-    n_x = rec.row_rho.shape[1]
-    rows_max = rec.hist.shape[1]
+    row_rho, row_q, row_v, row_om, row_ok = rec.row_rho, rec.row_q, rec.row_v, rec.row_om, rec.row_ok
+    hist, hist_ok, row_stats = rec.hist, rec.hist_ok, rec.row_stats
+    data_driven = sp.data_driven
+    min_speed = sp.min_speed_mps
+    n_x = row_rho.shape[1]
+    rows_max = hist.shape[1]
     s0, tg, vfm, lm = rec.pop[e, 0], rec.pop[e, 1], rec.pop[e, 2], rec.pop[e, 3]
     inv_tg = 1.0 / tg
     n = 0.0
@@ -221,44 +230,44 @@ def finish_row_env(e, rec, record, analytic_err, sp):  # pragma: no cover - comp
     dev2 = 0.0
     row_err = np.zeros(2)
     for i in range(n_x):
-        if rec.row_ok[e, i]:
+        if row_ok[e, i]:
             n += 1.0
-            v = rec.row_v[e, i]
-            o = rec.row_om[e, i]
+            v = row_v[e, i]
+            o = row_om[e, i]
             sv += v
             sv2 += v * v
             so += o
             so2 += o * o
-            v1 = density_speed_scalar(rec.row_rho[e, i], s0, inv_tg, vfm, lm)
+            v1 = density_speed_scalar(row_rho[e, i], s0, inv_tg, vfm, lm)
             dev2 += (v - v1) * (v - v1)
-            v2 = o * v1 if sp.data_driven else max(v1 + o - vfm, 0.0)
-            efd_accumulate(v2, v, sp.min_speed_mps, row_err, 0)
+            v2 = o * v1 if data_driven else max(v1 + o - vfm, 0.0)
+            efd_accumulate(v2, v, min_speed, row_err, 0)
             if record and analytic_err:
-                efd_accumulate(v2, v, sp.min_speed_mps, rec.err[e], 0)
-                efd_accumulate(v1, v, sp.min_speed_mps, rec.err[e], 2)
+                efd_accumulate(v2, v, min_speed, rec.err[e], 0)
+                efd_accumulate(v1, v, min_speed, rec.err[e], 2)
     if n > 0:
         mv = sv / n
         mo = so / n
-        rec.row_stats[e, 0] = np.sqrt(max(sv2 / n - mv * mv, 0.0))
-        rec.row_stats[e, 1] = np.sqrt(max(so2 / n - mo * mo, 0.0))
-        rec.row_stats[e, 3] = np.sqrt(dev2 / n)
+        row_stats[e, 0] = np.sqrt(max(sv2 / n - mv * mv, 0.0))
+        row_stats[e, 1] = np.sqrt(max(so2 / n - mo * mo, 0.0))
+        row_stats[e, 3] = np.sqrt(dev2 / n)
     else:
-        rec.row_stats[e, 0] = 0.0
-        rec.row_stats[e, 1] = 0.0
-        rec.row_stats[e, 3] = 0.0
-    rec.row_stats[e, 2] = np.sqrt(row_err[0] / row_err[1]) * 100.0 if row_err[1] > 0 else 0.0
+        row_stats[e, 0] = 0.0
+        row_stats[e, 1] = 0.0
+        row_stats[e, 3] = 0.0
+    row_stats[e, 2] = np.sqrt(row_err[0] / row_err[1]) * 100.0 if row_err[1] > 0 else 0.0
     if not record:
         return
     rec.ep_rows[e, 0] += 1.0
-    rec.ep_rows[e, 1] += rec.row_stats[e, 1]
+    rec.ep_rows[e, 1] += row_stats[e, 1]
     r = rec.hist_rows[e]
     if r < rows_max:
         for i in range(n_x):
-            rec.hist[e, r, i, 0] = rec.row_rho[e, i]
-            rec.hist[e, r, i, 1] = rec.row_q[e, i]
-            rec.hist[e, r, i, 2] = rec.row_v[e, i]
-            rec.hist[e, r, i, 3] = rec.row_om[e, i]
-            rec.hist_ok[e, r, i] = rec.row_ok[e, i]
+            hist[e, r, i, 0] = row_rho[e, i]
+            hist[e, r, i, 1] = row_q[e, i]
+            hist[e, r, i, 2] = row_v[e, i]
+            hist[e, r, i, 3] = row_om[e, i]
+            hist_ok[e, r, i] = row_ok[e, i]
         rec.hist_rows[e] = r + 1
 
 

@@ -82,16 +82,18 @@ def test_streaming_edie_equals_offline_edie_and_oracle_omega():
     env = RingMixedEnv(config={"control_steps": 500, "cell_dx_m": 17.0, "cell_dt_s": 3.0, "warmup_s": 30.0})
     env.reset(seed=2, options={"ring_length_m": 243.0})  # 243 / 17 is not whole: the last cell is shorter
     core = env.core
-    rows = [core.vehicle_state(0)["position_m"]]
+    states = [core.vehicle_state(0)]
     for _ in range(300):
         env.step(np.array([0.1], np.float32))
-        rows.append(core.vehicle_state(0)["position_m"])
+        states.append(core.vehicle_state(0))
+    rows = [s["position_m"] for s in states]
     n = core.N
     t = np.arange(len(rows)) * core.dt
     import pandas as pd
 
     df = pd.DataFrame({"vehicle_id": np.repeat(np.arange(n)[None, :], len(rows), 0).T.ravel(),
-                       "time_s": np.tile(t, n), "position_m": np.array(rows).T.ravel(), "speed_mps": 0.0})
+                       "time_s": np.tile(t, n), "position_m": np.array(rows).T.ravel(),
+                       "speed_mps": np.array([s["speed_mps"] for s in states]).T.ravel()})
     df, _ = validate_trajectory(df, ring_length_m=243.0)
     cells = reconstruct(df, dx_m=17.0, dt_s=3.0, t0_s=0.0, t1_s=float(t[-1]), per_vehicle=True, max_gap_s=None)
     rec = core.recon
