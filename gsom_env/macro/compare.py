@@ -2,17 +2,25 @@
 forward, compare with the Edie fields of the later rows (paper Sec. 4, DESIGN 2.4).
 
 The ring's Edie grid (n_t rows of dt, n_x cells of dx = L / n_x) is refined by ``sub`` solver
-cells per Edie cell. Initial state (t = t_0): density of row 0 in every sub-cell of its Edie
-cell, and the model's attribute: ARZ w = v + p(rho) (the empty-road speed implied by the
-observed speed); GSOM omega with V(rho, omega) = the observed speed, the learned FD inverted in
-omega and clamped to the range it was fitted on (DESIGN 2.4), or, optionally, the cell omega
-from driver attributes (DESIGN 2.5); LWR none. Cells row 0 left empty take the
-nearest occupied cell's attribute. The solver's averages of density and flow over each row's
-duration [t_j, t_{j+1}], averaged over the sub-cells of an Edie cell, are the predicted Edie
-fields (Edie cells are averages over their duration, so the comparison is like for like).
+cells per Edie cell. Initial state, at the mid-time of row 0 (whose averages it is): density of
+row 0 in every sub-cell of its Edie cell, and the model's attribute: ARZ w = v + p(rho) (the
+empty-road speed implied by the observed speed); GSOM either the cell omega from driver
+attributes (DESIGN 2.5, ``omega_init="attribute"``, the paper's initial condition) or omega with
+V(rho, omega) = the observed speed, the learned FD inverted in omega and clamped to the range it
+was fitted on (``"inverted"``); LWR none. Cells row 0 left empty take the nearest occupied cell's
+attribute. The solver's averages of density and flow over each row's duration [t_j, t_{j+1}],
+averaged over the sub-cells of an Edie cell, are the predicted Edie fields (Edie cells are
+averages over their duration, so the comparison is like for like).
 
-Errors on rows 1 .. n_t - 1 (row 0 is the initial condition), over cells the data occupies:
-relative RMSE E = sqrt(sum (pred - obs)^2 / sum obs^2) x 100 % for density, speed and flow.
+Errors on rows 1 .. n_t - 1 (row 0 is the initial condition), on the cells the data occupies
+with an observed speed of at least 0.5 m/s (:mod:`.metrics`): the relative L2 error
+||pred - obs|| / ||obs|| x 100 % and the paper's mean of pointwise relative errors E_Y, for
+density, speed and flow.
+
+Trivial predictors on the same grid, for the models to beat: :func:`constant_prediction` (row 0's
+ring means in every cell and row: on a ring the mean density is conserved, so this is the uniform
+flow with the observed number of vehicles) and :func:`persistence_prediction` (row 0 held: the
+field does not move).
 """
 
 from __future__ import annotations
@@ -22,10 +30,21 @@ from dataclasses import dataclass
 import numpy as np
 import pandas as pd
 
+from .metrics import FIELDS, field_errors
 from .models import MacroModel
 from .solver import GSOMSolver
 
-__all__ = ["CellFields", "fields_from_cells_table", "predict_fields", "macro_errors", "plot_space_time"]
+__all__ = [
+    "CellFields",
+    "constant_prediction",
+    "fields_from_cells_table",
+    "initial_attribute",
+    "invert_omega",
+    "macro_errors",
+    "persistence_prediction",
+    "plot_space_time",
+    "predict_fields",
+]
 
 
 @dataclass(frozen=True)
@@ -136,12 +155,18 @@ def initial_attribute(model: MacroModel, fields: CellFields, row: int = 0, *, om
 
 def predict_fields(model: MacroModel, fields: CellFields, *, sub: int = 4, flux: str = "godunov",
                    cfl: float = 0.9, omega_init: str = "inverted") -> CellFields:
-    """Predicted Edie fields (rows 0..n_t-1) from row 0 of ``fields``."""
+    """Predicted Edie fields (rows 0..n_t-1) from row 0 of ``fields``.
+
+    Row 0's Edie fields are averages over [t_0, t_1], i.e. the state at its mid-time t_0 + dt_0 / 2
+    to second order, so the run starts there; predicted row 0 is then the average over
+    [t_0 + dt_0 / 2, t_1] (not scored), rows 1.. are averages over their whole duration.
+    """
     n_t, n_x = fields.shape
     rho0 = np.repeat(fields.density_vpm[0], sub)
     w0 = np.repeat(initial_attribute(model, fields, omega_init=omega_init), sub)
     solver = GSOMSolver(model, fields.dx_m / sub, flux=flux, cfl=cfl)
-    run = solver.run(rho0, w0, fields.t_edges_s[1:], t0_s=float(fields.t_edges_s[0]))
+    t_start = 0.5 * float(fields.t_edges_s[0] + fields.t_edges_s[1])
+    run = solver.run(rho0, w0, fields.t_edges_s[1:], t0_s=t_start)
     rho = run.mean_rho_vpm.reshape(n_t, n_x, sub).mean(axis=2)
     q = run.mean_flow_vps.reshape(n_t, n_x, sub).mean(axis=2)
     with np.errstate(invalid="ignore", divide="ignore"):
@@ -150,18 +175,39 @@ def predict_fields(model: MacroModel, fields: CellFields, *, sub: int = 4, flux:
     return CellFields(rho, v, q, fields.t_edges_s, fields.ring_length_m, om)
 
 
+def constant_prediction(fields: CellFields, row: int = 0) -> CellFields:
+    """Row ``row``'s ring means in every cell of every row: density = mean density (veh/m), flow =
+    mean flow, speed = mean flow / mean density (the ring's space-mean speed)."""
+    n_t, n_x = fields.shape
+    rho = float(np.mean(fields.density_vpm[row]))
+    q = float(np.mean(fields.flow_vps[row]))
+    v = q / rho if rho > 0 else np.nan
+    full = np.ones((n_t, n_x))
+    om = None if fields.omega is None else np.full((n_t, n_x), float(np.nanmean(fields.omega[row])))
+    return CellFields(rho * full, v * full, q * full, fields.t_edges_s, fields.ring_length_m, om)
+
+
+def persistence_prediction(fields: CellFields, row: int = 0) -> CellFields:
+    """Row ``row`` of every field repeated in every row (nothing moves)."""
+    n_t = fields.shape[0]
+
+    def hold(a):
+        return None if a is None else np.repeat(a[row:row + 1], n_t, axis=0)
+
+    return CellFields(hold(fields.density_vpm), hold(fields.speed_mps), hold(fields.flow_vps), fields.t_edges_s,
+                      fields.ring_length_m, hold(fields.omega))
+
+
 def macro_errors(observed: CellFields, predicted: CellFields, rows=slice(1, None)) -> dict:
-    """Relative RMSE (%) of density, speed and flow over occupied cells of ``rows``."""
-    occ = observed.density_vpm[rows] > 0
-
-    def rel(p, o):
-        m = occ & np.isfinite(p) & np.isfinite(o)
-        return float(np.sqrt(np.sum((p[m] - o[m]) ** 2) / np.sum(o[m] ** 2)) * 100.0)
-
-    return {"density_pct": rel(predicted.density_vpm[rows], observed.density_vpm[rows]),
-            "speed_pct": rel(predicted.speed_mps[rows], observed.speed_mps[rows]),
-            "flow_pct": rel(predicted.flow_vps[rows], observed.flow_vps[rows]),
-            "cells": int(occ.sum())}
+    """Errors (%) of density, speed and flow on the scored cells of ``rows`` (:mod:`.metrics`):
+    ``{field}_pct`` the relative L2 error, ``{field}_EY_pct`` the paper's mean pointwise relative
+    error; ``cells`` scored, ``cells_below_speed_floor`` left out."""
+    e = field_errors(observed, predicted, rows)
+    out = {f"{k}_pct": e[k]["rel_l2_pct"] for k in FIELDS}
+    out.update({f"{k}_EY_pct": e[k]["E_Y_pct"] for k in FIELDS})
+    out["cells"] = e["cells"]
+    out["cells_below_speed_floor"] = e["cells_below_speed_floor"]
+    return out
 
 
 def plot_space_time(observed: CellFields, predicted: CellFields, path, title: str = "") -> None:
@@ -188,5 +234,8 @@ def plot_space_time(observed: CellFields, predicted: CellFields, path, title: st
         ax.set_ylabel("time (s)")
     if title:
         fig.suptitle(title)
-    fig.savefig(path, dpi=100, bbox_inches="tight")
+    from ..fileio import atomic_path
+
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=100, bbox_inches="tight")
     plt.close(fig)

@@ -5,9 +5,13 @@
   the network on random points is reported); ``ScaledFD(GreenshieldsFD)`` has a closed form.
 - ARZ: GSOM with V = w - p(rho) and the pressure p(rho) = v_ref (rho / rho_m)^gamma
   (:class:`ARZPressure`). w is then the "empty-road speed" a driver keeps, w = v + p(rho).
-  ``calibrate_arz_pressure`` fits v_ref, rho_m, gamma to cells by least squares on the
-  equilibrium v = v_ref - p(rho) (every driver with the same w = v_ref), bounded so that the
-  flow rho (w - p) is concave (gamma > 0).
+  :func:`fit_arz_pressure` fits v_ref, rho_m, gamma to cells by least squares on the
+  equilibrium v = v_ref - p(rho) (every driver with the same w = v_ref), inside physical bounds
+  (:class:`ARZPressureBounds`: v_ref between half the fastest cell's speed and 40 m/s, rho_m between the
+  densest cell and 0.2 veh/m, gamma in [0.5, 4]; gamma > 0 keeps the flow rho (w - p) concave)
+  and reports the fit, the bounds it sits on and its residual. On data that cover a narrow density
+  band (a ring) the equilibrium curve is not identified and an unbounded fit runs off to
+  v_ref = 161 m/s, gamma = 0.16 (the Arizona ring): a pressure that is a step at rho = 0.
 - LWR: a one-input V(rho) (w plays no role; constant omega).
 """
 
@@ -19,8 +23,8 @@ import numpy as np
 
 from . import fd_kernels as K
 
-__all__ = ["MacroModel", "ARZPressure", "lwr_model", "gsom_model", "arz_model", "calibrate_arz_pressure",
-           "tabulate"]
+__all__ = ["ARZPressure", "ARZPressureBounds", "MacroModel", "arz_model", "calibrate_arz_pressure", "fit_arz_pressure",
+           "gsom_model", "lwr_model", "tabulate"]
 
 @dataclass(frozen=True)
 class MacroModel:
@@ -35,7 +39,7 @@ class MacroModel:
     info: dict = field(default_factory=dict)
 
     @classmethod
-    def make(cls, name, kind, family, rho_max_vpm, w_range, table=None, info=None) -> "MacroModel":
+    def make(cls, name, kind, family, rho_max_vpm, w_range, table=None, info=None) -> MacroModel:
         return cls(name, kind, K.pack_params(kind, family, rho_max_vpm, table), float(rho_max_vpm),
                    (float(w_range[0]), float(w_range[1])), info or {})
 
@@ -138,23 +142,65 @@ def arz_model(pressure: ARZPressure, w_range, *, rho_max_vpm: float | None = Non
                            (lo, hi), info={"pressure": dict(pressure.__dict__)})
 
 
-def calibrate_arz_pressure(rho_vpm, speed_mps) -> ARZPressure:
-    """Least-squares fit of v = v_ref (1 - (rho / rho_m)^gamma) to cells (rho veh/m, v m/s)."""
+@dataclass(frozen=True)
+class ARZPressureBounds:
+    """Physical bounds of the ARZ pressure fit.
+
+    v_ref (the empty-road speed of the equilibrium curve) lies between half the fastest observed
+    cell's speed and ``v_ref_max_mps`` (40 m/s = 144 km/h, above any free-flow speed); the jam density rho_m between the densest observed cell and
+    ``rho_m_max_vpm`` (0.2 veh/m: one car per 5 m, bumper to bumper); the exponent in
+    [``gamma_min``, ``gamma_max``]: gamma -> 0 makes p a step at rho = 0 (speed independent of
+    density), large gamma a wall at rho_m.
+    """
+
+    v_ref_max_mps: float = 40.0
+    rho_m_max_vpm: float = 0.2
+    gamma_min: float = 0.5
+    gamma_max: float = 4.0
+
+
+def fit_arz_pressure(rho_vpm, speed_mps, bounds: ARZPressureBounds | None = None) -> tuple[ARZPressure, dict]:
+    """Least-squares fit of v = v_ref (1 - (rho / rho_m)^gamma) to cells (rho veh/m, v m/s) within
+    ``bounds``; returns (pressure, report). The report holds the fitted values, the bounds used,
+    which bounds are active (the fit sits on them), the RMS residual (m/s) and the same fit
+    without upper bounds on v_ref and rho_m and with gamma down to 0.05, for comparison."""
     from scipy.optimize import least_squares
 
+    b = bounds or ARZPressureBounds()
     rho = np.asarray(rho_vpm, float).ravel()
     v = np.asarray(speed_mps, float).ravel()
     ok = np.isfinite(rho) & np.isfinite(v) & (rho > 0)
     rho, v = rho[ok], v[ok]
     if rho.size < 3 or np.ptp(rho) <= 0:
         raise ValueError("ARZ pressure calibration needs at least 3 cells with different densities")
-    x0 = [max(v.max(), 1.0) * 1.1, rho.max() * 1.2, 1.0]
+    v_top, rho_top = max(float(v.max()), 0.1), float(rho.max())
+    if v_top > b.v_ref_max_mps:
+        raise ValueError(f"a cell moves at {v_top:.1f} m/s, above the bound v_ref_max_mps = {b.v_ref_max_mps}")
 
     def resid(z):
         return z[0] * (1.0 - (rho / z[1]) ** z[2]) - v
 
-    lb = [max(v.max(), 0.1) * 0.5, rho.max() * 1.001, 0.05]
-    ub = [max(v.max(), 1.0) * 10.0, rho.max() * 50.0, 10.0]
-    x0 = np.clip(x0, lb, ub)
-    fit = least_squares(resid, x0, bounds=(lb, ub))
-    return ARZPressure(float(fit.x[0]), float(fit.x[1]), float(fit.x[2]))
+    def solve(lb, ub):
+        x0 = np.clip([v_top * 1.1, rho_top * 1.2, 1.0], lb, ub)
+        z = least_squares(resid, x0, bounds=(lb, ub)).x
+        return z, float(np.sqrt(np.mean(resid(z) ** 2)))
+
+    lb = [0.5 * v_top, rho_top * 1.001, b.gamma_min]
+    ub = [b.v_ref_max_mps, max(b.rho_m_max_vpm, rho_top * 1.05), b.gamma_max]
+    z, rmse = solve(lb, ub)
+    wide, wide_rmse = solve([0.5 * v_top, rho_top * 1.001, 0.05], [10.0 * v_top, rho_top * 50.0, 10.0])
+    names = ("v_ref_mps", "rho_m_vpm", "gamma")
+    active = [f"{n} {'lower' if abs(x - lo) <= 1e-6 * max(abs(lo), 1e-9) else 'upper'}"
+              for n, x, lo, hi in zip(names, z, lb, ub)
+              if abs(x - lo) <= 1e-6 * max(abs(lo), 1e-9) or abs(x - hi) <= 1e-6 * max(abs(hi), 1e-9)]
+    pres = ARZPressure(float(z[0]), float(z[1]), float(z[2]))
+    report = {**dict(zip(names, map(float, z))), "rms_residual_mps": rmse, "cells": int(rho.size),
+              "bounds": {"lower": dict(zip(names, map(float, lb))), "upper": dict(zip(names, map(float, ub)))},
+              "active_bounds": active,
+              "unbounded": {**dict(zip(names, map(float, wide))), "rms_residual_mps": wide_rmse}}
+    return pres, report
+
+
+def calibrate_arz_pressure(rho_vpm, speed_mps, bounds: ARZPressureBounds | None = None) -> ARZPressure:
+    """The pressure of :func:`fit_arz_pressure` (physical bounds), without the report."""
+    return fit_arz_pressure(rho_vpm, speed_mps, bounds)[0]

@@ -57,3 +57,25 @@ def test_macro_command_writes_fields_errors_and_pictures(tmp_path, capsys):
     assert len(pred) == 10 * 10 and pred.density_vpm.min() >= 0
     assert main(["macro", "--cells", str(cells), "--model", "gsom", "--out", str(out)]) == 2
     assert "needs --fd" in capsys.readouterr().err
+
+
+def test_prediction_starts_at_row_0_mid_time_and_conserves_vehicles():
+    from gsom_env.macro import GSOMSolver
+
+    fd = ScaledFD(GreenshieldsFD(25.0, 0.15), 0.5, 1.5)
+    model = gsom_model(fd)
+    n_t, n_x, sub = 5, 8, 2
+    x = (np.arange(n_x) + 0.5) / n_x
+    rho0 = 0.05 + 0.02 * np.sin(2 * np.pi * x)
+    om0 = 1.0 + 0.3 * np.cos(2 * np.pi * x)
+    rho = np.repeat(rho0[None], n_t, axis=0)
+    v = fd(rho, om0)
+    obs = CellFields(rho, v, rho * v, np.arange(n_t + 1) * 10.0, 400.0, np.repeat(om0[None], n_t, axis=0))
+    pred = predict_fields(model, obs, sub=sub, omega_init="attribute")
+    # the ring holds the same vehicles in every predicted row (the solver conserves N exactly)
+    np.testing.assert_allclose(pred.density_vpm[1:].mean(axis=1), rho0.mean(), rtol=1e-12)
+    # rows 1.. are the solver's averages over [t_j, t_j+1] of a run started at t = 5 s (row 0's mid-time)
+    run = GSOMSolver(model, 400.0 / n_x / sub).run(np.repeat(rho0, sub), np.repeat(om0, sub),
+                                                   obs.t_edges_s[1:], t0_s=5.0)
+    np.testing.assert_allclose(pred.density_vpm[1:], run.mean_rho_vpm[1:].reshape(n_t - 1, n_x, sub).mean(axis=2),
+                               rtol=1e-12)
