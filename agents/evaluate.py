@@ -78,7 +78,7 @@ def run_episodes(task: str, policy: str, jobs: list[tuple[str, float, int]], cfg
     probe.reset()
     done = np.zeros(E, dtype=bool)
     summaries: list = [None] * E
-    for _ in range(cfg.control_steps):
+    for _ in range(-(-cfg.control_steps // cfg.action_repeat)):
         actions = np.asarray(probe(core.obs), dtype=np.float64).reshape(E, core.slots)
         core.step(np.where(done[:, None], 0.0, actions))
         ended = (core.terminated | core.truncated) & ~done

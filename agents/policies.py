@@ -40,6 +40,7 @@ __all__ = ["load_policy", "policy_interface", "PythonPolicy", "INTERFACE_KEYS", 
 # many AVs it drives): taken from its config.json so it is evaluated as it was trained. The
 # physics and the protocol (ring lengths, seeds, humans) stay the task's.
 INTERFACE_KEYS = ("obs", "macro_cells", "obs_mean_speed_s", "max_speed_mps", "gap_scale_m", "action_mode",
+                  "action_repeat",
                   "speed_tracking_s", "speed_offset_mps", "max_accel_mps2", "max_decel_mps2", "failsafe_min_gap_m",
                   "num_avs", "av_share")
 

@@ -102,7 +102,9 @@ class EnvConfig:
     # time
     dt_s: float = field(default=0.1, metadata=_h("time step (s)"))
     warmup_s: float = field(default=75.0, metadata=_h("warm-up before control (s), AVs driving as humans"))
-    control_steps: int = field(default=3000, metadata=_h("steps per episode after the warm-up"))
+    control_steps: int = field(default=3000, metadata=_h("steps (of dt_s) per episode after the warm-up"))
+    action_repeat: int = field(default=1, metadata=_h("steps each action holds (its reward is their sum): 10 at "
+                                                      "dt 0.1 s is one decision per second"))
     # AV action
     action_mode: str = field(default="accel", metadata=_h("'accel': action -> acceleration; 'speed': target speed "
                                                           "(a + 1) / 2 x speed_scale; 'speed_offset': own mean speed "
@@ -142,6 +144,10 @@ class EnvConfig:
                                                           "accel": 0.05, "collision": 10.0, "uniformity": 0.0,
                                                           "failsafe": 0.0, "recon": 0.0, "fd_spread": 0.0},
                                  metadata=_h("weight of every named reward term (gsom_env.envs.reward)"))
+    reward_speed_norm: str = field(default="speed_scale", metadata=_h(
+        "divide the speed, wave and fd_spread terms by the speed scale ('speed_scale') or by the ring's uniform-flow "
+        "speed ('equilibrium': the protocol's unit, comparable across ring lengths)",
+        choices=("speed_scale", "equilibrium")))
     render_mode: str | None = field(default=None, metadata=_h("None or 'rgb_array'", choices=(None, "rgb_array")))
     task: str | None = field(default=None, metadata=_h("the task preset these values came from"))
 
@@ -396,6 +402,7 @@ def _validate(cfg: EnvConfig) -> None:  # noqa: C901 - one check per key, in ord
     _set(cfg, "warmup_s", _num(cfg, "warmup_s", lo=0, hi=1e5))
     _set(cfg, "control_steps", integer(cfg.control_steps, "config['control_steps']", lo=1, hi=10**8,
                                        error=ConfigError))
+    _set(cfg, "action_repeat", integer(cfg.action_repeat, "config['action_repeat']", lo=1, hi=1000, error=ConfigError))
     # action
     for key, top in (("max_accel_mps2", 100.0), ("max_decel_mps2", 100.0), ("speed_tracking_s", 1e4),
                      ("speed_offset_mps", 200.0), ("cell_dx_m", 1e5), ("cell_dt_s", 1e5)):
@@ -411,7 +418,7 @@ def _validate(cfg: EnvConfig) -> None:  # noqa: C901 - one check per key, in ord
     if cfg.obs_mean_speed_s > 0 and cfg.mem_steps < 1:
         raise ConfigError(f"config['obs_mean_speed_s'] = {cfg.obs_mean_speed_s} is shorter than one step dt_s = {dt}")
     steps_per_row = cfg.cell_dt_s / dt
-    if abs(steps_per_row - round(steps_per_row)) > 1e-9 * max(1.0, steps_per_row) or round(steps_per_row) < 1:
+    if abs(steps_per_row - round(steps_per_row)) > 1e-6 * max(1.0, steps_per_row) or round(steps_per_row) < 1:
         raise ConfigError(f"config['cell_dt_s'] = {cfg.cell_dt_s} must be a whole number of time steps of "
                           f"dt_s = {dt} (cells align with steps, so streaming Edie stays exact)")
     if cfg.cell_dx_m > lo:

@@ -377,11 +377,19 @@ class RingCore:
             self.episode.stats[:, _EP["nan_actions"]] += bad
         learned = self.fd1 is not None or self.fd2 is not None
         rows_before = self.recon.hist_rows.copy() if learned else None
+        self.out.reward[:] = 0.0
+        self.out.terms[:] = 0.0
+        repeat = self.config.action_repeat
         if self._two_phase:
-            self._run(self._all, 1, 1, True, True, 0)
-            self._finish_pending(self._all, True, record=True)
+            live = self._all
+            for _ in range(repeat):
+                self._run(live, 1, 1, True, True, 0)
+                self._finish_pending(live, True, record=True)
+                live = live[~(self.out.terminated[live] | self.out.truncated[live])]
+                if live.size == 0:
+                    break
         else:
-            self._run(self._all, 1, 0, True, True, 0)
+            self._run(self._all, repeat, 0, True, True, 0)
         if learned:
             done = np.flatnonzero(self.recon.hist_rows > rows_before)
             if done.size:

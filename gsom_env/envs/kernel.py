@@ -6,8 +6,9 @@ One step of env e (:func:`env_steps`, in this order):
 2. the ring step, humans by OVM with their own noise (:func:`gsom_env.micro.ring.step_ring_env`);
 3. the step streamed into the current cell row; a completed row gets its Edie fields, omega,
    statistics and E_FD sums (:mod:`gsom_env.recon.streaming`);
-4. after the warm-up: termination (collision), truncation (``control_steps``), reward terms and
-   episode statistics (:mod:`gsom_env.envs.reward`), the AVs' speed memory;
+4. after the warm-up: termination (collision), truncation (``control_steps``), reward terms
+   (added to the decision's sums: ``n_steps`` > 1 is ``action_repeat``, stopping at the episode's
+   end) and episode statistics (:mod:`gsom_env.envs.reward`), the AVs' speed memory;
 5. the observation (:mod:`gsom_env.envs.observe`).
 
 The warm-up is the same path: :func:`env_steps` with ``control=False`` (the AV slots drive as
@@ -93,6 +94,8 @@ def env_steps(e, n_steps, phase, control, record, stream_from, use_noise, st):  
             pending[e] = False
         if control:
             _tail(e, control, r, av, rec, ep, out, accel_prev, sp, rsp)
+            if out.terminated[e] or out.truncated[e]:
+                return
     if not control:
         observe_env(e, r, av, rec, out.obs, sp, rsp.dx_m)
 

@@ -1,7 +1,9 @@
 """The reward: named terms, each normalised, weighted by ``reward_weights``, summed.
 
 ``info["rewards"]`` holds the weighted terms; the reward is their sum. v_s is the speed scale
-(``EnvConfig.speed_scale``); "the latest row" is the last completed row of streaming Edie cells
+(``EnvConfig.speed_scale``), or the ring's uniform-flow speed v* with ``reward_speed_norm =
+"equilibrium"`` (then speed - wave is the protocol's score unit, comparable across ring
+lengths); "the latest row" is the last completed row of streaming Edie cells
 (:mod:`gsom_env.recon.streaming`, ``cell_dx_m`` x ``cell_dt_s``).
 
 | term | value (before its weight) | what it pays for |
@@ -16,7 +18,8 @@
 | ``recon`` | - E_FD (%) of V(rho, omega) on the latest row / 100 (population FD) | traffic the macroscopic model describes |
 | ``fd_spread`` | - RMS over the latest row's cells of (v - V(rho)) / v_s, V the population FD | an FD scatter close to one curve |
 
-Defaults (speed 1, wave 0.5, accel 0.05, collision 10, the rest 0) make a wave-damping controller
+With ``action_repeat`` k > 1 an action holds for k steps and its reward (and every term) is the
+sum over them. Defaults (speed 1, wave 0.5, accel 0.05, collision 10, the rest 0) make a wave-damping controller
 score above uncontrolled traffic (``tests/envs/test_ring_env.py``). The episode statistics of the
 evaluation protocol (speed, speed std, min gap, AV |accel| and |jerk|, fuel, braking events,
 failsafe use, wave amplitude) are accumulated in the same pass.
@@ -82,20 +85,28 @@ def reward_env(e, r, av, rec, ep, out, accel_prev, sp):  # pragma: no cover - co
         fs /= na
     w = sp.weights
     t = out.terms
-    t[e, 0] = w[0] * mean_speed / sp.v_scale
-    t[e, 1] = -w[1] * row_stats[e, 0] / sp.v_scale
-    t[e, 2] = -w[2] * row_stats[e, 1] / sp.om_scale
-    t[e, 3] = -w[3] * pen
-    t[e, 4] = -w[4] * (1.0 if out.terminated[e] else 0.0)
+    vn = ve if sp.norm_by_equilibrium and ve > 0.0 else sp.v_scale
     norm = np.sqrt(n_veh) * ve
-    t[e, 5] = w[5] * max(norm - np.sqrt(dev2), 0.0) / norm if norm > 0 else 0.0
-    t[e, 6] = -w[6] * fs
-    t[e, 7] = -w[7] * row_stats[e, 2] / 100.0
-    t[e, 8] = -w[8] * row_stats[e, 3] / sp.v_scale
-    total = 0.0
-    for i in range(t.shape[1]):
-        total += t[e, i]
-    out.reward[e] = total
+    # added, not assigned: with action_repeat > 1 a decision's reward sums its steps (zeroed by the core)
+    t0 = w[0] * mean_speed / vn
+    t1 = -w[1] * row_stats[e, 0] / vn
+    t2 = -w[2] * row_stats[e, 1] / sp.om_scale
+    t3 = -w[3] * pen
+    t4 = -w[4] * (1.0 if out.terminated[e] else 0.0)
+    t5 = w[5] * max(norm - np.sqrt(dev2), 0.0) / norm if norm > 0 else 0.0
+    t6 = -w[6] * fs
+    t7 = -w[7] * row_stats[e, 2] / 100.0
+    t8 = -w[8] * row_stats[e, 3] / vn
+    t[e, 0] += t0
+    t[e, 1] += t1
+    t[e, 2] += t2
+    t[e, 3] += t3
+    t[e, 4] += t4
+    t[e, 5] += t5
+    t[e, 6] += t6
+    t[e, 7] += t7
+    t[e, 8] += t8
+    out.reward[e] += t0 + t1 + t2 + t3 + t4 + t5 + t6 + t7 + t8
     st = ep.stats[e]
     st[0] += 1.0
     st[1] += mean_speed

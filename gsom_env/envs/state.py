@@ -95,6 +95,7 @@ class StepSpec(NamedTuple):
     control_steps: int
     analytic_err: bool
     human_min_gap: float
+    norm_by_equilibrium: bool
     weights: np.ndarray  # (len(REWARD_TERMS),)
 
 
@@ -130,6 +131,7 @@ def make_spec(cfg: EnvConfig, obs_mode: int, analytic_err: bool, data_driven: bo
         use_mean_speed=cfg.mem_steps > 0, mem_steps=cfg.mem_steps, control_steps=int(cfg.control_steps),
         analytic_err=analytic_err,
         human_min_gap=-1.0 if cfg.human_failsafe_min_gap_m is None else float(cfg.human_failsafe_min_gap_m),
+        norm_by_equilibrium=cfg.reward_speed_norm == "equilibrium",
         weights=np.array(cfg.weights, dtype=np.float64))
 
 

@@ -17,9 +17,10 @@ def reward_terms_reference(core):
         fs = np.mean([abs(av.commanded[e, q] - av.ext_accel[e, j]) / sp.max_decel for q, j in avs]) if avs else 0.0
         target = np.full(n, core.episode.v_eq[e])
         uni = max(np.linalg.norm(target) - np.linalg.norm(r.speed_mps[e] - target), 0) / np.linalg.norm(target)
-        out[e] = [mean_speed[e] / sp.v_scale, -rec.row_stats[e, 0] / sp.v_scale, -rec.row_stats[e, 1] / sp.om_scale,
+        vn = core.episode.v_eq[e] if sp.norm_by_equilibrium and core.episode.v_eq[e] > 0 else sp.v_scale
+        out[e] = [mean_speed[e] / vn, -rec.row_stats[e, 0] / vn, -rec.row_stats[e, 1] / sp.om_scale,
                   -pen, -float(core.terminated[e]), uni, -fs, -rec.row_stats[e, 2] / 100.0,
-                  -rec.row_stats[e, 3] / sp.v_scale]
+                  -rec.row_stats[e, 3] / vn]
     return out * sp.weights
 
 

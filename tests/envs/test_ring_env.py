@@ -109,9 +109,11 @@ def test_streaming_edie_equals_offline_edie_and_oracle_omega():
     np.testing.assert_allclose(hist[..., 3][ok], om[ok], rtol=0, atol=1e-9)
 
 
-def test_reward_terms_and_observation_match_the_references_and_info_is_complete():
+@pytest.mark.parametrize("norm", ["speed_scale", "equilibrium"])
+def test_reward_terms_and_observation_match_the_references_and_info_is_complete(norm):
     weights = {t: 0.3 + 0.1 * i for i, t in enumerate(REWARD_TERMS)}
-    venv = RingMixedSB3VecEnv(6, config={**SHORT, "control_steps": 200, "reward_weights": weights})
+    venv = RingMixedSB3VecEnv(6, config={**SHORT, "control_steps": 200, "reward_weights": weights,
+                                         "reward_speed_norm": norm})
     venv.reset()
     rng = np.random.default_rng(0)
     for _ in range(80):
@@ -313,3 +315,24 @@ def test_default_reward_ranks_a_wave_damping_controller_above_uncontrolled_traff
         returns[name] = total.mean()
     assert returns["pi_saturation"] > returns["human"]
     assert returns["followerstopper"] > returns["human"]
+
+
+def test_action_repeat_sums_the_reward_of_its_steps_and_stops_at_the_end():
+    from gsom_env.envs.core import RingCore
+
+    cfg = {**SHORT, "control_steps": 23}
+    one, rep = RingCore(2, cfg), RingCore(2, {**cfg, "action_repeat": 5})
+    for c in (one, rep):
+        c.seed(3)
+        c.reset()
+    a = np.array([[0.3], [-0.2]])
+    total = np.zeros(2)
+    for i in range(23):
+        one.step(a)
+        total += one.reward
+        if i % 5 == 4 or i == 22:
+            rep.step(a)
+            np.testing.assert_allclose(rep.reward, total, rtol=1e-12)
+            np.testing.assert_array_equal(rep.ring.position_m, one.ring.position_m)
+            total[:] = 0.0
+    assert rep.truncated.all() and rep.episode.control_step[0] == 23

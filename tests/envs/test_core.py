@@ -1,0 +1,169 @@
+"""The batched core: one seeding convention, batch independence, the failsafe on every task,
+and clear errors for infeasible starts and misuse."""
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import gsom_env  # noqa: F401
+from gsom_env.envs import ENV_ID, ConfigError
+from gsom_env.envs.core import RingCore, ResetNeeded
+from gsom_env.envs.sb3 import RingMixedSB3VecEnv
+
+SHORT = {"control_steps": 200, "warmup_s": 10.0}
+NOISY = {**SHORT, "human_accel_noise_mps2": 0.3}
+
+
+@pytest.mark.parametrize("task, cfg", [(None, SHORT), ("hetero", SHORT), (None, NOISY)])
+def test_single_env_equals_vector_env0_sb3_env0_and_the_protocol_episode(task, cfg):
+    seed = 11
+    rng = np.random.default_rng(0)
+    actions = rng.uniform(-1, 1, (200, 3, 1)).astype(np.float32)
+    single = gym.make(ENV_ID, config=cfg, task=task).unwrapped
+    vec = gym.make_vec(ENV_ID, num_envs=3, vectorization_mode="vector_entry_point", config=cfg, task=task)
+    sb3 = RingMixedSB3VecEnv(3, config=cfg, task=task, seed=seed)
+    proto = RingCore(2, cfg) if task is None else None
+    o1, _ = single.reset(seed=seed)
+    o2, _ = vec.reset(seed=seed)
+    o3 = sb3.reset()
+    slots = single.action_space.shape[0]
+    for t in range(200):
+        a = np.repeat(actions[t], slots, axis=1)
+        np.testing.assert_array_equal(o1, o2[0])
+        np.testing.assert_array_equal(o1, o3[0])
+        o1, r1, term, trunc, _ = single.step(a[0])
+        o2, r2, *_ = vec.step(a)
+        o3, r3, *_ = sb3.step(a)
+        assert r1 == pytest.approx(r2[0], abs=0) and r1 == pytest.approx(float(r3[0]), rel=1e-6)
+        if term or trunc:
+            break
+    if proto is not None:  # the protocol gives each env its own seed: env 1 seeded 11 = the single env
+        single.reset(seed=seed)
+        proto.seed_each([5, seed])
+        proto.reset()
+        np.testing.assert_array_equal(proto.obs[1], single.core.obs[0])
+
+
+def test_vector_seeds_share_no_stream_and_results_do_not_depend_on_the_batch():
+    a, b = RingCore(8, NOISY), RingCore(8, NOISY)
+    a.seed(0)
+    b.seed(1)
+    keys = set(a.drivers.noise_key.tolist()) | set(b.drivers.noise_key.tolist())
+    assert len(keys) == 16  # 16 distinct noise streams
+    a.reset()
+    b.reset()
+    lengths = set(a.ring.ring_length_m.tolist()) | set(b.ring.ring_length_m.tolist())
+    assert len(lengths) == 16  # and distinct episode draws
+    # one env alone and the same seed inside a bigger, shuffled batch: identical trajectories
+    alone, batch = RingCore(1, NOISY), RingCore(4, NOISY)
+    alone.seed_each([42])
+    batch.seed_each([7, 42, 3, 9])
+    alone.reset()
+    batch.reset()
+    for _ in range(150):
+        alone.step(np.full((1, 1), 0.2))
+        batch.step(np.full((4, 1), 0.2))
+    np.testing.assert_array_equal(alone.ring.position_m[0], batch.ring.position_m[1])
+
+
+PROTOCOL_LENGTHS = {"sugiyama22": [200.0, 220.0, 245.0, 270.0, 300.0], "paper600": [540.0, 600.0, 660.0],
+                    "hetero": [360.0, 400.0, 440.0, 480.0, 520.0]}
+
+
+def _pattern(name, t, rng, shape):
+    if name == "half_throttle":
+        return np.full(shape, 0.5)
+    if name == "full_throttle":
+        return np.ones(shape)
+    if name == "random":
+        return rng.uniform(-1, 1, shape)
+    if name == "brake":
+        return -np.ones(shape)
+    return np.full(shape, 1.0 if (t // 100) % 2 == 0 else -1.0)  # 10 s bang-bang
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("task", list(PROTOCOL_LENGTHS))
+@pytest.mark.parametrize("mode", ["accel", "speed"])
+def test_failsafe_holds_for_any_action_on_every_task_and_protocol_length(task, mode):
+    """8 rings per protocol length, 3000 steps of constant +0.5 and full throttle, random
+    actions, always braking and bang-bang: no collision (the AV never hits its leader, and its
+    humans' emergency brake keeps them off a braking AV)."""
+    lengths = PROTOCOL_LENGTHS[task]
+    rng = np.random.default_rng(1)
+    for name in ("half_throttle", "full_throttle", "random", "brake", "bang_bang"):
+        core = _task_core(task, 8 * len(lengths), {"max_ring_length_m": max(lengths), "action_mode": mode})
+        core.seed_each(range(1000, 1000 + core.E))
+        for i, L in enumerate(lengths):
+            core.reset(range(8 * i, 8 * i + 8), {"ring_length_m": L})
+        for t in range(3000):
+            core.step(_pattern(name, t, rng, (core.E, core.slots)))
+            assert not core.terminated.any(), (task, mode, name, t, core.ring.min_gap_m.min())
+        assert core.truncated.all()
+
+
+def _task_core(task, n, cfg):
+    from gsom_env.envs.config import make_config
+
+    return RingCore(n, make_config(cfg, task))
+
+
+def test_step_before_reset_and_after_the_end_raise_reset_needed():
+    core = RingCore(2, SHORT)
+    with pytest.raises(ResetNeeded, match="never reset"):
+        core.step(np.zeros((2, 1)))
+    env = gym.make(ENV_ID, config={**SHORT, "control_steps": 3}).unwrapped
+    env.reset(seed=0)
+    for _ in range(3):
+        *_, trunc, _ = env.step(np.zeros(1, np.float32))
+    assert trunc
+    with pytest.raises(ResetNeeded, match="call reset"):
+        env.step(np.zeros(1, np.float32))
+
+
+@pytest.mark.parametrize("length", [115.0, 120.0, 150.0, 176.0])
+def test_a_ring_too_short_for_its_drivers_is_refused_with_the_minimum_length(length):
+    with pytest.raises(ConfigError, match="minimum feasible ring length 176.0 m"):
+        RingCore(1, {"ring_length_m": length})
+
+
+def test_a_warmup_collision_is_refused_at_reset():
+    cfg = {**SHORT, "human_failsafe_min_gap_m": None, "initial_perturbation_m": 3.0,
+           "human": {"tau_s": 3.0, "beta_per_s": 0.0, "s0_m": 2.0, "time_gap_s": 0.3, "v_free_mps": 30.0},
+           "ring_length_m": 200.0}
+    core = RingCore(1, cfg)
+    core.seed(0)
+    with pytest.raises(ValueError, match="warm-up.*collision"):
+        core.reset()
+
+
+def test_infos_never_hold_nan_and_flag_the_reconstruction_error():
+    env = gym.make(ENV_ID, config={**SHORT, "warmup_s": 0.0, "cell_dt_s": 5.0}).unwrapped
+    _, info = env.reset(seed=0)
+    assert info["recon_error"] == 0.0 and info["recon_error_valid"] is False
+    for _ in range(120):
+        _, _, _, _, info = env.step(np.zeros(1, np.float32))
+        for k, v in info.items():
+            assert not (isinstance(v, float) and v != v), k
+            assert not (isinstance(v, np.ndarray) and v.dtype.kind == "f" and np.isnan(v).any()), k
+    assert info["recon_error_valid"] is True and info["recon_error"] > 0
+
+
+def test_numpy_scalars_are_accepted_and_memory_hungry_batches_refused():
+    cfg = {"ring_length_m": np.float32(240.0), "num_vehicles": np.int64(22), "control_steps": np.int32(50),
+           "dt_s": np.float64(0.1), "human": {"tau_s": np.float64(1.0)}}
+    core = RingCore(np.int64(2), cfg)
+    core.seed(np.int64(1))
+    core.reset()
+    core.step(np.zeros((2, 1), np.float32))
+    with pytest.raises(ValueError, match="memory"):
+        RingCore(10_000_000, {})
+
+
+def test_sb3_helpers_answer_per_index_and_refuse_partial_set_attr():
+    venv = RingMixedSB3VecEnv(3, config=SHORT)
+    assert venv.get_attr("render_mode", indices=[0, 2]) == ["rgb_array", "rgb_array"]
+    assert len(venv.env_method("get_attr", "render_mode", indices=[1])) == 1
+    venv.set_attr("render_mode", "rgb_array")
+    with pytest.raises(ValueError, match="share one batched core"):
+        venv.set_attr("render_mode", None, indices=[1])
