@@ -55,6 +55,7 @@ class TrainConfig:
     eval_freq_steps: int = field(default=200_000, metadata=_h("env steps between evaluations"))
     checkpoint_freq_steps: int = field(default=500_000, metadata=_h("env steps between checkpoints"))
     learning_rate: float = field(default=3e-4, metadata=_h("Adam learning rate"))
+    lr_schedule: str = field(default="constant", metadata=_h("'constant', or 'linear' decay to 0 over the run"))
     n_steps: int = field(default=512, metadata=_h("PPO rollout length per env"))
     batch_size: int = field(default=2048, metadata=_h("PPO minibatch size"))
     n_epochs: int = field(default=10, metadata=_h("PPO epochs per rollout"))
@@ -83,6 +84,8 @@ class TrainConfig:
                           ("residual_mps", 0.0, 50.0)):
             setattr(self, k, number(getattr(self, k), f"train config {k}", lo=lo, hi=hi))
         self.net_arch = tuple(integer(w, "train config net_arch", lo=1, hi=8192) for w in self.net_arch)
+        if self.lr_schedule not in ("constant", "linear"):
+            raise GsomError(f"lr_schedule must be 'constant' or 'linear', got {self.lr_schedule!r}")
         if self.residual_on is not None and self.residual_on != "pi_saturation":
             raise GsomError(f"residual_on={self.residual_on!r}: residual policies are built on 'pi_saturation'")
 
@@ -206,14 +209,15 @@ def train(cfg: TrainConfig, out_dir, *, resume: bool = False, progress: bool = T
     if resume and latest is None:
         print(f"no checkpoint in {out / 'checkpoints'}: starting from scratch", file=sys.stderr)
     policy_kwargs = {"net_arch": list(cfg.net_arch), "log_std_init": cfg.log_std_init}
+    lr = cfg.learning_rate if cfg.lr_schedule == "constant" else (lambda progress: cfg.learning_rate * progress)
     if cfg.algo == "ppo":
-        model = PPO("MlpPolicy", venv, learning_rate=cfg.learning_rate, n_steps=cfg.n_steps, batch_size=cfg.batch_size,
+        model = PPO("MlpPolicy", venv, learning_rate=lr, n_steps=cfg.n_steps, batch_size=cfg.batch_size,
                     n_epochs=cfg.n_epochs, gamma=cfg.gamma, gae_lambda=cfg.gae_lambda, ent_coef=cfg.ent_coef,
                     clip_range=cfg.clip_range, policy_kwargs=policy_kwargs, tensorboard_log=str(out / "tb"),
                     seed=cfg.seed, device="cpu", verbose=0)
     else:
         policy_kwargs.pop("log_std_init")
-        model = SAC("MlpPolicy", venv, learning_rate=cfg.learning_rate, gamma=cfg.gamma, policy_kwargs=policy_kwargs,
+        model = SAC("MlpPolicy", venv, learning_rate=lr, gamma=cfg.gamma, policy_kwargs=policy_kwargs,
                     tensorboard_log=str(out / "tb"), seed=cfg.seed, device="cpu", train_freq=1,
                     gradient_steps=max(1, cfg.num_envs // 8), verbose=0)
     remaining = cfg.timesteps

@@ -85,7 +85,10 @@ class EnvConfig:
     human_distribution: Any = field(default=None, metadata=_h("'default' or a dict of DriverDistribution ranges: "
                                                               "per-driver draws"))
     drivers_csv: str | None = field(default=None, metadata=_h("calibrated drivers (gsom-env attributes) to resample "
-                                                              "humans from"))
+                                                              "the humans from (its HV rows if it has any)"))
+    av_drivers_csv: str | None = field(default=None, metadata=_h(
+        "calibrated drivers to resample the AV slots' own OVM parameters from (used while they drive as themselves: "
+        "the warm-up and av_policy='human'), e.g. ACC-on followers"))
     human_accel_noise_mps2: float = field(default=0.0, metadata=_h("std of additive acceleration noise of every "
                                                                    "human (m/s^2)"))
     human_failsafe_min_gap_m: float | None = field(
@@ -190,8 +193,10 @@ class EnvConfig:
         if self.max_speed_mps is not None:
             return float(self.max_speed_mps)
         dist = self.human_distribution
-        if self.drivers_csv is not None:
-            return 25.0 if dist is None else float(_dist_range(dist, "v_free_mps")[1])
+        tables = [p for p in (self.drivers_csv, self.av_drivers_csv) if p is not None]
+        if tables:
+            v = max(_table_vmax(str(p)) for p in tables)
+            return max(v, float(self.human["v_free_mps"]) if self.drivers_csv is None else v)
         if dist is not None:
             return float(_dist_range(dist, "v_free_mps")[1])
         return float(self.human["v_free_mps"])
@@ -321,6 +326,26 @@ def _pair(value, key, *, lo=None, hi=None) -> tuple[float, float]:
     return a, b
 
 
+def _table_vmax(path: str) -> float:
+    """Largest free-flow speed of the usable drivers of a table (cached per file and mtime)."""
+    import os
+
+    return _table_vmax_cached(path, os.path.getmtime(path) if os.path.exists(path) else 0.0)
+
+
+@__import__("functools").lru_cache(maxsize=32)
+def _table_vmax_cached(path: str, mtime: float) -> float:
+    from ..recon.drivers import read_drivers
+
+    d = read_drivers(path)
+    if "status" in d:
+        d = d[d["status"] == "ok"]
+    v = d["v_free_mps"].dropna()
+    if len(v) == 0:
+        raise ConfigError(f"drivers table {path} has no usable calibrated driver (status ok, finite v_free_mps)")
+    return float(min(max(v.max(), 1.0), 200.0))
+
+
 def _dist_range(dist, name):
     from ..micro.population import DriverDistribution
 
@@ -384,9 +409,10 @@ def _validate(cfg: EnvConfig) -> None:  # noqa: C901 - one check per key, in ord
     _set(cfg, "human", hum)
     if cfg.human_distribution is not None and cfg.human_distribution != "default":
         _check_distribution(cfg.human_distribution)
-    if cfg.drivers_csv is not None and not isinstance(cfg.drivers_csv, (str, bytes)) and not hasattr(
-            cfg.drivers_csv, "__fspath__"):
-        raise ConfigError(f"config['drivers_csv'] must be a path, got {cfg.drivers_csv!r}")
+    for key in ("drivers_csv", "av_drivers_csv"):
+        v = getattr(cfg, key)
+        if v is not None and not isinstance(v, (str, bytes)) and not hasattr(v, "__fspath__"):
+            raise ConfigError(f"config[{key!r}] must be a path, got {v!r}")
     _set(cfg, "human_accel_noise_mps2", _num(cfg, "human_accel_noise_mps2", lo=0, hi=20))
     _set(cfg, "human_omega_L", _num(cfg, "human_omega_L", lo=-50, hi=50))
     if cfg.human_failsafe_min_gap_m is not None:

@@ -126,6 +126,7 @@ class RingCore:
         self._all = np.arange(E, dtype=np.int64)
         self._row_info_cache: dict = {}
         self._distribution = self._population(cfg)
+        self._av_distribution = self._av_population(cfg)
         self._use_noise = bool(np.any(self.drivers.noise_std_mps2 > 0))
         self._state = KernelState(self.ring, self.drivers, self.av, self.recon, self.episode, self.out, self._pending,
                                   self._pos_prev, self._accel_prev, self.spec, self.rspec)
@@ -149,6 +150,15 @@ class RingCore:
             if self.mapping.report.get("kinematics") != "streaming":
                 raise ConfigError(f"{cfg.mapping_path} was not trained on streamed features (kinematics "
                                   "'streaming'); train it with scripts/train_env_mapping.py")
+
+    @staticmethod
+    def _av_population(cfg: EnvConfig):
+        if cfg.av_drivers_csv is None:
+            return None
+        from ..micro.population import DriverDistribution
+        from ..recon.drivers import read_drivers
+
+        return DriverDistribution.from_drivers_table(read_drivers(cfg.av_drivers_csv), vehicle_type=None)
 
     @staticmethod
     def _population(cfg: EnvConfig):
@@ -247,14 +257,25 @@ class RingCore:
 
     def _draw_drivers(self, ids) -> None:
         d, p = self.drivers, self._params
-        if self._distribution is not None:
+        names = ("tau_s", "beta_per_s", "s0_m", "time_gap_s", "v_free_mps")
+        if self._distribution is not None or self._av_distribution is not None:
             for e in ids:
-                draw = self._distribution.sample((self.N,), self._rngs[e])
-                q = draw.params
-                for name in ("tau_s", "beta_per_s", "s0_m", "time_gap_s", "v_free_mps"):
-                    getattr(p, name)[e] = getattr(q, name)
+                if self._distribution is not None:
+                    draw = self._distribution.sample((self.N,), self._rngs[e])
+                    for name in names:
+                        getattr(p, name)[e] = getattr(draw.params, name)
+                    d.noise_std_mps2[e] = draw.accel_noise_mps2
+                else:  # the config's humans (AV slots move between episodes)
+                    for name in names:
+                        getattr(p, name)[e] = self.config.human[name]
+                    d.noise_std_mps2[e] = self.config.human_accel_noise_mps2
+                if self._av_distribution is not None:  # the AV slots' own parameters
+                    slots = self.av.av_idx[e, : self.av.n_avs[e]]
+                    draw = self._av_distribution.sample((slots.size,), self._rngs[e])
+                    for name in names:
+                        getattr(p, name)[e, slots] = getattr(draw.params, name)
+                    d.noise_std_mps2[e, slots] = 0.0
                 p.length_m[e] = self.length
-                d.noise_std_mps2[e] = draw.accel_noise_mps2
             d.inv_tau[ids] = 1.0 / p.tau_s[ids]
             d.beta[ids] = p.beta_per_s[ids]
             d.s0_m[ids] = p.s0_m[ids]

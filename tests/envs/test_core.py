@@ -167,3 +167,28 @@ def test_sb3_helpers_answer_per_index_and_refuse_partial_set_attr():
     venv.set_attr("render_mode", "rgb_array")
     with pytest.raises(ValueError, match="share one batched core"):
         venv.set_attr("render_mode", None, indices=[1])
+
+
+def test_calibrated_populations_drive_humans_and_avs(tmp_path):
+    import pandas as pd
+
+    rows = [("h%d" % i, "HV", 1.0 + 0.05 * i, 1.0, 3.0 + 0.1 * i, 0.5, 14.0 + i, "ok") for i in range(6)]
+    rows += [("a%d" % i, "AV", 1.5, 0.6, 5.0, 1.2, 20.0, "ok") for i in range(3)]
+    rows += [("bad", "HV", np.nan, 1.0, 3.0, 0.5, 15.0, "too_short")]
+    table = pd.DataFrame(rows, columns=["vehicle_id", "vehicle_type", "tau_s", "beta_per_s", "s0_m", "T_s",
+                                        "v_free_mps", "status"])
+    path = tmp_path / "drivers.csv"
+    table.to_csv(path, index=False)
+    core = RingCore(2, {**SHORT, "drivers_csv": str(path), "av_drivers_csv": str(path), "num_avs": 3,
+                        "av_policy": "human", "ring_length_m": 260.0})
+    core.seed(0)
+    core.reset()
+    p = core.driver_params(0)
+    av = core.av_indices(0)
+    humans = np.setdiff1d(np.arange(core.N), av)
+    assert set(np.round(p.v_free_mps[humans], 6)) <= set(np.round(table.v_free_mps[:6], 6))  # HV rows only
+    assert set(np.round(p.v_free_mps[av], 6)) <= set(np.round(table.v_free_mps, 6))
+    assert core.spec.v_scale == 20.0  # the tables' largest free speed
+    for _ in range(100):
+        core.step(np.zeros((2, core.slots)))
+    assert np.isfinite(core.ring.position_m).all() and not core.terminated.any()
