@@ -24,7 +24,7 @@ is the whole step.
 
 from __future__ import annotations
 
-from numba import njit, prange
+from numba import get_num_threads, njit, prange
 
 from ..micro.ring import step_ring_env
 from ..recon.streaming import clear_row_env, complete_row_env, finish_row_env, stream_env
@@ -56,12 +56,12 @@ def _tail(e, control, r, av, rec, ep, out, accel_prev, sp, rsp):  # pragma: no c
     observe_env(e, r, av, rec, out.obs, sp, rsp.dx_m)
 
 
-@njit(cache=True, error_model="numpy")
-def env_steps(e, n_steps, phase, control, record, stream_from, use_noise, st):  # pragma: no cover - compiled
-    """``n_steps`` steps of env ``e`` of the :class:`~gsom_env.envs.state.KernelState` ``st``
-    (module doc). Everything is written in place; the per-env functions are compiled separately."""
-    r, d, av, rec, ep, out = st.ring, st.drivers, st.av, st.recon, st.episode, st.out
-    pending, pos_prev, accel_prev, sp, rsp = st.pending, st.pos_prev, st.accel_prev, st.spec, st.rspec
+@njit(cache=True, error_model="numpy", inline="always")
+def env_steps(e, n_steps, phase, control, record, stream_from, use_noise, r, d, av, rec, ep, out, pending, pos_prev,
+              accel_prev, sp, rsp):  # pragma: no cover - compiled
+    """``n_steps`` steps of env ``e`` (module doc); everything is written in place. Inlined into
+    the runners, which take the state's tuples out of the structref once per call (not per env:
+    every array taken out of it costs reference counting)."""
     use_ctrl = control and sp.external
     pos, accel = r.position_m, r.accel_mps2
     n_veh = pos.shape[1]
@@ -102,11 +102,21 @@ def env_steps(e, n_steps, phase, control, record, stream_from, use_noise, st):  
 
 @njit(cache=True)
 def run_serial(ids, n_steps, phase, control, record, stream_from, use_noise, st):  # pragma: no cover - compiled
+    """The envs of ``ids``, one after the other."""
+    r, d, av, rec, ep, out = st.ring, st.drivers, st.av, st.recon, st.episode, st.out
+    pending, pos_prev, accel_prev, sp, rsp = st.pending, st.pos_prev, st.accel_prev, st.spec, st.rspec
     for t in range(ids.size):
-        env_steps(ids[t], n_steps, phase, control, record, stream_from, use_noise, st)
+        env_steps(ids[t], n_steps, phase, control, record, stream_from, use_noise, r, d, av, rec, ep, out, pending,
+                  pos_prev, accel_prev, sp, rsp)
 
 
 @njit(cache=True, parallel=True)
 def run_parallel(ids, n_steps, phase, control, record, stream_from, use_noise, st):  # pragma: no cover - compiled
-    for t in prange(ids.size):
-        env_steps(ids[t], n_steps, phase, control, record, stream_from, use_noise, st)
+    """The envs of ``ids`` in chunks on numba's threads (envs are independent: same results)."""
+    n_chunks = 8 * get_num_threads()
+    size = (ids.size + n_chunks - 1) // n_chunks
+    for c in prange(n_chunks):
+        lo = c * size
+        hi = min(ids.size, lo + size)
+        if lo < hi:
+            run_serial(ids[lo:hi], n_steps, phase, control, record, stream_from, use_noise, st)
