@@ -15,13 +15,15 @@ ring length, or (default, ``lengths=None``) drawn per episode from the task's ra
 
 **Human spread h** (heterogeneity): every range [lo, hi] of the human
 :class:`~gsom_env.micro.population.DriverDistribution` (tau, beta, s0, T, V_f and the per-driver
-acceleration-noise std) is scaled about its centre c: [c - h (hi - lo) / 2, c + h (hi - lo) / 2].
-h = 0: every human is the centre driver (homogeneous; the noise std stays); h = 1: the task's
-own distribution (``hetero``: the defaults). A task with identical humans (sugiyama22, paper600)
-gets the distribution centred on its humans with the default distribution's relative widths
-(e.g. tau +- 1/3) and its own noise. For a calibrated population (``drivers``) every parameter
-is scaled about the population's median: p' = median + h (p - median). A range that would leave
-the model's domain (tau, T <= 0; beta, s0, V_f, noise < 0) is refused with the largest valid h.
+acceleration-noise std) is scaled about its centre c: [c - h (hi - lo) / 2, c + h (hi - lo) / 2]
+(the noise range's low end stops at 0). h = 0: every human is the centre driver (homogeneous
+parameters and noise std; the noise itself stays); h = 1: the task's own distribution
+(``hetero``: the defaults; valid up to h = 2.5, where s0's range reaches 0). A task with
+identical humans (sugiyama22, paper600) gets the distribution centred on its humans with the
+default distribution's relative widths (e.g. tau +- 1/3) and its own noise. For a calibrated
+population (``drivers``) every parameter is scaled about the population's median:
+p' = median + h (p - median). A range that would leave the model's domain (tau, T <= 0; beta,
+s0, V_f, noise < 0) is refused with the largest valid h.
 ``human_spreads=(None,)`` (default) keeps the task's humans untouched.
 
 **Populations.** ``drivers`` (a ``gsom-env attributes`` table) resamples the humans from its
@@ -48,7 +50,7 @@ feasible) until the batch ends.
 
 **Metrics per episode** (:data:`METRICS`; the protocol's where the names agree): mean speed,
 speed std, throughput, FD spread, wave std, omega mean (over the episode's cells) and omega
-spread, reconstruction error E_FD, collision, minimum gap, the protocol score, and the wave
+spread, reconstruction error E_FD, collision, minimum gap, the protocol score, the uniform-flow speed, and the wave
 growth (string stability) three ways: ``linear_growth_s2``, the low-frequency growth coefficient
 of the drawn ring (:func:`gsom_env.micro.ovm.ring_low_frequency_growth` summed over the
 OVM-driven vehicles at the ring's uniform-flow gaps; > 0: the ring's humans amplify long waves;
@@ -84,7 +86,7 @@ STUDY_VERSION = "gsom_env-study-v1"
 UNCONTROLLED = "human"  # the controller that is uncontrolled traffic (agents.controllers.HumanBaseline)
 METRICS = ("mean_speed_mps", "speed_std_mps", "throughput_vph", "fd_spread_vph", "omega_mean", "omega_spread",
            "recon_error", "wave_std_mps", "linear_growth_s2", "unstable_share", "wave_growth_per_s", "collision",
-           "min_gap_m", "score")
+           "min_gap_m", "score", "equilibrium_speed_mps")
 SPREAD_KEYS = ("tau_s", "beta_per_s", "s0_m", "time_gap_s", "v_free_mps", "accel_noise_mps2")
 TABLE_KEYS = ("tau_s", "beta_per_s", "s0_m", "T_s", "v_free_mps")
 _POSITIVE = ("tau_s", "time_gap_s", "T_s")  # the rest must stay >= 0
@@ -180,7 +182,7 @@ def spread_ranges(base, h: float) -> dict:
     for name in SPREAD_KEYS:
         lo, hi = (float(v) for v in getattr(base, name))
         c, w = (lo + hi) / 2.0, h * (hi - lo) / 2.0
-        new = (c - w, c + w)
+        new = (max(c - w, 0.0) if name == "accel_noise_mps2" else c - w, c + w)
         bad = new[0] <= 0 if name in _POSITIVE else new[0] < 0
         if bad:
             limit = c / ((hi - lo) / 2.0)
