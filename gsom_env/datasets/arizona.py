@@ -1,6 +1,7 @@
 """Stern et al. (2018) Arizona ring experiment A: 20 vehicles, 30 Hz, ~260 m ring.
 
-Files ``Vehicle_{i}_Experiment_A.csv.gz``, headerless: time (s), speed (m/s), cumulative
+Folder ``ring_stern2018_arizona_expA`` of the data registry. Files ``Vehicle_{i}_Experiment_A.csv``
+(or ``.csv.gz``), headerless: time (s), speed (m/s), cumulative
 (unwrapped) distance along the ring (m), bumper-to-bumper gap to the leader (m). The leader of
 vehicle i is vehicle i - 1 (vehicle 1 follows vehicle 20).
 
@@ -19,7 +20,7 @@ import numpy as np
 import pandas as pd
 
 from ..micro.trajectory import validate_trajectory
-from .base import LoadedData, default_data_dir, require
+from .base import LoadedData, dataset_folder, find_file
 
 __all__ = ["load_arizona_ring"]
 
@@ -31,10 +32,10 @@ def load_arizona_ring(data_dir: Path | None = None, *, resample_hz: float | None
 
     ``resample_hz`` keeps every n-th sample (30 Hz / n) when given, e.g. 10.
     """
-    folder = require(Path(data_dir or default_data_dir()) / FOLDER, "Arizona ring data")
+    folder = dataset_folder(FOLDER, data_dir)
     raw = {}
     for i in range(1, 21):
-        a = np.loadtxt(folder / f"Vehicle_{i}_Experiment_A.csv.gz", delimiter=",")
+        a = np.loadtxt(find_file(folder, f"Vehicle_{i}_Experiment_A.csv"), delimiter=",")
         raw[i] = a
     n = min(len(a) for a in raw.values())
     dropped = {"samples past the shortest vehicle's record": sum(len(a) - n for a in raw.values())}

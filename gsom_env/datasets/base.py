@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -10,7 +9,7 @@ import pandas as pd
 
 from ..micro.trajectory import ValidationReport
 
-__all__ = ["LoadedData", "default_data_dir", "require"]
+__all__ = ["LoadedData", "default_data_dir", "require", "dataset_folder", "find_file"]
 
 
 @dataclass
@@ -38,12 +37,32 @@ class LoadedData:
 
 
 def default_data_dir() -> Path:
-    """``$GSOM_ENV_DATA`` or ``../shared/data`` relative to the working directory."""
-    return Path(os.environ.get("GSOM_ENV_DATA", Path.cwd() / ".." / "shared" / "data")).resolve()
+    """The data folder of :mod:`gsom_env.datasets.registry`: ``$GSOM_ENV_DATA``, else the user cache
+    (``~/.cache/gsom_env`` on Linux), where ``gsom-env data fetch NAME`` puts dataset NAME."""
+    from .registry import data_dir
+
+    return data_dir()
+
+
+def dataset_folder(name: str, data_dir: Path | str | None = None) -> Path:
+    """``data_dir / name`` (default :func:`default_data_dir`), or a clear error saying how to get it."""
+    from .registry import dataset_dir
+
+    return dataset_dir(name, data_dir)
+
+
+def find_file(folder: Path, name: str) -> Path:
+    """``folder / name``, or its gzip-compressed copy ``name.gz`` (the shared copies are gzipped;
+    ``gsom-env data fetch`` keeps the upstream, uncompressed files)."""
+    for cand in (folder / name, folder / (name + ".gz")):
+        if cand.is_file():
+            return cand
+    raise FileNotFoundError(f"{folder / name} not found (nor {name}.gz); fetch the dataset again with "
+                            f"`gsom-env data fetch {folder.name}`")
 
 
 def require(path: Path, what: str) -> Path:
     if not path.exists():
-        raise FileNotFoundError(f"{what}: {path} not found; pass data_dir= (or set GSOM_ENV_DATA) to the folder "
-                                "holding the shared datasets")
+        raise FileNotFoundError(f"{what}: {path} not found; run `gsom-env data fetch {path.name}`, set GSOM_ENV_DATA "
+                                "to a folder holding it, or pass data_dir=")
     return path

@@ -16,7 +16,7 @@ import pandas as pd
 
 from ..micro.ngsim import FT_TO_M
 from ..micro.trajectory import validate_trajectory
-from .base import LoadedData, default_data_dir, require
+from .base import LoadedData, dataset_folder, find_file
 
 __all__ = ["load_ngsim_pairs"]
 
@@ -31,7 +31,7 @@ def _period(src: str) -> str:
 def load_ngsim_pairs(data_dir: Path | None = None, *, periods: list[str] | None = None,
                      split: str | None = None) -> LoadedData:
     """``periods`` like ``["0400pm"]`` and ``split`` (``train``/``test``) filter the manifest."""
-    folder = require(Path(data_dir or default_data_dir()) / FOLDER, "NGSIM I-80 pairs")
+    folder = dataset_folder(FOLDER, data_dir)
     manifest = pd.read_csv(folder / "manifest.csv")
     manifest["period"] = manifest["src"].map(_period)
     if periods is not None:
@@ -40,7 +40,7 @@ def load_ngsim_pairs(data_dir: Path | None = None, *, periods: list[str] | None 
         manifest = manifest[manifest["split"] == split]
     followers, leaders = [], []
     for row in manifest.itertuples():
-        p = pd.read_csv(folder / row.path)
+        p = pd.read_csv(find_file(folder, row.path))
         fid, lid = f"{row.period}:{int(row.follower)}", f"{row.period}:{int(row.leader)}"
         followers.append(pd.DataFrame({
             "vehicle_id": fid, "time_s": p["t"], "position_m": p["x_follower"] * FT_TO_M,

@@ -1,5 +1,8 @@
 """OpenACC AstaZero 5-vehicle platoons (SI, 10 Hz), from per-link car-following pair files.
 
+Folder: ``openacc_astazero_pairs`` of the data registry (``gsom-env data fetch openacc_astazero_pairs``);
+pair files may be plain (as fetched) or gzip-compressed (``.csv.gz``).
+
 Each pair file has its own position frame (``x_follower`` starts at 0), so platoons are chained
 through the measured net spacing (IVS): the head's position is ``x_leader`` of link 1->2 and
 ``x_k = x_{k-1} - l - spacing_k`` with a nominal length l = 5 m for every car, so the gaps of
@@ -16,7 +19,7 @@ import numpy as np
 import pandas as pd
 
 from ..micro.trajectory import validate_trajectory
-from .base import LoadedData, default_data_dir, require
+from .base import LoadedData, dataset_folder, find_file
 
 __all__ = ["load_openacc"]
 
@@ -24,11 +27,19 @@ FOLDER = "openacc_astazero_pairs"
 NOMINAL_LENGTH_M = 5.0
 
 
+def _pair_file(folder: Path, name: str):
+    try:
+        return find_file(folder, name)
+    except FileNotFoundError:
+        return None  # not in this copy (the shared copy holds 16 of the manifest's 40 pairs)
+
+
 def load_openacc(data_dir: Path | None = None, runs: list[str] | None = None) -> LoadedData:
-    folder = require(Path(data_dir or default_data_dir()) / FOLDER, "OpenACC AstaZero pairs")
+    """Load the platoons (``runs``: e.g. ``["040719_platoon3"]``; default all present)."""
+    folder = dataset_folder(FOLDER, data_dir)
     manifest = pd.read_csv(folder / "manifest.csv")
-    manifest["file"] = manifest["path"].map(lambda p: folder / (Path(p).name + ".gz"))
-    present = manifest[manifest["file"].map(Path.exists)]
+    manifest["file"] = manifest["path"].map(lambda p: _pair_file(folder, Path(p).name))
+    present = manifest[manifest["file"].notna()]
     out = LoadedData("openacc", pd.DataFrame())
     missing_runs = sorted(set(manifest["run"]) - set(present["run"]))
     if missing_runs:
@@ -63,7 +74,8 @@ def load_openacc(data_dir: Path | None = None, runs: list[str] | None = None) ->
                 "accel_mps2": r["a"], "length_m": NOMINAL_LENGTH_M, "leader_id": r["leader"],
                 "vehicle_type": r["kind"],
             }))
-        meta_runs[run] = {"acc": str(links["distance_setting"].iloc[0]), "acc_engaged": bool(links["acc_engaged"].any()),
+        meta_runs[run] = {"acc": str(links["distance_setting"].iloc[0]),
+                          "acc_engaged": bool(links["acc_engaged"].any()),
                           "makes": [r["make"] for r in rows]}
     if not frames:
         raise FileNotFoundError(f"no OpenACC pair files found in {folder}")

@@ -59,10 +59,15 @@ def ngsim_frame_to_table(raw: pd.DataFrame, frame_s: float = 0.1) -> tuple[pd.Da
     return out, notes
 
 
-def import_ngsim(path, *, frame_s: float = 0.1, drop_bad: bool = False) -> tuple[pd.DataFrame, ValidationReport]:
+def import_ngsim(path, *, frame_s: float = 0.1, drop_bad: bool = False, allow_overlap: bool | None = None,
+                 check_units: bool = True) -> tuple[pd.DataFrame, ValidationReport]:
     """Read an NGSIM file (``.mat`` with a ``data`` array, or CSV/TXT with NGSIM headers).
 
     Returns the validated SI trajectory table and the validation report (with conversion notes).
+    ``allow_overlap=None`` (default) allows overlapping vehicles only where the release leaves
+    ``v_Length`` 0 (lengths are then a nominal 5 m, so a negative gap says nothing about the data;
+    the count is noted): the Coifman & Li (2017) I-80 release has no lengths and 17 samples of 3
+    vehicles then overlap their leaders by up to 2.5 m.
     """
     path = Path(path)
     if not path.exists():
@@ -80,6 +85,8 @@ def import_ngsim(path, *, frame_s: float = 0.1, drop_bad: bool = False) -> tuple
     else:
         raw = pd.read_csv(path, sep=None, engine="python")
     table, notes = ngsim_frame_to_table(raw, frame_s=frame_s)
-    table, report = validate_trajectory(table, drop_bad=drop_bad)
+    if allow_overlap is None:
+        allow_overlap = "v_Length" not in raw or bool((raw["v_Length"].to_numpy(np.float64) <= 0).any())
+    table, report = validate_trajectory(table, drop_bad=drop_bad, allow_overlap=allow_overlap, check_units=check_units)
     report.notes.extend(notes)
     return table, report

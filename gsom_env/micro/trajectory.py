@@ -13,6 +13,11 @@ Columns, SI units:
 | length_m      | no       | vehicle length (m), default 5                         |
 | leader_id     | no       | id of the vehicle ahead (missing = none)              |
 | vehicle_type  | no       | ``HV`` or ``AV``                                      |
+| run_id        | no       | experiment / episode; pairing never crosses runs      |
+
+``length_m = 0`` is allowed: a point vehicle, so the gap behind it is ``x_leader - x`` (use it for
+net-gap data whose leader positions are rear bumpers). A vehicle belongs to one run; vehicle ids
+are unique across runs (prefix them with the run, e.g. ``"A/3"``).
 
 On a ring the positions may be unwrapped, or wrapped to [0, L) given the ring length, which is
 kept in ``df.attrs["ring_length_m"]`` and travels with the file (a ``# ring_length_m=...``
@@ -20,7 +25,11 @@ comment line in CSV, schema metadata in parquet).
 
 Validation raises :class:`TrajectoryError` naming the row (0-based data row, as in the file) and
 column, unless ``drop_bad=True``, in which case bad rows are dropped and counted per reason in
-the returned :class:`ValidationReport`.
+the returned :class:`ValidationReport`. Then the table's physics is checked
+(:mod:`gsom_env.micro.plausibility`: speed against the time derivative of position, magnitudes,
+overlapping vehicles, wrapped positions without a ring length); each check has an opt-out
+(``check_units=False``, ``allow_overlap=True``, ``allow_jumps=True``) for data that is right
+although it looks wrong.
 """
 
 from __future__ import annotations
@@ -46,7 +55,7 @@ __all__ = [
 ]
 
 REQUIRED_COLUMNS = ("vehicle_id", "time_s", "position_m", "speed_mps")
-OPTIONAL_COLUMNS = ("accel_mps2", "lane_id", "length_m", "leader_id", "vehicle_type")
+OPTIONAL_COLUMNS = ("accel_mps2", "lane_id", "length_m", "leader_id", "vehicle_type", "run_id")
 DEFAULT_LENGTH_M = 5.0
 VEHICLE_TYPES = ("HV", "AV")
 _UNIT_COLUMN = re.compile(r"^(time|position|speed|accel|acceleration|length|x|v|a)_([a-z0-9]+)$", re.IGNORECASE)
@@ -120,14 +129,16 @@ def _numeric(df: pd.DataFrame, col: str, drop_bad: bool) -> pd.Series:
     return s.astype(np.float64)
 
 
-def validate_trajectory(df: pd.DataFrame, *, drop_bad: bool = False,
-                        ring_length_m: float | None = None) -> tuple[pd.DataFrame, ValidationReport]:
+def validate_trajectory(df: pd.DataFrame, *, drop_bad: bool = False, ring_length_m: float | None = None,
+                        check_units: bool = True, allow_overlap: bool = False,
+                        allow_jumps: bool = False) -> tuple[pd.DataFrame, ValidationReport]:
     """Check a trajectory table and return it cleaned (sorted by vehicle, time) with a report.
 
     Errors (or, with ``drop_bad``, dropped rows): NaN/inf or non-numeric values in a numeric
     column; time not increasing within a vehicle in file order ("time going backwards");
-    duplicate (vehicle_id, time_s); unknown vehicle_type; length_m <= 0. Missing columns and
-    unit-suffixed non-SI columns (``position_ft``) are always errors.
+    duplicate (vehicle_id, time_s); unknown vehicle_type; length_m < 0; missing run_id. Always
+    errors: missing columns, unit-suffixed non-SI columns (``position_ft``), a vehicle in two runs,
+    and the plausibility checks (module doc) unless switched off.
     """
     if not isinstance(df, pd.DataFrame):
         raise TrajectoryError(f"expected a pandas DataFrame, got {type(df).__name__}")
@@ -137,6 +148,7 @@ def validate_trajectory(df: pd.DataFrame, *, drop_bad: bool = False,
         raise TrajectoryError("the trajectory table has no rows")
     df = df.reset_index(drop=True).copy()
     attrs = dict(df.attrs)
+    df["_row"] = np.arange(len(df))
     if ring_length_m is not None:
         attrs["ring_length_m"] = float(ring_length_m)
     bad = np.zeros(len(df), dtype=bool)
@@ -169,12 +181,13 @@ def validate_trajectory(df: pd.DataFrame, *, drop_bad: bool = False,
 
     if "length_m" in df:
         lengths = df["length_m"].to_numpy()
-        nonpos = np.isfinite(lengths) & (lengths <= 0) & ~bad
+        nonpos = np.isfinite(lengths) & (lengths < 0) & ~bad
         if nonpos.any():
             pos = int(np.flatnonzero(nonpos)[0])
             if not drop_bad:
-                raise TrajectoryError(f"{_row_desc(df, pos)}: length_m must be > 0 m, got {_fmt(lengths[pos])}")
-            report.dropped["length_m <= 0"] = int(nonpos.sum())
+                raise TrajectoryError(f"{_row_desc(df, pos)}: length_m must be >= 0 m, got {_fmt(lengths[pos])} (0 is "
+                                      "a point vehicle: the gap behind it is x_leader - x, as in net-gap data)")
+            report.dropped["length_m < 0"] = int(nonpos.sum())
             bad |= nonpos
         df["length_m"] = df["length_m"].fillna(DEFAULT_LENGTH_M)
     else:
@@ -188,13 +201,32 @@ def validate_trajectory(df: pd.DataFrame, *, drop_bad: bool = False,
             pos = int(np.flatnonzero(unknown.to_numpy())[0])
             if not drop_bad:
                 raise TrajectoryError(
-                    f"{_row_desc(df, pos)}: vehicle_type {_fmt(df['vehicle_type'].iloc[pos])} is not one of {VEHICLE_TYPES}"
+                    f"{_row_desc(df, pos)}: vehicle_type {_fmt(df['vehicle_type'].iloc[pos])} is not one of "
+                    f"{VEHICLE_TYPES}"
                 )
             report.dropped["unknown vehicle_type"] = int(unknown.sum())
             bad |= unknown.to_numpy()
         df["vehicle_type"] = vt
 
+    if "run_id" in df:
+        miss = df["run_id"].isna().to_numpy() & ~bad
+        if miss.any():
+            pos = int(np.flatnonzero(miss)[0])
+            if not drop_bad:
+                raise TrajectoryError(f"{_row_desc(df, pos)}: column 'run_id' is missing; give every row its run "
+                                      "(experiment / episode) or drop the column")
+            report.dropped["missing run_id"] = int(miss.sum())
+            bad |= miss
+
     df = df[~bad]
+    if "run_id" in df and len(df):
+        runs = df.groupby("vehicle_id", sort=False)["run_id"].nunique()
+        if (runs > 1).any():
+            vid = runs.index[np.flatnonzero((runs > 1).to_numpy())[0]]
+            names = sorted(map(str, df.loc[df["vehicle_id"] == vid, "run_id"].unique()))[:3]
+            raise TrajectoryError(
+                f"vehicle_id {_fmt(vid)} appears in runs {names}: vehicle ids must be unique across runs; prefix them "
+                f"with the run (e.g. '{names[0]}/{vid}')")
     # time must increase within each vehicle in file order
     prev_max = df.groupby("vehicle_id", sort=False)["time_s"].cummax()
     prev_max = prev_max.groupby(df["vehicle_id"], sort=False).shift(1)
@@ -216,7 +248,8 @@ def validate_trajectory(df: pd.DataFrame, *, drop_bad: bool = False,
         if not drop_bad:
             idx = df.index[pos]
             raise TrajectoryError(
-                f"row {idx} (vehicle_id={_fmt(df['vehicle_id'].iloc[pos])}, time_s={_fmt(t.iloc[pos])}): duplicate sample "
+                f"row {idx} (vehicle_id={_fmt(df['vehicle_id'].iloc[pos])}, time_s={_fmt(t.iloc[pos])}): duplicate "
+                "sample "
                 "(the same vehicle_id and time_s appear earlier); remove duplicates or pass drop_bad=True"
             )
         report.dropped["duplicate (vehicle_id, time_s)"] = int(dup.sum())
@@ -229,16 +262,23 @@ def validate_trajectory(df: pd.DataFrame, *, drop_bad: bool = False,
     df.attrs = attrs
     report.n_rows_out = len(df)
     report.n_vehicles = int(df["vehicle_id"].nunique())
-    if "ring_length_m" in attrs:
-        L = attrs["ring_length_m"]
-        if not (np.isfinite(L) and L > 0):
+    L = attrs.get("ring_length_m")
+    if L is not None:
+        if not (isinstance(L, (int, float, np.floating, np.integer)) and np.isfinite(L) and L > 0):
             raise TrajectoryError(f"ring_length_m must be a positive number, got {L!r}")
+        L = float(L)
+    from .plausibility import check_plausibility
+
+    check_plausibility(df, ring_length_m=L, check_units=check_units, allow_overlap=allow_overlap,
+                       allow_jumps=allow_jumps, report=report, error=TrajectoryError)
+    df = df.drop(columns="_row")
+    df.attrs = attrs
     return df, report
 
 
 def _read_csv_attrs(path: Path) -> dict:
     attrs = {}
-    with open(path, "rt") as fh:
+    with open(path) as fh:
         for line in fh:
             if not line.startswith("#"):
                 break
@@ -250,10 +290,11 @@ def _read_csv_attrs(path: Path) -> dict:
     return attrs
 
 
-def read_trajectory(path, *, drop_bad: bool = False, ring_length_m: float | None = None
+def read_trajectory(path, *, drop_bad: bool = False, ring_length_m: float | None = None, **checks
                     ) -> tuple[pd.DataFrame, ValidationReport]:
-    """Read a CSV (optionally ``.csv.gz``) or parquet trajectory table and validate it."""
-    return validate_trajectory(read_table(path), drop_bad=drop_bad, ring_length_m=ring_length_m)
+    """Read a CSV (optionally ``.csv.gz``) or parquet trajectory table and validate it (``checks``:
+    ``check_units``, ``allow_overlap``, ``allow_jumps`` of :func:`validate_trajectory`)."""
+    return validate_trajectory(read_table(path), drop_bad=drop_bad, ring_length_m=ring_length_m, **checks)
 
 
 def read_table(path) -> pd.DataFrame:
@@ -279,28 +320,31 @@ def read_table(path) -> pd.DataFrame:
 
 
 def write_trajectory(df: pd.DataFrame, path, *, ring_length_m: float | None = None) -> Path:
-    """Write a (validated) trajectory table to CSV or parquet; the ring length travels with it."""
+    """Write a (validated) trajectory table to CSV or parquet, atomically (a temporary file moved
+    into place when complete); the ring length travels with it."""
+    from ..fileio import atomic_path
+
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
     attrs = dict(df.attrs)
     if ring_length_m is not None:
         attrs["ring_length_m"] = float(ring_length_m)
     name = path.name.lower()
-    if name.endswith(".parquet") or name.endswith(".pq"):
-        import pyarrow as pa
-        import pyarrow.parquet as pq
-
-        table = pa.Table.from_pandas(df, preserve_index=False)
-        meta = dict(table.schema.metadata or {})
-        meta[b"gsom_env"] = json.dumps(attrs).encode()
-        pq.write_table(table.replace_schema_metadata(meta), path)
-    elif name.endswith(".csv"):
-        with open(path, "wt") as fh:
-            if attrs:
-                fh.write("# gsom_env trajectory; " + "; ".join(f"{k}={v}" for k, v in attrs.items()) + "\n")
-            df.to_csv(fh, index=False)
-    else:
+    if not name.endswith((".parquet", ".pq", ".csv")):
         raise TrajectoryError(f"{path}: unknown trajectory file type; use .csv or .parquet")
+    with atomic_path(path) as tmp:
+        if name.endswith((".parquet", ".pq")):
+            import pyarrow as pa
+            import pyarrow.parquet as pq
+
+            table = pa.Table.from_pandas(df, preserve_index=False)
+            meta = dict(table.schema.metadata or {})
+            meta[b"gsom_env"] = json.dumps(attrs).encode()
+            pq.write_table(table.replace_schema_metadata(meta), tmp)
+        else:
+            with open(tmp, "w") as fh:
+                if attrs:
+                    fh.write("# gsom_env trajectory; " + "; ".join(f"{k}={v}" for k, v in attrs.items()) + "\n")
+                df.to_csv(fh, index=False)
     return path
 
 
