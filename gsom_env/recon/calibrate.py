@@ -3,27 +3,41 @@
 For each pair the follower is simulated with OVM, driven by the *measured* leader trajectory,
 from its measured initial position and speed, with the same integration as the ring simulator
 (``gsom_env.micro.ring.advance_vehicle``: ballistic step, speed kept >= 0) at the data's
-sampling interval. The objective is
+sampling interval. The objective (:mod:`gsom_env.recon.ovm_cost`) is
 
     J = sum_j (s_hat_j - s_j)^2 + alpha (v_hat_j - v_j)^2,   alpha = (mean s / mean v)^2
 
-(mean v floored at 0.1 m/s so a pair that hardly moves cannot make alpha explode), and the
-reported errors are E_s = sum (s_hat - s)^2 / sum s^2 x 100 % and E_v likewise.
+over the pair's samples j = 1..n-1 (mean v floored at 0.1 m/s so a pair that hardly moves
+cannot make alpha explode); the reported errors are E_s = sum (s_hat - s)^2 / sum s^2 x 100 %
+and E_v likewise (:mod:`gsom_env.recon.fit_quality` adds variance-normalised errors, bound flags
+and sensitivities).
 
-Search: an evolutionary algorithm, seeded, batched over all vehicles and the whole population
-(genes = parameters min-max scaled to the bounds), one of
+Search (:mod:`gsom_env.recon.search`), per vehicle:
 
-- ``method="de"`` (default): differential evolution DE/best/1/bin as in
-  ``scipy.optimize.differential_evolution`` (mutation F dithered in [0.5, 1) per generation,
-  crossover 0.7, out-of-bounds genes redrawn uniformly), with deferred updating so a whole
-  generation of every vehicle is evaluated in one kernel call;
-- ``method="ga"``: the paper's genetic algorithm, real-coded: tournament selection (3),
-  simulated binary crossover (eta 15, probability 0.9), polynomial mutation (eta 20, 1/5 per
-  gene) and (mu + lambda) survival.
+- ``islands`` (8) independent populations of ``population`` (30) genes in [0, 1]^5, each with its
+  strategy (``method="de"``: ``strategies`` cycled over the islands, default three DE/best/1/bin
+  islands to one DE/rand/1/bin, crossover 0.9, F dithered in [0.5, 1); ``method="ga"``: the
+  paper's real-coded GA on every island);
+- genes map to parameters log-uniformly for tau and T (their effect scales with 1/tau, 1/T), as
+  g^2 for beta (fits sit near 0), linearly for s0, and piecewise linearly for V_f with 60 % of the
+  gene range between the median and 1.05 x the maximum measured follower speed (a cruising
+  follower pins V_f to ~0.1 m/s there). Half of every fresh population has each gene on a bound
+  with probability 0.3 (fits often sit on faces of the box: tau = 20 s, beta = 0, T = 0.05 s);
+- an island converges when its population agrees or stalls, then polishes its best with CMA-ES;
+  a converged island worse than the vehicle's best restarts afresh; the vehicle stops when
+  ``min_agree`` (3) islands agree on the best J within ``agree_rtol`` (1e-4) (``converged``), or
+  when every island has spent ``generations`` (500).
 
-DE is the default because, at the paper's 500 generations and population 50, it reaches the
-exact parameters on noise-free synthetic pairs (objective ~1e-20) where the GA stalls about
-20-100 (m^2) above (``tests/recon/test_calibrate.py``, ``scripts/bench_calibrate.py``).
+Each vehicle has its own random stream, ``SeedSequence(entropy=(seed, hash(vehicle_id)))`` (a
+stable hash of ``str(vehicle_id)``), and every per-pair sum is taken in sample order, so a
+vehicle's result is bit-identical alone, in any batch and in any order. All vehicles are one
+compiled call (numba, parallel over vehicles when threads are available).
+
+Why: one DE/best/1 population (the previous default) converges into whichever basin it finds
+first; on real ACC data that was a worse local optimum for about 1 vehicle in 12, up to 4.6x
+the best J. The islands, the gene maps and the restarts find the best basin far more often; what
+remains, measured by ``scripts/calibration_reliability.py`` against many larger searches and
+scipy, is a few vehicles whose best basin is a needle no method finds reliably.
 
 Bounds:
 
@@ -34,9 +48,6 @@ Bounds:
 | s0_m | [1, 20] | [1, 20] |
 | time_gap_s | [0, 5] | [0.05, 5]: T = 0 is a step V_opt with an infinite slope |
 | v_free_mps | [0, 50] | [0, 50] |
-
-All rollouts of a generation are one compiled call (numba) over (vehicles, population), with
-the population as the inner, vectorised loop.
 """
 
 from __future__ import annotations
@@ -45,21 +56,27 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 import pandas as pd
-from numba import njit
-from tqdm.auto import tqdm
 
+from ..errors import GsomError
 from ..micro.follow import follow_leader
-from ..micro.ring import _FASTMATH, advance_vehicle
+from ..validate import integer, number
+from .evolution import GA, STRATEGIES
+from .ovm_cost import population_costs
 from .pairing import PairSet
+from .search import LINEAR, LOG, PWL, SQUARE, island_search, vehicle_seeds
 
-__all__ = ["BOUNDS", "CalibrationConfig", "param_bounds", "objectives", "rollout", "calibrate_pairs", "PARAM_NAMES",
-           "CalibrationResult"]
+__all__ = ["BOUNDS", "PARAM_NAMES", "CalibrationConfig", "CalibrationResult", "calibrate_pairs", "errors_pct",
+           "objectives", "pair_alpha", "param_bounds", "rollout", "row_sum"]
+
+GENE_KINDS = {"linear": LINEAR, "log": LOG, "square": SQUARE, "pwl": PWL}
 
 PARAM_NAMES = ("tau_s", "beta_per_s", "s0_m", "time_gap_s", "v_free_mps")
 BOUNDS = {"tau_s": (0.0, 20.0), "beta_per_s": (0.0, 5.0), "s0_m": (1.0, 20.0), "time_gap_s": (0.0, 5.0),
           "v_free_mps": (0.0, 50.0)}
 MIN_TIME_GAP_S = 0.05
 MIN_MEAN_SPEED_MPS = 0.1
+ATOL_REL = 1e-12
+_CHUNK = 32  # vehicles per compiled call (progress bar granularity; results do not depend on it)
 
 
 def param_bounds(dt_s: float) -> np.ndarray:
@@ -72,78 +89,126 @@ def param_bounds(dt_s: float) -> np.ndarray:
 
 @dataclass
 class CalibrationConfig:
-    """Search settings (defaults: the paper's 500 generations, population 50, DE)."""
+    """Search settings (module doc). Defaults: 8 islands of population 30, at most 500 generations
+    each (the paper's GA: 500 generations of 50), three DE/best/1/bin islands to one
+    DE/rand/1/bin, stop when 3 islands agree within 1e-4 (relative) on the best J."""
 
     method: str = "de"
     generations: int = 500
-    population: int = 50
+    population: int = 30
+    islands: int = 8
+    strategies: tuple[str, ...] = ("best1bin", "best1bin", "best1bin", "rand1bin")
     de_mutation: tuple[float, float] = (0.5, 1.0)
-    de_crossover: float = 0.7
+    de_crossover: float = 0.9
     tournament: int = 3
     crossover_prob: float = 0.9
     eta_crossover: float = 15.0
     eta_mutation: float = 20.0
     mutation_prob: float = 0.2
+    tol: float = 1e-10
+    stall_generations: int = 60
+    stall_rtol: float = 1e-10
+    agree_rtol: float = 1e-4
+    min_agree: int = 3
+    oversample: int = 1
+    gene_maps: tuple[str, ...] = ("log", "square", "linear", "log", "pwl")
     seed: int = 0
 
+    def validate(self) -> CalibrationConfig:
+        """Raise :class:`~gsom_env.errors.GsomError` naming the setting that is out of range."""
+        if self.method not in ("de", "ga"):
+            raise GsomError(f"unknown calibration method {self.method!r}; use 'de' or 'ga'")
+        integer(self.generations, "calibration generations", lo=1, hi=1_000_000)
+        integer(self.population, "calibration population", lo=4, hi=100_000)
+        if self.population % 2:
+            raise GsomError(f"calibration population must be an even number >= 4, got {self.population}")
+        integer(self.islands, "calibration islands", lo=1, hi=1000)
+        integer(self.min_agree, "calibration min_agree", lo=1, hi=1000)
+        integer(self.seed, "calibration seed", lo=0, hi=2**63 - 1)
+        integer(self.tournament, "calibration tournament", lo=1, hi=self.population)
+        integer(self.stall_generations, "calibration stall_generations", lo=1)
+        integer(self.oversample, "calibration oversample", lo=1, hi=1000)
+        if len(self.gene_maps) != 5 or any(k not in GENE_KINDS for k in self.gene_maps):
+            raise GsomError(f"calibration gene_maps {list(self.gene_maps)}: give 5 of {list(GENE_KINDS)} (tau, beta, "
+                            "s0, T, V_f)")
+        bad = [s for s in self.strategies if s not in STRATEGIES or s == "ga"]
+        if self.method == "de" and (bad or not self.strategies):
+            raise GsomError(f"calibration strategies {list(self.strategies)}: each must be one of "
+                            f"{[s for s in STRATEGIES if s != 'ga']}")
+        lo, hi = self.de_mutation
+        number(lo, "calibration de_mutation[0]", lo=0, hi=2)
+        number(hi, "calibration de_mutation[1]", lo=lo, hi=2)
+        ranges = (("de_crossover", self.de_crossover, 0, 1), ("crossover_prob", self.crossover_prob, 0, 1),
+                  ("mutation_prob", self.mutation_prob, 0, 1), ("eta_crossover", self.eta_crossover, 0, 1e6),
+                  ("eta_mutation", self.eta_mutation, 0, 1e6), ("tol", self.tol, 0, 1),
+                  ("stall_rtol", self.stall_rtol, 0, 1), ("agree_rtol", self.agree_rtol, 0, 1))
+        for name, v, a, b in ranges:
+            number(v, f"calibration {name}", lo=a, hi=b)
+        return self
 
-@njit(cache=True, fastmath=_FASTMATH, error_model="numpy")
-def _objectives_kernel(params, x0, v0, xl, vl, ll, s_meas, v_meas, n, dt, alpha, out):  # pragma: no cover
-    n_pairs, n_pop, _ = params.shape
-    x = np.empty(n_pop)
-    v = np.empty(n_pop)
-    J = np.empty(n_pop)
-    inv_tau = np.empty(n_pop)
-    beta = np.empty(n_pop)
-    s0 = np.empty(n_pop)
-    inv_tg = np.empty(n_pop)
-    vf = np.empty(n_pop)
-    for m in range(n_pairs):
-        for p in range(n_pop):
-            x[p] = x0[m]
-            v[p] = v0[m]
-            J[p] = 0.0
-            inv_tau[p] = 1.0 / params[m, p, 0]
-            beta[p] = params[m, p, 1]
-            s0[p] = params[m, p, 2]
-            inv_tg[p] = 1.0 / params[m, p, 3]
-            vf[p] = params[m, p, 4]
-        lm = ll[m]
-        am = alpha[m]
-        dtm = dt[m]
-        for j in range(1, n[m]):
-            xlj = xl[m, j - 1]
-            vlj = vl[m, j - 1]
-            x_next = xl[m, j] - lm - s_meas[m, j]  # follower position that reproduces the measured gap
-            vm = v_meas[m, j]
-            for p in range(n_pop):
-                xn, vn, an = advance_vehicle(x[p], v[p], xlj, vlj, lm, s0[p], inv_tg[p], vf[p], inv_tau[p], beta[p],
-                                             0.0, 0.0, False, -np.inf, np.inf, dtm, False, False)
-                x[p] = xn
-                v[p] = vn
-                ds = x_next - xn
-                dv = vn - vm
-                J[p] += ds * ds + am * dv * dv
-        for p in range(n_pop):
-            out[m, p] = J[p]
+    def gene_kinds(self) -> np.ndarray:
+        return np.array([GENE_KINDS[k] for k in self.gene_maps], dtype=np.int64)
+
+    def island_strategies(self) -> np.ndarray:
+        if self.method == "ga":
+            return np.full(self.islands, GA, dtype=np.int64)
+        cyc = [STRATEGIES[s] for s in self.strategies]
+        return np.array([cyc[r % len(cyc)] for r in range(self.islands)], dtype=np.int64)
 
 
-def _alpha(pairs: PairSet) -> np.ndarray:
+def row_sum(values: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    """Sum of each row's masked values, added in sample order (a cumulative sum), so a pair's sum
+    does not depend on how far the batch pads it (numpy's pairwise ``sum`` rounds by length)."""
+    cs = np.cumsum(np.where(mask, values, 0.0), axis=1)
+    return cs[:, -1] if cs.shape[1] else np.zeros(values.shape[0])
+
+
+def pair_alpha(pairs: PairSet) -> np.ndarray:
+    """alpha = (mean s / max(mean v, 0.1 m/s))^2 per pair (s^2)."""
     mask = pairs.mask
-    s_mean = np.where(mask, pairs.gap_m, 0).sum(1) / pairs.n
-    v_mean = np.where(mask, pairs.follower_v_mps, 0).sum(1) / pairs.n
+    s_mean = row_sum(pairs.gap_m, mask) / pairs.n
+    v_mean = row_sum(pairs.follower_v_mps, mask) / pairs.n
     return (s_mean / np.maximum(v_mean, MIN_MEAN_SPEED_MPS)) ** 2
 
 
+def j_scale(pairs: PairSet) -> np.ndarray:
+    """J of a model that predicts zero gap and speed: sum_j s_j^2 + alpha v_j^2 (m^2), j = 1..n-1.
+    The search's absolute tolerance is ``ATOL_REL`` times this (J differences below it are round-off)."""
+    mask = pairs.mask.copy()
+    mask[:, 0] = False
+    return row_sum(pairs.gap_m**2 + pair_alpha(pairs)[:, None] * pairs.follower_v_mps**2, mask)
+
+
+def gene_knots(pairs: PairSet, lo, span) -> np.ndarray:
+    """(M, 5, 4) values of each parameter at genes (0, 0.2, 0.8, 1) for piecewise-linear maps:
+    V_f gets 60 % of its gene range between the median and 1.05 x the maximum measured follower
+    speed (a cruising follower fixes V_f to within ~0.1 m/s, so the search needs resolution there)."""
+    k = lo[:, :, None] + span[:, :, None] * np.array([0.0, 0.2, 0.8, 1.0])[None, None, :]
+    v = np.where(pairs.mask, pairs.follower_v_mps, np.nan)
+    a = np.nanmedian(v, axis=1)
+    b = 1.05 * np.nanmax(v, axis=1)
+    hi = lo[:, 4] + span[:, 4]
+    ok = (a > lo[:, 4]) & (b > a) & (b < hi)
+    k[ok, 4, 1] = a[ok]
+    k[ok, 4, 2] = b[ok]
+    return np.ascontiguousarray(k)
+
+
+def _cost_arrays(pairs: PairSet) -> tuple:
+    return (np.ascontiguousarray(pairs.follower_x_m[:, 0]), np.ascontiguousarray(pairs.follower_v_mps[:, 0]),
+            np.ascontiguousarray(pairs.leader_x_m), np.ascontiguousarray(pairs.leader_v_mps),
+            np.ascontiguousarray(pairs.leader_length_m, dtype=np.float64), np.ascontiguousarray(pairs.gap_m),
+            np.ascontiguousarray(pairs.follower_v_mps), np.ascontiguousarray(pairs.n, dtype=np.int64),
+            np.ascontiguousarray(pairs.dt_s, dtype=np.float64), pair_alpha(pairs))
+
+
 def objectives(pairs: PairSet, params: np.ndarray) -> np.ndarray:
-    """Objective J of every pair m for every parameter vector ``params[m, p]`` (shape (M, P, 5))."""
+    """Objective J (m^2) of every pair m for every parameter vector ``params[m, p]`` (shape (M, P, 5))."""
     params = np.ascontiguousarray(params, dtype=np.float64)
     if params.ndim != 3 or params.shape[0] != len(pairs) or params.shape[2] != 5:
         raise ValueError(f"params must be (num_pairs={len(pairs)}, population, 5), got {params.shape}")
     out = np.empty(params.shape[:2])
-    _objectives_kernel(params, pairs.follower_x_m[:, 0].copy(), pairs.follower_v_mps[:, 0].copy(), pairs.leader_x_m,
-                       pairs.leader_v_mps, pairs.leader_length_m, np.ascontiguousarray(pairs.gap_m),
-                       pairs.follower_v_mps, pairs.n, pairs.dt_s, _alpha(pairs), out)
+    population_costs(params, *_cost_arrays(pairs), out)
     return out
 
 
@@ -153,37 +218,24 @@ def rollout(pairs: PairSet, params: np.ndarray) -> tuple[np.ndarray, np.ndarray]
                          pairs.leader_v_mps, pairs.leader_length_m, pairs.n, pairs.dt_s)
 
 
-def _sbx(p1, p2, rng, cfg: CalibrationConfig):
-    """Simulated binary crossover on genes in [0, 1] (Deb & Agrawal 1995)."""
-    u = rng.random(p1.shape)
-    eta = cfg.eta_crossover
-    bq = np.where(u <= 0.5, (2 * u) ** (1 / (eta + 1)), (1 / (2 * (1 - u))) ** (1 / (eta + 1)))
-    gene_swap = rng.random(p1.shape) < 0.5
-    pair_on = rng.random(p1.shape[:-1] + (1,)) < cfg.crossover_prob
-    on = gene_swap & pair_on
-    c1 = np.where(on, 0.5 * ((1 + bq) * p1 + (1 - bq) * p2), p1)
-    c2 = np.where(on, 0.5 * ((1 - bq) * p1 + (1 + bq) * p2), p2)
-    return c1, c2
-
-
-def _mutate(g, rng, cfg: CalibrationConfig):
-    """Polynomial mutation on genes in [0, 1] (bounded form)."""
-    eta = cfg.eta_mutation
-    u = rng.random(g.shape)
-    lo_d, hi_d = g, 1.0 - g
-    xy_lo = (1 - lo_d) ** (eta + 1)
-    xy_hi = (1 - hi_d) ** (eta + 1)
-    with np.errstate(invalid="ignore"):
-        d_lo = (2 * u + (1 - 2 * u) * xy_lo) ** (1 / (eta + 1)) - 1
-        d_hi = 1 - (2 * (1 - u) + 2 * (u - 0.5) * xy_hi) ** (1 / (eta + 1))
-    delta = np.where(u < 0.5, d_lo, d_hi)
-    on = rng.random(g.shape) < cfg.mutation_prob
-    return np.clip(np.where(on, g + delta, g), 0.0, 1.0)
+def errors_pct(pairs: PairSet, params: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """E_s and E_v (%) of the rollouts with ``params`` (M, 5), over the same samples as J."""
+    x, v = rollout(pairs, params)
+    mask = pairs.mask.copy()
+    mask[:, 0] = False  # the initial sample is the measured state, as in J
+    s_hat = pairs.leader_x_m - x - pairs.leader_length_m[:, None]
+    s = pairs.gap_m
+    e_s = row_sum((s_hat - s) ** 2, mask) / np.maximum(row_sum(s**2, mask), 1e-12) * 100
+    vv = pairs.follower_v_mps
+    e_v = row_sum((v - vv) ** 2, mask) / np.maximum(row_sum(vv**2, mask), 1e-12) * 100
+    return e_s, e_v
 
 
 @dataclass
 class CalibrationResult:
-    """Best parameters (M, 5), objective and errors per pair, and the objective history (G+1, M)."""
+    """Best parameters (M, 5), objective and errors per pair, the search's bookkeeping per pair
+    (evaluations, vehicle-level generations, island restarts, islands agreeing, ``converged``)
+    and the best-objective history (G + 1, M)."""
 
     pairs: PairSet
     params: np.ndarray
@@ -192,6 +244,14 @@ class CalibrationResult:
     E_v_pct: np.ndarray
     history: np.ndarray
     config: CalibrationConfig
+    n_evaluations: np.ndarray
+    n_generations: np.ndarray
+    n_restarts: np.ndarray
+    n_agree: np.ndarray
+
+    @property
+    def converged(self) -> np.ndarray:
+        return self.n_agree >= min(self.config.min_agree, self.config.islands)
 
     def to_frame(self) -> pd.DataFrame:
         p = self.params
@@ -200,94 +260,60 @@ class CalibrationResult:
             "vehicle_type": self.pairs.vehicle_type, "tau_s": p[:, 0], "beta_per_s": p[:, 1], "s0_m": p[:, 2],
             "T_s": p[:, 3], "v_free_mps": p[:, 4], "E_s_pct": self.E_s_pct, "E_v_pct": self.E_v_pct,
             "objective": self.objective, "n_samples": self.pairs.n,
-            "duration_s": (self.pairs.n - 1) * self.pairs.dt_s,
+            "duration_s": (self.pairs.n - 1) * self.pairs.dt_s, "dt_s": self.pairs.dt_s,
+            "converged": self.converged, "islands_agreeing": self.n_agree, "restarts": self.n_restarts,
+            "generations_run": self.n_generations, "evaluations": self.n_evaluations,
         })
-
-
-def errors_pct(pairs: PairSet, params: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """E_s and E_v (%) of the rollouts with ``params`` (M, 5)."""
-    x, v = rollout(pairs, params)
-    mask = pairs.mask
-    s_hat = pairs.leader_x_m - x - pairs.leader_length_m[:, None]
-    s = pairs.gap_m
-    e_s = np.where(mask, (s_hat - s) ** 2, 0).sum(1) / np.where(mask, s**2, 0).sum(1) * 100
-    vv = pairs.follower_v_mps
-    e_v = np.where(mask, (v - vv) ** 2, 0).sum(1) / np.maximum(np.where(mask, vv**2, 0).sum(1), 1e-12) * 100
-    return e_s, e_v
-
-
-def _ga_generation(genes, obj, rng, cfg, evaluate):
-    M, P, _ = genes.shape
-    rows = np.arange(M)[:, None]
-    contenders = rng.integers(0, P, (M, P, cfg.tournament))
-    pick = np.argmin(obj[rows[:, :, None], contenders], axis=2)
-    winner = np.take_along_axis(contenders, pick[..., None], axis=2)[..., 0]
-    parents = genes[rows, winner]
-    c1, c2 = _sbx(parents[:, 0::2], parents[:, 1::2], rng, cfg)
-    children = _mutate(np.concatenate([c1, c2], axis=1), rng, cfg)
-    all_genes = np.concatenate([genes, children], axis=1)
-    all_obj = np.concatenate([obj, evaluate(children)], axis=1)
-    best = np.argsort(all_obj, axis=1, kind="stable")[:, :P]
-    return all_genes[rows, best], all_obj[rows, best]
-
-
-def _de_generation(genes, obj, rng, cfg, evaluate):
-    """DE/best/1/bin with deferred updating (one batched evaluation per generation)."""
-    M, P, D = genes.shape
-    rows = np.arange(M)[:, None]
-    i = np.arange(P)[None, :]
-    a = rng.integers(0, P - 1, (M, P))
-    b = rng.integers(0, P - 2, (M, P))
-    b = b + (b >= a)
-    r1 = (i + 1 + a) % P  # != i
-    r2 = (i + 1 + b) % P  # != i, != r1
-    f = rng.uniform(*cfg.de_mutation, size=(M, 1, 1))
-    best = genes[np.arange(M), np.argmin(obj, axis=1)][:, None, :]
-    mutant = best + f * (genes[rows, r1] - genes[rows, r2])
-    cross = rng.random((M, P, D)) < cfg.de_crossover
-    cross[rows, i, rng.integers(0, D, (M, P))] = True  # at least one gene from the mutant
-    trial = np.where(cross, mutant, genes)
-    out = (trial < 0) | (trial > 1)
-    trial = np.where(out, rng.random(trial.shape), trial)
-    trial_obj = evaluate(trial)
-    better = trial_obj <= obj
-    return np.where(better[..., None], trial, genes), np.where(better, trial_obj, obj)
-
-
-_GENERATIONS = {"de": _de_generation, "ga": _ga_generation}
 
 
 def calibrate_pairs(pairs: PairSet, cfg: CalibrationConfig | None = None, *,
                     progress: bool = True) -> CalibrationResult:
-    """Run the search on every pair at once; return the best parameters per pair."""
-    cfg = cfg or CalibrationConfig()
+    """Run the search on every pair; return the best parameters per pair."""
+    cfg = (cfg or CalibrationConfig()).validate()
     if len(pairs) == 0:
-        raise ValueError("no car-following pairs to calibrate")
-    if cfg.method not in _GENERATIONS:
-        raise ValueError(f"unknown calibration method {cfg.method!r}; use one of {sorted(_GENERATIONS)}")
-    if cfg.population < 4 or cfg.population % 2:
-        raise ValueError(f"population must be an even number >= 4, got {cfg.population}")
-    rng = np.random.default_rng(cfg.seed)
-    M, P = len(pairs), cfg.population
+        raise GsomError("no car-following pairs to calibrate")
+    M, P, G = len(pairs), int(cfg.population), int(cfg.generations)
     bounds = np.stack([param_bounds(dt) for dt in pairs.dt_s])  # (M, 5, 2)
-    lo, span = bounds[:, None, :, 0], (bounds[:, None, :, 1] - bounds[:, None, :, 0])
+    lo = np.ascontiguousarray(bounds[:, :, 0])
+    span = np.ascontiguousarray(bounds[:, :, 1] - bounds[:, :, 0])
+    seeds = vehicle_seeds(list(pairs.follower_id), cfg.seed)
+    strategies = cfg.island_strategies()
+    min_agree = min(int(cfg.min_agree), int(cfg.islands))
+    best_params = np.empty((M, 5))
+    best_obj = np.empty(M)
+    history = np.empty((G + 1, M))
+    counts = [np.zeros(M, dtype=np.int64) for _ in range(4)]
+    arrays = _cost_arrays(pairs)
+    atols = ATOL_REL * j_scale(pairs)
+    knots = gene_knots(pairs, lo, span)
+    f_lo, f_hi = (float(v) for v in cfg.de_mutation)
+    from tqdm.auto import tqdm
 
-    def evaluate(g):
-        j = objectives(pairs, lo + g * span)
-        return np.where(np.isfinite(j), j, np.inf)
-
-    genes = rng.random((M, P, 5))
-    obj = evaluate(genes)
-    history = [obj.min(axis=1)]
-    generation = _GENERATIONS[cfg.method]
-    for _ in tqdm(range(cfg.generations), desc=f"OVM calibration ({cfg.method})", disable=not progress, leave=False):
-        genes, obj = generation(genes, obj, rng, cfg, evaluate)
-        history.append(obj.min(axis=1))
-    k = np.argmin(obj, axis=1)
-    best_params = (lo + genes * span)[np.arange(M), k]
+    bar = tqdm(total=M, desc=f"OVM calibration ({cfg.method}, {cfg.islands} islands)", disable=not progress,
+               leave=False, unit="veh")
+    for a in range(0, M, _CHUNK):
+        b = min(M, a + _CHUNK)
+        sl = slice(a, b)
+        sub = [np.ascontiguousarray(x[sl]) for x in arrays]
+        h = np.empty((G + 1, b - a))
+        outs = [np.zeros(b - a, dtype=np.int64) for _ in range(4)]
+        bp = np.empty((b - a, 5))
+        bo = np.empty(b - a)
+        island_search(lo[sl], span[sl], cfg.gene_kinds(), knots[sl], seeds[sl], strategies, int(cfg.oversample), P,
+                      G, f_lo, f_hi, float(cfg.de_crossover),
+                      int(cfg.tournament), float(cfg.crossover_prob), float(cfg.eta_crossover),
+                      float(cfg.eta_mutation), float(cfg.mutation_prob), float(cfg.tol), atols[sl],
+                      float(cfg.stall_rtol),
+                      int(cfg.stall_generations), float(cfg.agree_rtol), min_agree, *sub, bp, bo, h, *outs)
+        best_params[sl], best_obj[sl], history[:, sl] = bp, bo, h
+        for c, o in zip(counts, outs):
+            c[sl] = o
+        bar.update(b - a)
+    bar.close()
     e_s, e_v = errors_pct(pairs, best_params)
-    return CalibrationResult(pairs, best_params, obj[np.arange(M), k], e_s, e_v, np.array(history), cfg)
+    return CalibrationResult(pairs, best_params, best_obj, e_s, e_v, history, cfg, *counts)
 
 
 def config_dict(cfg: CalibrationConfig) -> dict:
     return asdict(cfg)
+

@@ -3,11 +3,13 @@
 Jerk. Differentiating measured positions twice amplifies noise by 1/dt^2 (10-30 Hz data), so
 jerk is the second derivative of the *speed* signal by a Savitzky-Golay filter: a cubic
 polynomial least-squares fitted over a sliding window of ``window_s`` seconds (default 1 s:
-10 samples at 10 Hz, 31 at 30 Hz; the window is made odd and at least polyorder + 2 samples),
-differentiated analytically (``scipy.signal.savgol_filter(deriv=2)``). The filter is exact for
-speeds that are cubic over a window and acts as a low-pass filter of ~1/window_s Hz otherwise.
-Each contiguous run of samples (no gap longer than 1.5 x the median interval) is filtered on
-its own.
+11 samples at 10 Hz, 31 at 30 Hz; the window is made odd and at least polyorder + 2 = 5
+samples), differentiated analytically (``scipy.signal.savgol_filter(deriv=2)``). The filter is
+exact for speeds that are cubic over a window and acts as a low-pass filter of ~1/window_s Hz
+otherwise. At a coarse sampling interval the window is *widened* to 5 samples (5 s at 1 Hz):
+:func:`jerk_window` returns the window actually used, and the drivers table reports it
+(``jerk_window_s``). Each contiguous run of samples (no gap longer than 1.5 x the median
+interval) is filtered on its own.
 
 Attribute. The run is cut into consecutive segments of ``segment_s`` seconds (a last partial
 segment shorter than that is dropped). For segment i:
@@ -18,10 +20,16 @@ over the vehicle's segments gives a_k, b_k and the correlation r_k; then
     CE_k = (1/n) sum_i ((omega^L_k(i) - omega^L_k) / omega^L_k)^2 x 100 %.
 
 Quiet segments. Where a driver holds a constant speed, jerk is ~0 and omega^L(i) =
-(C_std - a) / C_absave divides by ~0 (noise-free simulation makes this exact). Segments with
-C_absave below ``jerk_floor_mps3`` (default 0.01 m/s^3, far below the 0.1-1 m/s^3 of real
-driving) carry no information about stochasticity and are left out of the regression and the
-mean; their count is reported (``n_quiet``).
+(C_std - a) / C_absave divides by ~0 (noise-free simulation makes this exact). A segment is
+*quiet* when
+
+    C_absave(i) <= max(jerk_floor_rel x median_i C_absave(i), JERK_FLOOR_ABS_MPS3)
+
+(default 5 % of the vehicle's own median segment, so the floor scales with the data's jerk
+level, which depends on the sampling rate, the window and the sensor; the absolute 1e-6 m/s^3
+only catches numerically constant speed). Quiet segments carry no information about
+stochasticity and are left out of the regression and the mean; their count is reported
+(``n_quiet``).
 
 Per-vehicle status: ``ok``; ``too_short`` (fewer than 3 segments); ``constant_speed`` (fewer
 than 3 segments above the jerk floor, e.g. cruise control or a noise-free leader);
@@ -37,16 +45,25 @@ import pandas as pd
 from scipy.signal import savgol_filter
 
 __all__ = ["jerk_from_speed", "JerkAttribute", "jerk_attribute", "jerk_attributes", "segment_stats",
-           "attribute_from_segments", "JERK_FLOOR_MPS3"]
+           "attribute_from_segments", "JERK_FLOOR_REL", "JERK_FLOOR_ABS_MPS3", "jerk_window"]
 
 MIN_SEGMENTS = 3
-JERK_FLOOR_MPS3 = 0.01
+JERK_FLOOR_REL = 0.05
+JERK_FLOOR_ABS_MPS3 = 1e-6
 
 
 def _window(dt_s: float, window_s: float, polyorder: int) -> int:
     w = int(round(window_s / dt_s))
     w = max(w, polyorder + 2)
     return w if w % 2 else w + 1
+
+
+def jerk_window(dt_s: float, window_s: float = 1.0, polyorder: int = 3) -> tuple[int, float]:
+    """(samples, seconds) of the Savitzky-Golay window used at sampling interval ``dt_s`` for a
+    requested ``window_s``: odd and at least polyorder + 2 samples (so wider than asked at coarse
+    sampling, e.g. 5 samples = 5 s at 1 Hz)."""
+    w = _window(dt_s, window_s, polyorder)
+    return w, w * dt_s
 
 
 def jerk_from_speed(speed_mps: np.ndarray, dt_s: float, *, window_s: float = 1.0, polyorder: int = 3) -> np.ndarray:
@@ -81,17 +98,20 @@ class JerkAttribute:
     n_quiet: int = 0
 
 
-def _nan_attribute(status: str, c_absave=np.empty(0), c_std=np.empty(0), n_quiet: int = 0) -> JerkAttribute:
+def _nan_attribute(status: str, c_absave=None, c_std=None, n_quiet: int = 0) -> JerkAttribute:
     nan = float("nan")
+    c_absave = np.empty(0) if c_absave is None else c_absave
+    c_std = np.empty(0) if c_std is None else c_std
     return JerkAttribute(c_absave, c_std, nan, nan, nan, np.full(c_absave.size, nan), nan, nan, status, n_quiet)
 
 
 def attribute_from_segments(c_absave: np.ndarray, c_std: np.ndarray,
-                            jerk_floor_mps3: float = JERK_FLOOR_MPS3) -> JerkAttribute:
-    """The regression, omega^L and CE from per-segment statistics."""
+                            jerk_floor_rel: float = JERK_FLOOR_REL) -> JerkAttribute:
+    """The regression, omega^L and CE from per-segment statistics (quiet segments left out)."""
     if c_absave.size < MIN_SEGMENTS:
         return _nan_attribute("too_short", c_absave, c_std)
-    active = c_absave > jerk_floor_mps3
+    floor = max(jerk_floor_rel * float(np.median(c_absave)), JERK_FLOOR_ABS_MPS3)
+    active = c_absave > floor
     n_quiet = int((~active).sum())
     c_absave, c_std = c_absave[active], c_std[active]
     if c_absave.size < MIN_SEGMENTS:
@@ -105,7 +125,7 @@ def attribute_from_segments(c_absave: np.ndarray, c_std: np.ndarray,
 
 
 def jerk_attribute(time_s, speed_mps, *, segment_s: float = 10.0, window_s: float = 1.0,
-                   max_gap_factor: float = 1.5, jerk_floor_mps3: float = JERK_FLOOR_MPS3) -> JerkAttribute:
+                   max_gap_factor: float = 1.5, jerk_floor_rel: float = JERK_FLOOR_REL) -> JerkAttribute:
     """omega^L of one vehicle from its (time, speed) samples."""
     t = np.asarray(time_s, dtype=np.float64)
     v = np.asarray(speed_mps, dtype=np.float64)
@@ -131,18 +151,23 @@ def jerk_attribute(time_s, speed_mps, *, segment_s: float = 10.0, window_s: floa
         cst.append(s)
     if not cab:
         return _nan_attribute("too_short")
-    return attribute_from_segments(np.concatenate(cab), np.concatenate(cst), jerk_floor_mps3)
+    return attribute_from_segments(np.concatenate(cab), np.concatenate(cst), jerk_floor_rel)
 
 
 def jerk_attributes(df: pd.DataFrame, *, segment_s: float = 10.0, window_s: float = 1.0,
-                    jerk_floor_mps3: float = JERK_FLOOR_MPS3) -> pd.DataFrame:
+                    jerk_floor_rel: float = JERK_FLOOR_REL) -> pd.DataFrame:
     """omega^L per vehicle of a trajectory table: vehicle_id, omega_L, CE_pct, fit_corr, a_k, b_k,
-    n_segments (used), n_quiet, jerk_status."""
+    n_segments (used), n_quiet, jerk_window_s (the Savitzky-Golay window actually used), jerk_status."""
     rows = []
     for vid, g in df.groupby("vehicle_id", sort=False):
-        att = jerk_attribute(g["time_s"].to_numpy(), g["speed_mps"].to_numpy(), segment_s=segment_s,
-                             window_s=window_s, jerk_floor_mps3=jerk_floor_mps3)
+        t = g["time_s"].to_numpy()
+        att = jerk_attribute(t, g["speed_mps"].to_numpy(), segment_s=segment_s, window_s=window_s,
+                             jerk_floor_rel=jerk_floor_rel)
+        dts = np.diff(t)
+        dt = float(np.median(dts[dts > 0])) if np.any(dts > 0) else float("nan")
         rows.append({"vehicle_id": vid, "omega_L": att.omega_L, "CE_pct": att.CE_pct, "fit_corr": att.corr,
                      "a_k": att.a, "b_k": att.b, "n_segments": int(att.c_absave.size), "n_quiet": att.n_quiet,
+                     "jerk_window_s": jerk_window(dt, window_s)[1] if np.isfinite(dt) else float("nan"),
                      "jerk_status": att.status})
-    return pd.DataFrame(rows)
+    return pd.DataFrame(rows, columns=["vehicle_id", "omega_L", "CE_pct", "fit_corr", "a_k", "b_k", "n_segments",
+                                       "n_quiet", "jerk_window_s", "jerk_status"])

@@ -1,15 +1,22 @@
+import os
+import subprocess
+import sys
+
 import numpy as np
 import pandas as pd
 import pytest
 
+from gsom_env.errors import GsomError
 from gsom_env.micro.synthetic import leader_profile, synthetic_pairs_table
 from gsom_env.recon.calibrate import CalibrationConfig, calibrate_pairs, objectives, param_bounds
 from gsom_env.recon.drivers import DRIVER_COLUMNS, driver_attributes
 from gsom_env.recon.pairing import extract_pairs
+from gsom_env.recon.search import stable_key_hash, vehicle_seeds
 
 # identifiable parameters: V_f below the leader's 26 m/s cruise, so every follower reaches free flow
 TRUE = np.array([(1.2, 0.4, 3.0, 1.2, 20.0), (0.8, 0.8, 5.0, 0.9, 24.0), (2.0, 0.2, 2.0, 1.5, 15.0),
                  (0.6, 0.5, 4.0, 1.0, 22.0)])
+FAST = dict(islands=3, population=20, generations=120, min_agree=2)
 
 
 def _sorted_params(result):
@@ -30,9 +37,9 @@ def test_parameter_recovery_without_noise():
     res = calibrate_pairs(pairs, CalibrationConfig(seed=1), progress=False)
     params, e_v = _sorted_params(res)
     rel = np.abs(params - TRUE) / TRUE
-    assert np.all(rel[:, 2:] < 0.05), rel  # s0, T, V_f within 5 %
-    assert np.all(rel[:, :2] < 0.20), rel  # tau, beta within 20 %
-    assert np.all(e_v < 1.0)
+    assert np.all(rel < 1e-3), rel  # exact data: every parameter to 0.1 %
+    assert np.all(e_v < 1e-6)
+    assert res.converged.all()
 
 
 def test_parameter_recovery_with_measurement_noise():
@@ -45,15 +52,68 @@ def test_parameter_recovery_with_measurement_noise():
     assert np.all(e_v < 1.0)
 
 
-def test_batched_de_no_worse_than_paper_ga_and_seeded():
+def test_a_vehicle_gets_the_same_result_alone_in_any_batch_and_order():
+    df = synthetic_pairs_table(TRUE, position_noise_m=0.3, speed_noise_mps=0.2, seed=5, duration_s=90.0)
+    pairs = extract_pairs(df)
+    cfg = CalibrationConfig(seed=3, **FAST)
+    full = calibrate_pairs(pairs, cfg, progress=False)
+    perm = np.array([2, 0, 3, 1])
+    shuffled = calibrate_pairs(pairs.select(perm), cfg, progress=False)
+    np.testing.assert_array_equal(shuffled.params, full.params[perm])
+    np.testing.assert_array_equal(shuffled.objective, full.objective[perm])
+    for m in range(len(pairs)):
+        alone = calibrate_pairs(pairs.select([m]), cfg, progress=False)
+        np.testing.assert_array_equal(alone.params[0], full.params[m])
+        np.testing.assert_array_equal(alone.objective[0], full.objective[m])
+        np.testing.assert_array_equal(alone.E_s_pct[0], full.E_s_pct[m])
+    # and from the table: one follower with its leader only, against the whole table
+    one = df[df["vehicle_id"].isin(["f2", "l2"])]
+    a = driver_attributes(one, calibration=cfg, progress=False).set_index("vehicle_id").loc["f2"]
+    b = driver_attributes(df, calibration=cfg, progress=False).set_index("vehicle_id").loc["f2"]
+    for c in ("tau_s", "beta_per_s", "s0_m", "T_s", "v_free_mps", "objective", "E_s_pct", "sens_tau_s"):
+        assert a[c] == b[c], c
+
+
+def test_seed_changes_the_stream_and_the_same_seed_repeats_it():
+    pairs = extract_pairs(synthetic_pairs_table(TRUE[:2], position_noise_m=0.3, speed_noise_mps=0.2, seed=2))
+    a = calibrate_pairs(pairs, CalibrationConfig(seed=4, **FAST), progress=False)
+    b = calibrate_pairs(pairs, CalibrationConfig(seed=4, **FAST), progress=False)
+    c = calibrate_pairs(pairs, CalibrationConfig(seed=5, **FAST), progress=False)
+    np.testing.assert_array_equal(a.params, b.params)
+    np.testing.assert_array_equal(a.n_evaluations, b.n_evaluations)
+    assert not np.array_equal(a.n_evaluations, c.n_evaluations) or not np.array_equal(a.params, c.params)
+    assert np.all(np.diff(a.history, axis=0) <= 0)  # the best J never gets worse
+
+
+def test_vehicle_streams_are_stable_across_processes():
+    here = vehicle_seeds(["f0", 17, "17"], 3)
+    assert here[1] == here[2]  # an id read as int or as str keeps its stream
+    code = "from gsom_env.recon.search import vehicle_seeds; print([int(x) for x in vehicle_seeds(['f0', 17], 3)])"
+    env = dict(os.environ, PYTHONHASHSEED="123")  # another string-hash salt than this process
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, env=env).stdout
+    assert out.strip() == str([int(x) for x in here[:2]])
+    assert stable_key_hash("f0") != stable_key_hash("f1")
+
+
+def test_the_papers_ga_runs_on_islands_and_finds_the_optimum_of_exact_data():
     pairs = extract_pairs(synthetic_pairs_table(TRUE[:2]))
-    de = calibrate_pairs(pairs, CalibrationConfig(method="de", generations=150, seed=4), progress=False)
-    ga = calibrate_pairs(pairs, CalibrationConfig(method="ga", generations=150, seed=4), progress=False)
-    assert de.objective.mean() <= ga.objective.mean()
-    again = calibrate_pairs(pairs, CalibrationConfig(method="de", generations=150, seed=4), progress=False)
-    np.testing.assert_array_equal(de.params, again.params)
-    # the objective history never gets worse (elitist survival in both methods)
-    assert np.all(np.diff(de.history, axis=0) <= 1e-12) and np.all(np.diff(ga.history, axis=0) <= 1e-12)
+    ga = calibrate_pairs(pairs, CalibrationConfig(method="ga", seed=4, islands=4, population=30), progress=False)
+    params, _ = _sorted_params(ga)
+    assert np.all(np.abs(params - TRUE[:2]) / TRUE[:2] < 0.05)
+    again = calibrate_pairs(pairs, CalibrationConfig(method="ga", seed=4, islands=4, population=30), progress=False)
+    np.testing.assert_array_equal(ga.params, again.params)
+    assert np.all(np.diff(ga.history, axis=0) <= 0)
+
+
+def test_several_islands_beat_one_population_on_a_noisy_short_record():
+    # short, noisy records have several basins; the best of 8 islands is never worse than one island's
+    df = synthetic_pairs_table(np.array([(8.0, 0.3, 5.0, 0.3, 18.0), (15.0, 0.05, 10.0, 0.2, 22.0)]),
+                               duration_s=40.0, position_noise_m=0.5, speed_noise_mps=0.3, seed=9)
+    pairs = extract_pairs(df)
+    one = np.array([calibrate_pairs(pairs, CalibrationConfig(seed=s, islands=1, min_agree=1), progress=False).objective
+                    for s in range(4)])
+    many = calibrate_pairs(pairs, CalibrationConfig(seed=0), progress=False).objective
+    assert np.all(many <= one.min(axis=0) * (1 + 1e-6))
 
 
 def test_bounds_follow_the_design_and_keep_the_integration_stable():
@@ -61,22 +121,41 @@ def test_bounds_follow_the_design_and_keep_the_integration_stable():
     assert b.tolist() == [[0.1, 20.0], [0.0, 5.0], [1.0, 20.0], [0.05, 5.0], [0.0, 50.0]]
 
 
+@pytest.mark.parametrize("field, value, match", [
+    ("population", 7, "even"), ("islands", 0, "islands"), ("method", "pso", "method"),
+    ("strategies", ("best1bin", "nope"), "strategies"), ("seed", -1, "seed"), ("de_crossover", 1.5, "de_crossover"),
+    ("gene_maps", ("log",), "gene_maps"),
+])
+def test_bad_settings_name_the_field(field, value, match):
+    pairs = extract_pairs(synthetic_pairs_table(TRUE[:1], duration_s=30.0))
+    with pytest.raises(GsomError, match=match):
+        calibrate_pairs(pairs, CalibrationConfig(**{field: value}), progress=False)
+
+
 def test_per_vehicle_statuses_never_crash_the_run():
     df = synthetic_pairs_table(TRUE[:2])
-    t, v = leader_profile(60.0)
-    short = pd.DataFrame({"vehicle_id": "short", "time_s": t[:50], "position_m": 1e4 + np.arange(50.0),
-                          "speed_mps": 10.0, "leader_id": "l0", "length_m": 5.0, "vehicle_type": "AV"})
+    l0 = df[df.vehicle_id == "l0"].iloc[:50]
+    short = l0.assign(vehicle_id="short", position_m=l0.position_m - 40.0, leader_id="l0", vehicle_type="AV")
+    t, _ = leader_profile(60.0)
     cruise = pd.DataFrame({"vehicle_id": "cruise", "time_s": t, "position_m": 5e4 + 20.0 * t, "speed_mps": 20.0,
                            "leader_id": None, "length_m": 5.0, "vehicle_type": "AV"})
-    df = pd.concat([df, short, cruise], ignore_index=True)
+    # calibrates (a 25 s pair) but holds too few 10 s segments for omega^L
+    l0 = df[(df.vehicle_id == "l0") & (df.time_s <= 25.0)]
+    brief = l0.assign(vehicle_id="brief", position_m=l0.position_m - 30.0, leader_id="l0", vehicle_type="HV")
+    df = pd.concat([df, short, cruise, brief], ignore_index=True)
     df.loc[df.index[df.vehicle_id == "f1"][10], "position_m"] = np.nan
-    out = driver_attributes(df, calibration=CalibrationConfig(generations=30), progress=False)
+    out = driver_attributes(df, calibration=CalibrationConfig(**FAST), progress=False)
     assert list(out.columns[:len(DRIVER_COLUMNS)]) == DRIVER_COLUMNS
-    st = dict(zip(out.vehicle_id, out.status))
-    assert st["f0"] == "ok"
-    assert st["f1"] == "nan_samples"
-    assert st["short"] == "too_short"
-    assert st["cruise"] == "no_leader"
-    assert dict(zip(out.vehicle_id, out.jerk_status))["cruise"] == "constant_speed"
-    row = out.set_index("vehicle_id").loc["f0"]
-    assert np.isfinite(row[["tau_s", "E_s_pct", "omega_L", "CE_pct"]].astype(float)).all()
+    assert out.columns[len(DRIVER_COLUMNS)] == "objective"
+    st = out.set_index("vehicle_id")
+    assert st.loc["f0", "status"] == "ok" and st.loc["f0", "pair_status"] == "ok"
+    assert st.loc["f1", "status"] == "nan_samples" and st.loc["f1", "calib_status"] == "skipped"
+    assert st.loc["short", "status"] == "too_short" and st.loc["short", "pair_status"] == "too_short"
+    assert st.loc["cruise", "status"] == "no_leader" and st.loc["cruise", "jerk_status"] == "constant_speed"
+    # the jerk stage does not decide status: calibrated, too short for omega^L, still ok
+    assert st.loc["brief", "status"] == "ok" and st.loc["brief", "jerk_status"] == "too_short"
+    assert np.isnan(st.loc["brief", "omega_L"])
+    row = st.loc["f0"]
+    assert np.isfinite(row[["tau_s", "E_s_pct", "omega_L", "CE_pct", "E_s_var_pct", "sens_s0_m"]].astype(float)).all()
+    assert row["E_s_var_pct"] >= row["E_s_pct"]  # the variance is never larger than the sum of squares
+    assert out.attrs["report"]["leaders"]["source"] == "leader_id"

@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from gsom_env.recon.jerk import attribute_from_segments, jerk_attribute, jerk_from_speed, segment_stats
+from gsom_env.recon.jerk import attribute_from_segments, jerk_attribute, jerk_from_speed, jerk_window, segment_stats
 
 
 def test_savgol_jerk_is_exact_for_cubic_speed():
@@ -38,7 +38,6 @@ def test_omega_and_constancy_error_follow_the_definition():
 def test_gaussian_jerk_gives_the_gaussian_ratio():
     # speed whose jerk is white Gaussian noise of varying level: std / mean|j| = sqrt(pi / 2)
     rng = np.random.default_rng(0)
-    dt = 0.1
     level = np.repeat(rng.uniform(0.2, 1.0, 40), 200)
     jerk = rng.normal(0, 1, level.size) * level
     # savgol smooths, so feed the statistics directly: the definition is about the jerk signal
@@ -57,3 +56,21 @@ def test_constant_speed_and_short_records_get_a_status():
     assert jerk_attribute(t, v).status == "nan_samples"
     ok = jerk_attribute(t, 10 + np.sin(t) + 0.3 * np.sin(3.1 * t))
     assert ok.status == "ok" and np.isfinite(ok.omega_L)
+
+
+def test_omega_is_scale_free_with_the_relative_jerk_floor():
+    # a calmer driver (all speeds' variations x 1e-3) has the same stochasticity attribute
+    t = np.arange(0, 200, 0.1)
+    rng = np.random.default_rng(1)
+    wiggle = np.convolve(rng.standard_normal(t.size), np.ones(15) / 15, mode="same")
+    a = jerk_attribute(t, 15 + np.sin(t / 7) + wiggle)
+    b = jerk_attribute(t, 15 + 1e-3 * (np.sin(t / 7) + wiggle))
+    assert a.status == b.status == "ok"
+    assert b.omega_L == pytest.approx(a.omega_L, rel=1e-6) and b.CE_pct == pytest.approx(a.CE_pct, rel=1e-5)
+    assert a.n_quiet == b.n_quiet
+
+
+def test_the_window_is_widened_at_coarse_sampling_and_reported():
+    assert jerk_window(0.1, 1.0) == (11, pytest.approx(1.1))
+    assert jerk_window(1.0, 1.0) == (5, 5.0)  # 1 Hz: a cubic fit needs 5 samples
+    assert jerk_window(1 / 30, 1.0)[0] == 31

@@ -1,10 +1,11 @@
 import numpy as np
 import pandas as pd
+import pytest
 
 from gsom_env.micro.ring import simulate
 from gsom_env.micro.scenarios import get_scenario
 from gsom_env.micro.trajectory import trajectory_from_simulation
-from gsom_env.recon.pairing import assign_leaders, extract_pairs
+from gsom_env.recon.pairing import assign_leaders, extract_pairs, leader_inference
 
 
 def test_ring_leader_is_next_vehicle_around():
@@ -44,3 +45,47 @@ def test_pairs_split_at_leader_change_and_gaps():
     assert sorted((pairs.n - 1) * pairs.dt_s) == [np.round(39.9, 6), np.round(59.9, 6)] or np.allclose(
         sorted((pairs.n - 1) * pairs.dt_s), [39.9, 59.9])
     assert pairs.status.get("l1") == "no_leader"
+
+
+def _pair_table(run, t, x0_f=0.0, gap=25.0, v=10.0, ids=("f", "l")):
+    f = pd.DataFrame({"vehicle_id": ids[0], "time_s": t, "position_m": x0_f + v * t, "speed_mps": v, "run_id": run})
+    ld = f.assign(vehicle_id=ids[1], position_m=x0_f + gap + 5.0 + v * t)
+    return pd.concat([f, ld], ignore_index=True)
+
+
+def test_inferred_leaders_never_cross_runs_and_are_reported():
+    t = np.arange(0, 40, 0.1)
+    # two experiments recorded with the same clock; run B's car sits between A's two cars
+    a = _pair_table("A", t, ids=("A/f", "A/l"))
+    b = _pair_table("B", t, x0_f=10.0, ids=("B/f", "B/l"))
+    both = pd.concat([a, b], ignore_index=True)
+    pairs = extract_pairs(both, min_duration_s=20)
+    lead = dict(zip(pairs.follower_id, pairs.leader_id))
+    assert lead == {"A/f": "A/l", "B/f": "B/l"}
+    assert pairs.leader_source == "inferred: nearest vehicle of the same run ahead at the same time (no lane_id)"
+    crossed = extract_pairs(both.drop(columns="run_id"), min_duration_s=20)
+    assert dict(zip(crossed.follower_id, crossed.leader_id))["A/f"] == "B/f"  # what run_id prevents
+    assert leader_inference(both.drop(columns="run_id")).startswith("inferred: nearest vehicle ahead")
+
+
+def test_a_leader_id_into_another_run_is_no_leader():
+    t = np.arange(0, 40, 0.1)
+    a = _pair_table("A", t, ids=("A/f", "A/l"))
+    a["leader_id"] = np.where(a.vehicle_id == "A/f", "B/l", None)
+    b = _pair_table("B", t, ids=("B/f", "B/l"))
+    pairs = extract_pairs(pd.concat([a, b], ignore_index=True), min_duration_s=20)
+    assert len(pairs) == 0 and pairs.status["A/f"] == "no_leader"
+
+
+def test_a_followers_pair_does_not_depend_on_other_vehicles_sampling():
+    t = np.arange(0, 60, 0.1)
+    base = _pair_table("A", t, ids=("f", "l")).drop(columns="run_id")
+    coarse = pd.DataFrame({"vehicle_id": "slow", "time_s": np.arange(0, 60, 1.0), "position_m": 1e4 + np.arange(60.0),
+                           "speed_mps": 1.0})
+    alone = extract_pairs(base.assign(leader_id=np.where(base.vehicle_id == "f", "l", None)), min_duration_s=20,
+                          resample_dt_s=0.2)
+    mixed_df = pd.concat([base, coarse], ignore_index=True)
+    mixed_df["leader_id"] = np.where(mixed_df.vehicle_id == "f", "l", None)
+    mixed = extract_pairs(mixed_df, min_duration_s=20, resample_dt_s=0.2)
+    np.testing.assert_array_equal(alone.time_s, mixed.time_s)
+    assert alone.dt_s[0] == pytest.approx(0.2)

@@ -1,0 +1,285 @@
+"""Multi-start memetic search of a box, per vehicle, all vehicles in one compiled call.
+
+Each vehicle m owns ``islands`` independent populations of ``population`` genes in [0, 1]^D
+(D = 5 OVM parameters, min-max scaled to the vehicle's box) and its own random stream, so its
+result does not depend on which other vehicles are searched with it, or in which order.
+
+Random stream: ``seeds[m]`` starts vehicle m's splitmix64 sequence (:mod:`.evolution`);
+:func:`vehicle_seeds` derives it from ``numpy.random.SeedSequence(entropy=(seed, h))`` with h a
+stable 64-bit hash of the vehicle key.
+
+An island runs in two phases (one *generation* = one batch of ``population`` evaluations, all
+evaluated in one rollout pass with the population as the inner, vectorised loop):
+
+1. global: differential evolution with the island's strategy (DE/best/1/bin, DE/rand/1/bin,
+   current-to-(p)best) or the paper's GA (:mod:`.evolution`), until the population agrees,
+
+       max J - min J <= atol + tol |min J|,
+
+   or its best improved by less than ``stall_rtol`` (relative) in the last ``stall`` generations;
+2. local: CMA-ES (:mod:`.cmaes`) from the island's best with the population's covariance, until
+   its step size falls below ``XTOL`` (gene units), or its samples agree as above, or it stalls
+   likewise. Its improvements are written into the island's best member.
+
+The island has then *converged*. With B = the vehicle's best J over all islands, a converged island
+*agrees* when its best is <= B + atol + agree_rtol |B|; agreeing islands stop (they cost nothing
+more); a converged island that does not agree sits in a worse local optimum and is restarted from a
+fresh Latin-hypercube population (its unspent generation budget carries over). The vehicle stops
+when ``min_agree`` islands agree (it has converged) or when no island can continue (every island
+spent its ``generations``).
+"""
+
+from __future__ import annotations
+
+import hashlib
+
+import numpy as np
+from numba import njit, prange
+
+from .cmaes import cma_init, cma_sample, cma_step_size, cma_update
+from .evolution import CMAES, GA, STRATEGIES, de_trials, ga_children, latin_hypercube, survive, uniform
+from .ovm_cost import pair_cost
+
+__all__ = ["STRATEGIES", "GA", "vehicle_seeds", "island_search", "stable_key_hash", "XTOL"]
+
+XTOL = 1e-9
+SNAP = 0.3
+LINEAR, LOG, SQUARE, PWL = 0, 1, 2, 3
+KNOT_GENES = np.array([0.0, 0.2, 0.8, 1.0])
+_DE, _LOCAL, _AGREED, _SPENT = 0, 1, 2, 3
+
+
+def stable_key_hash(key) -> int:
+    """A 64-bit hash of ``str(key)``, the same in every process and on every machine (Python's
+    ``hash`` of a string is salted per process). ``3`` and ``"3"`` hash alike, so an id keeps its
+    stream whether a file was read with integer or string ids."""
+    return int.from_bytes(hashlib.blake2b(str(key).encode("utf-8"), digest_size=8).digest(), "little")
+
+
+def vehicle_seeds(keys, seed: int) -> np.ndarray:
+    """One 64-bit stream start per key: ``SeedSequence(entropy=(seed, stable_key_hash(key)))``."""
+    if int(seed) < 0:
+        raise ValueError(f"seed must be >= 0, got {seed}")
+    out = np.empty(len(keys), dtype=np.uint64)
+    for i, k in enumerate(keys):
+        out[i] = np.random.SeedSequence(entropy=(int(seed), stable_key_hash(k))).generate_state(1, np.uint64)[0]
+    return out
+
+
+@njit(cache=True)
+def _scale(genes, lo, span, kind, knots, out):  # pragma: no cover - compiled
+    """Parameters from genes: linear lo + g span, log-uniform lo (1 + span / lo)^g, square
+    lo + g^2 span (finer near the lower bound), or piecewise linear through ``knots[d]`` (values at
+    genes ``KNOT_GENES``)."""
+    P, D = genes.shape
+    for i in range(P):
+        for d in range(D):
+            g = genes[i, d]
+            if kind[d] == PWL:
+                k = 0
+                while k < KNOT_GENES.size - 2 and g > KNOT_GENES[k + 1]:
+                    k += 1
+                w = (g - KNOT_GENES[k]) / (KNOT_GENES[k + 1] - KNOT_GENES[k])
+                out[i, d] = knots[d, k] + w * (knots[d, k + 1] - knots[d, k])
+            elif kind[d] == LOG:
+                out[i, d] = min(lo[d] * np.exp(g * np.log1p(span[d] / lo[d])), lo[d] + span[d])
+            elif kind[d] == SQUARE:
+                out[i, d] = lo[d] + g * g * span[d]
+            else:
+                out[i, d] = lo[d] + g * span[d]
+
+
+@njit(cache=True)
+def _snap(st, genes):  # pragma: no cover - compiled
+    """Put each gene of the second half of a fresh population on a bound with probability ``SNAP``
+    (half lower, half upper): fits of real data often sit on faces and corners of the box (tau on
+    20 s, beta on 0, T on 0.05 s), which uniform samples almost never reach."""
+    P, D = genes.shape
+    for i in range(P // 2, P):
+        for d in range(D):
+            u = uniform(st)
+            if u < 0.5 * SNAP:
+                genes[i, d] = 0.0
+            elif u < SNAP:
+                genes[i, d] = 1.0
+
+
+@njit(cache=True)
+def _fresh(st, genes, obj, oversample, m, lo, span, kind, knots, x0, v0, xl, vl, ll, s_meas, v_meas, n, dt,
+           alpha):  # pragma: no cover - compiled
+    """A fresh island: the best P of ``oversample`` x P Latin-hypercube samples (half of them with
+    genes snapped to bounds). Returns the number of evaluations."""
+    P, D = genes.shape
+    N = oversample * P
+    pool = np.empty((N, D))
+    latin_hypercube(st, pool)
+    _snap(st, pool)
+    params = np.empty((N, D))
+    _scale(pool, lo, span, kind, knots, params)
+    pj = np.empty(N)
+    pair_cost(m, params, pj, x0, v0, xl, vl, ll, s_meas, v_meas, n, dt, alpha)
+    order = np.argsort(pj, kind="mergesort")
+    for i in range(P):
+        obj[i] = pj[order[i]]
+        for d in range(D):
+            genes[i, d] = pool[order[i], d]
+    return N
+
+
+@njit(cache=True)
+def _argmin(a):  # pragma: no cover - compiled
+    b = 0
+    for i in range(1, a.size):
+        if a[i] < a[b]:
+            b = i
+    return b
+
+
+@njit(cache=True, parallel=True)
+def island_search(lo, span, kind, knots, seeds, strategies, oversample, P, generations, f_lo, f_hi, cr, tournament,
+                  p_cross, eta_c, eta_m, p_mut, tol, atols, stall_rtol, stall, agree_rtol, min_agree, x0, v0, xl, vl,
+                  ll, s_meas, v_meas, n, dt, alpha, best_params, best_obj, history, n_eval, n_gen, n_restart,
+                  n_agree):  # pragma: no cover
+    """Search every vehicle m = 0..M-1 (module doc) on the OVM pair objective
+    (:func:`gsom_env.recon.ovm_cost.pair_cost` with the pair arrays ``x0 .. alpha``).
+
+    Outputs (filled): ``best_params`` (M, D) in parameter units, ``best_obj`` (M,), ``history``
+    (generations + 1, M) best J after each vehicle-level generation (held after the stop),
+    ``n_eval``, ``n_gen`` (vehicle-level generations run), ``n_restart``, ``n_agree`` (M,)."""
+    M, D = lo.shape
+    R = strategies.size
+    for m in prange(M):
+        st = np.empty(1, dtype=np.uint64)
+        st[0] = seeds[m]
+        atol = atols[m]
+        genes = np.empty((R, P, D))
+        obj = np.empty((R, P))
+        trial = np.empty((P, D))
+        step = np.empty((P, D))
+        trial_obj = np.empty(P)
+        params = np.empty((P, D))
+        c_mean = np.empty((R, D))
+        c_cov = np.empty((R, D, D))
+        c_b = np.empty((R, D, D))
+        c_d = np.empty((R, D))
+        c_pc = np.empty((R, D))
+        c_ps = np.empty((R, D))
+        c_scal = np.empty((R, 2))
+        used = np.zeros(R, dtype=np.int64)  # generations spent per island (over restarts)
+        ref = np.empty(R)  # island's best J at its last significant improvement
+        since = np.zeros(R, dtype=np.int64)
+        stage = np.zeros(R, dtype=np.int64)
+        evals = 0
+        restarts = 0
+        best = np.inf
+        for r in range(R):
+            evals += _fresh(st, genes[r], obj[r], oversample, m, lo[m], span[m], kind, knots[m], x0, v0, xl, vl, ll,
+                            s_meas, v_meas, n, dt, alpha)
+            ref[r] = obj[r].min()
+            best = min(best, ref[r])
+            if strategies[r] == CMAES:
+                stage[r] = _LOCAL
+                cma_init(genes[r], genes[r, _argmin(obj[r])], c_mean[r], c_cov[r], c_b[r], c_d[r], c_pc[r], c_ps[r],
+                         c_scal[r])
+        history[0, m] = best
+        g = 0
+        agree = 0
+        while g < generations:
+            g += 1
+            finished = np.zeros(R, dtype=np.bool_)
+            for r in range(R):
+                if stage[r] >= _AGREED:
+                    continue
+                if stage[r] == _DE:
+                    if strategies[r] == GA:
+                        ga_children(st, genes[r], obj[r], tournament, p_cross, eta_c, eta_m, p_mut, trial)
+                    else:
+                        de_trials(st, genes[r], obj[r], strategies[r], f_lo, f_hi, cr, trial)
+                else:
+                    cma_sample(st, c_mean[r], c_b[r], c_d[r], c_scal[r], trial, step)
+                _scale(trial, lo[m], span[m], kind, knots[m], params)
+                pair_cost(m, params, trial_obj, x0, v0, xl, vl, ll, s_meas, v_meas, n, dt, alpha)
+                evals += P
+                used[r] += 1
+                if stage[r] == _DE:
+                    if strategies[r] == GA:
+                        survive(genes[r], obj[r], trial, trial_obj)
+                    else:
+                        for i in range(P):
+                            if trial_obj[i] <= obj[r, i]:
+                                obj[r, i] = trial_obj[i]
+                                for d in range(D):
+                                    genes[r, i, d] = trial[i, d]
+                else:
+                    k = _argmin(trial_obj)
+                    b = _argmin(obj[r])
+                    if trial_obj[k] < obj[r, b]:
+                        obj[r, b] = trial_obj[k]
+                        for d in range(D):
+                            genes[r, b, d] = trial[k, d]
+                    cma_update(trial_obj, trial, step, c_mean[r], c_cov[r], c_b[r], c_d[r], c_pc[r], c_ps[r],
+                               c_scal[r])
+                jmin = obj[r].min()
+                if jmin < ref[r] * (1.0 - stall_rtol) - atol:
+                    ref[r] = jmin
+                    since[r] = 0
+                else:
+                    since[r] += 1
+                best = min(best, jmin)
+                if stage[r] == _DE:
+                    if obj[r].max() - jmin <= atol + tol * abs(jmin) or since[r] >= stall:
+                        stage[r] = _LOCAL
+                        cma_init(genes[r], genes[r, _argmin(obj[r])], c_mean[r], c_cov[r], c_b[r], c_d[r], c_pc[r],
+                                 c_ps[r], c_scal[r])
+                        since[r] = 0
+                else:
+                    spread = trial_obj.max() - trial_obj.min()
+                    finished[r] = (cma_step_size(c_d[r], c_scal[r]) < XTOL or spread <= atol + tol * abs(jmin)
+                                   or since[r] >= stall)
+            agree = 0
+            active = 0
+            for r in range(R):
+                if stage[r] == _SPENT:
+                    continue
+                if stage[r] == _AGREED or finished[r]:
+                    if obj[r].min() <= best + atol + agree_rtol * abs(best):
+                        stage[r] = _AGREED
+                        agree += 1
+                        continue
+                    if used[r] < generations:  # a worse local optimum: start this island afresh
+                        evals += _fresh(st, genes[r], obj[r], oversample, m, lo[m], span[m], kind, knots[m], x0, v0,
+                                        xl, vl, ll, s_meas, v_meas, n, dt, alpha)
+                        ref[r] = obj[r].min()
+                        since[r] = 0
+                        stage[r] = _DE
+                        if strategies[r] == CMAES:
+                            stage[r] = _LOCAL
+                            cma_init(genes[r], genes[r, _argmin(obj[r])], c_mean[r], c_cov[r], c_b[r], c_d[r],
+                                     c_pc[r], c_ps[r], c_scal[r])
+                        restarts += 1
+                        best = min(best, ref[r])
+                        active += 1
+                    else:
+                        stage[r] = _SPENT
+                elif used[r] >= generations:
+                    stage[r] = _SPENT
+                else:
+                    active += 1
+            history[g, m] = best
+            if agree >= min_agree or active == 0:
+                break
+        for k in range(g + 1, generations + 1):
+            history[k, m] = best
+        rb = 0
+        ib = 0
+        for r in range(R):
+            for i in range(P):
+                if obj[r, i] < obj[rb, ib]:
+                    rb = r
+                    ib = i
+        _scale(genes[rb, ib:ib + 1], lo[m], span[m], kind, knots[m], best_params[m:m + 1])
+        best_obj[m] = obj[rb, ib]
+        n_eval[m] = evals
+        n_gen[m] = g
+        n_restart[m] = restarts
+        n_agree[m] = agree
