@@ -12,7 +12,7 @@ from ..errors import GsomError
 from ..fileio import guard_outputs, require_file
 
 __all__ = ["read_cells", "positive_float", "positive_int", "nonneg_float", "json_object", "guard", "add_dataclass_flags",
-           "dataclass_from_flags", "coerce_fields"]
+           "dataclass_from_flags", "coerce_fields", "add_trajectory_check_flags", "trajectory_checks"]
 
 
 def _typed(kind, check, desc):
@@ -151,3 +151,21 @@ def dataclass_from_flags(cls, args: argparse.Namespace, base: dict | None = None
         if v is not None:
             values[f.name] = list(v) if isinstance(v, (list, tuple)) else v
     return cls(**coerce_fields(cls, values, where))
+
+
+# ------------------------------------------------------------------ trajectory plausibility flags
+def add_trajectory_check_flags(p: argparse.ArgumentParser) -> None:
+    """``--no-check-units``, ``--allow-overlap``, ``--allow-jumps`` (see
+    :mod:`gsom_env.micro.plausibility`) for commands that read a trajectory table."""
+    g = p.add_argument_group("plausibility checks of the trajectory (gsom_env.micro.plausibility)")
+    g.add_argument("--no-check-units", dest="check_units", action="store_false",
+                   help="do not check speed against d(position)/dt nor the magnitudes (km/h or feet caught)")
+    g.add_argument("--allow-overlap", action="store_true",
+                   help="keep vehicles that overlap their leader (negative gaps; counted in the report)")
+    g.add_argument("--allow-jumps", action="store_true",
+                   help="allow positions to jump back (they do when wrapped around a ring: give --ring-length-m)")
+
+
+def trajectory_checks(a: argparse.Namespace) -> dict:
+    """The keyword arguments of :func:`~gsom_env.micro.trajectory.validate_trajectory` from those flags."""
+    return {"check_units": a.check_units, "allow_overlap": a.allow_overlap, "allow_jumps": a.allow_jumps}

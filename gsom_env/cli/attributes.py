@@ -1,4 +1,13 @@
-"""``gsom-env attributes``: per-vehicle OVM calibration and the jerk attribute omega^L."""
+"""``gsom-env attributes``: per-vehicle OVM calibration and the jerk attribute omega^L.
+
+    gsom-env attributes traj.csv --out runs/x/drivers.csv [--jerk-window-s 1] [--islands 8] ...
+
+Writes ``--out`` (the drivers table, :mod:`gsom_env.recon.drivers`) and next to it
+``summary.json``, ``summary.md``, ``fits.png`` (measured vs fitted gap and speed of the best,
+median and worst fit), ``params_hist.png`` and ``errors_hist.png``; prints a short summary table
+and a last JSON line. Every output is written atomically; an output that is the input is refused
+before anything is written.
+"""
 
 from __future__ import annotations
 
@@ -7,37 +16,73 @@ import json
 from pathlib import Path
 
 from . import command
-from ._common import guard, nonneg_float, positive_float, positive_int
+from ._common import add_trajectory_check_flags, guard, nonneg_float, positive_float, positive_int, trajectory_checks
+
+REPORT_FILES = ("summary.json", "summary.md", "fits.png", "params_hist.png", "errors_hist.png")
 
 
 def _attributes_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("traj", type=Path, help="trajectory table (.parquet, .csv, .csv.gz)")
-    p.add_argument("--out", type=Path, required=True, help="drivers table (.csv)")
+    p.add_argument("--out", type=Path, required=True,
+                   help="drivers table (.csv); the summary and figures go next to it")
     p.add_argument("--segment-s", type=positive_float, default=10.0, help="jerk segment length (s)")
-    p.add_argument("--generations", type=positive_int, default=500, help="evolutionary generations")
-    p.add_argument("--population", type=positive_int, default=50, help="population per vehicle (even, >= 4)")
-    p.add_argument("--method", choices=["de", "ga"], default="de", help="batched DE (default) or the paper's GA")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--jerk-window-s", type=positive_float, default=1.0,
+                   help="Savitzky-Golay window for jerk (s); widened to 5 samples at coarse sampling (reported)")
+    p.add_argument("--jerk-floor-rel", type=nonneg_float, default=0.05,
+                   help="segments with mean |jerk| below this fraction of the vehicle's median are quiet")
+    g = p.add_argument_group("calibration search (gsom_env.recon.calibrate)")
+    g.add_argument("--method", choices=["de", "ga"], default="de", help="DE islands (default) or the paper's GA")
+    g.add_argument("--generations", type=positive_int, default=500, help="most generations per island")
+    g.add_argument("--population", type=positive_int, default=30, help="population per island (even, >= 4)")
+    g.add_argument("--islands", type=positive_int, default=8, help="independent populations per vehicle")
+    g.add_argument("--min-agree", type=positive_int, default=3, help="islands that must agree on the best J to stop")
+    g.add_argument("--seed", type=int, default=0, help="seed (>= 0); each vehicle's stream also hashes its id")
     p.add_argument("--min-pair-s", type=positive_float, default=20.0, help="shortest car-following pair used (s)")
     p.add_argument("--resample-dt-s", type=positive_float, default=None, help="calibrate at this interval (e.g. 0.1)")
     p.add_argument("--fill-gaps-s", type=nonneg_float, default=0.0, help="interpolate recording gaps up to this long")
     p.add_argument("--ring-length-m", type=positive_float, default=None)
+    p.add_argument("--no-plots", action="store_true", help="skip the PNG figures")
+    add_trajectory_check_flags(p)
 
 
 @command("attributes", "per-vehicle OVM calibration and jerk attribute omega^L", _attributes_args)
 def _attributes(a: argparse.Namespace) -> int:
-    from ..fileio import atomic_path
+    from ..fileio import atomic_path, write_json_atomic, write_text_atomic
     from ..micro.trajectory import read_table
     from ..recon.calibrate import CalibrationConfig
-    from ..recon.drivers import driver_attributes
+    from ..recon.drivers import driver_attributes, pairs_of
+    from ..recon.drivers_report import plot_fits, plot_histograms, summarize_drivers, summary_lines, summary_markdown
 
-    guard([a.out], [a.traj])
-    cfg = CalibrationConfig(method=a.method, generations=a.generations, population=a.population, seed=a.seed)
-    out = driver_attributes(read_table(a.traj), segment_s=a.segment_s, calibration=cfg, min_pair_s=a.min_pair_s,
-                            resample_dt_s=a.resample_dt_s, ring_length_m=a.ring_length_m,
-                            fill_gaps_s=a.fill_gaps_s)
+    folder = a.out.parent
+    outputs = [a.out] + [folder / f for f in REPORT_FILES if a.no_plots is False or not f.endswith(".png")]
+    guard(outputs, [a.traj])
+    cfg = CalibrationConfig(method=a.method, generations=a.generations, population=a.population, islands=a.islands,
+                            min_agree=a.min_agree, seed=a.seed).validate()
+    table = read_table(a.traj)
+    opts = dict(min_pair_s=a.min_pair_s, resample_dt_s=a.resample_dt_s, ring_length_m=a.ring_length_m,
+                fill_gaps_s=a.fill_gaps_s, **trajectory_checks(a))
+    out = driver_attributes(table, segment_s=a.segment_s, calibration=cfg, jerk_window_s=a.jerk_window_s,
+                            jerk_floor_rel=a.jerk_floor_rel, **opts)
+    summary = summarize_drivers(out)
+    summary["config"] = {"calibration": {k: (list(v) if isinstance(v, tuple) else v) for k, v in vars(cfg).items()},
+                         "segment_s": a.segment_s, "jerk_window_s": a.jerk_window_s, **{k: v for k, v in opts.items()}}
     with atomic_path(a.out) as tmp:
         out.to_csv(tmp, index=False)
-    counts = out["status"].value_counts().to_dict()
-    print(json.dumps({"out": str(a.out), "vehicles": len(out), "status": counts}))
+    figures = []
+    if not a.no_plots:
+        ex = summary["examples"]
+        if ex:
+            pairs = pairs_of(table, ex.values(), **opts)
+            with atomic_path(folder / "fits.png") as tmp:
+                plot_fits(pairs, out, tmp)
+            figures.append("fits.png")
+        with atomic_path(folder / "params_hist.png") as tp, atomic_path(folder / "errors_hist.png") as te:
+            plot_histograms(out, tp, te)
+        figures += ["params_hist.png", "errors_hist.png"]
+    write_json_atomic(folder / "summary.json", summary, default=str)
+    write_text_atomic(folder / "summary.md", summary_markdown(summary, figures))
+    for line in summary_lines(summary):
+        print(line)
+    print(json.dumps({"out": str(a.out), "vehicles": len(out), "status": summary.get("status", {}),
+                      "report": [str(folder / f) for f in ("summary.json", "summary.md", *figures)]}))
     return 0
