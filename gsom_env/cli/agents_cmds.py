@@ -21,6 +21,9 @@ def _tasks():
 def _train_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--task", choices=_tasks(), required=True)
     p.add_argument("--algo", choices=["ppo", "sac"], default="ppo")
+    p.add_argument("--backend", choices=["sb3", "rllib"], default="sb3",
+                   help="sb3: Stable-Baselines3 on the batched env; rllib: RLlib's PPO on the PettingZoo multi-agent "
+                        "ring (--train-config then takes agents.rllib_train.RLlibConfig keys, e.g. policies)")
     p.add_argument("--timesteps", type=positive_int, required=True, help="total environment steps")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", type=Path, required=True, help="output folder (model, logs, config)")
@@ -33,8 +36,13 @@ def _train_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--no-progress", action="store_true")
 
 
-@command("train", "train an AV policy with Stable-Baselines3 on the batched env", _train_args)
+@command("train", "train an AV policy (Stable-Baselines3 on the batched env, or RLlib's PPO)", _train_args)
 def _train(a: argparse.Namespace) -> int:
+    if a.backend == "rllib":
+        from agents.rllib_train import train_from_cli
+
+        print(json.dumps(train_from_cli(a)))
+        return 0
     from agents.train import TrainConfig, train
 
     from ..errors import GsomError
