@@ -1,29 +1,35 @@
 """1-variable vs 2-variable calibration error (paper Sec. 5 tables).
 
-    python scripts/reproduce_fd_table.py --json runs/fd_table/errors.json [--quick]
+    python scripts/reproduce_fd_table.py --json runs/fd_table/errors.json [--quick] [--out DIR]
 
-OUT holds {dataset: {"error_1d_pct", "error_2d_pct", ...}} (test split) for sim_ring and
-ngsim_i80_0400; fd_table.md and fd_table.png are written next to it.
+OUT holds {dataset: {"V_rho_pct", "V_rho_omega_pct", "mean_speed_baseline_pct", "cells",
+"slow_cells", ...}} (test cells) for sim_ring, ngsim_i80_0400 (per-lane cells), ngsim_all_lanes
+(the paper's layout: 84 m x 5 s over all lanes, 80/20 split) and highway_sim; fd_table.md,
+fd_table.png and fd_table_config.json are written to DIR (default: the folder of OUT).
+--quick: 3000 FD epochs, 800 mapping epochs (a few minutes on 2 cores).
 """
 
 import argparse
 import json
-from pathlib import Path
+from dataclasses import replace
 
-from gsom_env.experiments.fd_table import FDTableConfig, run_fd_table
+from gsom_env.experiments.fd_table import DATASETS, FDTableConfig, run_fd_table
+from gsom_env.experiments.script_args import add_common_args, resolve_common_args
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--json", type=Path, required=True, dest="json_out", help="output JSON path")
+    add_common_args(ap)
     ap.add_argument("--quick", action="store_true", help="3000 FD epochs, 800 mapping epochs")
-    ap.add_argument("--data-dir", type=Path, default=None)
-    ap.add_argument("--datasets", nargs="+", default=None, help="subset of sim_ring ngsim_i80_0400 highway_sim")
+    ap.add_argument("--datasets", nargs="+", default=None, choices=list(DATASETS), help="a subset of the datasets")
     a = ap.parse_args()
+    out, json_out, data_dir = resolve_common_args(ap, a, __file__)
     cfg = FDTableConfig.quick() if a.quick else FDTableConfig()
     if a.datasets:
-        cfg.datasets = tuple(a.datasets)
-    print(json.dumps(run_fd_table(a.json_out, cfg, data_dir=a.data_dir), indent=1))
+        cfg = replace(cfg, datasets=tuple(a.datasets))
+    res = run_fd_table(out, cfg, json_out=json_out, data_dir=data_dir)
+    keys = ("V_rho_pct", "V_rho_omega_pct", "aggregation", "mean_speed_baseline_pct", "cells", "slow_cells")
+    print(json.dumps({k: {f: r[f] for f in keys} for k, r in res.items()}, indent=1))
 
 
 if __name__ == "__main__":

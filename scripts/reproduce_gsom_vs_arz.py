@@ -1,27 +1,36 @@
-"""The paper's wave-propagation table: GSOM vs ARZ (and LWR) on the heterogeneous simulated ring
-and the Arizona ring data.
+"""The paper's wave-propagation table: GSOM vs ARZ vs LWR, with the constant and persistence
+predictors beside them, on the heterogeneous simulated ring, the Arizona ring data (after its
+start-up) and the mixed-platoon ring (hetero_platoon_ring).
 
-    python scripts/reproduce_gsom_vs_arz.py --out runs/gsom_vs_arz [--quick]
+    python scripts/reproduce_gsom_vs_arz.py --json runs/gsom_vs_arz/errors.json [--quick] [--out DIR]
 
-Writes DIR/errors.json ({dataset: {model: {density_pct, speed_pct, flow_pct}}}), DIR/table.md,
-DIR/details.json and space-time PNGs.
+OUT holds {dataset: {model: {"density", "speed", "flow" (E_Y, %), "*_rel_l2" (%)}}} for the
+models gsom, gsom_inverted, arz, lwr, constant, persistence; DIR (default: the folder of OUT) gets
+details.json, table.md, errors.png and space-time PNGs. --quick: 3000 FD epochs (10 000 on the
+platoon ring), 100 calibration generations (a few minutes on 2 cores).
 """
 
 import argparse
 import json
-from pathlib import Path
+from dataclasses import replace
 
-from gsom_env.experiments.gsom_vs_arz import GsomArzConfig, run_gsom_vs_arz
+from gsom_env.experiments.gsom_vs_arz import DATASETS, GsomArzConfig, run_gsom_vs_arz
+from gsom_env.experiments.script_args import add_common_args, resolve_common_args
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--out", type=Path, required=True)
-    ap.add_argument("--quick", action="store_true", help="3000 FD epochs, 100 calibration generations")
-    ap.add_argument("--data-dir", type=Path, default=None)
+    add_common_args(ap)
+    ap.add_argument("--quick", action="store_true", help="fewer FD epochs and calibration generations")
+    ap.add_argument("--datasets", nargs="+", default=None, choices=list(DATASETS), help="a subset of the datasets")
     a = ap.parse_args()
-    print(json.dumps(run_gsom_vs_arz(a.out, GsomArzConfig.quick() if a.quick else GsomArzConfig(),
-                                     data_dir=a.data_dir), indent=1))
+    out, json_out, data_dir = resolve_common_args(ap, a, __file__)
+    cfg = GsomArzConfig.quick() if a.quick else GsomArzConfig()
+    if a.datasets:
+        cfg = replace(cfg, datasets=tuple(a.datasets))
+    res = run_gsom_vs_arz(out, cfg, json_out=json_out, data_dir=data_dir)
+    print(json.dumps({d: {m: {k: round(e[k], 2) for k in ("density", "speed", "flow")} for m, e in by.items()}
+                      for d, by in res.items()}, indent=1))
 
 
 if __name__ == "__main__":

@@ -19,7 +19,7 @@ from ..micro.population import DriverDistribution
 from ..micro.ring import RingState, simulate
 from ..micro.trajectory import trajectory_from_simulation
 
-__all__ = ["HeteroRingConfig", "HeteroRing", "simulate_hetero_ring"]
+__all__ = ["HeteroRing", "HeteroRingConfig", "simulate_hetero_ring"]
 
 
 @dataclass(frozen=True)
@@ -52,8 +52,8 @@ def simulate_hetero_ring(cfg: HeteroRingConfig | None = None,
     pos = np.arange(n) * (L / n)
     v0 = rng.uniform(0.8, 1.2, n) * 8.0
     state = RingState(pos[None, :], v0[None, :], np.zeros((1, n)))
-    n_steps = int(round(cfg.duration_s / cfg.dt_s))
-    every = int(round(cfg.record_dt_s / cfg.dt_s))
+    n_steps = round(cfg.duration_s / cfg.dt_s)
+    every = round(cfg.record_dt_s / cfg.dt_s)
     sim = simulate(state, p, L, cfg.dt_s, n_steps, record_every=every, noise_std_mps2=drv.accel_noise_mps2,
                    seed=cfg.seed + 1, accel_min_mps2=-9.0, accel_max_mps2=4.0)
     if sim.collided[0]:

@@ -19,18 +19,25 @@ Writes ``DIR/sensitivity.json``, ``DIR/sensitivity.md``, ``DIR/sensitivity.png``
 
 from __future__ import annotations
 
-import json
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
 from tqdm.auto import tqdm
 
+from ..fileio import atomic_path, write_json_atomic, write_text_atomic
 from ..recon.fd import NeuralFDConfig, fit_neural_fd
-from ..recon.mapping import FEATURE_SETS, MappingConfig, evaluate_mapping, fit_mapping, omega_targets, split_cells
+from ..recon.mapping import (
+    FEATURE_SETS,
+    MappingConfig,
+    evaluate_mapping,
+    fit_mapping,
+    omega_targets,
+    split_cells,
+)
 from .fd_table import dataset_cells
 
-__all__ = ["SensitivityConfig", "run_sensitivity", "PAPER"]
+__all__ = ["PAPER", "SensitivityConfig", "run_sensitivity"]
 
 PAPER = {"features": {"MACRO": 13.59, "MICRO-v": 14.52, "MICRO-j": 14.99, "MICRO-a": 15.09, "MICRO": 10.79,
                       "MACRO-v": 1.93, "MACRO-j": 9.96, "MACRO-a": 11.17, "ALL": 2.02},
@@ -47,7 +54,7 @@ class SensitivityConfig:
     seed: int = 0
 
     @classmethod
-    def quick(cls) -> "SensitivityConfig":
+    def quick(cls) -> SensitivityConfig:
         return cls(fd_epochs=2000, mapping_epochs=1000, ratios=(0.05, 0.2, 0.6), sizes=((2, 5), (7, 50)))
 
 
@@ -58,16 +65,19 @@ def run_sensitivity(out_dir, cfg: SensitivityConfig | None = None, *, data_dir=N
     name = cfg.dataset
     try:
         data = dataset_cells(name, data_dir)
-    except FileNotFoundError:
+    except FileNotFoundError as err:
+        fallback = f"{name}: {err}"
         name = "sim_ring"
-        data = dataset_cells(name)
+        data = dataset_cells(name, data_dir)
+    else:
+        fallback = None
     base_train = split_cells("random", data, ratio=0.6, seed=cfg.seed)
     fd1 = fit_neural_fd(data.density_vpm, data.speed_mps, cfg=NeuralFDConfig(inputs=1, epochs=cfg.fd_epochs,
                                                                            seed=cfg.seed), train_mask=base_train,
                         progress=progress)
     omega, valid = omega_targets(fd1, data)
     res = {"dataset": name, "cells": len(data), "fd_constraints_ok": bool(fd1.report.ok), "config": asdict(cfg),
-           "cells_without_omega": int((~valid).sum())}
+           "cells_without_omega": int((~valid).sum()), "fallback_from": fallback}
     jobs = []
     for r in cfg.ratios:
         jobs.append(("ratio", r, split_cells("random", data, ratio=r, seed=cfg.seed), "ALL", (7, 50)))
@@ -94,14 +104,21 @@ def run_sensitivity(out_dir, cfg: SensitivityConfig | None = None, *, data_dir=N
         r = evaluate_mapping(m, data, fd1, test)
         r["train_cells"] = int(train.sum())
         res.setdefault(kind, {})[str(key)] = r
-    (out / "sensitivity.json").write_text(json.dumps(res, indent=2))
+    write_json_atomic(out / "sensitivity.json", res)
     _report(res, out)
     return res
 
 
+def _f(x) -> str:
+    return "n/a" if x is None or not np.isfinite(x) else f"{x:.2f}"
+
+
+def _g(d):
+    return d.get("error_2d_pct") if isinstance(d, dict) else None
+
+
 def _report(res: dict, out: Path) -> None:
-    f = lambda x: "n/a" if x is None or x != x else f"{x:.2f}"  # noqa: E731
-    g = lambda d: d.get("error_2d_pct") if isinstance(d, dict) else None  # noqa: E731
+    f, g = _f, _g
     lines = [f"# Sensitivity of the data-driven omega ({res['dataset']}, {res['cells']} cells)", "",
              "Test calibration error of V(rho, omega_hat) (%); V(rho) alone in brackets; relative L2 last.", "",
              "## Train ratio", "", "| train share | cells | E % | V(rho) % | rel. L2 % |", "|---|---|---|---|---|"]
@@ -125,7 +142,7 @@ def _report(res: dict, out: Path) -> None:
         lines.append(f"| {k} | {f(g(r))} |")
     lines += ["", f"Paper: a 2 x 5 network still gives about {PAPER['small_nn_2x5']} %.", "",
               "![sensitivity](sensitivity.png)"]
-    (out / "sensitivity.md").write_text("\n".join(lines) + "\n")
+    write_text_atomic(out / "sensitivity.md", "\n".join(lines) + "\n")
     import matplotlib
 
     matplotlib.use("Agg")
@@ -149,5 +166,6 @@ def _report(res: dict, out: Path) -> None:
     for ax in axes:
         ax.grid(alpha=0.3)
     fig.tight_layout()
-    fig.savefig(out / "sensitivity.png", dpi=110)
+    with atomic_path(out / "sensitivity.png") as tmp:
+        fig.savefig(tmp, dpi=110)
     plt.close(fig)

@@ -1,0 +1,42 @@
+"""Command-line arguments shared by the reproduction scripts (``scripts/reproduce_*.py``).
+
+Data: ``--data-dir``, else ``$GSOM_ENV_DATA``, else ``../shared/data`` next to the repository
+(resolved from the script's location, not the working folder), always passed on to the
+experiments explicitly. Outputs: ``--out DIR`` and ``--json OUT``, at least one; each defaults
+from the other (``OUT`` = ``DIR/errors.json``, ``DIR`` = the folder of ``OUT``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+from pathlib import Path
+
+__all__ = ["add_common_args", "default_data_dir", "resolve_common_args"]
+
+
+def default_data_dir(script: str | Path) -> Path:
+    """``$GSOM_ENV_DATA`` or ``<repository>/../shared/data`` for a script in ``<repository>/scripts``."""
+    env = os.environ.get("GSOM_ENV_DATA")
+    if env:
+        return Path(env).resolve()
+    return (Path(script).resolve().parents[1] / ".." / "shared" / "data").resolve()
+
+
+def add_common_args(ap: argparse.ArgumentParser, default_json: str = "errors.json") -> None:
+    ap.add_argument("--out", type=Path, default=None, help="output folder (default: the folder of --json)")
+    ap.add_argument("--json", type=Path, default=None, dest="json_out",
+                    help=f"JSON results path (default: OUT/{default_json})")
+    ap.add_argument("--data-dir", type=Path, default=None,
+                    help="folder holding the shared datasets (default: $GSOM_ENV_DATA, else ../shared/data next to "
+                         "the repository)")
+
+
+def resolve_common_args(ap: argparse.ArgumentParser, a: argparse.Namespace, script: str | Path,
+                        default_json: str = "errors.json") -> tuple[Path, Path, Path]:
+    """(output folder, JSON path, data folder)."""
+    if a.out is None and a.json_out is None:
+        ap.error("give --out DIR or --json OUT (or both)")
+    out = a.out if a.out is not None else a.json_out.parent
+    json_out = a.json_out if a.json_out is not None else out / default_json
+    return out, json_out, (a.data_dir or default_data_dir(script))
