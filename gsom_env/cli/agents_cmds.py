@@ -32,8 +32,17 @@ def _train_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--multi-agent", action="store_true", help="shared policy over every AV of every ring")
     p.add_argument("--config", type=json_object, default={}, help='env config overrides as JSON, e.g. \'{"num_avs": 2}\'')
     p.add_argument("--train-config", type=json_object, default={},
-                   help='TrainConfig field overrides as JSON, e.g. \'{"gamma": 0.999, "log_std_init": -1}\'')
+                   help='TrainConfig field overrides as JSON, e.g. \'{"gamma": 0.999, "log_std_init": -1}\' '
+                        "(the flags below win over it)")
     p.add_argument("--no-progress", action="store_true")
+    from agents.train import TrainConfig  # light at import time: torch and SB3 load inside train()
+
+    from ._common import add_dataclass_flags
+
+    add_dataclass_flags(p, TrainConfig, skip=_TRAIN_OWN, group="training settings (TrainConfig fields)")
+
+
+_TRAIN_OWN = ("task", "algo", "timesteps", "seed", "num_envs", "multi_agent", "env_config")
 
 
 @command("train", "train an AV policy (Stable-Baselines3 on the batched env, or RLlib's PPO)", _train_args)
@@ -46,16 +55,14 @@ def _train(a: argparse.Namespace) -> int:
     from agents.train import TrainConfig, train
 
     from ..errors import GsomError
-    from ._common import coerce_fields
+    from ._common import dataclass_from_flags
 
-    own = ("task", "algo", "timesteps", "seed", "num_envs", "multi_agent", "env_config")
-    clash = sorted(set(a.train_config) & set(own))
+    clash = sorted(set(a.train_config) & set(_TRAIN_OWN))
     if clash:
         raise GsomError(f"--train-config keys {clash} have their own flags (--{clash[0].replace('_', '-')})")
-    values = {"task": a.task, "algo": a.algo, "timesteps": a.timesteps, "seed": a.seed, "num_envs": a.num_envs,
-              "multi_agent": a.multi_agent, "env_config": a.config,
-              **coerce_fields(TrainConfig, a.train_config, "--train-config")}
-    cfg = TrainConfig(**values)
+    base = {**a.train_config, "task": a.task, "algo": a.algo, "timesteps": a.timesteps, "seed": a.seed,
+            "num_envs": a.num_envs, "multi_agent": a.multi_agent, "env_config": a.config}
+    cfg = dataclass_from_flags(TrainConfig, a, base, where="--train-config")
     print(json.dumps(train(cfg, a.out, resume=a.resume, progress=not a.no_progress)))
     return 0
 
