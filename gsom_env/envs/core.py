@@ -434,18 +434,16 @@ class RingCore:
         self._run(pend, 1, 2, control, record, 0)
 
     def _learned_errors(self, ids) -> None:
+        """E_FD sums of the learned FD files over the rows just completed (:mod:`gsom_env.recon.fd.error`)."""
+        from ..recon.fd import efd_sums
+
         rec = self.recon
         rho, v, om, ok = rec.row_rho[ids], rec.row_v[ids], rec.row_om[ids], rec.row_ok[ids]
         v2, v1 = self.fd_speeds(ids, rho, om)
-        m = ok & (v >= MIN_SPEED_FOR_ERROR_MPS)
-        with np.errstate(invalid="ignore", divide="ignore"):
-            safe_v = np.where(m, v, 1.0)
-            e2 = np.where(m, ((v2 - v) / safe_v) ** 2, 0.0)
-            e1 = np.where(m, ((v1 - v) / safe_v) ** 2, 0.0)
-        rec.err[ids, 0] += e2.sum(1)
-        rec.err[ids, 1] += m.sum(1)
-        rec.err[ids, 2] += e1.sum(1)
-        rec.err[ids, 3] += m.sum(1)
+        for j, e in enumerate(ids):
+            m = ok[j]
+            rec.err[e, 0:2] += efd_sums(v2[j][m], v[j][m], MIN_SPEED_FOR_ERROR_MPS)
+            rec.err[e, 2:4] += efd_sums(v1[j][m], v[j][m], MIN_SPEED_FOR_ERROR_MPS)
 
     def fd_speeds(self, ids, rho, omega):
         """(V(rho, omega), V(rho)) of the env's FDs (learned files, else the analytic population FD)."""

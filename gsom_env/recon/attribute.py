@@ -26,6 +26,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..micro.ovm import v_opt
 from .edie import EdieCells
 
 __all__ = ["DriverTable", "cell_omega", "CellOmega"]
@@ -78,7 +79,7 @@ def cell_omega(cells: EdieCells, drivers: DriverTable) -> CellOmega:
     rho = cells.density_vpm.ravel()[cell]
     with np.errstate(divide="ignore", invalid="ignore"):
         gap = 1.0 / rho - ln
-        v_des = np.clip((gap - s0) / tg, 0.0, vf)
+        v_des = v_opt(gap, s0, tg, vf)
         v_k = pv.distance_m / pv.time_s
     w = np.where(known, np.exp(-np.where(known, wl, 0.0)), 0.0)
     size = n_t * n_x

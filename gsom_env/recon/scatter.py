@@ -53,8 +53,7 @@ def fd_spread(density, flow, bin_width: float) -> float:
 
 def equilibrium_flow_vps(density_vpm, s0_m: float, time_gap_s: float, v_free_mps: float, length_m: float = 5.0):
     """OVM equilibrium flow q(rho) = rho V_opt(1/rho - l) for one vehicle type (veh/s)."""
+    from ..micro.ovm import density_speed
+
     rho = np.asarray(density_vpm, dtype=np.float64)
-    with np.errstate(divide="ignore"):
-        gap = np.where(rho > 0, 1.0 / np.where(rho > 0, rho, 1.0) - length_m, np.inf)
-    v = np.clip((gap - s0_m) / time_gap_s, 0.0, v_free_mps)
-    return rho * v
+    return rho * density_speed(rho, s0_m, time_gap_s, v_free_mps, length_m)
