@@ -17,6 +17,10 @@ lengths); "the latest row" is the last completed row of streaming Edie cells
 | ``failsafe`` | - mean over AVs of \\|a_cmd - a\\| / max_decel, how far the failsafe overrode the command | driving that does not lean on the safety layer |
 | ``recon`` | - E_FD (%) of V(rho, omega) on the latest row / 100 (population FD) | traffic the macroscopic model describes |
 | ``fd_spread`` | - RMS over the latest row's cells of (v - V(rho)) / v_s, V the population FD | an FD scatter close to one curve |
+| ``speed_std`` | - std of the vehicles' speeds now / v_s | the protocol's stop-and-go measure, microscopic: it also sees oscillations shorter than a cell row |
+
+``speed`` - ``speed_std`` with ``reward_speed_norm="equilibrium"`` is the protocol's episode
+score, step by step.
 
 With ``action_repeat`` k > 1 an action holds for k steps and its reward (and every term) is the
 sum over them. Defaults (speed 1, wave 0.5, accel 0.05, collision 10, the rest 0) make a wave-damping controller
@@ -97,6 +101,7 @@ def reward_env(e, r, av, rec, ep, out, accel_prev, sp):  # pragma: no cover - co
     t6 = -w[6] * fs
     t7 = -w[7] * row_stats[e, 2] / 100.0
     t8 = -w[8] * row_stats[e, 3] / vn
+    t9 = -w[9] * std / vn
     t[e, 0] += t0
     t[e, 1] += t1
     t[e, 2] += t2
@@ -106,7 +111,8 @@ def reward_env(e, r, av, rec, ep, out, accel_prev, sp):  # pragma: no cover - co
     t[e, 6] += t6
     t[e, 7] += t7
     t[e, 8] += t8
-    out.reward[e] += t0 + t1 + t2 + t3 + t4 + t5 + t6 + t7 + t8
+    t[e, 9] += t9
+    out.reward[e] += t0 + t1 + t2 + t3 + t4 + t5 + t6 + t7 + t8 + t9
     st = ep.stats[e]
     st[0] += 1.0
     st[1] += mean_speed

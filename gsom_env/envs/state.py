@@ -153,4 +153,4 @@ class KernelState(structref.StructRefProxy):
 
 
 structref.define_proxy(KernelState, KernelStateType, list(KERNEL_FIELDS))
-assert len(REWARD_TERMS) == 9
+assert len(REWARD_TERMS) == 10

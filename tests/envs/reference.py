@@ -10,7 +10,7 @@ def reward_terms_reference(core):
     sp = core.spec
     r, av, rec = core.ring, core.av, core.recon
     mean_speed = rec.step_distance / (n * core.dt)
-    out = np.zeros((core.E, 9))
+    out = np.zeros((core.E, 10))
     for e in range(core.E):
         avs = [(q, j) for q, j in enumerate(av.av_idx[e]) if j >= 0]
         pen = np.mean([(r.accel_mps2[e, j] / sp.max_decel) ** 2 for _, j in avs]) if avs else 0.0
@@ -20,7 +20,7 @@ def reward_terms_reference(core):
         vn = core.episode.v_eq[e] if sp.norm_by_equilibrium and core.episode.v_eq[e] > 0 else sp.v_scale
         out[e] = [mean_speed[e] / vn, -rec.row_stats[e, 0] / vn, -rec.row_stats[e, 1] / sp.om_scale,
                   -pen, -float(core.terminated[e]), uni, -fs, -rec.row_stats[e, 2] / 100.0,
-                  -rec.row_stats[e, 3] / vn]
+                  -rec.row_stats[e, 3] / vn, -r.speed_mps[e].std() / vn]
     return out * sp.weights
 
 
