@@ -62,11 +62,27 @@ def test_shared_policy_vec_env_flattens_agents_into_the_batch():
     assert all(i["terminal_observation"].shape == (venv.core.slot_dim,) for i in infos)
 
 
-def test_rllib_example_runs_where_rllib_is_installed():
-    pytest.importorskip("ray.rllib", reason="ray[rllib] is not installed: the RLlib example is optional")
-    from examples.rllib_multiagent import build_config
+def test_rllib_example_trains_and_its_policy_drives_the_ring():
+    """RLlib (the [ray] extra, installed by the test set-up: never skipped) trains the example's shared policy
+    for two iterations on the PettingZoo env, on gymnasium 1.4, and the trained policy drives a whole episode."""
+    import gymnasium
 
-    algo = build_config(num_avs=2).build()
-    result = algo.train()
-    assert "env_runners" in result or "episode_reward_mean" in result
-    algo.stop()
+    from agents.ray_backend import ray_session
+    from examples.rllib_multiagent import build_config, drive
+
+    assert gymnasium.__version__.startswith("1.4")
+    env_cfg = {"control_steps": 100, "warmup_s": 10.0}
+    with ray_session(num_cpus=2):
+        algo = build_config(num_avs=2, env_config=env_cfg, train_batch_size=200, minibatch_size=100, num_epochs=2,
+                            hidden=(16, 16)).build_algo()
+        try:
+            results = [algo.train() for _ in range(2)]
+            assert [r["training_iteration"] for r in results] == [1, 2]
+            assert results[-1]["num_env_steps_sampled_lifetime"] >= 400
+            assert np.isfinite(results[-1]["env_runners"]["episode_return_mean"])
+            assert set(results[-1]["env_runners"]["num_agent_steps_sampled_lifetime"]) == {"av_0", "av_1"}
+            ep = drive(algo, seed=5)
+        finally:
+            algo.stop()
+    assert ep["steps"] == 100 and set(ep["returns"]) == {"av_0", "av_1"}
+    assert all(np.isfinite(v) for v in ep["returns"].values()) and ep["mean_speed_mps"] > 0
