@@ -366,8 +366,15 @@ def train_rllib(cfg: RLlibConfig, out_dir, *, resume: bool = False, progress: bo
     return summary
 
 
+# `gsom-env train` flags of the SB3 settings (TrainConfig) that mean the same with RLlib's PPO
+SB3_FLAGS = {"learning_rate": "lr", "gamma": "gamma", "gae_lambda": "lambda_", "n_epochs": "num_epochs",
+             "batch_size": "minibatch_size", "ent_coef": "entropy_coeff", "clip_range": "clip_param",
+             "net_arch": "hidden"}
+
+
 def train_from_cli(a) -> dict:
-    """``gsom-env train --backend rllib``: the shared train flags plus ``--train-config`` (RLlibConfig keys)."""
+    """``gsom-env train --backend rllib``: --task, --timesteps, --seed, --config, --resume, the SB3 flags of
+    :data:`SB3_FLAGS` (e.g. ``--gamma``), and ``--train-config`` with :class:`RLlibConfig` keys."""
     from gsom_env.cli._common import coerce_fields
 
     if a.algo != "ppo":
@@ -381,6 +388,24 @@ def train_from_cli(a) -> dict:
     if unknown:
         raise GsomError(f"unknown --train-config key(s) {unknown} for --backend rllib; valid: "
                         f"{', '.join(sorted(known - set(own)))}")
-    values = coerce_fields(RLlibConfig, a.train_config, "--train-config")
+    values = dict(a.train_config)
+    try:  # the SB3 TrainConfig flags that have an RLlib counterpart; any other one is refused, not ignored
+        from dataclasses import fields
+
+        from .train import TrainConfig
+
+        sb3_fields = [f.name for f in fields(TrainConfig) if f.name not in ("task", "algo", "timesteps", "seed",
+                                                                            "num_envs", "multi_agent", "env_config")]
+    except ImportError:  # pragma: no cover - agents.train always ships with agents
+        sb3_fields = []
+    for name in sb3_fields:
+        v = getattr(a, name, None)
+        if v is None:
+            continue
+        if name not in SB3_FLAGS:
+            raise GsomError(f"--{name.replace('_', '-')} is a Stable-Baselines3 setting; with --backend rllib give "
+                            f"RLlib's settings in --train-config (keys: {', '.join(sorted(known - set(own)))})")
+        values[SB3_FLAGS[name]] = list(v) if isinstance(v, (list, tuple)) else v
+    values = coerce_fields(RLlibConfig, values, "--train-config")
     cfg = RLlibConfig(task=a.task, timesteps=a.timesteps, seed=a.seed, env_config=a.config, **values)
     return train_rllib(cfg, a.out, resume=a.resume, progress=not a.no_progress)

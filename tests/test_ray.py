@@ -188,7 +188,7 @@ def test_train_backend_rllib_cli_writes_safe_policies_and_evaluates(ray_local, t
     out = tmp_path / "rl"
     tc = json.dumps({**TINY_RL, "policies": "per_agent"})
     argv = ["train", "--backend", "rllib", "--task", "paper600", "--timesteps", "400", "--seed", "1", "--out",
-            str(out), "--config", json.dumps(RL_ENV), "--train-config", tc, "--no-progress"]
+            str(out), "--config", json.dumps(RL_ENV), "--train-config", tc, "--gamma", "0.95", "--no-progress"]
     assert main(argv) == 0
     summary = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert summary["timesteps"] >= 400 and summary["iterations"] == 2 and summary["policies"] == "per_agent"
@@ -200,6 +200,7 @@ def test_train_backend_rllib_cli_writes_safe_policies_and_evaluates(ray_local, t
     assert rows[0] == "iteration,env_steps,episode_return_mean,seconds" and len(rows) == 3
     meta = json.loads((out / "config.json").read_text())
     assert meta["backend"] == "rllib" and meta["versions"]["gymnasium"].startswith("1.4")
+    assert meta["train_config"]["gamma"] == 0.95  # the shared --gamma flag means RLlib's gamma
     pol = RLlibPolicy.load(out)
     assert pol.mapping == {"av_0": "av_0", "av_1": "av_1"}
     batch = pol(np.zeros((3, 2 * pol.slot_dim), np.float32))
@@ -213,6 +214,7 @@ def test_train_backend_rllib_cli_writes_safe_policies_and_evaluates(ray_local, t
     assert again["timesteps"] >= 800 and again["iterations"] == 4
     errs = [(["--algo", "sac"], "trains PPO"), (["--train-config", '{"policies": "all"}'], "'shared' or 'per_agent'"),
             (["--train-config", '{"lr_x": 1}'], "unknown --train-config key"),
+            (["--n-steps", "64"], "--n-steps is a Stable-Baselines3 setting"),
             (["--config", '{"num_avs": null, "av_share": [0.1, 0.2]}'], "fixed number of AVs")]
     for extra, msg in errs:
         bad = ["train", "--backend", "rllib", "--task", "paper600", "--timesteps", "10", "--out", str(tmp_path / "x"),
