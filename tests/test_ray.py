@@ -99,10 +99,15 @@ def test_leaderboard_ray_backend_gives_the_local_entries(ray_local, tmp_path):
     reg = tmp_path / "none.json"
     local = run_leaderboard(tmp_path / "L", registry=reg, episodes=1, tasks=["sugiyama22"], progress=False)
     remote = run_leaderboard(tmp_path / "R", registry=reg, episodes=1, tasks=["sugiyama22"], backend="ray")
-    assert len(local) == 8 and local == remote
     assert len(list((tmp_path / "R" / ".cache").rglob("*.json"))) == 8  # the workers filled their cache
-    assert json.loads((tmp_path / "L" / "leaderboard.json").read_text()) == \
-        json.loads((tmp_path / "R" / "leaderboard.json").read_text())
+
+    def results(entries):  # everything but the code stamps (taken when each entry ran: a tree being edited moves them)
+        return [{k: v for k, v in e.items() if k not in ("code_version", "code_hash")} for e in entries]
+
+    assert len(local) == 8 and all("metrics" in e and e["code_hash"] for e in local + remote)
+    assert results(local) == results(remote)
+    assert results(json.loads((tmp_path / "L" / "leaderboard.json").read_text())) == \
+        results(json.loads((tmp_path / "R" / "leaderboard.json").read_text()))
 
 
 def _free_port() -> int:
