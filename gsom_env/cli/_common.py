@@ -11,8 +11,9 @@ from pathlib import Path
 from ..errors import GsomError
 from ..fileio import guard_outputs, require_file
 
-__all__ = ["read_cells", "positive_float", "positive_int", "nonneg_float", "json_object", "guard", "add_dataclass_flags",
-           "dataclass_from_flags", "coerce_fields", "add_trajectory_check_flags", "trajectory_checks"]
+__all__ = ["read_cells", "positive_float", "positive_int", "nonneg_float", "json_object", "guard",
+           "add_dataclass_flags", "dataclass_from_flags", "coerce_fields", "add_trajectory_check_flags",
+           "trajectory_checks"]
 
 
 def _typed(kind, check, desc):
