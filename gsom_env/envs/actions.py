@@ -27,41 +27,47 @@ from numba import njit
 from ..errors import GsomError
 from ..micro.safety import safe_speed_scalar
 
-__all__ = ["av_accelerations_env", "check_actions", "decode_action_scalar"]
+__all__ = ["av_accelerations_block", "check_actions", "decode_action_scalar"]
 
 
-@njit(cache=True)
-def decode_action_scalar(a, v, mean_speed, sp):  # pragma: no cover - compiled
-    """Commanded acceleration (m/s^2) of one AV for action ``a`` (module doc)."""
+@njit(cache=True, inline="always")
+def decode_action_scalar(a, v, mean_speed, mode, max_accel, max_decel, v_scale, offset, tau_track):  # pragma: no cover
+    """Commanded acceleration (m/s^2) of one AV for action ``a`` (module doc); scalars only."""
     a = min(max(a, -1.0), 1.0)
-    if sp.action_mode == 0:
-        return a * sp.max_accel if a > 0.0 else a * sp.max_decel
-    if sp.action_mode == 1:
-        v_t = 0.5 * (a + 1.0) * sp.v_scale
+    if mode == 0:
+        return a * max_accel if a > 0.0 else a * max_decel
+    if mode == 1:
+        v_t = 0.5 * (a + 1.0) * v_scale
     else:
-        v_t = min(max(mean_speed + a * sp.offset_mps, 0.0), sp.v_scale)
-    return min(max((v_t - v) / sp.tau_track, -sp.max_decel), sp.max_accel)
+        v_t = min(max(mean_speed + a * offset, 0.0), v_scale)
+    return min(max((v_t - v) / tau_track, -max_decel), max_accel)
 
 
 @njit(cache=True, error_model="numpy")
-def av_accelerations_env(e, r, av, sp):  # pragma: no cover - compiled
-    """Write the applied acceleration of every AV of env ``e`` into ``av.ext_accel``."""
+def av_accelerations_block(ids, lo, hi, live, r, av, sp):  # pragma: no cover - compiled
+    """Write the applied acceleration of every AV of the envs ``ids[lo:hi]`` with ``live[e]`` into
+    ``av.ext_accel`` (the commanded one into ``av.commanded``)."""
     speed, gap = r.speed_mps, r.gap_m
     av_idx, actions, mem_mean, commanded, ext = av.av_idx, av.actions, av.mem_mean, av.commanded, av.ext_accel
     n = speed.shape[1]
-    for q in range(av_idx.shape[1]):
-        j = av_idx[e, q]
-        if j < 0:
+    for t in range(lo, hi):
+        e = ids[t]
+        if not live[e]:
             continue
-        v = speed[e, j]
-        a = decode_action_scalar(actions[e, q], v, mem_mean[e, q], sp)
-        commanded[e, q] = a
-        if sp.failsafe:
-            ld = j + 1 if j + 1 < n else 0
-            u = safe_speed_scalar(gap[e, j], v, speed[e, ld], sp.max_decel, sp.human_decel, sp.min_gap, sp.dt,
-                                  sp.v_scale)
-            a = min(a, (u - v) / sp.dt)
-        ext[e, j] = a
+        for q in range(av_idx.shape[1]):
+            j = av_idx[e, q]
+            if j < 0:
+                continue
+            v = speed[e, j]
+            a = decode_action_scalar(actions[e, q], v, mem_mean[e, q], sp.action_mode, sp.max_accel, sp.max_decel,
+                                     sp.v_scale, sp.offset_mps, sp.tau_track)
+            commanded[e, q] = a
+            if sp.failsafe:
+                ld = j + 1 if j + 1 < n else 0
+                u = safe_speed_scalar(gap[e, j], v, speed[e, ld], sp.max_decel, sp.human_decel, sp.min_gap, sp.dt,
+                                      sp.v_scale)
+                a = min(a, (u - v) / sp.dt)
+            ext[e, j] = a
 
 
 def check_actions(actions, num_envs: int, slots: int, nan_mode: str) -> tuple[np.ndarray, np.ndarray]:

@@ -112,14 +112,16 @@ class RingCore:
                                                       base.v_free_mps, base.length_m)))
         self.drivers = driver_arrays(base, cfg.human_accel_noise_mps2)
         z = np.zeros
-        self.ring = RingArrays(z((E, N)), z((E, N)), z((E, N)), z((E, N)), np.full(E, cfg.max_ring_length), z(E))
+        f = lambda: np.zeros((E, N), order="F")  # noqa: E731 - (E, N) state in Fortran order (the ring step's)
+        self.ring = RingArrays(f(), f(), f(), f(), np.full(E, cfg.max_ring_length), z(E), z(E), z(E), f(), f())
         self.av = new_av_arrays(E, N, self.slots, cfg.mem_steps)
         self.recon = new_recon_arrays(E, N, nx, self.rows_max, use_feat)
         self.recon.w_l[:] = np.exp(-float(cfg.human_omega_L))
         self.episode = new_episode_arrays(E)
         self.out = new_outputs(E, self.obs_dim)
         self._pending = z(E, dtype=np.bool_)
-        self._pos_prev, self._accel_prev = z((E, N)), z((E, N))
+        self._pos_prev, self._accel_prev = f(), f()
+        self._live = z(E, dtype=np.bool_)
         self._rngs: list = [None] * E
         self._started = z(E, dtype=np.bool_)
         self._ended = z(E, dtype=np.bool_)
@@ -129,7 +131,7 @@ class RingCore:
         self._av_distribution = self._av_population(cfg)
         self._use_noise = bool(np.any(self.drivers.noise_std_mps2 > 0))
         self._state = KernelState(self.ring, self.drivers, self.av, self.recon, self.episode, self.out, self._pending,
-                                  self._pos_prev, self._accel_prev, self.spec, self.rspec)
+                                  self._pos_prev, self._accel_prev, self.spec, self.rspec, self._live)
 
     # ------------------------------------------------------------------------------ set-up
     def _load_models(self, cfg: EnvConfig) -> None:
@@ -341,6 +343,9 @@ class RingCore:
         self._pending[ids] = False
 
     def _run(self, ids, n_steps, phase, control, record, stream_from):
+        ids = np.unique(np.asarray(ids, dtype=np.int64))  # the kernel takes ascending, distinct ids
+        if ids.size == 0:
+            return
         parallel = self.threads > 1 and ids.size >= PARALLEL_MIN_ENVS
         if parallel:
             import numba

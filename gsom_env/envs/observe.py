@@ -24,7 +24,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-__all__ = ["OBS_MODES", "observe_env", "slot_size", "obs_bounds"]
+__all__ = ["OBS_MODES", "observe_block", "slot_size", "obs_bounds"]
 
 OBS_MODES = {"local": 0, "macro": 1, "local+macro": 2, "global": 3}
 
@@ -53,72 +53,78 @@ def obs_bounds(mode: str, k: int, n_x_max: int, present_flag: bool, mean_speed: 
     return np.array(lo, dtype=np.float32), np.array(hi, dtype=np.float32)
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _clip(x, lo, hi):  # pragma: no cover - compiled
     return lo if x < lo else (hi if x > hi else x)
 
 
 @njit(cache=True, error_model="numpy")
-def observe_env(e, r, av, rec, out, sp, dx):  # pragma: no cover - compiled
-    """Write env ``e``'s observation row ``out[e]`` (module doc); ``dx`` the cell length (m)."""
+def observe_block(ids, lo, hi, mask, r, av, rec, out, sp, dx):  # pragma: no cover - compiled
+    """Write the observation rows ``out[e]`` of the envs ``ids[lo:hi]`` with ``mask[e]`` (module
+    doc); ``dx`` the cell length (m)."""
     pos, speed, gap = r.position_m, r.speed_mps, r.gap_m
     av_idx, mem_mean = av.av_idx, av.mem_mean
-    row_rho, row_v, row_om, row_ok = rec.row_rho, rec.row_v, rec.row_om, rec.row_ok
+    row_rho, row_v, row_om, row_ok, n_cells = rec.row_rho, rec.row_v, rec.row_om, rec.row_ok, rec.n_cells
+    ring_length = r.ring_length_m
     n_slot = av_idx.shape[1]
     n_veh = pos.shape[1]
     n_x_max = row_rho.shape[1]
     per = out.shape[1] // n_slot
     inv_dx = 1.0 / dx
-    L = r.ring_length_m[e]
-    nc = rec.n_cells[e]
-    mode = sp.obs_mode
-    k = sp.macro_cells
-    v_max = sp.v_scale
-    for s in range(n_slot):
-        base = s * per
-        j = av_idx[e, s]
-        if j < 0:
-            for q in range(per):
-                out[e, base + q] = 0.0
+    for tt in range(lo, hi):
+        e = ids[tt]
+        if not mask[e]:
             continue
-        o = base
-        if mode != 1:
-            ld = j + 1 if j + 1 < n_veh else 0
-            v = speed[e, j]
-            out[e, o] = _clip(v / v_max, 0.0, 1.0)
-            out[e, o + 1] = _clip((speed[e, ld] - v) / v_max, -1.0, 1.0)
-            out[e, o + 2] = _clip(gap[e, j] / sp.gap_scale, 0.0, 1.0)
-            o += 3
-        if mode != 0:
-            x = pos[e, j]
-            xr = x - np.floor(x / L) * L
-            c = int(xr * inv_dx) if xr == xr else 0
-            if c >= nc:
-                c = nc - 1
-            if c < 0:
-                c = 0
-            count = n_x_max if mode == 3 else 2 * k
-            for m in range(count):
-                valid_slot = True
-                if mode == 3:
-                    cell = c + m
-                    valid_slot = m < nc
-                elif m < k:
-                    cell = c + m
-                else:
-                    cell = c - (m - k + 1)
-                cell = cell % nc  # numba follows Python semantics: result in [0, nc)
-                if valid_slot and row_ok[e, cell]:
-                    out[e, o] = _clip(row_rho[e, cell] / sp.rho_jam, 0.0, 1.0)
-                    out[e, o + 1] = _clip(row_v[e, cell] / v_max, 0.0, 1.0)
-                    out[e, o + 2] = _clip(row_om[e, cell] / sp.om_scale, -1.0, 1.0)
-                else:
-                    out[e, o] = 0.0
-                    out[e, o + 1] = 1.0
-                    out[e, o + 2] = 0.0
+        L = ring_length[e]
+        nc = n_cells[e]
+        mode = sp.obs_mode
+        k = sp.macro_cells
+        v_max = sp.v_scale
+        for s in range(n_slot):
+            base = s * per
+            j = av_idx[e, s]
+            if j < 0:
+                for q in range(per):
+                    out[e, base + q] = 0.0
+                continue
+            o = base
+            if mode != 1:
+                ld = j + 1 if j + 1 < n_veh else 0
+                v = speed[e, j]
+                out[e, o] = _clip(v / v_max, 0.0, 1.0)
+                out[e, o + 1] = _clip((speed[e, ld] - v) / v_max, -1.0, 1.0)
+                out[e, o + 2] = _clip(gap[e, j] / sp.gap_scale, 0.0, 1.0)
                 o += 3
-        if sp.use_mean_speed:
-            out[e, o] = _clip(mem_mean[e, s] / v_max, 0.0, 1.0)
-            o += 1
-        if sp.present_flag:
-            out[e, o] = 1.0
+            if mode != 0:
+                x = pos[e, j]
+                xr = x - np.floor(x / L) * L
+                c = int(xr * inv_dx) if xr == xr else 0
+                if c >= nc:
+                    c = nc - 1
+                if c < 0:
+                    c = 0
+                count = n_x_max if mode == 3 else 2 * k
+                for m in range(count):
+                    valid_slot = True
+                    if mode == 3:
+                        cell = c + m
+                        valid_slot = m < nc
+                    elif m < k:
+                        cell = c + m
+                    else:
+                        cell = c - (m - k + 1)
+                    cell = cell % nc  # numba follows Python semantics: result in [0, nc)
+                    if valid_slot and row_ok[e, cell]:
+                        out[e, o] = _clip(row_rho[e, cell] / sp.rho_jam, 0.0, 1.0)
+                        out[e, o + 1] = _clip(row_v[e, cell] / v_max, 0.0, 1.0)
+                        out[e, o + 2] = _clip(row_om[e, cell] / sp.om_scale, -1.0, 1.0)
+                    else:
+                        out[e, o] = 0.0
+                        out[e, o + 1] = 1.0
+                        out[e, o + 2] = 0.0
+                    o += 3
+            if sp.use_mean_speed:
+                out[e, o] = _clip(mem_mean[e, s] / v_max, 0.0, 1.0)
+                o += 1
+            if sp.present_flag:
+                out[e, o] = 1.0

@@ -36,92 +36,98 @@ from numba import njit
 
 from .metrics import BRAKE_THRESHOLD_MPS2, fuel_rate_scalar
 
-__all__ = ["reward_env"]
+__all__ = ["reward_block"]
 
 
 @njit(cache=True, error_model="numpy")
-def reward_env(e, r, av, rec, ep, out, accel_prev, sp):  # pragma: no cover - compiled
-    """Reward terms of env ``e`` after its step, and the running episode statistics."""
-    # tuple fields unpacked once (LLVM does not hoist loads through the tuple)
+def reward_block(ids, lo, hi, live, r, av, rec, ep, out, accel_prev, sp):  # pragma: no cover - compiled
+    """Reward terms of the envs ``ids[lo:hi]`` with ``live[e]`` after their step, and their running
+    episode statistics."""
+    # arrays taken out of the tuples once per block (no reference counting per env)
     speed = r.speed_mps
     accel = r.accel_mps2
+    min_gap_now = r.min_gap_m
     av_idx, commanded, ext_accel, braking_state = av.av_idx, av.commanded, av.ext_accel, av.braking
-    row_stats = rec.row_stats
+    row_stats, step_distance = rec.row_stats, rec.step_distance
+    v_eq, stats = ep.v_eq, ep.stats
+    t_out, reward, terminated = out.terms, out.reward, out.terminated
+    w = sp.weights
     n_veh = speed.shape[1]
     dt = sp.dt
-    s = 0.0
-    s2 = 0.0
-    dev2 = 0.0
-    fuel = 0.0
-    ve = ep.v_eq[e]
-    for k in range(n_veh):
-        v = speed[e, k]
-        s += v
-        s2 += v * v
-        dev2 += (v - ve) * (v - ve)
-        fuel += fuel_rate_scalar(v, accel[e, k])
-    m = s / n_veh
-    std = np.sqrt(max(s2 / n_veh - m * m, 0.0))
-    mean_speed = rec.step_distance[e] / (n_veh * dt)
-    na = 0
-    pen = 0.0
-    aa = 0.0
-    jj = 0.0
-    fs = 0.0
-    brakes = 0.0
-    for q in range(av_idx.shape[1]):
-        j = av_idx[e, q]
-        if j >= 0:
-            a = accel[e, j]
-            na += 1
-            pen += (a / sp.max_decel) ** 2
-            aa += abs(a)
-            jj += abs(a - accel_prev[e, j]) / dt
-            fs += abs(commanded[e, q] - ext_accel[e, j]) / sp.max_decel
-            braking = a < -BRAKE_THRESHOLD_MPS2
-            if braking and not braking_state[e, q]:
-                brakes += 1.0
-            braking_state[e, q] = braking
-    if na > 0:
-        pen /= na
-        aa /= na
-        jj /= na
-        fs /= na
-    w = sp.weights
-    t = out.terms
-    vn = ve if sp.norm_by_equilibrium and ve > 0.0 else sp.v_scale
-    norm = np.sqrt(n_veh) * ve
-    # added, not assigned: with action_repeat > 1 a decision's reward sums its steps (zeroed by the core)
-    t0 = w[0] * mean_speed / vn
-    t1 = -w[1] * row_stats[e, 0] / vn
-    t2 = -w[2] * row_stats[e, 1] / sp.om_scale
-    t3 = -w[3] * pen
-    t4 = -w[4] * (1.0 if out.terminated[e] else 0.0)
-    t5 = w[5] * max(norm - np.sqrt(dev2), 0.0) / norm if norm > 0 else 0.0
-    t6 = -w[6] * fs
-    t7 = -w[7] * row_stats[e, 2] / 100.0
-    t8 = -w[8] * row_stats[e, 3] / vn
-    t9 = -w[9] * std / vn
-    t[e, 0] += t0
-    t[e, 1] += t1
-    t[e, 2] += t2
-    t[e, 3] += t3
-    t[e, 4] += t4
-    t[e, 5] += t5
-    t[e, 6] += t6
-    t[e, 7] += t7
-    t[e, 8] += t8
-    t[e, 9] += t9
-    out.reward[e] += t0 + t1 + t2 + t3 + t4 + t5 + t6 + t7 + t8 + t9
-    st = ep.stats[e]
-    st[0] += 1.0
-    st[1] += mean_speed
-    st[2] += std
-    if r.min_gap_m[e] < st[3]:
-        st[3] = r.min_gap_m[e]
-    st[4] += aa
-    st[5] += jj
-    st[7] += fuel * dt
-    st[8] += brakes
-    st[9] += fs
-    st[10] += row_stats[e, 0]
+    for tt in range(lo, hi):
+        e = ids[tt]
+        if not live[e]:
+            continue
+        s = 0.0
+        s2 = 0.0
+        dev2 = 0.0
+        fuel = 0.0
+        ve = v_eq[e]
+        for k in range(n_veh):
+            v = speed[e, k]
+            s += v
+            s2 += v * v
+            dev2 += (v - ve) * (v - ve)
+            fuel += fuel_rate_scalar(v, accel[e, k])
+        m = s / n_veh
+        std = np.sqrt(max(s2 / n_veh - m * m, 0.0))
+        mean_speed = step_distance[e] / (n_veh * dt)
+        na = 0
+        pen = 0.0
+        aa = 0.0
+        jj = 0.0
+        fs = 0.0
+        brakes = 0.0
+        for q in range(av_idx.shape[1]):
+            j = av_idx[e, q]
+            if j >= 0:
+                a = accel[e, j]
+                na += 1
+                pen += (a / sp.max_decel) ** 2
+                aa += abs(a)
+                jj += abs(a - accel_prev[e, j]) / dt
+                fs += abs(commanded[e, q] - ext_accel[e, j]) / sp.max_decel
+                braking = a < -BRAKE_THRESHOLD_MPS2
+                if braking and not braking_state[e, q]:
+                    brakes += 1.0
+                braking_state[e, q] = braking
+        if na > 0:
+            pen /= na
+            aa /= na
+            jj /= na
+            fs /= na
+        vn = ve if sp.norm_by_equilibrium and ve > 0.0 else sp.v_scale
+        norm = np.sqrt(n_veh) * ve
+        # added, not assigned: with action_repeat > 1 a decision's reward sums its steps (zeroed by the core)
+        t0 = w[0] * mean_speed / vn
+        t1 = -w[1] * row_stats[e, 0] / vn
+        t2 = -w[2] * row_stats[e, 1] / sp.om_scale
+        t3 = -w[3] * pen
+        t4 = -w[4] * (1.0 if terminated[e] else 0.0)
+        t5 = w[5] * max(norm - np.sqrt(dev2), 0.0) / norm if norm > 0 else 0.0
+        t6 = -w[6] * fs
+        t7 = -w[7] * row_stats[e, 2] / 100.0
+        t8 = -w[8] * row_stats[e, 3] / vn
+        t9 = -w[9] * std / vn
+        t_out[e, 0] += t0
+        t_out[e, 1] += t1
+        t_out[e, 2] += t2
+        t_out[e, 3] += t3
+        t_out[e, 4] += t4
+        t_out[e, 5] += t5
+        t_out[e, 6] += t6
+        t_out[e, 7] += t7
+        t_out[e, 8] += t8
+        t_out[e, 9] += t9
+        reward[e] += t0 + t1 + t2 + t3 + t4 + t5 + t6 + t7 + t8 + t9
+        stats[e, 0] += 1.0
+        stats[e, 1] += mean_speed
+        stats[e, 2] += std
+        if min_gap_now[e] < stats[e, 3]:
+            stats[e, 3] = min_gap_now[e]
+        stats[e, 4] += aa
+        stats[e, 5] += jj
+        stats[e, 7] += fuel * dt
+        stats[e, 8] += brakes
+        stats[e, 9] += fs
+        stats[e, 10] += row_stats[e, 0]

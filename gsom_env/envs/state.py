@@ -102,9 +102,9 @@ class StepSpec(NamedTuple):
 def new_av_arrays(E: int, N: int, slots: int, mem_steps: int) -> AVArrays:
     z = np.zeros
     w = max(mem_steps, 1)
-    return AVArrays(np.full((E, slots), -1, dtype=np.int64), z(E, dtype=np.int64), z((E, N), dtype=np.bool_),
-                    z((E, N)), z((E, slots)), z((E, slots)), z((E, slots, w)), z((E, slots)), z((E, slots)),
-                    z(E, dtype=np.int64), z((E, slots), dtype=np.bool_))
+    return AVArrays(np.full((E, slots), -1, dtype=np.int64), z(E, dtype=np.int64),
+                    z((E, N), dtype=np.bool_, order="F"), z((E, N), order="F"), z((E, slots)), z((E, slots)),
+                    z((E, slots, w)), z((E, slots)), z((E, slots)), z(E, dtype=np.int64), z((E, slots), dtype=np.bool_))
 
 
 def new_episode_arrays(E: int) -> EpisodeArrays:
@@ -135,7 +135,8 @@ def make_spec(cfg: EnvConfig, obs_mode: int, analytic_err: bool, data_driven: bo
         weights=np.array(cfg.weights, dtype=np.float64))
 
 
-KERNEL_FIELDS = ("ring", "drivers", "av", "recon", "episode", "out", "pending", "pos_prev", "accel_prev", "spec", "rspec")
+KERNEL_FIELDS = ("ring", "drivers", "av", "recon", "episode", "out", "pending", "pos_prev", "accel_prev", "spec", "rspec",
+                 "live")
 
 
 @structref.register
@@ -147,9 +148,9 @@ class KernelStateType(types.StructRef):
 class KernelState(structref.StructRefProxy):
     """One handle on everything the kernel reads and writes (fields :data:`KERNEL_FIELDS`)."""
 
-    def __new__(cls, ring, drivers, av, recon, episode, out, pending, pos_prev, accel_prev, spec, rspec):
+    def __new__(cls, ring, drivers, av, recon, episode, out, pending, pos_prev, accel_prev, spec, rspec, live):
         return structref.StructRefProxy.__new__(cls, ring, drivers, av, recon, episode, out, pending, pos_prev,
-                                                accel_prev, spec, rspec)
+                                                accel_prev, spec, rspec, live)
 
 
 structref.define_proxy(KernelState, KernelStateType, list(KERNEL_FIELDS))

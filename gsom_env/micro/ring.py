@@ -35,7 +35,7 @@ from .ovm import OVMParams, ovm_accel_scalar
 from .safety import safe_speed_scalar
 
 __all__ = ["RingState", "StepReport", "ring_gaps", "ring_step", "simulate", "RingBuffers", "advance_vehicle",
-           "RingArrays", "DriverArrays", "step_ring_env", "driver_arrays"]
+           "RingArrays", "DriverArrays", "step_ring_block", "driver_arrays"]
 
 
 @dataclass(frozen=True)
@@ -90,24 +90,10 @@ def advance_vehicle(x, v, xl, vl, leader_len, s0, inv_tg, vf, inv_tau, beta, noi
     return xn, (0.0 if stop else vn), an
 
 
-@njit(fastmath=_FASTMATH, error_model="numpy", cache=True)
-def _advance_column(pos, speed, accel, inv_tau, beta, s0, inv_tg, vf, length, controlled, ext, noise, amin, amax,
-                    dt, k, ld, lead_x, lead_v, wrap, use_noise, use_ctrl):  # pragma: no cover - compiled
-    """Advance vehicle k of every env; its leader is column ``ld`` (or the saved wrap-around state)."""
-    for e in range(pos.shape[0]):
-        xl = lead_x[e] if wrap else pos[e, ld]
-        vl = lead_v[e] if wrap else speed[e, ld]
-        xn, vn, an = advance_vehicle(pos[e, k], speed[e, k], xl, vl, length[e, ld], s0[e, k], inv_tg[e, k], vf[e, k],
-                              inv_tau[e, k], beta[e, k], noise[e, k], ext[e, k], controlled[e, k], amin, amax, dt,
-                              use_noise, use_ctrl)
-        pos[e, k] = xn
-        speed[e, k] = vn
-        accel[e, k] = an
-
-
 class RingArrays(NamedTuple):
-    """Batched ring state for env kernels: (E, N) C-order arrays plus per-env values (E,).
-    ``gap_m[e, k]`` is vehicle k's gap to its leader after the last step."""
+    """Batched ring state: (E, N) arrays in Fortran order (column k of every env contiguous, the
+    ring step's inner loop) plus per-env values (E,). ``gap_m[e, k]`` is vehicle k's gap to its
+    leader after the last step; ``lead_x`` / ``lead_v`` are scratch (vehicle 0's old state)."""
 
     position_m: np.ndarray
     speed_mps: np.ndarray
@@ -115,11 +101,15 @@ class RingArrays(NamedTuple):
     gap_m: np.ndarray
     ring_length_m: np.ndarray
     min_gap_m: np.ndarray
+    lead_x: np.ndarray
+    lead_v: np.ndarray
+    scratch_cap: np.ndarray
+    scratch_noise: np.ndarray
 
 
 class DriverArrays(NamedTuple):
-    """Per-vehicle OVM parameters as the kernels use them ((E, N) C-order; reciprocals of tau and
-    T precomputed), the std of each human's acceleration noise and each env's noise key (E,)."""
+    """Per-vehicle OVM parameters as the kernels use them ((E, N) Fortran order; reciprocals of
+    tau and T precomputed), the std of each human's acceleration noise and each env's noise key (E,)."""
 
     inv_tau: np.ndarray
     beta: np.ndarray
@@ -132,101 +122,153 @@ class DriverArrays(NamedTuple):
 
 
 def driver_arrays(params: OVMParams, noise_std_mps2=0.0, noise_key=None) -> DriverArrays:
-    """:class:`DriverArrays` of (E, N) parameters (copies, C-order)."""
+    """:class:`DriverArrays` of (E, N) parameters (copies, Fortran order)."""
     shape = params.shape
-    c = lambda a: np.ascontiguousarray(np.broadcast_to(np.asarray(a, dtype=np.float64), shape)).copy()  # noqa: E731
+    c = lambda a: np.asfortranarray(np.broadcast_to(np.asarray(a, dtype=np.float64), shape)).copy(order="F")  # noqa: E731
     key = np.zeros(shape[0], dtype=np.uint64) if noise_key is None else np.asarray(noise_key, dtype=np.uint64)
     return DriverArrays(c(1.0 / params.tau_s), c(params.beta_per_s), c(params.s0_m), c(1.0 / params.time_gap_s),
                         c(params.v_free_mps), c(params.length_m), c(noise_std_mps2), key.copy())
 
 
 @njit(fastmath=_FASTMATH, error_model="numpy", cache=True)
-def step_ring_env(e, r, d, ext, controlled, use_ctrl, use_noise, episode, clock, amin, amax, dt,
-                  human_min_gap):  # pragma: no cover
-    """One step of ring ``e`` of :class:`RingArrays` ``r`` (same physics as the module doc, one env
-    at a time: what the env kernels call inside their loop over envs). Human k's noise is
-    ``noise_std[e, k] x normal_draw(noise_key[e], episode, clock, k)`` (batch-independent).
+def step_ring_block(ids, lo, hi, use_ids, r, d, ext, controlled, use_ctrl, noise_mode, noise, episode, clock, amin,
+                    amax, dt, human_min_gap, live):  # pragma: no cover - compiled
+    """One step of envs ``ids[lo:hi]`` (or of envs lo..hi-1 when not ``use_ids``): the ring step of
+    the module doc, column by column (vehicle k of every env, then k + 1), so the inner loop runs
+    over envs on contiguous memory with (E, N) arrays in Fortran order. Vehicle k reads its
+    leader k + 1 before that one moves; the last vehicle reads vehicle 0's saved old state.
 
-    ``human_min_gap`` >= 0 gives the humans an emergency brake: the OVM acceleration is capped
-    by the safe-velocity law (:mod:`gsom_env.micro.safety`, both vehicles braking at up to
-    -amin, keeping ``human_min_gap`` m), so a human stops behind a stopped or hard-braking
-    leader instead of running into it; the cap never binds while OVM's own braking suffices.
-    A negative value is pure OVM. Returns the smallest gap after the move."""
-    pos, speed, accel, gap = r.position_m, r.speed_mps, r.accel_mps2, r.gap_m
+    Noise: ``noise_mode`` 0 none, 1 the given (E, N) array ``noise``, 2 counter-based per env
+    (``d.noise_std_mps2`` x :func:`gsom_env.micro.noise.normal_draw` of the env's key, episode and
+    clock: batch-independent). ``human_min_gap`` >= 0 gives the humans an emergency brake: their
+    acceleration is capped by the safe-velocity law of :mod:`gsom_env.micro.safety` (both vehicles
+    braking at up to -amin); the cap is at least amax wherever the largest acceleration is safe, so
+    it binds only where OVM's own braking would not suffice. A negative value is pure OVM. Envs
+    with ``live[e]`` False keep their state. Fills ``r.gap_m`` and ``r.min_gap_m``.
+
+    The noise and the brake's cap are computed in passes of their own (``r.scratch_noise``,
+    ``r.scratch_cap``), so the update loop has no data-dependent branch and vectorises."""
+    pos, speed, accel, gap, ring = r.position_m, r.speed_mps, r.accel_mps2, r.gap_m, r.ring_length_m
+    lead_x, lead_v, min_gap, cap, nzs = r.lead_x, r.lead_v, r.min_gap_m, r.scratch_cap, r.scratch_noise
     length, s0, inv_tg, vf, inv_tau, beta = d.length_m, d.s0_m, d.inv_time_gap, d.v_free_mps, d.inv_tau, d.beta
-    noise_std = d.noise_std_mps2
-    key = d.noise_key[e]
+    noise_std, keys = d.noise_std_mps2, d.noise_key
     n = pos.shape[1]
-    L = r.ring_length_m[e]
-    x0 = pos[e, 0] + L
-    v0 = speed[e, 0]
-    b = -amin
     guard = human_min_gap >= 0.0
+    use_noise = noise_mode != 0
+    src = noise if noise_mode == 1 else nzs
+    b = -amin
+    m = hi - lo
+    for t in range(m):
+        e = ids[lo + t] if use_ids else lo + t
+        lead_x[e] = pos[e, 0] + ring[e]
+        lead_v[e] = speed[e, 0]
+    # the update loops load the noise and the cap unconditionally (a load behind a flag would keep
+    # them from vectorising): fill the scratch arrays for every mode
+    if noise_mode != 1:
+        for k in range(n):
+            for t in range(m):
+                e = ids[lo + t] if use_ids else lo + t
+                std = noise_std[e, k] if noise_mode == 2 else 0.0
+                nzs[e, k] = std * normal_draw(keys[e], episode[e], clock[e], k) if std > 0.0 else 0.0
+    if not guard:
+        for k in range(n):
+            for t in range(m):
+                cap[ids[lo + t] if use_ids else lo + t, k] = amax
+    else:
+        for k in range(n):
+            for t in range(m):
+                e = ids[lo + t] if use_ids else lo + t
+                if k < n - 1:
+                    g = pos[e, k + 1] - pos[e, k] - length[e, k + 1]
+                    vl = speed[e, k + 1]
+                else:
+                    g = lead_x[e] - pos[e, k] - length[e, 0]
+                    vl = lead_v[e]
+                v = speed[e, k]
+                us = safe_speed_scalar(g, v, vl, b, b, human_min_gap, dt, np.inf)
+                c = max(min(amax, (us - v) / dt), amin)
+                cap[e, k] = amax if (use_ctrl and controlled[e, k]) else c
+    if not use_ids:  # the common case, written out with plain ranges so the inner loop vectorises
+        for k in range(n - 1):
+            for e in range(lo, hi):
+                x = pos[e, k]
+                v = speed[e, k]
+                xn, vn, an = advance_vehicle(x, v, pos[e, k + 1], speed[e, k + 1], length[e, k + 1], s0[e, k],
+                                             inv_tg[e, k], vf[e, k], inv_tau[e, k], beta[e, k],
+                                             src[e, k], ext[e, k], controlled[e, k], amin,
+                                             cap[e, k], dt, True, use_ctrl)
+                keep = not live[e]
+                pos[e, k] = x if keep else xn
+                speed[e, k] = v if keep else vn
+                accel[e, k] = accel[e, k] if keep else an
+        k = n - 1
+        for e in range(lo, hi):
+            x = pos[e, k]
+            v = speed[e, k]
+            xn, vn, an = advance_vehicle(x, v, lead_x[e], lead_v[e], length[e, 0], s0[e, k], inv_tg[e, k], vf[e, k],
+                                         inv_tau[e, k], beta[e, k], src[e, k], ext[e, k],
+                                         controlled[e, k], amin, cap[e, k], dt, True,
+                                         use_ctrl)
+            keep = not live[e]
+            pos[e, k] = x if keep else xn
+            speed[e, k] = v if keep else vn
+            accel[e, k] = accel[e, k] if keep else an
+        for e in range(lo, hi):
+            g = pos[e, 0] + ring[e] - pos[e, n - 1] - length[e, 0]
+            gap[e, n - 1] = g
+            min_gap[e] = g
+        for k in range(n - 1):
+            for e in range(lo, hi):
+                g = pos[e, k + 1] - pos[e, k] - length[e, k + 1]
+                gap[e, k] = g
+                min_gap[e] = min(min_gap[e], g)
+        return
     for k in range(n):
-        if k < n - 1:
-            xl = pos[e, k + 1]
-            vl = speed[e, k + 1]
-            ll = length[e, k + 1]
-        else:
-            xl = x0
-            vl = v0
-            ll = length[e, 0]
-        v = speed[e, k]
-        noise = 0.0
-        if use_noise:
-            std = noise_std[e, k]
-            if std > 0.0:
-                noise = std * normal_draw(key, episode, clock, k)
-        a_hi = amax
-        if guard and not (use_ctrl and controlled[e, k]):
-            # the emergency brake binds only if even the largest acceleration would not be safe
-            u = v + amax * dt
-            room = xl - pos[e, k] - ll + vl * vl / (2.0 * b) - human_min_gap
-            if (v + u) * 0.5 * dt + u * u / (2.0 * b) > room:
-                us = safe_speed_scalar(xl - pos[e, k] - ll, v, vl, b, b, human_min_gap, dt, np.inf)
-                a_hi = max(min(amax, (us - v) / dt), amin)
-        xn, vn, an = advance_vehicle(pos[e, k], v, xl, vl, ll, s0[e, k], inv_tg[e, k], vf[e, k], inv_tau[e, k],
-                                     beta[e, k], noise, ext[e, k], controlled[e, k], amin, a_hi, dt, use_noise,
-                                     use_ctrl)
-        pos[e, k] = xn
-        speed[e, k] = vn
-        accel[e, k] = an
-    mg = np.inf
+        last = k == n - 1
+        for t in range(m):
+            e = ids[lo + t]
+            x = pos[e, k]
+            v = speed[e, k]
+            if last:
+                xl = lead_x[e]
+                vl = lead_v[e]
+                ll = length[e, 0]
+            else:
+                xl = pos[e, k + 1]
+                vl = speed[e, k + 1]
+                ll = length[e, k + 1]
+            xn, vn, an = advance_vehicle(x, v, xl, vl, ll, s0[e, k], inv_tg[e, k], vf[e, k], inv_tau[e, k], beta[e, k],
+                                         src[e, k], ext[e, k], controlled[e, k], amin,
+                                         cap[e, k], dt, True, use_ctrl)
+            keep = not live[e]  # selects, not branches: the loop stays vectorisable
+            pos[e, k] = x if keep else xn
+            speed[e, k] = v if keep else vn
+            accel[e, k] = accel[e, k] if keep else an
+    for t in range(m):
+        e = ids[lo + t]
+        g = pos[e, 0] + ring[e] - pos[e, n - 1] - length[e, 0]
+        gap[e, n - 1] = g
+        min_gap[e] = g
     for k in range(n - 1):
-        g = pos[e, k + 1] - pos[e, k] - length[e, k + 1]
-        gap[e, k] = g
-        mg = min(mg, g)
-    g = pos[e, 0] + L - pos[e, n - 1] - length[e, 0]
-    gap[e, n - 1] = g
-    mg = min(mg, g)
-    r.min_gap_m[e] = mg
-    return mg
+        for t in range(m):
+            e = ids[lo + t]
+            g = pos[e, k + 1] - pos[e, k] - length[e, k + 1]
+            gap[e, k] = g
+            min_gap[e] = min(min_gap[e], g)
 
 
 @njit(fastmath=_FASTMATH, error_model="numpy", cache=True)
 def _step_kernel(pos, speed, accel, gap, inv_tau, beta, s0, inv_tg, vf, length, ring, controlled, ext, noise,
-                 amin, amax, dt, collided, min_gap, lead_x, lead_v, use_noise, use_ctrl):  # pragma: no cover
-    """All envs, all vehicles, one step. Vehicles are advanced in increasing k, so vehicle k reads
-    its leader k + 1 before that one moves; the last vehicle reads vehicle 0's saved old state.
-    Arrays are fastest in Fortran order (column k of all envs contiguous)."""
-    n_env, n_veh = pos.shape
-    for e in range(n_env):
-        lead_x[e] = pos[e, 0] + ring[e]
-        lead_v[e] = speed[e, 0]
-    for k in range(n_veh - 1):
-        _advance_column(pos, speed, accel, inv_tau, beta, s0, inv_tg, vf, length, controlled, ext, noise, amin,
-                        amax, dt, k, k + 1, lead_x, lead_v, False, use_noise, use_ctrl)
-    _advance_column(pos, speed, accel, inv_tau, beta, s0, inv_tg, vf, length, controlled, ext, noise, amin, amax,
-                    dt, n_veh - 1, 0, lead_x, lead_v, True, use_noise, use_ctrl)
-    for e in range(n_env):
-        g = pos[e, 0] + ring[e] - pos[e, n_veh - 1] - length[e, 0]
-        gap[e, n_veh - 1] = g
-        min_gap[e] = g
-    for k in range(n_veh - 1):
-        for e in range(n_env):
-            g = pos[e, k + 1] - pos[e, k] - length[e, k + 1]
-            gap[e, k] = g
-            min_gap[e] = min(min_gap[e], g)
+                 amin, amax, dt, collided, min_gap, lead_x, lead_v, use_noise, use_ctrl, live, key, dummy,
+                 cap):  # pragma: no cover
+    """All envs of the simulator's buffers, one step: :func:`step_ring_block` over every env
+    (``live`` all True, ``key`` (1,) uint64, ``dummy`` (1,) int64 and ``cap`` (E, N) scratch from
+    the caller)."""
+    n_env = pos.shape[0]
+    r = RingArrays(pos, speed, accel, gap, ring, min_gap, lead_x, lead_v, cap, noise)
+    d = DriverArrays(inv_tau, beta, s0, inv_tg, vf, length, noise, key)
+    step_ring_block(dummy, 0, n_env, False, r, d, ext, controlled, use_ctrl, 1 if use_noise else 0, noise, dummy,
+                    dummy, amin, amax, dt, -1.0, live)
     for e in range(n_env):
         collided[e] = min_gap[e] < 0.0
 
@@ -240,6 +282,10 @@ def _simulate_kernel(pos, speed, accel, gap, inv_tau, beta, s0, inv_tg, vf, leng
     step_min_gap = np.empty(n_env)
     lead_x = np.empty(n_env)
     lead_v = np.empty(n_env)
+    live = np.ones(n_env, dtype=np.bool_)
+    key = np.zeros(1, dtype=np.uint64)
+    dummy = np.zeros(1, dtype=np.int64)
+    cap = np.empty_like(pos)
     r = 0
     rec_pos[0] = pos
     rec_speed[0] = speed
@@ -247,7 +293,7 @@ def _simulate_kernel(pos, speed, accel, gap, inv_tau, beta, s0, inv_tg, vf, leng
     for step in range(n_steps):
         _step_kernel(pos, speed, accel, gap, inv_tau, beta, s0, inv_tg, vf, length, ring, controlled, ext,
                      noise[step if noise.shape[0] > 1 else 0], amin, amax, dt, step_collided, step_min_gap, lead_x,
-                     lead_v, use_noise, use_ctrl)
+                     lead_v, use_noise, use_ctrl, live, key, dummy, cap)
         for e in range(n_env):
             if step_min_gap[e] < min_gap[e]:
                 min_gap[e] = step_min_gap[e]
@@ -301,6 +347,10 @@ class RingBuffers:
         self.min_gap_m = np.zeros(n_env)
         self._lead_x = np.empty(n_env)
         self._lead_v = np.empty(n_env)
+        self._live = np.ones(n_env, dtype=np.bool_)
+        self._key = np.zeros(1, dtype=np.uint64)
+        self._dummy = np.zeros(1, dtype=np.int64)
+        self._cap = np.zeros(self.shape, order="F")
 
     def set_params(self, params: OVMParams, envs=None) -> None:
         """(Re)load parameters, for all envs or only ``envs`` (an index or mask), e.g. at reset."""
@@ -331,7 +381,8 @@ class RingBuffers:
         _step_kernel(position_m, speed_mps, accel_mps2, self.gap_m, self.inv_tau, self.beta, self.s0, self.inv_tg,
                      self.vf, self.length, self.ring_length_m, self.controlled, self.external_accel_mps2,
                      self.noise_mps2, self.accel_min_mps2, self.accel_max_mps2, float(dt_s), self.collided,
-                     self.min_gap_m, self._lead_x, self._lead_v, self.use_noise, self.use_control)
+                     self.min_gap_m, self._lead_x, self._lead_v, self.use_noise, self.use_control, self._live,
+                     self._key, self._dummy, self._cap)
 
 
 def _as_batch(a, shape, name, dtype=np.float64):

@@ -2,7 +2,7 @@
 
 The component the ring envs compose (``gsom_env.envs``): E rings, each with cells
 [i dx, (i + 1) dx) (the last one [(n - 1) dx, L)) and rows of ``cell_dt`` (a whole number of
-steps). Per env and step (:func:`stream_env`):
+steps). Per env and step (:func:`stream_block`, for a block of envs at once):
 
 - Edie totals: between two steps each vehicle moves forward (speed >= 0) from x to x + d,
   linear in time over the step exactly as offline Edie interpolates between samples. A step
@@ -38,7 +38,7 @@ from numba import njit
 from ..micro.ovm import density_speed_scalar, v_opt_scalar
 from .fd.error import efd_accumulate
 
-__all__ = ["N_FEATURE_SUMS", "ReconArrays", "ReconSpec", "new_recon_arrays", "stream_env", "complete_row_env",
+__all__ = ["N_FEATURE_SUMS", "ReconArrays", "ReconSpec", "new_recon_arrays", "stream_block", "complete_row_env",
            "finish_row_env", "clear_row_env", "row_features", "StreamingRecon"]
 
 N_FEATURE_SUMS = 8
@@ -92,80 +92,89 @@ def new_recon_arrays(n_env: int, n_veh: int, n_x: int, rows_max: int, use_feat: 
 
 
 @njit(cache=True, error_model="numpy")
-def stream_env(e, pos_prev, pos, speed, accel, accel_prev, ring_length, rec, sp):  # pragma: no cover - compiled
-    """Add one step of every vehicle of env ``e`` to its current row (module doc)."""
-    # tuple fields unpacked once: LLVM does not hoist loads through the tuple (4x slower otherwise)
+def stream_block(ids, lo, hi, live, pos_prev, pos, speed, accel, accel_prev, ring_length, rec,
+                 sp):  # pragma: no cover - compiled
+    """Add one step of every vehicle of the envs ``ids[lo:hi]`` with ``live[e]`` to their current
+    rows (module doc), and count the step in ``rec.step_in_row``."""
+    # arrays taken out of the tuple once per block: LLVM does not hoist loads through a tuple, and
+    # every array handed to a call costs reference counting
     tot_t, tot_x, veh_t, veh_x, f = rec.tot_t, rec.tot_x, rec.veh_t, rec.veh_x, rec.feat
+    n_cells, step_distance, step_in_row = rec.n_cells, rec.step_distance, rec.step_in_row
     use_feat = sp.use_feat
     n_veh = pos.shape[1]
     dx = sp.dx_m
     dt = sp.dt_s
     inv_dx = 1.0 / dx
-    L = ring_length[e]
-    inv_L = 1.0 / L
-    nc = rec.n_cells[e]
-    dist = 0.0
-    for k in range(n_veh):
-        x0 = pos_prev[e, k]
-        d = pos[e, k] - x0
-        if not d > 0.0:  # also NaN: a bad step adds nothing instead of looping
-            d = 0.0
-        elif d > L:  # more than a lap in one step: count it as one lap (bounded work)
-            d = L
-        dist += d
-        xr = x0 - np.floor(x0 * inv_L) * L
-        i = int(xr * inv_dx) if xr == xr else 0
-        if i >= nc:
-            i = nc - 1
-        if i < 0:
-            i = 0
-        if d == 0.0:
-            tot_t[e, i] += dt
-            veh_t[e, k, i] += dt
-        else:
-            rem = d
-            p = xr
-            rate = dt / d
-            for _ in range(nc + 1):  # at most one lap: nc + 1 pieces
-                edge = (i + 1) * dx if i < nc - 1 else L
-                room = edge - p
-                if rem <= room:
-                    tp = rate * rem
+    for t in range(lo, hi):
+        e = ids[t]
+        if not live[e]:
+            continue
+        L = ring_length[e]
+        inv_L = 1.0 / L
+        nc = n_cells[e]
+        dist = 0.0
+        for k in range(n_veh):
+            x0 = pos_prev[e, k]
+            d = pos[e, k] - x0
+            if not d > 0.0:  # also NaN: a bad step adds nothing instead of looping
+                d = 0.0
+            elif d > L:  # more than a lap in one step: count it as one lap (bounded work)
+                d = L
+            dist += d
+            xr = x0 - np.floor(x0 * inv_L) * L
+            i = int(xr * inv_dx) if xr == xr else 0
+            if i >= nc:
+                i = nc - 1
+            if i < 0:
+                i = 0
+            if d == 0.0:
+                tot_t[e, i] += dt
+                veh_t[e, k, i] += dt
+            else:
+                rem = d
+                p = xr
+                rate = dt / d
+                for _ in range(nc + 1):  # at most one lap: nc + 1 pieces
+                    edge = (i + 1) * dx if i < nc - 1 else L
+                    room = edge - p
+                    if rem <= room:
+                        tp = rate * rem
+                        tot_t[e, i] += tp
+                        tot_x[e, i] += rem
+                        veh_t[e, k, i] += tp
+                        veh_x[e, k, i] += rem
+                        break
+                    tp = rate * room
                     tot_t[e, i] += tp
-                    tot_x[e, i] += rem
+                    tot_x[e, i] += room
                     veh_t[e, k, i] += tp
-                    veh_x[e, k, i] += rem
-                    break
-                tp = rate * room
-                tot_t[e, i] += tp
-                tot_x[e, i] += room
-                veh_t[e, k, i] += tp
-                veh_x[e, k, i] += room
-                rem -= room
-                p = edge
-                i += 1
-                if i == nc:
-                    i = 0
-                    p = 0.0
-        if use_feat:
-            xn = pos[e, k] - np.floor(pos[e, k] * inv_L) * L
-            c = int(xn * inv_dx) if xn == xn else 0
-            if c >= nc:
-                c = nc - 1
-            if c < 0:
-                c = 0
-            v = speed[e, k]
-            a = accel[e, k]
-            j = (a - accel_prev[e, k]) / dt
-            f[e, k, c, 0] += 1.0
-            f[e, k, c, 1] += v
-            f[e, k, c, 2] += v * v
-            f[e, k, c, 3] += a
-            f[e, k, c, 4] += a * a
-            f[e, k, c, 5] += j
-            f[e, k, c, 6] += abs(j)
-            f[e, k, c, 7] += j * j
-    rec.step_distance[e] = dist
+                    veh_x[e, k, i] += room
+                    rem -= room
+                    p = edge
+                    i += 1
+                    if i == nc:
+                        i = 0
+                        p = 0.0
+            if use_feat:
+                xn = pos[e, k] - np.floor(pos[e, k] * inv_L) * L
+                c = int(xn * inv_dx) if xn == xn else 0
+                if c >= nc:
+                    c = nc - 1
+                if c < 0:
+                    c = 0
+                v = speed[e, k]
+                a = accel[e, k]
+                j = (a - accel_prev[e, k]) / dt
+                f[e, k, c, 0] += 1.0
+                f[e, k, c, 1] += v
+                f[e, k, c, 2] += v * v
+                f[e, k, c, 3] += a
+                f[e, k, c, 4] += a * a
+                f[e, k, c, 5] += j
+                f[e, k, c, 6] += abs(j)
+                f[e, k, c, 7] += j * j
+        step_distance[e] = dist
+        step_in_row[e] += 1
 
 
 @njit(cache=True, error_model="numpy")
@@ -309,9 +318,10 @@ def row_features(rec: ReconArrays, ids, rho=None):
 @njit(cache=True)
 def _stream_all(pos_prev, pos, speed, accel, accel_prev, ring_length, rec, sp, s0, inv_tg, vf, length,
                 steps_per_row):  # pragma: no cover - compiled
+    ids = np.arange(pos.shape[0])
+    live = np.ones(pos.shape[0], dtype=np.bool_)
+    stream_block(ids, 0, ids.size, live, pos_prev, pos, speed, accel, accel_prev, ring_length, rec, sp)
     for e in range(pos.shape[0]):
-        stream_env(e, pos_prev, pos, speed, accel, accel_prev, ring_length, rec, sp)
-        rec.step_in_row[e] += 1
         if rec.step_in_row[e] >= steps_per_row:
             complete_row_env(e, rec, ring_length, s0, inv_tg, vf, length, sp)
             finish_row_env(e, rec, True, True, sp)
