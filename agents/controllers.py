@@ -41,13 +41,13 @@ adds one without editing this file (the evaluation also takes ``module:callable`
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable
 
 import numpy as np
 
 from gsom_env.envs.config import EnvConfig, make_env_config
-from gsom_env.micro.ovm import ovm_accel, OVMParams
+from gsom_env.micro.ovm import OVMParams, ovm_accel
 from gsom_env.micro.safety import safe_accel
 from gsom_env.micro.scenarios import VEHICLE_TYPES
 

@@ -10,7 +10,6 @@ No data files are needed. Runs in about a minute on 2 cores.
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import numpy as np
@@ -33,8 +32,8 @@ def committed_policy() -> Path | None:
 
 def _episode(policy_name, path):
     """One sugiyama22 episode at SHOW_LENGTH_M: trajectories, final info, final frame."""
-    from gsom_env.envs.ring_env import RingMixedEnv
     from gsom_env.envs.render import render_frame
+    from gsom_env.envs.ring_env import RingMixedEnv
 
     from .policies import load_policy, policy_interface
     from .protocol import FORCED_CONFIG

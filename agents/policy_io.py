@@ -56,7 +56,7 @@ class Normalization:
         return np.clip((obs - self.mean) / np.sqrt(self.var + self.epsilon), -self.clip_obs, self.clip_obs)
 
     @classmethod
-    def from_vecnormalize(cls, vn) -> "Normalization":
+    def from_vecnormalize(cls, vn) -> Normalization:
         return cls(np.asarray(vn.obs_rms.mean, float), np.asarray(vn.obs_rms.var, float), float(vn.obs_rms.count),
                    float(vn.clip_obs), float(vn.epsilon), float(np.asarray(vn.ret_rms.mean)),
                    float(np.asarray(vn.ret_rms.var)), float(vn.ret_rms.count), float(vn.clip_reward), float(vn.gamma))
@@ -76,7 +76,7 @@ class Normalization:
                 "clip_reward": self.clip_reward, "gamma": self.gamma}
 
     @classmethod
-    def from_dict(cls, d: dict, where: str, dim: int) -> "Normalization":
+    def from_dict(cls, d: dict, where: str, dim: int) -> Normalization:
         from gsom_env.validate import number
 
         try:

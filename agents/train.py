@@ -194,7 +194,7 @@ def train(cfg: TrainConfig, out_dir, *, resume: bool = False, progress: bool = T
     from gsom_env.envs.config import make_config
     from gsom_env.fileio import write_json_atomic
 
-    from .policy_io import Normalization, load_optimizer, load_policy_folder
+    from .policy_io import load_optimizer, load_policy_folder
     from .protocol import DEV_SEEDS
 
     out = Path(out_dir)

@@ -470,7 +470,7 @@ def build_cases(seed: int = 0) -> list[tuple[str, str, object]]:  # noqa: C901 -
     add("trajectory", "negative length", case_traj(mk([(k, t, x, v, -5) for k, t, x, v in good], header + ",length_m"),
                                                    "reject", ["length_m"]))
     add("trajectory", "directory as file", case_cli(lambda t: ["reconstruct", str(t), "--dx-m", "20", "--dt-s", "10",
-                                                               "--out", "c.csv"], "reject", [str("director"),
+                                                               "--out", "c.csv"], "reject", ["director",
                                                                                             "file type", "file"]))
     add("trajectory", "nonexistent file", case_cli(lambda t: ["reconstruct", "nope.csv", "--dx-m", "20", "--dt-s",
                                                               "10", "--out", "c.csv"], "reject", ["nope.csv"]))
@@ -595,7 +595,7 @@ def build_cases(seed: int = 0) -> list[tuple[str, str, object]]:  # noqa: C901 -
                                                                               "c.csv"], "reject", ["memory"],
                                                                    setup=traj_setup))
     sim = ["simulate", "--scenario", "hv", "--out", "s.csv"]
-    for flag, ok in (("--vehicles", "20"), ("--duration-s", "30"), ("--dt-s", "0.1"), ("--sample-dt-s", "0.5"),
+    for flag, _ok in (("--vehicles", "20"), ("--duration-s", "30"), ("--dt-s", "0.1"), ("--sample-dt-s", "0.5"),
                      ("--ring-length-m", "600")):
         rest = [x for pair in (("--vehicles", "20"), ("--duration-s", "30")) if pair[0] != flag for x in pair]
         for v in ("nan", "inf", "-3", "0", "abc"):
@@ -730,7 +730,6 @@ def main():
     order = [i for i, (cls, _, _) in enumerate(cases) if a.only in (None, cls)][: a.cases]
     ctx = mp.get_context("spawn")
     results = []
-    parent, child, proc = None, None, None
 
     def start():
         p_conn, c_conn = ctx.Pipe()
@@ -748,7 +747,11 @@ def main():
         # the first case of a worker also pays its imports and compilation
         limit = a.timeout_s + (120.0 if not results or results[-1]["outcome"] == "hang" else 0.0)
         if parent.poll(limit):
-            outcome, detail = parent.recv()
+            try:
+                outcome, detail = parent.recv()
+            except (EOFError, ConnectionResetError):  # the worker died: a crash, not an error message
+                outcome, detail = "unclear error", f"the process crashed (exit code {proc.exitcode})"
+                parent, proc = start()
         else:
             outcome, detail = "hang", f"no answer within {limit:.0f} s"
             proc.kill()

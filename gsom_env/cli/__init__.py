@@ -19,7 +19,7 @@ import argparse
 import importlib
 import sys
 import traceback
-from typing import Callable
+from collections.abc import Callable
 
 __all__ = ["main", "COMMANDS", "command", "build_parser", "MODULES"]
 

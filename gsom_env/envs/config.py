@@ -157,7 +157,7 @@ class EnvConfig:
 
     # ------------------------------------------------------------------------------ construction
     @classmethod
-    def from_dict(cls, d: dict) -> "EnvConfig":
+    def from_dict(cls, d: dict) -> EnvConfig:
         names = {f.name for f in dataclasses.fields(cls)}
         unknown = sorted(set(d) - names)
         if unknown:

@@ -28,7 +28,6 @@ import numpy as np
 import pandas as pd
 from gymnasium import Wrapper
 from gymnasium.utils import RecordConstructorArgs
-
 from highway_env.vehicle.behavior import IDMVehicle
 
 from ..micro.ovm import ovm_accel_scalar

@@ -16,7 +16,6 @@ from __future__ import annotations
 import gymnasium as gym
 import numpy as np
 import pandas as pd
-
 from highway_env.vehicle.behavior import IDMVehicle
 
 from .highway import MacroViewWrapper, OVMVehicle

@@ -15,8 +15,6 @@ agent's own term, its own acceleration penalty -w_accel (a_i / max_decel)^2.
 
 from __future__ import annotations
 
-import functools
-
 import numpy as np
 from gymnasium import spaces
 from pettingzoo import ParallelEnv
@@ -59,11 +57,9 @@ class RingMultiAgentEnv(ParallelEnv):
         self._act_space = spaces.Box(-1.0, 1.0, (1,), dtype=np.float32)
         self._seeded = False
 
-    @functools.lru_cache(maxsize=None)
     def observation_space(self, agent):
         return self._obs_space
 
-    @functools.lru_cache(maxsize=None)
     def action_space(self, agent):
         return self._act_space
 

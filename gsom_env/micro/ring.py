@@ -46,7 +46,7 @@ class RingState:
     speed_mps: np.ndarray
     accel_mps2: np.ndarray
 
-    def copy(self) -> "RingState":
+    def copy(self) -> RingState:
         return RingState(self.position_m.copy(), self.speed_mps.copy(), self.accel_mps2.copy())
 
 
@@ -154,7 +154,6 @@ def step_ring_block(ids, lo, hi, use_ids, r, d, ext, controlled, use_ctrl, noise
     noise_std, keys = d.noise_std_mps2, d.noise_key
     n = pos.shape[1]
     guard = human_min_gap >= 0.0
-    use_noise = noise_mode != 0
     src = noise if noise_mode == 1 else nzs
     b = -amin
     m = hi - lo

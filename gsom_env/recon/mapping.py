@@ -257,7 +257,7 @@ class OmegaMapping:
         return save_tensors(path, tensors, meta)
 
     @classmethod
-    def load(cls, path, *, trust_pickle: bool = False) -> "OmegaMapping":
+    def load(cls, path, *, trust_pickle: bool = False) -> OmegaMapping:
         """Load a mapping file; pickled ``/1`` files (gsom_env 0.1) only with ``trust_pickle``."""
         import torch
 

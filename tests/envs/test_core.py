@@ -7,7 +7,7 @@ import pytest
 
 import gsom_env  # noqa: F401
 from gsom_env.envs import ENV_ID, ConfigError
-from gsom_env.envs.core import RingCore, ResetNeeded
+from gsom_env.envs.core import ResetNeeded, RingCore
 from gsom_env.envs.sb3 import RingMixedSB3VecEnv
 
 SHORT = {"control_steps": 200, "warmup_s": 10.0}
@@ -172,8 +172,8 @@ def test_sb3_helpers_answer_per_index_and_refuse_partial_set_attr():
 def test_calibrated_populations_drive_humans_and_avs(tmp_path):
     import pandas as pd
 
-    rows = [("h%d" % i, "HV", 1.0 + 0.05 * i, 1.0, 3.0 + 0.1 * i, 0.5, 14.0 + i, "ok") for i in range(6)]
-    rows += [("a%d" % i, "AV", 1.5, 0.6, 5.0, 1.2, 20.0, "ok") for i in range(3)]
+    rows = [(f"h{i}", "HV", 1.0 + 0.05 * i, 1.0, 3.0 + 0.1 * i, 0.5, 14.0 + i, "ok") for i in range(6)]
+    rows += [(f"a{i}", "AV", 1.5, 0.6, 5.0, 1.2, 20.0, "ok") for i in range(3)]
     rows += [("bad", "HV", np.nan, 1.0, 3.0, 0.5, 15.0, "too_short")]
     table = pd.DataFrame(rows, columns=["vehicle_id", "vehicle_type", "tau_s", "beta_per_s", "s0_m", "T_s",
                                         "v_free_mps", "status"])

@@ -3,7 +3,6 @@ import warnings
 import gymnasium as gym
 import highway_env  # noqa: F401
 import numpy as np
-import pandas as pd
 import pytest
 from gymnasium.utils.env_checker import check_env
 

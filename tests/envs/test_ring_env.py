@@ -183,7 +183,7 @@ def test_speed_action_modes_track_their_target_speed(mode):
 def test_sb3_vec_env_same_step_reset_and_truncation_flags():
     venv = RingMixedSB3VecEnv(3, config={**SHORT, "control_steps": 20})
     obs = venv.reset()
-    for i in range(20):
+    for _ in range(20):
         obs, r, dones, infos = venv.step(np.zeros((3, 1), np.float32))
     assert dones.all()
     for info in infos:

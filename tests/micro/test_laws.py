@@ -7,8 +7,17 @@ import pytest
 from numba import njit
 
 from gsom_env.micro.noise import normal_draws
-from gsom_env.micro.ovm import (OVMParams, density_speed, density_speed_scalar, ovm_accel, ovm_accel_scalar,
-                                ring_equilibrium, ring_equilibrium_batch, v_opt, v_opt_scalar)
+from gsom_env.micro.ovm import (
+    OVMParams,
+    density_speed,
+    density_speed_scalar,
+    ovm_accel,
+    ovm_accel_scalar,
+    ring_equilibrium,
+    ring_equilibrium_batch,
+    v_opt,
+    v_opt_scalar,
+)
 from gsom_env.micro.safety import safe_speed, safe_speed_scalar
 
 

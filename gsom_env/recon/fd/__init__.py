@@ -6,11 +6,26 @@ Common interface of every FD: ``fd(rho_vpm, omega=None) -> speed_mps`` on numpy 
 """
 
 from .analytic import ANALYTIC_KINDS, GreenshieldsFD, OVMEquilibriumFD, ScaledFD, TriangularFD, analytic_from_spec
-from .error import (MIN_SPEED_FOR_ERROR_MPS, efd_accumulate, efd_pct, efd_sums, fd_error_pct, relative_l2_pct,
-                    speed_error_pct)
+from .error import (
+                    MIN_SPEED_FOR_ERROR_MPS,
+                    efd_accumulate,
+                    efd_pct,
+                    efd_sums,
+                    fd_error_pct,
+                    relative_l2_pct,
+                    speed_error_pct,
+)
 from .io import load, save_analytic
-from .neural import (FitReport, NeuralFD, NeuralFDConfig, constraint_check, constraint_penalties, fit_neural_fd, mlp,
-                     validate_fd_data)
+from .neural import (
+                    FitReport,
+                    NeuralFD,
+                    NeuralFDConfig,
+                    constraint_check,
+                    constraint_penalties,
+                    fit_neural_fd,
+                    mlp,
+                    validate_fd_data,
+)
 
 __all__ = [
     "GreenshieldsFD", "TriangularFD", "OVMEquilibriumFD", "ScaledFD", "NeuralFD", "NeuralFDConfig", "FitReport",
