@@ -130,8 +130,9 @@ class RingCore:
         self._distribution = self._population(cfg)
         self._av_distribution = self._av_population(cfg)
         self._use_noise = bool(np.any(self.drivers.noise_std_mps2 > 0))
+        self.ring.scratch_cap[:] = float(cfg.accel_bounds_mps2[1])  # the cap without the humans' brake
         self._state = KernelState(self.ring, self.drivers, self.av, self.recon, self.episode, self.out, self._pending,
-                                  self._pos_prev, self._accel_prev, self.spec, self.rspec, self._live)
+                                  self._pos_prev, self._accel_prev, self.spec, self.rspec, self._live, f())
 
     # ------------------------------------------------------------------------------ set-up
     def _load_models(self, cfg: EnvConfig) -> None:

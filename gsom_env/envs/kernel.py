@@ -82,7 +82,7 @@ def run_block(ids, lo, hi, n_steps, phase, control, record, stream_from, use_noi
     use_ctrl = control and sp.external
     n_veh = pos.shape[1]
     contiguous = ids[hi - 1] - ids[lo] == hi - 1 - lo
-    noise_mode = 2 if use_noise else 0
+    noise_mode = 2 if use_noise else 1  # 1 with the all-zero st.zeros: no noise, no fill pass
     for t in range(lo, hi):
         e = ids[t]
         live[e] = pending[e] if phase == 2 else True
@@ -101,23 +101,29 @@ def run_block(ids, lo, hi, n_steps, phase, control, record, stream_from, use_noi
     for s in range(n_steps):
         n_live = 0
         for t in range(lo, hi):
-            e = ids[t]
-            if live[e]:
-                n_live += 1
-                for k in range(n_veh):
-                    pos_prev[e, k] = pos[e, k]
-                    accel_prev[e, k] = accel[e, k]
+            n_live += live[ids[t]]
         if n_live == 0:
             break
+        if contiguous:  # column by column: contiguous in Fortran order, a vectorised copy
+            e0 = ids[lo]
+            for k in range(n_veh):
+                for e in range(e0, e0 + hi - lo):
+                    pos_prev[e, k] = pos[e, k]
+                    accel_prev[e, k] = accel[e, k]
+        else:
+            for k in range(n_veh):
+                for t in range(lo, hi):
+                    e = ids[t]
+                    pos_prev[e, k] = pos[e, k]
+                    accel_prev[e, k] = accel[e, k]
         if use_ctrl:
             av_accelerations_block(ids, lo, hi, live, r, av, sp)
         if contiguous:  # the common case: the inner loop runs over consecutive envs
             step_ring_block(ids, ids[lo], ids[lo] + hi - lo, False, r, d, av.ext_accel, av.controlled, use_ctrl,
-                            noise_mode, d.noise_std_mps2, ep.episode, clock, sp.amin, sp.amax, sp.dt,
-                            sp.human_min_gap, live)
+                            noise_mode, st.zeros, ep.episode, clock, sp.amin, sp.amax, sp.dt, sp.human_min_gap, live)
         else:
-            step_ring_block(ids, lo, hi, True, r, d, av.ext_accel, av.controlled, use_ctrl, noise_mode,
-                            d.noise_std_mps2, ep.episode, clock, sp.amin, sp.amax, sp.dt, sp.human_min_gap, live)
+            step_ring_block(ids, lo, hi, True, r, d, av.ext_accel, av.controlled, use_ctrl, noise_mode, st.zeros,
+                            ep.episode, clock, sp.amin, sp.amax, sp.dt, sp.human_min_gap, live)
         for t in range(lo, hi):
             e = ids[t]
             if live[e]:

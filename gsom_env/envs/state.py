@@ -135,8 +135,8 @@ def make_spec(cfg: EnvConfig, obs_mode: int, analytic_err: bool, data_driven: bo
         weights=np.array(cfg.weights, dtype=np.float64))
 
 
-KERNEL_FIELDS = ("ring", "drivers", "av", "recon", "episode", "out", "pending", "pos_prev", "accel_prev", "spec", "rspec",
-                 "live")
+KERNEL_FIELDS = ("ring", "drivers", "av", "recon", "episode", "out", "pending", "pos_prev", "accel_prev", "spec",
+                 "rspec", "live", "zeros")
 
 
 @structref.register
@@ -148,9 +148,9 @@ class KernelStateType(types.StructRef):
 class KernelState(structref.StructRefProxy):
     """One handle on everything the kernel reads and writes (fields :data:`KERNEL_FIELDS`)."""
 
-    def __new__(cls, ring, drivers, av, recon, episode, out, pending, pos_prev, accel_prev, spec, rspec, live):
+    def __new__(cls, ring, drivers, av, recon, episode, out, pending, pos_prev, accel_prev, spec, rspec, live, zeros):
         return structref.StructRefProxy.__new__(cls, ring, drivers, av, recon, episode, out, pending, pos_prev,
-                                                accel_prev, spec, rspec, live)
+                                                accel_prev, spec, rspec, live, zeros)
 
 
 structref.define_proxy(KernelState, KernelStateType, list(KERNEL_FIELDS))

@@ -138,16 +138,17 @@ def step_ring_block(ids, lo, hi, use_ids, r, d, ext, controlled, use_ctrl, noise
     over envs on contiguous memory with (E, N) arrays in Fortran order. Vehicle k reads its
     leader k + 1 before that one moves; the last vehicle reads vehicle 0's saved old state.
 
-    Noise: ``noise_mode`` 0 none, 1 the given (E, N) array ``noise``, 2 counter-based per env
-    (``d.noise_std_mps2`` x :func:`gsom_env.micro.noise.normal_draw` of the env's key, episode and
-    clock: batch-independent). ``human_min_gap`` >= 0 gives the humans an emergency brake: their
+    Noise: ``noise_mode`` 1 the given (E, N) array ``noise`` (all zeros for none), 2 counter-based
+    per env (``d.noise_std_mps2`` x :func:`gsom_env.micro.noise.normal_draw` of the env's key,
+    episode and clock: batch-independent). ``human_min_gap`` >= 0 gives the humans an emergency brake: their
     acceleration is capped by the safe-velocity law of :mod:`gsom_env.micro.safety` (both vehicles
     braking at up to -amin); the cap is at least amax wherever the largest acceleration is safe, so
     it binds only where OVM's own braking would not suffice. A negative value is pure OVM. Envs
     with ``live[e]`` False keep their state. Fills ``r.gap_m`` and ``r.min_gap_m``.
 
     The noise and the brake's cap are computed in passes of their own (``r.scratch_noise``,
-    ``r.scratch_cap``), so the update loop has no data-dependent branch and vectorises."""
+    ``r.scratch_cap``), so the update loop has no data-dependent branch and vectorises; without the
+    brake, ``r.scratch_cap`` must hold ``amax`` (the caller fills it once)."""
     pos, speed, accel, gap, ring = r.position_m, r.speed_mps, r.accel_mps2, r.gap_m, r.ring_length_m
     lead_x, lead_v, min_gap, cap, nzs = r.lead_x, r.lead_v, r.min_gap_m, r.scratch_cap, r.scratch_noise
     length, s0, inv_tg, vf, inv_tau, beta = d.length_m, d.s0_m, d.inv_time_gap, d.v_free_mps, d.inv_tau, d.beta
@@ -162,18 +163,14 @@ def step_ring_block(ids, lo, hi, use_ids, r, d, ext, controlled, use_ctrl, noise
         lead_x[e] = pos[e, 0] + ring[e]
         lead_v[e] = speed[e, 0]
     # the update loops load the noise and the cap unconditionally (a load behind a flag would keep
-    # them from vectorising): fill the scratch arrays for every mode
-    if noise_mode != 1:
+    # them from vectorising): mode 2 fills the noise scratch, the brake fills the cap
+    if noise_mode == 2:
         for k in range(n):
             for t in range(m):
                 e = ids[lo + t] if use_ids else lo + t
-                std = noise_std[e, k] if noise_mode == 2 else 0.0
+                std = noise_std[e, k]
                 nzs[e, k] = std * normal_draw(keys[e], episode[e], clock[e], k) if std > 0.0 else 0.0
-    if not guard:
-        for k in range(n):
-            for t in range(m):
-                cap[ids[lo + t] if use_ids else lo + t, k] = amax
-    else:
+    if guard:
         for k in range(n):
             for t in range(m):
                 e = ids[lo + t] if use_ids else lo + t
@@ -266,8 +263,8 @@ def _step_kernel(pos, speed, accel, gap, inv_tau, beta, s0, inv_tg, vf, length, 
     n_env = pos.shape[0]
     r = RingArrays(pos, speed, accel, gap, ring, min_gap, lead_x, lead_v, cap, noise)
     d = DriverArrays(inv_tau, beta, s0, inv_tg, vf, length, noise, key)
-    step_ring_block(dummy, 0, n_env, False, r, d, ext, controlled, use_ctrl, 1 if use_noise else 0, noise, dummy,
-                    dummy, amin, amax, dt, -1.0, live)
+    step_ring_block(dummy, 0, n_env, False, r, d, ext, controlled, use_ctrl, 1, noise, dummy, dummy, amin, amax, dt,
+                    -1.0, live)
     for e in range(n_env):
         collided[e] = min_gap[e] < 0.0
 
@@ -284,7 +281,7 @@ def _simulate_kernel(pos, speed, accel, gap, inv_tau, beta, s0, inv_tg, vf, leng
     live = np.ones(n_env, dtype=np.bool_)
     key = np.zeros(1, dtype=np.uint64)
     dummy = np.zeros(1, dtype=np.int64)
-    cap = np.empty_like(pos)
+    cap = np.full(pos.shape, amax)
     r = 0
     rec_pos[0] = pos
     rec_speed[0] = speed
@@ -349,7 +346,7 @@ class RingBuffers:
         self._live = np.ones(n_env, dtype=np.bool_)
         self._key = np.zeros(1, dtype=np.uint64)
         self._dummy = np.zeros(1, dtype=np.int64)
-        self._cap = np.zeros(self.shape, order="F")
+        self._cap = np.full(self.shape, self.accel_max_mps2, order="F")
 
     def set_params(self, params: OVMParams, envs=None) -> None:
         """(Re)load parameters, for all envs or only ``envs`` (an index or mask), e.g. at reset."""
