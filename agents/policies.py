@@ -12,6 +12,8 @@ The spec given to the CLI or to :func:`load_policy` is one of
   ``act(obs)`` (or ``__call__``) is used the same way, ``reset()`` if it has one;
 - a trained policy folder (the safe format of :mod:`agents.policy_io`: from ``gsom-env
   train``, one of its ``checkpoints/step_*`` or its ``best`` folder);
+- an RLlib training output (``gsom-env train --backend rllib``: ``policy_*/rllib_policy.safetensors``,
+  one shared or one per agent);
 - an SB3 ``model.zip`` (and a folder holding one): pickled, so only with ``trust_pickle``.
 
 A trained policy's interface (observation keys, action mode, AV count) is read from its
@@ -46,13 +48,15 @@ INTERFACE_KEYS = ("obs", "macro_cells", "obs_mean_speed_s", "max_speed_mps", "ga
 
 
 def policy_kind(spec: str) -> str:
-    """``controller``, ``python``, ``trained`` or ``sb3-zip`` (or raises a clear error)."""
+    """``controller``, ``python``, ``trained``, ``rllib`` or ``sb3-zip`` (or raises a clear error)."""
     if spec in CONTROLLERS:
         return "controller"
     p = Path(spec)
     if p.exists():
         if is_policy_folder(p):
             return "trained"
+        if p.is_dir() and any(p.glob("policy_*/rllib_policy.safetensors")):
+            return "rllib"
         if p.is_dir() and (p / "model.zip").exists() or p.suffix == ".zip":
             return "sb3-zip"
         raise GsomError(f"{spec} is neither a policy folder (policy.safetensors + config.json) nor an SB3 model.zip")
@@ -81,7 +85,7 @@ def _meta(spec: str) -> dict:
 def policy_interface(spec: str, task: str | None = None) -> dict:
     """The :data:`INTERFACE_KEYS` a trained policy was trained with ({} for controllers and Python
     policies). On a ``task`` other than its own, the AV count stays the task's."""
-    if policy_kind(spec) not in ("trained", "sb3-zip"):
+    if policy_kind(spec) not in ("trained", "sb3-zip", "rllib"):
         return {}
     meta = _meta(spec)
     env_cfg = meta.get("env_config", {}) if isinstance(meta.get("env_config"), dict) else {}
@@ -224,6 +228,14 @@ def load_policy(spec: str, env_config: dict, obs_dim: int, slots: int, *, task: 
         return make_controller(spec, env_config, obs_dim=obs_dim, slots=slots)
     if kind == "python":
         return _python_policy(spec, env_config, slots)
+    if kind == "rllib":
+        from .rllib_train import RLlibPolicy
+
+        pol = RLlibPolicy.load(spec)
+        if pol.slot_dim * slots != obs_dim:
+            raise GsomError(f"{spec} was trained on slot observations of {pol.slot_dim} values; the env gives "
+                            f"{obs_dim // max(slots, 1)} per AV slot: evaluate it with the config it was trained with")
+        return pol
     meta = _meta(spec)
     trained_task = meta.get("task")
     if task is not None and trained_task is not None and trained_task != task and not allow_task_mismatch:

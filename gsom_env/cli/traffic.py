@@ -7,7 +7,7 @@ import json
 from pathlib import Path
 
 from . import command
-from ._common import guard, positive_float, positive_int, read_cells
+from ._common import add_trajectory_check_flags, guard, positive_float, positive_int, read_cells, trajectory_checks
 
 
 def _write_table(df, path: Path) -> None:
@@ -91,6 +91,7 @@ def _reconstruct_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--drivers", type=Path, default=None,
                    help="drivers.csv (gsom-env attributes): add the cell attribute omega (DESIGN 2.5)")
     p.add_argument("--out", type=Path, required=True, help="cells table (.csv or .parquet)")
+    add_trajectory_check_flags(p)
 
 
 @command("reconstruct", "exact Edie cells of a trajectory table", _reconstruct_args)
@@ -102,7 +103,7 @@ def _reconstruct(a: argparse.Namespace) -> int:
     guard([a.out], [a.traj, a.drivers])
     if a.out.suffix not in (".csv", ".parquet", ".pq"):
         raise GsomError(f"--out {a.out}: unknown cells file type; use .csv or .parquet")
-    df, report = read_trajectory(a.traj, drop_bad=a.drop_bad, ring_length_m=a.ring_length_m)
+    df, report = read_trajectory(a.traj, drop_bad=a.drop_bad, ring_length_m=a.ring_length_m, **trajectory_checks(a))
     edie = reconstruct(df, dx_m=a.dx_m, dt_s=a.dt_s, lane=a.lane, per_vehicle=a.drivers is not None)
     extra = {}
     if a.drivers is not None:
@@ -125,6 +126,9 @@ def _import_ngsim_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", type=Path, required=True, help="trajectory table (.parquet or .csv)")
     p.add_argument("--frame-s", type=positive_float, default=0.1, help="frame period (s)")
     p.add_argument("--drop-bad", action="store_true")
+    p.add_argument("--no-check-units", dest="check_units", action="store_false",
+                   help="do not check speed against d(position)/dt nor the magnitudes")
+    p.add_argument("--allow-overlap", action="store_true", help="keep overlapping vehicles (nominal lengths)")
 
 
 @command("import-ngsim", "convert NGSIM (feet, frames) to the SI trajectory table", _import_ngsim_args)
@@ -134,7 +138,8 @@ def _import_ngsim(a: argparse.Namespace) -> int:
     from ..micro.trajectory import write_trajectory
 
     guard([a.out], [a.src])
-    df, report = import_ngsim(require_file(a.src, "NGSIM file"), frame_s=a.frame_s, drop_bad=a.drop_bad)
+    df, report = import_ngsim(require_file(a.src, "NGSIM file"), frame_s=a.frame_s, drop_bad=a.drop_bad,
+                              allow_overlap=a.allow_overlap or None, check_units=a.check_units)
     write_trajectory(df, a.out)
     print(json.dumps({"out": str(a.out), "rows": len(df), "validation": report.summary()}))
     return 0

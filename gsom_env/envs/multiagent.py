@@ -65,7 +65,7 @@ class RingMultiAgentEnv(ParallelEnv):
 
     def _obs(self):
         o = self.core.obs[0].reshape(self.core.slots, self.core.slot_dim)
-        return {a: o[i].copy() for i, a in enumerate(self.agents)}
+        return {a: o[i].astype(np.float32) for i, a in enumerate(self.agents)}
 
     def reset(self, seed=None, options=None):
         if seed is not None or not self._seeded:
