@@ -6,6 +6,14 @@ Per AV slot, an action a in [-1, 1] (clipped) becomes a commanded acceleration:
 - ``speed``: target speed v_t = (a + 1) / 2 x speed_scale, tracked as (v_t - v) / speed_tracking_s;
 - ``speed_offset``: v_t = the AV's own mean speed over obs_mean_speed_s + a x speed_offset_mps,
   clipped to [0, speed_scale], tracked the same way (the structure of PI with saturation);
+- ``pi_residual``: PI with saturation (Stern et al. 2018) computed inside the env at every step,
+  its speed command shifted by a x speed_offset_mps: with U the AV's own mean speed over
+  obs_mean_speed_s (38 s), v_target = U + 1 m/s x clip((gap - 7) / 23, 0, 1),
+  alpha = clip((gap - max(2 (v_l - v), 4)) / 2, 0, 1), beta = 1 - alpha / 2,
+  v_cmd <- beta (alpha v_target + (1 - alpha) v_l) + (1 - beta) v_cmd (starting at the AV's speed),
+  and the acceleration (max(v_cmd + a x speed_offset_mps, 0) - v) / dt, as the controller tracks it.
+  Action 0 is PI with saturation itself; with ``action_repeat`` the policy adjusts it at a lower
+  rate while PI keeps running at every step;
 
 the tracked modes bounded to [-max_decel_mps2, max_accel_mps2]. With ``av_failsafe =
 "safe_velocity"`` (default) the command is then capped, in every mode, so that the next speed is
@@ -27,7 +35,7 @@ from numba import njit
 from ..errors import GsomError
 from ..micro.safety import safe_speed_scalar
 
-__all__ = ["av_accelerations_block", "check_actions", "decode_action_scalar"]
+__all__ = ["av_accelerations_block", "check_actions", "decode_action_scalar", "pi_command_scalar"]
 
 
 @njit(cache=True, inline="always")
@@ -43,12 +51,25 @@ def decode_action_scalar(a, v, mean_speed, mode, max_accel, max_decel, v_scale, 
     return min(max((v_t - v) / tau_track, -max_decel), max_accel)
 
 
+PI_G_L, PI_G_U, PI_V_CATCH, PI_GAMMA = 7.0, 30.0, 1.0, 2.0  # PI with saturation (Stern et al. 2018)
+
+
+@njit(cache=True, inline="always")
+def pi_command_scalar(v, v_lead, gap, mean_speed, previous):  # pragma: no cover - compiled
+    """PI with saturation's next speed command (m/s) from its previous one (module doc)."""
+    v_target = mean_speed + PI_V_CATCH * min(max((gap - PI_G_L) / (PI_G_U - PI_G_L), 0.0), 1.0)
+    alpha = min(max((gap - max(2.0 * (v_lead - v), 4.0)) / PI_GAMMA, 0.0), 1.0)
+    beta = 1.0 - 0.5 * alpha
+    return beta * (alpha * v_target + (1.0 - alpha) * v_lead) + (1.0 - beta) * previous
+
+
 @njit(cache=True, error_model="numpy")
 def av_accelerations_block(ids, lo, hi, live, r, av, sp):  # pragma: no cover - compiled
     """Write the applied acceleration of every AV of the envs ``ids[lo:hi]`` with ``live[e]`` into
     ``av.ext_accel`` (the commanded one into ``av.commanded``)."""
     speed, gap = r.speed_mps, r.gap_m
     av_idx, actions, mem_mean, commanded, ext = av.av_idx, av.actions, av.mem_mean, av.commanded, av.ext_accel
+    pi_cmd = av.pi_cmd
     n = speed.shape[1]
     for t in range(lo, hi):
         e = ids[t]
@@ -59,8 +80,15 @@ def av_accelerations_block(ids, lo, hi, live, r, av, sp):  # pragma: no cover - 
             if j < 0:
                 continue
             v = speed[e, j]
-            a = decode_action_scalar(actions[e, q], v, mem_mean[e, q], sp.action_mode, sp.max_accel, sp.max_decel,
-                                     sp.v_scale, sp.offset_mps, sp.tau_track)
+            if sp.action_mode == 3:
+                ld = j + 1 if j + 1 < n else 0
+                c = pi_command_scalar(v, speed[e, ld], gap[e, j], mem_mean[e, q], pi_cmd[e, q])
+                pi_cmd[e, q] = c
+                act = min(max(actions[e, q], -1.0), 1.0)
+                a = min(max((max(c + act * sp.offset_mps, 0.0) - v) / sp.dt, -sp.max_decel), sp.max_accel)
+            else:
+                a = decode_action_scalar(actions[e, q], v, mem_mean[e, q], sp.action_mode, sp.max_accel,
+                                         sp.max_decel, sp.v_scale, sp.offset_mps, sp.tau_track)
             commanded[e, q] = a
             if sp.failsafe:
                 ld = j + 1 if j + 1 < n else 0

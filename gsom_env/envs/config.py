@@ -111,8 +111,9 @@ class EnvConfig:
     # AV action
     action_mode: str = field(default="accel", metadata=_h("'accel': action -> acceleration; 'speed': target speed "
                                                           "(a + 1) / 2 x speed_scale; 'speed_offset': own mean speed "
-                                                          "+ a x speed_offset_mps",
-                                                          choices=("accel", "speed", "speed_offset")))
+                                                          "+ a x speed_offset_mps; 'pi_residual': PI with saturation's "
+                                                          "speed command (computed every step) + a x speed_offset_mps",
+                                                          choices=("accel", "speed", "speed_offset", "pi_residual")))
     speed_tracking_s: float = field(default=1.0, metadata=_h("time constant of speed tracking (s)"))
     speed_offset_mps: float = field(default=3.0, metadata=_h("speed_offset range (m/s)"))
     max_accel_mps2: float = field(default=3.0, metadata=_h("AV acceleration at action +1 (m/s^2)"))
@@ -128,7 +129,8 @@ class EnvConfig:
                                                                                 "global")))
     macro_cells: int = field(default=3, metadata=_h("K cells downstream and K upstream of each AV"))
     obs_mean_speed_s: float = field(default=0.0, metadata=_h("> 0: one more value per AV, its own mean speed over "
-                                                             "this window (s)"))
+                                                             "the last obs_mean_speed_s (s; over the speeds seen so "
+                                                             "far until the window is full, as PI with saturation)"))
     max_speed_mps: float | None = field(default=None, metadata=_h("speed scale and AV speed cap (m/s); default the "
                                                                   "drivers' largest free speed"))
     # streaming reconstruction
@@ -439,8 +441,8 @@ def _validate(cfg: EnvConfig) -> None:  # noqa: C901 - one check per key, in ord
     if cfg.max_decel_mps2 > -amin or cfg.max_accel_mps2 > amax:
         raise ConfigError("the AV action range (max_accel_mps2, max_decel_mps2) must lie inside accel_bounds_mps2 "
                           f"{list(cfg.accel_bounds_mps2)}")
-    if cfg.action_mode == "speed_offset" and cfg.obs_mean_speed_s <= 0:
-        raise ConfigError("action_mode='speed_offset' offsets the AV's own mean speed over obs_mean_speed_s: set "
+    if cfg.action_mode in ("speed_offset", "pi_residual") and cfg.obs_mean_speed_s <= 0:
+        raise ConfigError(f"action_mode={cfg.action_mode!r} uses the AV's own mean speed over obs_mean_speed_s: set "
                           "obs_mean_speed_s > 0 (e.g. 38.0, PI with saturation's window)")
     if cfg.obs_mean_speed_s > 0 and cfg.mem_steps < 1:
         raise ConfigError(f"config['obs_mean_speed_s'] = {cfg.obs_mean_speed_s} is shorter than one step dt_s = {dt}")

@@ -374,14 +374,23 @@ class RingCore:
                             "collision-free at this density; use a longer ring_length_m, a smaller "
                             "initial_perturbation_m or human_accel_noise_mps2, or stronger drivers (beta_per_s)")
         p = self.av
+        v0 = np.take_along_axis(self.ring.speed_mps[ids], np.maximum(p.av_idx[ids], 0), axis=1)
+        p.pi_cmd[ids] = v0  # PI's command starts at the AV's speed (action_mode "pi_residual")
         if self.config.mem_steps:
-            v0 = np.take_along_axis(self.ring.speed_mps[ids], np.maximum(p.av_idx[ids], 0), axis=1)
-            p.mem[ids] = v0[:, :, None]
-            p.mem_sum[ids] = v0 * self.config.mem_steps
-            p.mem_mean[ids] = v0
-            p.mem_head[ids] = 0
+            self._start_mean_speed(ids, v0)
         self._started[ids] = True
         self._ended[ids] = False
+
+    def _start_mean_speed(self, ids: np.ndarray, v0: np.ndarray) -> None:
+        """Start the AVs' mean-speed windows of the envs ``ids`` with their speeds ``v0`` (E', slots): the
+        mean is over the speeds seen so far, the window growing to obs_mean_speed_s (PI with saturation's U)."""
+        p, w = self.av, self.config.mem_steps
+        p.mem[ids] = 0.0
+        p.mem[ids, :, 0] = v0
+        p.mem_sum[ids] = v0
+        p.mem_mean[ids] = v0
+        p.mem_head[ids] = 1 % w
+        p.mem_count[ids] = 1
 
     @property
     def _two_phase(self) -> bool:
@@ -560,11 +569,9 @@ class RingCore:
         av.n_avs[e] = pos.size
         if self.external:
             av.controlled[e, pos] = True
+        av.pi_cmd[e] = self.ring.speed_mps[e, pos]
         if self.config.mem_steps:
-            v0 = self.ring.speed_mps[e, pos]
-            av.mem[e] = v0[:, None]
-            av.mem_sum[e] = v0 * self.config.mem_steps
-            av.mem_mean[e] = v0
+            self._start_mean_speed(np.array([e]), self.ring.speed_mps[e, pos][None])
         self._run(np.array([e], dtype=np.int64), 0, 0, False, False, 0)  # re-observe
 
     # ---------------------------------------------------------------------------------- infos

@@ -54,17 +54,20 @@ def _tail_block(ids, lo, hi, live, r, av, rec, ep, out, accel_prev, sp, rsp):  #
     if sp.use_mean_speed:
         mem, mem_sum, mem_mean, av_idx, speed, head = av.mem, av.mem_sum, av.mem_mean, av.av_idx, r.speed_mps, \
             av.mem_head
+        count = av.mem_count
         for t in range(lo, hi):
             e = ids[t]
             if not live[e]:
                 continue
             h = head[e]
+            c = min(count[e] + 1, sp.mem_steps)
+            count[e] = c
             for q in range(av_idx.shape[1]):
                 j = av_idx[e, q]
                 v = speed[e, j] if j >= 0 else 0.0
                 mem_sum[e, q] += v - mem[e, q, h]
                 mem[e, q, h] = v
-                mem_mean[e, q] = mem_sum[e, q] / sp.mem_steps
+                mem_mean[e, q] = mem_sum[e, q] / c
             head[e] = (h + 1) % sp.mem_steps
     observe_block(ids, lo, hi, live, r, av, rec, out.obs, sp, rsp.dx_m)
 

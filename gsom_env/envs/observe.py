@@ -13,7 +13,8 @@ Per AV slot (fixed slot count; absent slots are zero):
 - ``global``: local (3) plus the whole latest row (3 n_x_max values, rotated so it starts at the
   AV's cell, padded with (0, 1, 0) beyond the ring's cells).
 - with ``obs_mean_speed_s`` > 0, one more value per slot: the AV's own mean speed over that
-  window / v_max in [0, 1] (the memory PI with saturation keeps; off by default);
+  window / v_max in [0, 1] (the memory PI with saturation keeps: over the speeds seen since the
+  episode started until the window is full; off by default);
 - when the AV count varies per episode, one more value per slot: 1 if the slot holds an AV.
 
 Every value is clipped to its bounds, so the Box is honest.

@@ -30,7 +30,7 @@ from .config import REWARD_TERMS, EnvConfig
 __all__ = ["AVArrays", "EpisodeArrays", "StepOutputs", "StepSpec", "EP_FIELDS", "new_av_arrays",
            "new_episode_arrays", "new_outputs", "make_spec", "ACTION_MODES", "KernelState", "KERNEL_FIELDS"]
 
-ACTION_MODES = {"accel": 0, "speed": 1, "speed_offset": 2}
+ACTION_MODES = {"accel": 0, "speed": 1, "speed_offset": 2, "pi_residual": 3}
 
 
 class AVArrays(NamedTuple):
@@ -45,6 +45,8 @@ class AVArrays(NamedTuple):
     mem_mean: np.ndarray  # (E, slots)
     mem_head: np.ndarray  # (E,) int64
     braking: np.ndarray  # (E, slots) bool: decelerating harder than 1 m/s^2 in the last step
+    pi_cmd: np.ndarray  # (E, slots) PI with saturation's speed command (action_mode "pi_residual", m/s)
+    mem_count: np.ndarray  # (E,) int64: speeds in the mean-speed window so far (grows to mem_steps)
 
 
 class EpisodeArrays(NamedTuple):
@@ -104,7 +106,8 @@ def new_av_arrays(E: int, N: int, slots: int, mem_steps: int) -> AVArrays:
     w = max(mem_steps, 1)
     return AVArrays(np.full((E, slots), -1, dtype=np.int64), z(E, dtype=np.int64),
                     z((E, N), dtype=np.bool_, order="F"), z((E, N), order="F"), z((E, slots)), z((E, slots)),
-                    z((E, slots, w)), z((E, slots)), z((E, slots)), z(E, dtype=np.int64), z((E, slots), dtype=np.bool_))
+                    z((E, slots, w)), z((E, slots)), z((E, slots)), z(E, dtype=np.int64), z((E, slots), dtype=np.bool_),
+                    z((E, slots)), z(E, dtype=np.int64))
 
 
 def new_episode_arrays(E: int) -> EpisodeArrays:

@@ -163,7 +163,7 @@ def test_speed_action_modes_track_their_target_speed(mode):
     speed = core.ring.speed_mps
     v_max = core.spec.v_scale
     rng = np.random.default_rng(1)
-    history = [speed[rows, av].copy()] * 20  # the window starts filled with the first speed
+    history = [speed[rows, av].copy()]  # the window grows from the first speed to 20 steps
     for _ in range(50):
         a = rng.uniform(-1, 1, (3, 1))
         v = speed[rows, av].copy()
@@ -178,6 +178,37 @@ def test_speed_action_modes_track_their_target_speed(mode):
     np.testing.assert_allclose(core.av.mem_mean[:, 0], np.mean(history[-20:], axis=0), rtol=1e-12)
     with pytest.raises(ConfigError, match="set obs_mean_speed_s > 0"):
         make_config({"action_mode": "speed_offset"})
+
+
+def test_pi_residual_is_pi_with_saturation_plus_the_offset():
+    """pi_residual: the env runs PI with saturation (Stern et al. 2018) on the exact state at every
+    step (U over the speeds seen so far, up to obs_mean_speed_s; the command starting at the AV's
+    speed) and tracks v_cmd + a x speed_offset_mps in one step: the same numbers as the readable
+    recurrence here, and action 0 drives exactly like the ``pi_saturation`` controller."""
+    from agents.controllers import PISaturation
+    from gsom_env.envs.config import make_config
+    from gsom_env.envs.core import RingCore
+
+    cfg = make_config({**SHORT, "action_mode": "pi_residual", "obs_mean_speed_s": 2.0, "av_failsafe": None,
+                       "speed_offset_mps": 1.5})
+    core = RingCore(3, cfg)
+    core.seed(0)
+    core.reset()
+    rows, av = np.arange(3), core.av.av_idx[:, 0]
+    r = core.ring
+    pi = PISaturation(cfg)
+    pi.w = int(round(2.0 / cfg["dt_s"]))  # the env's window, obs_mean_speed_s / dt_s steps
+    rng = np.random.default_rng(2)
+    for k in range(60):
+        a = rng.uniform(-1, 1, (3, 1)) if k % 2 else np.zeros((3, 1))
+        v, gap = r.speed_mps[rows, av].copy(), r.gap_m[rows, av].copy()
+        v_lead = r.speed_mps[rows, (av + 1) % core.N].copy()
+        pi.offset_mps = a * cfg["speed_offset_mps"]
+        want = np.clip(pi.accel(v[:, None], v_lead[:, None], gap[:, None])[:, 0],
+                       -cfg["max_decel_mps2"], cfg["max_accel_mps2"])
+        core.step(a)
+        np.testing.assert_allclose(r.accel_mps2[rows, av], want, rtol=1e-10, atol=1e-10)
+    np.testing.assert_allclose(core.av.pi_cmd[:, 0], pi.v_cmd[:, 0], rtol=1e-12)
 
 
 def test_sb3_vec_env_same_step_reset_and_truncation_flags():
