@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 from numbers import Integral, Real
+from typing import SupportsInt, cast
 
 from .errors import GsomError
 
@@ -46,7 +47,7 @@ def integer(value, field: str, *, lo=None, hi=None, error=GsomError) -> int:
     if isinstance(value, Integral):
         v = int(value)
     elif isinstance(value, Real) and math.isfinite(float(value)) and float(value).is_integer():
-        v = int(value)
+        v = int(cast(SupportsInt, value))  # Real's stubs declare no __int__
     else:
         raise error(f"{field} must be an integer in {rng}, got {value!r}")
     if (lo is not None and v < lo) or (hi is not None and v > hi):

@@ -190,13 +190,14 @@ def pairs_to_table(raw: pd.DataFrame, *, layout: str = "long", columns: ColumnMa
         raise GsomError("the file has no time column (tried t, time, time_s): give the sampling interval with "
                         "--dt-s, or name the column with --time-col")
     for s in ("time", "x_follower", "v_follower", "x_leader", "v_leader", "spacing", "leader_length"):
-        if c[s] is not None:
-            num = pd.to_numeric(raw[c[s]], errors="coerce")
-            bad = num.isna() & raw[c[s]].notna()
+        col = c[s]
+        if col is not None:
+            num = pd.to_numeric(raw[col], errors="coerce")
+            bad = num.isna() & raw[col].notna()
             if bad.any():
                 row = int(np.flatnonzero(bad.to_numpy())[0])
-                raise FileFormatError(f"row {row}: column {c[s]!r} ({s}) is not a number ({raw[c[s]].iloc[row]!r})")
-            raw = raw.assign(**{c[s]: num})
+                raise FileFormatError(f"row {row}: column {col!r} ({s}) is not a number ({raw[col].iloc[row]!r})")
+            raw = raw.assign(**{col: num})
     notes: set[str] = set()
     scale = FT_TO_M if units == "ft" else 1.0
     if units == "ft":
@@ -212,6 +213,7 @@ def pairs_to_table(raw: pd.DataFrame, *, layout: str = "long", columns: ColumnMa
                     raise GsomError(f"run {run!r}: --dt-s {dt_s} disagrees with the time column {c['time']!r} (median "
                                     f"interval {med:.6g} s); drop --dt-s or fix it")
         else:
+            assert dt_s is not None  # no time column: dt_s was required above
             t = np.arange(len(g)) * float(dt_s)
             notes.add(f"time = row number x {dt_s} s")
         l_lead = (g[c["leader_length"]].to_numpy(float) * scale if c["leader_length"]

@@ -56,7 +56,7 @@ class DriverDistribution:
 
     @classmethod
     def from_drivers_table(cls, drivers: pd.DataFrame, *, accel_noise_mps2=(0.05, 0.3),
-                           vehicle_type: str | None = "HV") -> "DriverDistribution":
+                           vehicle_type: str | None = "HV") -> DriverDistribution:
         """Resample calibrated drivers (``gsom-env attributes`` output, rows with status ok)."""
         d = drivers
         if "status" in d:
@@ -83,7 +83,10 @@ class DriverDistribution:
                              time_gap_s=np.maximum(get("T_s"), 0.05), v_free_mps=get("v_free_mps"),
                              length_m=np.full(shape, 5.0))
             return DriverSample(p, noise)
-        draw = lambda r: rng.uniform(*r, size=shape)  # noqa: E731
+
+        def draw(r: tuple[float, float]) -> np.ndarray:
+            return rng.uniform(*r, size=shape)
+
         p = OVMParams.of(tau_s=draw(self.tau_s), beta_per_s=draw(self.beta_per_s), s0_m=draw(self.s0_m),
                          time_gap_s=draw(self.time_gap_s), v_free_mps=draw(self.v_free_mps),
                          length_m=draw(self.length_m))

@@ -277,7 +277,7 @@ def validate_trajectory(df: pd.DataFrame, *, drop_bad: bool = False, ring_length
 
 
 def _read_csv_attrs(path: Path) -> dict:
-    attrs = {}
+    attrs: dict[str, float | str] = {}
     with open(path) as fh:
         for line in fh:
             if not line.startswith("#"):

@@ -194,7 +194,12 @@ def gene_knots(pairs: PairSet, lo, span) -> np.ndarray:
     return np.ascontiguousarray(k)
 
 
-def _cost_arrays(pairs: PairSet) -> tuple:
+# the pair arrays of the objective kernels: x0, v0, xl, vl, ll, s_meas, v_meas, n, dt, alpha
+_CostArrays = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray,
+                    np.ndarray, np.ndarray]
+
+
+def _cost_arrays(pairs: PairSet) -> _CostArrays:
     return (np.ascontiguousarray(pairs.follower_x_m[:, 0]), np.ascontiguousarray(pairs.follower_v_mps[:, 0]),
             np.ascontiguousarray(pairs.leader_x_m), np.ascontiguousarray(pairs.leader_v_mps),
             np.ascontiguousarray(pairs.leader_length_m, dtype=np.float64), np.ascontiguousarray(pairs.gap_m),
@@ -299,12 +304,13 @@ def calibrate_pairs(pairs: PairSet, cfg: CalibrationConfig | None = None, *,
         outs = [np.zeros(b - a, dtype=np.int64) for _ in range(4)]
         bp = np.empty((b - a, 5))
         bo = np.empty(b - a)
+        pair_and_out = [*sub, bp, bo, h, *outs]  # the chunk's pair arrays, then the kernel's outputs
         island_search(lo[sl], span[sl], cfg.gene_kinds(), knots[sl], seeds[sl], strategies, int(cfg.oversample), P,
                       G, f_lo, f_hi, float(cfg.de_crossover),
                       int(cfg.tournament), float(cfg.crossover_prob), float(cfg.eta_crossover),
                       float(cfg.eta_mutation), float(cfg.mutation_prob), float(cfg.tol), atols[sl],
                       float(cfg.stall_rtol),
-                      int(cfg.stall_generations), float(cfg.agree_rtol), min_agree, *sub, bp, bo, h, *outs)
+                      int(cfg.stall_generations), float(cfg.agree_rtol), min_agree, *pair_and_out)
         best_params[sl], best_obj[sl], history[:, sl] = bp, bo, h
         for c, o in zip(counts, outs):
             c[sl] = o

@@ -74,8 +74,8 @@ def _window_report(df: pd.DataFrame, window_s: float) -> dict:
     dt = float(np.median(dts))
     w, used = jerk_window(dt, window_s)
     # odd samples may add one interval; more than that is a widening (5 samples at 1 Hz = 5 s for 1 s asked)
-    rep = {"requested_s": window_s, "used_s": used, "samples": w, "dt_s": dt,
-           "widened": bool(used > window_s + 1.01 * dt)}
+    rep: dict[str, object] = {"requested_s": window_s, "used_s": used, "samples": w, "dt_s": dt,
+                              "widened": bool(used > window_s + 1.01 * dt)}
     if rep["widened"]:
         rep["note"] = (f"jerk window {window_s:g} s widened to {used:g} s ({w} samples at dt = {dt:g} s: a cubic "
                        "Savitzky-Golay fit needs >= 5 samples)")

@@ -125,7 +125,7 @@ def summary_markdown(s: dict, figures: list[str]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def plot_fits(pairs, drivers: pd.DataFrame, path) -> list[str]:
+def plot_fits(pairs, drivers: pd.DataFrame, path) -> list[object]:
     """Measured vs fitted gap and speed of the best, median and worst fit; returns their ids."""
     import matplotlib
 

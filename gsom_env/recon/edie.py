@@ -65,7 +65,7 @@ class EdieGrid:
 
     @classmethod
     def regular(cls, *, dx_m: float, dt_s: float, t0_s: float, t1_s: float, x0_m: float = 0.0,
-                x1_m: float | None = None, ring_length_m: float | None = None) -> "EdieGrid":
+                x1_m: float | None = None, ring_length_m: float | None = None) -> EdieGrid:
         """Cells of dx x dt from (t0, x0); the last row/column is shorter if the span is not a multiple."""
         from ..limits import require_memory
         from ..validate import number
@@ -387,15 +387,18 @@ def reconstruct(df: pd.DataFrame, *, dx_m: float, dt_s: float, ring_length_m: fl
     x = df["position_m"].to_numpy(np.float64)
     if L is not None:
         x = unwrap_ring_positions(codes, x, float(L))
+    gap: float | None
     if max_gap_s == "auto":
         same = codes[1:] == codes[:-1]
         dts = np.diff(t)[same]
         dts = dts[dts > 0]
-        max_gap_s = 2.5 * float(np.median(dts)) if dts.size else None
+        gap = 2.5 * float(np.median(dts)) if dts.size else None
+    else:
+        gap = None if max_gap_s is None else float(max_gap_s)
     grid = EdieGrid.regular(
         dx_m=dx_m, dt_s=dt_s, t0_s=float(t.min()) if t0_s is None else t0_s,
         t1_s=float(t.max()) if t1_s is None else t1_s,
         x0_m=float(np.min(x)) if x0_m is None else x0_m, x1_m=float(np.max(x)) if x1_m is None else x1_m,
         ring_length_m=None if L is None else float(L),
     )
-    return edie_cells(codes, t, x, grid, max_gap_s=max_gap_s, per_vehicle=per_vehicle, vehicle_ids=np.asarray(ids))
+    return edie_cells(codes, t, x, grid, max_gap_s=gap, per_vehicle=per_vehicle, vehicle_ids=np.asarray(ids))

@@ -106,8 +106,8 @@ def build_cell_dataset(df: pd.DataFrame, *, dx_m: float, dt_s: float, ring_lengt
     lanes = sorted(df["lane_id"].dropna().unique()) if per_lane else [None]
     t_lo = float(df["time_s"].min()) if t0_s is None else t0_s
     t_hi = float(df["time_s"].max()) if t1_s is None else t1_s
-    out = {k: [] for k in ("density_vpm", "speed_mps", "flow_vps", "t0_s", "x0_m", "lane", "n_vehicles", "cell",
-                           "features")}
+    out: dict[str, list[np.ndarray]] = {k: [] for k in ("density_vpm", "speed_mps", "flow_vps", "t0_s", "x0_m", "lane",
+                                                         "n_vehicles", "cell", "features")}
     offset = 0
     for lane in lanes:
         d = df if lane is None else df[df["lane_id"] == lane]

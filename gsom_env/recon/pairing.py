@@ -26,6 +26,7 @@ in one batched kernel; ``n`` holds each pair's true length.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 import pandas as pd
@@ -191,8 +192,9 @@ def extract_pairs(df: pd.DataFrame, *, min_duration_s: float = 20.0, max_gap_fac
         runs = sorted(runs, key=lambda r: t[r[1] - 1] - t[r[0]], reverse=True)
         chosen.extend(runs[:1] if longest_per_follower else runs)
     chosen.sort()
-    arrays = {k: [] for k in ("time_s", "follower_x_m", "follower_v_mps", "leader_x_m", "leader_v_mps")}
-    meta = {k: [] for k in ("follower_id", "leader_id", "vehicle_type", "n", "dt_s", "leader_length_m")}
+    arrays: dict[str, list[np.ndarray]] = {k: [] for k in ("time_s", "follower_x_m", "follower_v_mps", "leader_x_m",
+                                                          "leader_v_mps")}
+    meta: dict[str, list[Any]] = {k: [] for k in ("follower_id", "leader_id", "vehicle_type", "n", "dt_s", "leader_length_m")}
     src = {"time_s": t, "follower_x_m": j["position_m"].to_numpy(), "follower_v_mps": j["speed_mps"].to_numpy(),
            "leader_x_m": j["x_l"].to_numpy(), "leader_v_mps": j["v_l"].to_numpy()}
     good = []
@@ -222,10 +224,10 @@ def extract_pairs(df: pd.DataFrame, *, min_duration_s: float = 20.0, max_gap_fac
         meta["dt_s"].append(float(np.median(np.diff(vals["time_s"]))))
         meta["leader_length_m"].append(float(j["l_l"].iat[a]))
     m = len(meta["n"])
-    k = max(meta["n"]) if m else 1
+    n_max = max(meta["n"]) if m else 1
     padded = {}
     for name, lst in arrays.items():
-        out = np.empty((m, k))
+        out = np.empty((m, n_max))
         for i, v in enumerate(lst):
             out[i, : v.size] = v
             out[i, v.size:] = v[-1]

@@ -8,6 +8,7 @@ omega)), ``fd.rho_max_vpm`` and ``fd.omega_range``. Densities in veh/m, speeds i
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any, Protocol
 
 import numpy as np
 
@@ -17,6 +18,17 @@ __all__ = ["GreenshieldsFD", "TriangularFD", "OVMEquilibriumFD", "ScaledFD", "an
 
 
 # ------------------------------------------------------------------------------------------ analytic FDs
+class _BaseFD(Protocol):
+    """What :class:`ScaledFD` needs of its base V(rho)."""
+
+    @property
+    def rho_max_vpm(self) -> float: ...
+
+    def __call__(self, rho, omega=None) -> Any: ...
+
+    def spec(self) -> dict: ...
+
+
 class _Analytic:
     inputs = 1
     omega_range = None
@@ -91,7 +103,7 @@ class OVMEquilibriumFD(_Analytic):
 class ScaledFD(_Analytic):
     """V(rho, omega) = omega x base(rho) (omega dimensionless, as in Sec. 5)."""
 
-    base: object
+    base: _BaseFD
     omega_min: float = 0.0
     omega_max: float = 2.0
     inputs = 2
@@ -115,18 +127,20 @@ class ScaledFD(_Analytic):
                 "base": self.base.spec()}
 
 
-ANALYTIC_KINDS = {"greenshields": GreenshieldsFD, "triangular": TriangularFD, "ovm": OVMEquilibriumFD}
+ANALYTIC_KINDS: dict[str, type[GreenshieldsFD] | type[TriangularFD] | type[OVMEquilibriumFD]] = {
+    "greenshields": GreenshieldsFD, "triangular": TriangularFD, "ovm": OVMEquilibriumFD}
 
 
-def analytic_from_spec(spec: dict, where: str = "FD spec"):
+def analytic_from_spec(spec: object, where: str = "FD spec"):
     """Rebuild an analytic FD from :meth:`spec` output, checking every field (it may come from a file)."""
     from ...errors import FileFormatError
     from ...validate import number
 
     if not isinstance(spec, dict) or not isinstance(spec.get("params"), dict):
         raise FileFormatError(f"{where}: expected {{'kind': ..., 'params': {{...}}}}, got {spec!r:.200}")
-    kind = spec.get("kind")
-    cls = ScaledFD if kind == "scaled" else ANALYTIC_KINDS.get(kind)
+    kind: Any = spec.get("kind")  # anything a file holds; checked below
+    cls: type[ScaledFD] | type[GreenshieldsFD] | type[TriangularFD] | type[OVMEquilibriumFD] | None = (
+        ScaledFD if kind == "scaled" else ANALYTIC_KINDS.get(kind))
     if cls is None:
         raise FileFormatError(f"{where}: unknown analytic FD kind {kind!r}; known: {['scaled', *ANALYTIC_KINDS]}")
     names = [f for f in cls.__dataclass_fields__ if f != "base"]
@@ -134,7 +148,7 @@ def analytic_from_spec(spec: dict, where: str = "FD spec"):
     if extra:
         raise FileFormatError(f"{where}: unknown parameter(s) {extra} for a {kind} FD; valid: {names}")
     params = {k: number(v, f"{where} {kind}.{k}", error=FileFormatError) for k, v in spec["params"].items()}
-    if kind == "scaled":
+    if issubclass(cls, ScaledFD):
         return ScaledFD(analytic_from_spec(spec.get("base"), where), **params)
     for k in ("v_free_mps", "rho_jam_vpm", "wave_speed_mps", "time_gap_s", "length_m"):
         if k in params and not params[k] > 0:

@@ -76,4 +76,4 @@ def fd_error_pct(fd, rho, v, omega=None, *, min_speed_mps: float = MIN_SPEED_FOR
 def relative_l2_pct(v_hat, v) -> float:
     """||v_hat - v|| / ||v|| x 100: a relative error that near-stopped cells cannot dominate."""
     v_hat, v = np.asarray(v_hat, float).ravel(), np.asarray(v, float).ravel()
-    return float(np.linalg.norm(v_hat - v) / max(np.linalg.norm(v), 1e-12) * 100.0)
+    return float(np.linalg.norm(v_hat - v) / max(float(np.linalg.norm(v)), 1e-12) * 100.0)

@@ -73,7 +73,9 @@ def _neural(state: dict, meta: dict, where: str) -> NeuralFD:
     except (RuntimeError, TypeError, ValueError) as err:
         raise FileFormatError(f"{where}: network weights do not match its config ({str(err).splitlines()[0]})") from None
     model.eval()
-    rep = meta.get("report") if isinstance(meta.get("report"), dict) else {}
+    rep = meta.get("report")
+    if not isinstance(rep, dict):
+        rep = {}
     report = FitReport(**{k: v for k, v in rep.items() if k in FitReport.__dataclass_fields__ and k != "loss_history"})
     return NeuralFD(model, cfg, norm, report)
 
