@@ -129,7 +129,12 @@ def add_dataclass_flags(p: argparse.ArgumentParser, cls, *, skip=(), group: str 
         if f.name in skip:
             continue
         t, optional = _field_type(f, hints)
-        default = f.default if f.default is not dataclasses.MISSING else f.default_factory()  # type: ignore[misc]
+        if f.default is not dataclasses.MISSING:
+            default = f.default
+        elif f.default_factory is not dataclasses.MISSING:
+            default = f.default_factory()
+        else:
+            raise TypeError(f"{cls.__name__}.{f.name} has no default: it cannot be a command-line flag")
         helptext = f.metadata.get("help", "")
         flag = "--" + f.name.replace("_", "-")
         if t is bool:

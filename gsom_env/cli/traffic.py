@@ -113,7 +113,10 @@ def _reconstruct(a: argparse.Namespace) -> int:
         drivers = read_drivers(a.drivers)
         if drivers["vehicle_id"].dtype != df["vehicle_id"].dtype:
             drivers["vehicle_id"] = drivers["vehicle_id"].astype(df["vehicle_id"].dtype)
-        extra["omega"] = cell_omega(edie, DriverTable.from_frame(drivers, edie.per_vehicle.vehicle_ids)).omega
+        per_vehicle = edie.per_vehicle
+        if per_vehicle is None:  # reconstruct(per_vehicle=True) keeps them
+            raise RuntimeError("the reconstruction kept no per-vehicle cell data")
+        extra["omega"] = cell_omega(edie, DriverTable.from_frame(drivers, per_vehicle.vehicle_ids)).omega
     cells = edie.to_frame(extra=extra)
     _write_table(cells, a.out)
     print(json.dumps({"out": str(a.out), "cells": len(cells), "validation": report.summary()}))

@@ -231,7 +231,11 @@ class EnvConfig:
 
     @property
     def max_avs(self) -> int:
-        return int(round(float(self.av_share[1]) * self.num_vehicles)) if self.variable_avs else int(self.num_avs)
+        if self.variable_avs:
+            return int(round(float(self.av_share[1]) * self.num_vehicles))
+        if self.num_avs is None:
+            raise TypeError("EnvConfig.num_avs is None and av_share is not set (validate it with make_env_config)")
+        return int(self.num_avs)
 
     @property
     def slots(self) -> int:

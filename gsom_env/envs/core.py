@@ -55,6 +55,7 @@ def default_threads() -> int:
     from ..validate import integer
 
     raw = os.environ.get("GSOM_ENV_NUM_THREADS", "1")
+    value: int | str
     try:
         value = int(raw)
     except ValueError:
@@ -444,6 +445,8 @@ class RingCore:
                                    "flow_vps": rec.row_q[pend].ravel()[sel], "features": feats,
                                    "cell": np.cumsum(sel)[flat] - 1})
         if self.data_driven:
+            if self.mapping is None:
+                raise RuntimeError("data-driven attributes without an omega mapping (config['mapping_path'])")
             om = self.mapping.predict(feats, flat, pend.size * self.nx_max).reshape(pend.size, self.nx_max)
             rec.row_om[pend] = np.where(rec.row_ok[pend], om, 0.0)
         self._run(pend, 1, 2, control, record, 0)

@@ -24,6 +24,8 @@ table format (DESIGN 4).
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING, cast
+
 import numpy as np
 import pandas as pd
 from gymnasium import Wrapper
@@ -33,6 +35,9 @@ from highway_env.vehicle.behavior import IDMVehicle
 from ..micro.ovm import ovm_accel_scalar
 from ..recon.edie import EdieGrid, edie_cells
 from ..recon.fd import MIN_SPEED_FOR_ERROR_MPS, fd_error_pct
+
+if TYPE_CHECKING:
+    from highway_env.envs.common.abstract import AbstractEnv
 
 __all__ = ["OVMVehicle", "MacroViewWrapper", "DEFAULT_POPULATION"]
 
@@ -110,7 +115,7 @@ class MacroViewWrapper(Wrapper, RecordConstructorArgs):
 
     # ------------------------------------------------------------------------------- recording
     def _policy_dt(self) -> float:
-        return 1.0 / float(self.env.unwrapped.config["policy_frequency"])
+        return 1.0 / float(cast("AbstractEnv", self.env.unwrapped).config["policy_frequency"])
 
     def _snapshot(self):
         road = self.env.unwrapped.road
@@ -218,6 +223,8 @@ class MacroViewWrapper(Wrapper, RecordConstructorArgs):
             if len(df) > 2:
                 data = build_cell_dataset(df, dx_m=self.dx, dt_s=self.dt_cell, per_lane=True, t0_s=t0, t1_s=t1,
                                           x0_m=self.x0, x1_m=self.x0 + self.n_x * self.dx)
+                if self.mapping is None:
+                    raise RuntimeError("data-driven omega without a mapping (mapping_path)")
                 om = self.mapping.predict(data.features, data.cell, len(data))
                 i = np.round((data.x0_m - self.x0) / self.dx).astype(int)
                 valid = (data.lane >= 0) & (data.lane < self.n_lanes) & (i >= 0) & (i < self.n_x)

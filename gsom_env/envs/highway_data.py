@@ -13,6 +13,8 @@ are the CellDataset of ``reproduce_fd_table.py``'s ``highway_sim`` row. Seeded.
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING, Any, cast
+
 import gymnasium as gym
 import numpy as np
 import pandas as pd
@@ -20,12 +22,15 @@ from highway_env.vehicle.behavior import IDMVehicle
 
 from .highway import MacroViewWrapper, OVMVehicle
 
+if TYPE_CHECKING:
+    from highway_env.envs.common.abstract import AbstractEnv
+
 __all__ = ["HeteroTraffic", "ACCVehicle", "simulate_highway", "highway_cell_dataset", "HIGHWAY_CONFIG"]
 
 SHARES = {"ovm": 0.6, "idm": 0.3, "acc": 0.1}
-HIGHWAY_CONFIG = {"lanes_count": 4, "vehicles_count": 60, "duration": 300, "policy_frequency": 5,
-                  "simulation_frequency": 15, "vehicles_density": 1.5,
-                  "other_vehicles_type": "gsom_env.envs.highway_data.HeteroTraffic"}
+HIGHWAY_CONFIG: dict[str, Any] = {"lanes_count": 4, "vehicles_count": 60, "duration": 300, "policy_frequency": 5,
+                                  "simulation_frequency": 15, "vehicles_density": 1.5,
+                                  "other_vehicles_type": "gsom_env.envs.highway_data.HeteroTraffic"}
 
 
 class ACCVehicle(IDMVehicle):
@@ -82,14 +87,15 @@ def simulate_highway(*, seed: int = 0, duration_s: float = 300.0, progress: bool
     env = MacroViewWrapper(_EgoAsACC(gym.make("highway-v0", config=cfg)), cell_dx_m=100.0, cell_dt_s=5.0, x0_m=0.0,
                            x1_m=10_000.0, max_steps=int(duration_s * cfg["policy_frequency"]) + 5)
     env.reset(seed=seed)
-    idle = env.unwrapped.action_type.actions_indexes["IDLE"]
+    hw = cast("AbstractEnv", env.unwrapped)
+    idle = hw.action_type.actions_indexes["IDLE"]
     for _ in tqdm(range(int(duration_s * cfg["policy_frequency"])), desc="highway-env", disable=not progress):
         _, _, term, trunc, _ = env.step(idle)
         if term or trunc:
             break
     df = env.trajectory_table()
-    road = env.unwrapped.road
-    kinds = {env._ids[v]: ("AV" if getattr(v, "IS_AV", False) or v is env.unwrapped.vehicle else "HV")
+    road = hw.road
+    kinds = {env._ids[v]: ("AV" if getattr(v, "IS_AV", False) or v is hw.vehicle else "HV")
              for v in road.vehicles}
     df["vehicle_type"] = df["vehicle_id"].map(kinds).fillna("HV")
     meta = {"vehicles": int(df["vehicle_id"].nunique()), "samples": len(df),

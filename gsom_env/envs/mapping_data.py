@@ -37,6 +37,8 @@ def collect_cells(config: dict | None = None, task: str | None = "hetero", *, nu
             if core.terminated.any():
                 core.reset(np.flatnonzero(core.terminated))
     parts = core.collected
+    if parts is None:  # RingCore(collect_features=True) collects
+        raise RuntimeError("the core collected no cells")
     offsets = np.cumsum([0] + [len(p["density_vpm"]) for p in parts])
     cat = {k: np.concatenate([p[k] for p in parts]) for k in ("density_vpm", "speed_mps", "flow_vps")}
     feats = np.concatenate([p["features"] for p in parts])

@@ -51,7 +51,7 @@ class RingMultiAgentEnv(ParallelEnv):
         self.core = RingCore(1, self.config)
         self.render_mode = render_mode
         self.possible_agents = [f"av_{i}" for i in range(self.core.slots)]
-        self.agents = []
+        self.agents: list[str] = []
         d = self.core.slot_dim
         self._obs_space = spaces.Box(self.core.obs_low[:d], self.core.obs_high[:d], dtype=np.float32)
         self._act_space = spaces.Box(-1.0, 1.0, (1,), dtype=np.float32)

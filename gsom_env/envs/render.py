@@ -10,8 +10,12 @@ reconstruction). ``render_simulation_video`` writes a GIF/MP4 of a recorded
 from __future__ import annotations
 
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from numpy.typing import ArrayLike
 
 __all__ = ["render_frame", "render_simulation_video", "ring_axes"]
 
@@ -88,7 +92,7 @@ def render_simulation_video(sim, path, *, vehicle_types=None, env: int = 0, ever
     is_av = np.array([str(t).upper().startswith("AV") for t in vehicle_types]) if vehicle_types is not None else \
         np.zeros(sim.position_m.shape[2], dtype=bool)
     v_max = float(np.max(sim.speed_mps[:, env])) or 1.0
-    frames = []
+    frames: list[ArrayLike] = []
     for r in idx:
         fig, (a0, a1) = plt.subplots(1, 2, figsize=(8, 3.6), dpi=70)
         ring_axes(a0, sim.position_m[r, env], sim.speed_mps[r, env], L, is_av, v_max, f"t = {sim.time_s[r]:.0f} s")

@@ -11,6 +11,8 @@ envs is refused: the envs share one core). Seeding follows :mod:`gsom_env.envs.s
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 from gymnasium import spaces
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv
@@ -19,11 +21,21 @@ from ..errors import GsomError
 from .config import make_config
 from .core import RingCore
 
+if TYPE_CHECKING:
+    from collections.abc import Iterable
+
+    from stable_baselines3.common.vec_env.base_vec_env import VecEnvIndices
+
 __all__ = ["RingMixedSB3VecEnv", "CoreVecEnvMixin"]
 
 
 class CoreVecEnvMixin:
     """VecEnv plumbing for envs that are one batched core, not a list of sub-env objects."""
+
+    if TYPE_CHECKING:  # provided by VecEnv, which the classes using this mixin also derive from
+        num_envs: int
+
+        def _get_indices(self, indices: VecEnvIndices) -> Iterable[int]: ...
 
     def close(self) -> None:
         pass

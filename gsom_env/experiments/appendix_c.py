@@ -15,6 +15,7 @@ from __future__ import annotations
 import json
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from tqdm.auto import tqdm
@@ -50,7 +51,7 @@ class AppendixCConfig:
     bin_width_vpkm: float = 2.0
 
     @classmethod
-    def quick(cls) -> "AppendixCConfig":
+    def quick(cls) -> AppendixCConfig:
         return cls(vehicles=list(range(17, 30, 2)), duration_s=900.0)
 
 
@@ -108,7 +109,7 @@ def run_appendix_c(out_dir, cfg: AppendixCConfig | None = None, *, progress: boo
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     cells_by_mix = {}
-    metrics = {}
+    metrics: dict[str, dict[str, Any]] = {}
     for name in tqdm(list(SCENARIOS), desc="Appendix C mixes", disable=not progress):
         df = _mix_cells(name, cfg)
         cells_by_mix[name] = df

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 from dataclasses import asdict, dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from tqdm.auto import tqdm
@@ -39,9 +40,10 @@ from .fd_table import dataset_cells
 
 __all__ = ["PAPER", "SensitivityConfig", "run_sensitivity"]
 
-PAPER = {"features": {"MACRO": 13.59, "MICRO-v": 14.52, "MICRO-j": 14.99, "MICRO-a": 15.09, "MICRO": 10.79,
-                      "MACRO-v": 1.93, "MACRO-j": 9.96, "MACRO-a": 11.17, "ALL": 2.02},
-         "density_split": 2.65, "omega_split": 2.84, "small_nn_2x5": 4.0}
+PAPER: dict[str, Any] = {
+    "features": {"MACRO": 13.59, "MICRO-v": 14.52, "MICRO-j": 14.99, "MICRO-a": 15.09, "MICRO": 10.79,
+                 "MACRO-v": 1.93, "MACRO-j": 9.96, "MACRO-a": 11.17, "ALL": 2.02},
+    "density_split": 2.65, "omega_split": 2.84, "small_nn_2x5": 4.0}
 
 
 @dataclass
@@ -63,6 +65,7 @@ def run_sensitivity(out_dir, cfg: SensitivityConfig | None = None, *, data_dir=N
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     name = cfg.dataset
+    fallback: str | None
     try:
         data = dataset_cells(name, data_dir)
     except FileNotFoundError as err:
@@ -76,15 +79,16 @@ def run_sensitivity(out_dir, cfg: SensitivityConfig | None = None, *, data_dir=N
                                                                            seed=cfg.seed), train_mask=base_train,
                         progress=progress)
     omega, valid = omega_targets(fd1, data)
-    res = {"dataset": name, "cells": len(data), "fd_constraints_ok": bool(fd1.report.ok), "config": asdict(cfg),
-           "cells_without_omega": int((~valid).sum()), "fallback_from": fallback}
-    jobs = []
-    for r in cfg.ratios:
-        jobs.append(("ratio", r, split_cells("random", data, ratio=r, seed=cfg.seed), "ALL", (7, 50)))
+    res: dict[str, Any] = {"dataset": name, "cells": len(data), "fd_constraints_ok": bool(fd1.report.ok),
+                           "config": asdict(cfg), "cells_without_omega": int((~valid).sum()), "fallback_from": fallback}
+    jobs: list[tuple[str, float | str, np.ndarray, str, tuple[int, int]]] = []
+    for ratio in cfg.ratios:
+        jobs.append(("ratio", ratio, split_cells("random", data, ratio=ratio, seed=cfg.seed), "ALL", (7, 50)))
     band = (100.0, 150.0)
     rho_k = data.density_vpm * 1000
     if np.mean((rho_k >= band[0]) & (rho_k <= band[1])) < 0.10:
-        band = tuple(float(x) for x in np.percentile(rho_k, [25, 75]))
+        q25, q75 = np.percentile(rho_k, [25, 75])
+        band = (float(q25), float(q75))
     res["density_band_vpkm"] = band
     jobs.append(("split", "density", split_cells("density", data, density_range_vpkm=band), "ALL", (7, 50)))
     jobs.append(("split", "omega", split_cells("omega", data, np.where(valid, omega, 0.0)), "ALL", (7, 50)))
