@@ -73,7 +73,7 @@ class Controller:
         self.a_up = float(cfg.max_accel_mps2)
         self.a_down = float(cfg.max_decel_mps2)
         self.b_lead = cfg.human_decel_mps2
-        self.slot = None
+        self.slot: int | None = None
 
     def bind(self, obs_dim: int, slots: int) -> None:
         if obs_dim % slots:

@@ -114,7 +114,7 @@ def run_demo(out_dir="runs/demo", *, episodes: int = 5, progress: bool = True) -
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     ppo = committed_policy()
-    policies = {n: None for n in POLICIES}
+    policies: dict[str, Path | None] = {n: None for n in POLICIES}
     if ppo is not None:
         policies["ppo (committed)"] = ppo
     results, runs = {}, {}

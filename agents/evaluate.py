@@ -83,7 +83,7 @@ def run_episodes(task: str, policy: str, jobs: list[tuple[str, float, int]], cfg
         core.step(np.where(done[:, None], 0.0, actions))
         ended = (core.terminated | core.truncated) & ~done
         for e in np.flatnonzero(ended):
-            summaries[e] = core.episode_summary(e)
+            summaries[e] = core.episode_summary(int(e))
         done |= ended
         if done.all():
             break

@@ -27,7 +27,9 @@ import importlib
 import importlib.util
 import inspect
 import json
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -152,7 +154,7 @@ class PythonPolicy:
         return act[0].astype(np.float32) if single else act.astype(np.float32)
 
 
-def _import_callable(spec: str):
+def _import_callable(spec: str) -> Callable[..., Any]:
     mod_name, _, attr = spec.rpartition(":")
     if not mod_name or not attr:
         raise GsomError(f"policy {spec!r}: write module:callable (e.g. mypkg.controllers:Damper)")
@@ -162,6 +164,8 @@ def _import_callable(spec: str):
             if not path.exists():
                 raise GsomError(f"policy {spec!r}: no such file {path}")
             module_spec = importlib.util.spec_from_file_location(path.stem, path)
+            if module_spec is None or module_spec.loader is None:
+                raise GsomError(f"policy {spec!r}: {path} cannot be imported as a Python module")
             module = importlib.util.module_from_spec(module_spec)
             module_spec.loader.exec_module(module)
         else:
@@ -181,12 +185,13 @@ def _import_callable(spec: str):
 def _python_policy(spec: str, env_config: dict, slots: int):
     obj = _import_callable(spec)
     if inspect.isclass(obj):
+        make: Callable[..., Any] = obj  # the user's class: it takes the env config or nothing
         try:
             params = [p for p in inspect.signature(obj).parameters.values()
                       if p.default is p.empty and p.kind in (p.POSITIONAL_ONLY, p.POSITIONAL_OR_KEYWORD)]
         except (TypeError, ValueError):
             params = []
-        inst = obj(env_config) if params else obj()
+        inst = make(env_config) if params else make()
         fn = getattr(inst, "act", None) or inst
         if not callable(fn):
             raise GsomError(f"policy {spec!r}: the class needs an act(obs) method")
@@ -231,11 +236,11 @@ def load_policy(spec: str, env_config: dict, obs_dim: int, slots: int, *, task: 
     if kind == "rllib":
         from .rllib_train import RLlibPolicy
 
-        pol = RLlibPolicy.load(spec)
-        if pol.slot_dim * slots != obs_dim:
-            raise GsomError(f"{spec} was trained on slot observations of {pol.slot_dim} values; the env gives "
+        rl = RLlibPolicy.load(spec)
+        if rl.slot_dim * slots != obs_dim:
+            raise GsomError(f"{spec} was trained on slot observations of {rl.slot_dim} values; the env gives "
                             f"{obs_dim // max(slots, 1)} per AV slot: evaluate it with the config it was trained with")
-        return pol
+        return rl
     meta = _meta(spec)
     trained_task = meta.get("task")
     if task is not None and trained_task is not None and trained_task != task and not allow_task_mismatch:

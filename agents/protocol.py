@@ -70,7 +70,7 @@ def aggregate(episodes: list[dict]) -> dict:
     """{metric: {"mean", "ci95"}} with ci95 = t_{0.975, n-1} s / sqrt(n) (0 for one episode)."""
     from scipy.stats import t as student_t
 
-    out = {}
+    out: dict[str, dict[str, float | None]] = {}
     for m in METRICS:
         vals = np.array([e[m] for e in episodes if e.get(m) is not None and np.isfinite(e[m])], float)
         if vals.size == 0:

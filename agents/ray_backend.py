@@ -25,13 +25,14 @@ from __future__ import annotations
 import os
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from contextlib import contextmanager
+from types import ModuleType
 
 from gsom_env.errors import GsomError
 
 __all__ = ["map_jobs", "ray_session", "require_ray"]
 
 
-def require_ray():
+def require_ray() -> ModuleType:
     """The ``ray`` module, or a clear error naming the extra to install."""
     try:
         import ray
@@ -42,7 +43,7 @@ def require_ray():
 
 
 @contextmanager
-def ray_session(address: str | None = None, num_cpus: int | None = None) -> Iterator[object]:
+def ray_session(address: str | None = None, num_cpus: int | None = None) -> Iterator[ModuleType]:
     """Connected to Ray inside the block: an existing session is reused; otherwise Ray is started
     locally with ``num_cpus`` (default: this machine's), or joins the cluster at ``address``, and
     is shut down on leaving."""

@@ -43,6 +43,8 @@ __all__ = ["RLlibConfig", "train_rllib", "build_ppo_config", "export_policy", "R
 POLICY_FORMAT = "gsom_env.rllib_policy/1"
 ENV_NAME = "gsom_ring_multiagent"
 _ACTIVATIONS = {"Tanh": "tanh", "ReLU": "relu", "SiLU": "silu", "ELU": "elu"}
+# one step of an exported actor network: ("linear", W, b) or (activation name,)
+_Op = tuple[str, np.ndarray, np.ndarray] | tuple[str]
 
 
 def _h(text):
@@ -164,7 +166,7 @@ def actor_layers(module) -> list:
     if encoder is None or getattr(module, "pi", None) is None:
         raise GsomError(f"cannot read the actor network of {type(module).__name__}: not RLlib's default MLP module")
     seqs = [encoder.net.mlp, module.pi.net.mlp]
-    ops = []
+    ops: list[_Op] = []
     for seq in seqs:
         for layer in seq:
             if isinstance(layer, torch.nn.Linear):
@@ -226,7 +228,7 @@ class RLlibPolicy:
         nets, mapping, dims = {}, {}, set()
         for f in files:
             arrays, meta = load_tensors(f, formats=(POLICY_FORMAT,), what="RLlib policy")
-            ops = []
+            ops: list[_Op] = []
             for op in meta["ops"]:
                 if op["op"] == "linear":
                     i = op["index"]

@@ -359,7 +359,8 @@ def run_job(job: Job) -> dict:
         raise GsomError(f"study point (policy {job.runner}, human spread {job.spread}): {err}") from None
     policy.reset()
     ends = _simulate(core, policy, seeds, options)
-    records, scatter = [], {}
+    records = []
+    scatter: dict[str, list[np.ndarray]] = {}
     for e, (share, a, L, seed) in enumerate(job.episodes):
         summary, extra_metrics, pts = ends[e]
         records.append(_record(summary, extra_metrics, share, a, L, seed, job))
@@ -393,7 +394,7 @@ def _simulate(core, policy, seeds, options) -> list:
         core.step(np.where(done[:, None], 0.0, actions))
         ended = core.terminated | core.truncated
         for e in np.flatnonzero(ended & ~done):
-            ends[e] = _episode_end(core, e)
+            ends[e] = _episode_end(core, int(e))
         done |= ended
         if done.all():
             break

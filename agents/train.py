@@ -30,8 +30,12 @@ import sys
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from stable_baselines3.common.vec_env import VecEnv
 
 __all__ = ["TrainConfig", "train", "ALGOS", "latest_checkpoint"]
 
@@ -105,6 +109,7 @@ def _versions() -> dict:
 
 
 def make_vec_env(cfg: TrainConfig, num_envs: int, seed: int):
+    venv: VecEnv
     if cfg.multi_agent:
         from gsom_env.envs.multiagent import SharedPolicyVecEnv
 
@@ -210,6 +215,7 @@ def train(cfg: TrainConfig, out_dir, *, resume: bool = False, progress: bool = T
         print(f"no checkpoint in {out / 'checkpoints'}: starting from scratch", file=sys.stderr)
     policy_kwargs = {"net_arch": list(cfg.net_arch), "log_std_init": cfg.log_std_init}
     lr = cfg.learning_rate if cfg.lr_schedule == "constant" else (lambda progress: cfg.learning_rate * progress)
+    model: PPO | SAC
     if cfg.algo == "ppo":
         model = PPO("MlpPolicy", venv, learning_rate=lr, n_steps=cfg.n_steps, batch_size=cfg.batch_size,
                     n_epochs=cfg.n_epochs, gamma=cfg.gamma, gae_lambda=cfg.gae_lambda, ent_coef=cfg.ent_coef,
