@@ -31,8 +31,8 @@ _ATTR = {"density": "density_vpm", "speed": "speed_mps", "flow": "flow_vps"}
 def pointwise_relative_error_pct(predicted, observed) -> float:
     """E_Y = mean(|Y_hat - Y| / |Y|) x 100 over the given values (all of them must have Y != 0).
 
-    >>> pointwise_relative_error_pct([1.1, 1.8], [1.0, 2.0])   # 10 % and 10 %
-    10.000000000000009
+    >>> round(pointwise_relative_error_pct([1.1, 1.8], [1.0, 2.0]), 9)   # 10 % and 10 %
+    10.0
     """
     p = np.asarray(predicted, dtype=np.float64).ravel()
     o = np.asarray(observed, dtype=np.float64).ravel()
