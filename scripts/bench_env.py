@@ -25,7 +25,7 @@ import json
 import os
 import time
 
-os.environ.setdefault("NUMBA_NUM_THREADS", "2")  # the 1-thread figures use numba.set_num_threads(1)
+os.environ.setdefault("NUMBA_NUM_THREADS", "2")  # the core runs on 1 (default) or, when asked, 2 of them
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 import gymnasium as gym  # noqa: E402
@@ -106,10 +106,10 @@ def main():
     rates = {1: [], 2: []}
     for _ in range(a.repeats):  # the two thread counts interleaved, so both see the same machine load
         for threads in (1, 2):
-            numba.set_num_threads(min(threads, numba.config.NUMBA_NUM_THREADS))
+            venv.core.threads = threads  # the core sets numba's thread count for its kernel calls
             t, obs = timed(sb3_step, obs, cfg, a.steps, 1)
             rates[threads].append(a.num_envs * a.steps / t)
-    numba.set_num_threads(1)
+    venv.core.threads = 1
     out["env_steps_per_s_vector"] = float(np.median(rates[1]))
     out["env_steps_per_s_vector_2_threads"] = float(np.median(rates[2]))
     out["thread_speedup"] = out["env_steps_per_s_vector_2_threads"] / out["env_steps_per_s_vector"]

@@ -47,7 +47,7 @@ __all__ = ["default_config", "TASKS", "make_config", "make_env_config", "ConfigE
 
 # Named reward terms, in kernel order (documented in gsom_env.envs.reward).
 REWARD_TERMS = ("speed", "wave", "heterogeneity", "accel", "collision", "uniformity", "failsafe", "recon",
-                "fd_spread", "speed_std")
+                "fd_spread", "speed_std", "action")
 HUMAN_KEYS = ("tau_s", "beta_per_s", "s0_m", "time_gap_s", "v_free_mps")
 
 
@@ -148,7 +148,7 @@ class EnvConfig:
     reward_weights: dict = field(default_factory=lambda: {"speed": 1.0, "wave": 0.5, "heterogeneity": 0.0,
                                                           "accel": 0.05, "collision": 10.0, "uniformity": 0.0,
                                                           "failsafe": 0.0, "recon": 0.0, "fd_spread": 0.0,
-                                                          "speed_std": 0.0},
+                                                          "speed_std": 0.0, "action": 0.0},
                                  metadata=_h("weight of every named reward term (gsom_env.envs.reward)"))
     reward_speed_norm: str = field(default="speed_scale", metadata=_h(
         "divide the speed, wave and fd_spread terms by the speed scale ('speed_scale') or by the ring's uniform-flow "

@@ -18,6 +18,7 @@ lengths); "the latest row" is the last completed row of streaming Edie cells
 | ``recon`` | - E_FD (%) of V(rho, omega) on the latest row / 100 (population FD) | traffic the macroscopic model describes |
 | ``fd_spread`` | - RMS over the latest row's cells of (v - V(rho)) / v_s, V the population FD | an FD scatter close to one curve |
 | ``speed_std`` | - std of the vehicles' speeds now / v_s | the protocol's stop-and-go measure, microscopic: it also sees oscillations shorter than a cell row |
+| ``action`` | - mean over AVs of a^2, a the policy's action clipped to [-1, 1] | a residual policy (``pi_residual``) that leaves its base controller alone unless changing it pays |
 
 ``speed`` - ``speed_std`` with ``reward_speed_norm="equilibrium"`` is the protocol's episode
 score, step by step.
@@ -47,7 +48,7 @@ def reward_block(ids, lo, hi, live, r, av, rec, ep, out, accel_prev, sp):  # pra
     speed = r.speed_mps
     accel = r.accel_mps2
     min_gap_now = r.min_gap_m
-    av_idx, commanded, ext_accel, braking_state = av.av_idx, av.commanded, av.ext_accel, av.braking
+    av_idx, commanded, ext_accel, braking_state, actions = av.av_idx, av.commanded, av.ext_accel, av.braking, av.actions
     row_stats, step_distance = rec.row_stats, rec.step_distance
     v_eq, stats = ep.v_eq, ep.stats
     t_out, reward, terminated = out.terms, out.reward, out.terminated
@@ -77,6 +78,7 @@ def reward_block(ids, lo, hi, live, r, av, rec, ep, out, accel_prev, sp):  # pra
         aa = 0.0
         jj = 0.0
         fs = 0.0
+        act2 = 0.0
         brakes = 0.0
         for q in range(av_idx.shape[1]):
             j = av_idx[e, q]
@@ -87,6 +89,8 @@ def reward_block(ids, lo, hi, live, r, av, rec, ep, out, accel_prev, sp):  # pra
                 aa += abs(a)
                 jj += abs(a - accel_prev[e, j]) / dt
                 fs += abs(commanded[e, q] - ext_accel[e, j]) / sp.max_decel
+                act = min(max(actions[e, q], -1.0), 1.0)
+                act2 += act * act
                 braking = a < -BRAKE_THRESHOLD_MPS2
                 if braking and not braking_state[e, q]:
                     brakes += 1.0
@@ -96,6 +100,7 @@ def reward_block(ids, lo, hi, live, r, av, rec, ep, out, accel_prev, sp):  # pra
             aa /= na
             jj /= na
             fs /= na
+            act2 /= na
         vn = ve if sp.norm_by_equilibrium and ve > 0.0 else sp.v_scale
         norm = np.sqrt(n_veh) * ve
         # added, not assigned: with action_repeat > 1 a decision's reward sums its steps (zeroed by the core)
@@ -109,6 +114,7 @@ def reward_block(ids, lo, hi, live, r, av, rec, ep, out, accel_prev, sp):  # pra
         t7 = -w[7] * row_stats[e, 2] / 100.0
         t8 = -w[8] * row_stats[e, 3] / vn
         t9 = -w[9] * std / vn
+        t10 = -w[10] * act2
         t_out[e, 0] += t0
         t_out[e, 1] += t1
         t_out[e, 2] += t2
@@ -119,7 +125,8 @@ def reward_block(ids, lo, hi, live, r, av, rec, ep, out, accel_prev, sp):  # pra
         t_out[e, 7] += t7
         t_out[e, 8] += t8
         t_out[e, 9] += t9
-        reward[e] += t0 + t1 + t2 + t3 + t4 + t5 + t6 + t7 + t8 + t9
+        t_out[e, 10] += t10
+        reward[e] += t0 + t1 + t2 + t3 + t4 + t5 + t6 + t7 + t8 + t9 + t10
         stats[e, 0] += 1.0
         stats[e, 1] += mean_speed
         stats[e, 2] += std

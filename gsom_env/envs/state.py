@@ -157,4 +157,4 @@ class KernelState(structref.StructRefProxy):
 
 
 structref.define_proxy(KernelState, KernelStateType, list(KERNEL_FIELDS))
-assert len(REWARD_TERMS) == 10
+assert len(REWARD_TERMS) == 11
