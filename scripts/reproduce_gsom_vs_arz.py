@@ -6,8 +6,8 @@ start-up) and the mixed-platoon ring (hetero_platoon_ring).
 
 OUT holds {dataset: {model: {"density", "speed", "flow" (E_Y, %), "*_rel_l2" (%)}}} for the
 models gsom, gsom_inverted, arz, lwr, constant, persistence; DIR (default: the folder of OUT) gets
-details.json, table.md, errors.png and space-time PNGs. --quick: 3000 FD epochs (10 000 on the
-platoon ring), 100 calibration generations (a few minutes on 2 cores).
+details.json, table.md, errors.png and space-time PNGs. --quick: 3000 FD epochs (8000 on the
+platoon ring), 100 calibration generations (about 4 minutes on 2 cores).
 """
 
 import argparse

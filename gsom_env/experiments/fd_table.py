@@ -66,6 +66,7 @@ from ..recon.mapping import (
     split_cells,
 )
 from .hetero_ring import HeteroRingConfig, simulate_hetero_ring
+from .runtime import pin_torch_threads
 
 __all__ = ["DATASETS", "PAPER_TABLE", "SLOW_CELL_MPS", "DatasetSpec", "FDTableConfig", "dataset_cells",
            "fit_and_score", "mean_speed_baseline", "run_fd_table"]
@@ -78,7 +79,7 @@ NGSIM_FOLDER, NGSIM_FILE = "ngsim_i80_coifman_li_2017", "CoifmanAndLi2017.mat"
 
 @dataclass(frozen=True)
 class DatasetSpec:
-    """How a dataset's cells are made (``build(data_dir)``) and scored."""
+    """How a dataset's cells are made (``build(data_dir, cfg)``) and scored."""
 
     build: Callable
     train_ratio: float
@@ -87,14 +88,14 @@ class DatasetSpec:
     layout: str
 
 
-def _sim_ring(data_dir):
+def _sim_ring(data_dir, cfg=None):
     ring = simulate_hetero_ring(HeteroRingConfig())
     df = ring.table[ring.table["time_s"] >= ring.config.warmup_s]
     df.attrs = dict(ring.table.attrs)
     return build_cell_dataset(df, dx_m=80.0, dt_s=5.0)
 
 
-def _ngsim_table(data_dir):
+def _ngsim_table(data_dir, cfg=None):
     from ..micro.ngsim import import_ngsim
 
     if data_dir is None:
@@ -106,22 +107,22 @@ def _ngsim_table(data_dir):
     return df[df["lane_id"].between(1, 6)]
 
 
-def _ngsim_per_lane(data_dir):
-    df = _ngsim_table(data_dir)
+def _ngsim_per_lane(data_dir, cfg=None):
+    df = _ngsim_table(data_dir, cfg)
     return build_cell_dataset(df, dx_m=28.0, dt_s=5.0, per_lane=True, x0_m=float(df["position_m"].min()),
                               x1_m=float(df["position_m"].max()))
 
 
-def _ngsim_all_lanes(data_dir):
-    df = _ngsim_table(data_dir)
+def _ngsim_all_lanes(data_dir, cfg=None):
+    df = _ngsim_table(data_dir, cfg)
     x0, x1 = float(df["position_m"].min()), float(df["position_m"].max())
     return build_cell_dataset(df, dx_m=x1 - x0, dt_s=5.0, x0_m=x0, x1_m=x1)
 
 
-def _highway(data_dir):
+def _highway(data_dir, cfg=None):
     from ..envs.highway_data import highway_cell_dataset
 
-    return highway_cell_dataset()
+    return highway_cell_dataset(duration_s=(cfg or FDTableConfig()).highway_duration_s)
 
 
 DATASETS: dict[str, DatasetSpec] = {
@@ -138,17 +139,18 @@ class FDTableConfig:
     mapping_epochs: int = 6000  # measured on sim_ring: 3000 -> 0.47, 6000 -> 0.40, 10000 -> 0.37 of V(rho)'s error
     seed: int = 0
     datasets: tuple[str, ...] = ("sim_ring", "ngsim_i80_0400", "ngsim_all_lanes", "highway_sim")
+    highway_duration_s: float = 300.0  # the simulated highway's recording
 
     @classmethod
     def quick(cls) -> FDTableConfig:
-        return cls(fd_epochs=3000, mapping_epochs=800)
+        return cls(fd_epochs=3000, mapping_epochs=800, highway_duration_s=150.0)
 
 
-def dataset_cells(name: str, data_dir=None) -> CellDataset:
+def dataset_cells(name: str, data_dir=None, cfg: FDTableConfig | None = None) -> CellDataset:
     """The CellDataset of a named dataset (FileNotFoundError where its data is absent)."""
     if name not in DATASETS:
         raise ValueError(f"unknown dataset {name!r}; known: {list(DATASETS)}")
-    return DATASETS[name].build(data_dir)
+    return DATASETS[name].build(data_dir, cfg)
 
 
 def mean_speed_baseline(data: CellDataset) -> np.ndarray:
@@ -171,6 +173,7 @@ def fit_and_score(data: CellDataset, cfg: FDTableConfig, *, train_ratio: float =
     """Fit V(rho) and the mapping (one per aggregation) on the training cells; score on the rest."""
     if headline not in aggregations:
         raise ValueError(f"headline aggregation {headline!r} is not among {aggregations}")
+    pin_torch_threads()
     train = split_cells("random", data, ratio=train_ratio, seed=cfg.seed) if train is None else train
     fd1 = fit_neural_fd(data.density_vpm, data.speed_mps, cfg=NeuralFDConfig(inputs=1, epochs=cfg.fd_epochs,
                                                                            seed=cfg.seed), train_mask=train,
@@ -223,7 +226,7 @@ def run_fd_table(out_dir, cfg: FDTableConfig | None = None, *, json_out=None, da
         spec = DATASETS[name]
         w, c = time.perf_counter(), time.process_time()
         try:
-            data = spec.build(data_dir)
+            data = spec.build(data_dir, cfg)
         except (FileNotFoundError, ImportError) as err:
             skipped[name] = str(err)
             continue

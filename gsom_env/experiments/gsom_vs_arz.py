@@ -71,6 +71,7 @@ from .hetero_platoon import (
 )
 from .hetero_ring import HeteroRingConfig, simulate_hetero_ring
 from .ring_data import load_ring, ring_cell_width, steady_window, whole_rows_end
+from .runtime import pin_torch_threads
 
 __all__ = ["DATASETS", "MODELS", "PAPER", "GsomArzConfig", "MacroCase", "evaluate_case", "prepare_case",
            "rolling_errors", "run_gsom_vs_arz"]
@@ -85,6 +86,9 @@ DATASETS = ("sim_ring", "arizona_ring", "hetero_platoon_ring")
 class GsomArzConfig:
     fd_epochs: int = 50_000
     fd_learning_rate_final_factor: float = 0.03  # NeuralFDConfig default (tuned for 50 000 epochs)
+    # the platoon ring's V(rho, omega) has three clusters of omega with their own slopes; its GSOM
+    # speed error falls with training (measured, E_Y / rel. L2 %: 3000 epochs 10.1 / 12.1, 4000
+    # 7.9 / 10.5, 6000 5.4 / 7.7, 8000 4.0 / 6.3, 12 000 3.0 / 5.1; the constant predictor 10.5 / 11.9)
     platoon_fd_epochs: int = 50_000
     generations: int = 500
     sub_cells: int = 4
@@ -101,7 +105,7 @@ class GsomArzConfig:
 
     @classmethod
     def quick(cls) -> GsomArzConfig:
-        return cls(fd_epochs=3000, fd_learning_rate_final_factor=0.3, platoon_fd_epochs=6000, generations=100)
+        return cls(fd_epochs=3000, fd_learning_rate_final_factor=0.3, platoon_fd_epochs=8000, generations=100)
 
 
 @dataclass
@@ -121,10 +125,11 @@ def _drivers_calibrated(table, cfg: GsomArzConfig, progress: bool) -> tuple[pd.D
 
     drivers = driver_attributes(table, calibration=CalibrationConfig(generations=cfg.generations, seed=cfg.seed),
                                 resample_dt_s=0.1, progress=progress)
-    ok = drivers["calib_status"] == "ok"
+    has = np.isfinite(drivers["v_free_mps"].to_numpy(float)) & np.isfinite(drivers["omega_L"].to_numpy(float))
     return drivers, {"source": f"calibrated OVM ({cfg.generations} generations) + jerk omega^L",
-                     "drivers_calibrated": int(ok.sum()), "drivers": len(drivers),
-                     "median_E_s_pct": float(drivers.loc[ok, "E_s_pct"].median()) if ok.any() else float("nan")}
+                     "drivers": len(drivers), "drivers_with_attributes": int(has.sum()),
+                     "calib_status": {str(k): int(v) for k, v in drivers["calib_status"].value_counts().items()},
+                     "median_E_s_pct": float(drivers.loc[has, "E_s_pct"].median()) if has.any() else float("nan")}
 
 
 def prepare_case(name: str, cfg: GsomArzConfig, data_dir=None, *, progress: bool = False) -> MacroCase:
@@ -221,6 +226,7 @@ def evaluate_case(case: MacroCase, cfg: GsomArzConfig, out: Path | None = None, 
     epochs = cfg.platoon_fd_epochs if case.name == "hetero_platoon_ring" else cfg.fd_epochs
     fd_cfg = NeuralFDConfig(epochs=epochs, seed=cfg.seed, train_fraction=1.0,
                             learning_rate_final_factor=cfg.fd_learning_rate_final_factor)
+    pin_torch_threads()  # after a calibration numba's OpenMP pool has reset it (see .runtime)
     fd2 = fit_neural_fd(rho, v, om, replace(fd_cfg, inputs=2), progress=progress)
     fd1 = fit_neural_fd(cells.density_vpm[occ], cells.speed_mps[occ], None, replace(fd_cfg, inputs=1),
                         progress=progress)

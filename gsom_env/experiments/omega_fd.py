@@ -36,6 +36,7 @@ from ..recon.edie import reconstruct
 from ..recon.fd import NeuralFDConfig, fd_error_pct, fit_neural_fd
 from .hetero_ring import HeteroRingConfig, simulate_hetero_ring
 from .ring_data import load_ring, ring_cell_width, steady_window, whole_rows_end
+from .runtime import pin_torch_threads
 
 __all__ = ["PAPER_E_FD_PCT", "OmegaFDConfig", "run_omega_fd"]
 
@@ -63,6 +64,7 @@ class OmegaFDConfig:
 def _fit_pair(rho, v, omega, cfg: OmegaFDConfig, progress: bool, seed: int | None = None):
     """V(rho) and V(rho, omega) on the same random 60 % of the cells; E_FD on the test cells and on all."""
     seed = cfg.seed if seed is None else seed
+    pin_torch_threads()  # after a calibration numba's OpenMP pool has reset it (see .runtime)
     ok = np.isfinite(omega) & np.isfinite(v)
     rho, v, omega = rho[ok], v[ok], omega[ok]
     train = np.zeros(rho.size, dtype=bool)
@@ -132,6 +134,7 @@ def run_omega_fd(out_dir, cfg: OmegaFDConfig | None = None, *, data_dir=None, pr
                "cell_width_range_m": [float(widths.min()), float(widths.max())], "cell_dt_s": dt,
                "window_s": [t0, t1], **facts,
                "drivers_calibrated": int((drivers["calib_status"] == "ok").sum()),
+               "calib_status": {str(k): int(v) for k, v in drivers["calib_status"].value_counts().items()},
                "drivers_median_E_s_pct": float(drivers["E_s_pct"].median()),
                "omega_L_median": float(drivers["omega_L"].median())}
         occ = cells.total_time_s.ravel() > 0

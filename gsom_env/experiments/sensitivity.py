@@ -37,6 +37,7 @@ from ..recon.mapping import (
     split_cells,
 )
 from .fd_table import dataset_cells
+from .runtime import pin_torch_threads
 
 __all__ = ["PAPER", "SensitivityConfig", "run_sensitivity"]
 
@@ -74,6 +75,7 @@ def run_sensitivity(out_dir, cfg: SensitivityConfig | None = None, *, data_dir=N
         data = dataset_cells(name, data_dir)
     else:
         fallback = None
+    pin_torch_threads()
     base_train = split_cells("random", data, ratio=0.6, seed=cfg.seed)
     fd1 = fit_neural_fd(data.density_vpm, data.speed_mps, cfg=NeuralFDConfig(inputs=1, epochs=cfg.fd_epochs,
                                                                            seed=cfg.seed), train_mask=base_train,

@@ -10,8 +10,9 @@
   (:class:`ARZPressureBounds`: v_ref between half the fastest cell's speed and 40 m/s, rho_m between the
   densest cell and 0.2 veh/m, gamma in [0.5, 4]; gamma > 0 keeps the flow rho (w - p) concave)
   and reports the fit, the bounds it sits on and its residual. On data that cover a narrow density
-  band (a ring) the equilibrium curve is not identified and an unbounded fit runs off to
-  v_ref = 161 m/s, gamma = 0.16 (the Arizona ring): a pressure that is a step at rho = 0.
+  band (a ring) the equilibrium curve is not identified and an unbounded fit runs off (measured:
+  v_ref = 161 m/s, gamma = 0.16 on the simulated 800 m ring; gamma = 0.10 on the Arizona ring):
+  a pressure that is nearly a step at rho = 0, with a residual only 1-5 % below the bounded fit's.
 - LWR: a one-input V(rho) (w plays no role; constant omega).
 """
 

@@ -59,7 +59,7 @@ class OVMParams:
     length_m: np.ndarray
 
     @classmethod
-    def of(cls, *, tau_s, beta_per_s, s0_m, time_gap_s, v_free_mps, length_m=5.0) -> "OVMParams":
+    def of(cls, *, tau_s, beta_per_s, s0_m, time_gap_s, v_free_mps, length_m=5.0) -> OVMParams:
         arrays = np.broadcast_arrays(
             *(np.asarray(a, dtype=np.float64) for a in (tau_s, beta_per_s, s0_m, time_gap_s, v_free_mps, length_m))
         )
@@ -89,15 +89,15 @@ class OVMParams:
         if np.any(self.length_m <= 0):
             raise ValueError("OVMParams.length_m must be > 0 m")
 
-    def broadcast(self, shape: tuple[int, ...]) -> "OVMParams":
+    def broadcast(self, shape: tuple[int, ...]) -> OVMParams:
         """Return a copy with every field broadcast (and made contiguous) to ``shape``."""
         return OVMParams(*(np.ascontiguousarray(np.broadcast_to(getattr(self, f), shape)) for f in _PARAM_FIELDS))
 
-    def take(self, index) -> "OVMParams":
+    def take(self, index) -> OVMParams:
         """Select vehicles/envs with numpy indexing on every field."""
         return OVMParams(*(np.ascontiguousarray(getattr(self, f)[index]) for f in _PARAM_FIELDS))
 
-    def with_values(self, **changes) -> "OVMParams":
+    def with_values(self, **changes) -> OVMParams:
         return replace(self, **{k: np.asarray(v, dtype=np.float64) for k, v in changes.items()})
 
     def as_dict(self) -> dict[str, np.ndarray]:

@@ -44,7 +44,7 @@ class DriverTable:
     length_m: np.ndarray
 
     @classmethod
-    def from_frame(cls, drivers, vehicle_ids) -> "DriverTable":
+    def from_frame(cls, drivers, vehicle_ids) -> DriverTable:
         """From a drivers table (``gsom-env attributes`` columns) in the order of ``vehicle_ids``."""
         d = drivers.set_index("vehicle_id").reindex(list(vehicle_ids))
         length = d["length_m"].to_numpy(float) if "length_m" in d else np.full(len(d), 5.0)

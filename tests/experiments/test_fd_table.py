@@ -26,7 +26,7 @@ def test_mean_speed_baseline_is_the_plain_mean_of_the_vehicles_own_speeds():
 
 
 def test_run_fd_table_writes_the_contract_keys_and_reports(tmp_path, tiny_cells, monkeypatch):
-    spec = DatasetSpec(lambda data_dir: tiny_cells, 0.8, ("sum", "mean"), "mean", "tiny")
+    spec = DatasetSpec(lambda data_dir, cfg: tiny_cells, 0.8, ("sum", "mean"), "mean", "tiny")
     monkeypatch.setitem(fd_table.DATASETS, "tiny", spec)
     cfg = FDTableConfig(fd_epochs=40, mapping_epochs=20, datasets=("tiny",))
     res = run_fd_table(tmp_path, cfg, json_out=tmp_path / "out.json", progress=False)

@@ -1,8 +1,12 @@
 import numpy as np
 import pytest
 
-from gsom_env.experiments.hetero_platoon import (HeteroPlatoonConfig, heterogeneity_share, platoon_initial_state,
-                                                 simulate_hetero_platoon)
+from gsom_env.experiments.hetero_platoon import (
+    HeteroPlatoonConfig,
+    heterogeneity_share,
+    platoon_initial_state,
+    simulate_hetero_platoon,
+)
 from gsom_env.micro.ovm import ring_equilibrium
 from gsom_env.micro.ring import RingState, simulate
 from gsom_env.micro.trajectory import trajectory_from_simulation

@@ -25,3 +25,17 @@ def test_steady_window_drops_the_start_up_and_the_final_stop():
     assert whole_rows_end(20.0, 400.0, 30.0) == 380.0
     with pytest.raises(ValueError, match="fewer than 2 rows"):
         whole_rows_end(0.0, 50.0, 30.0)
+
+
+def test_pin_torch_threads_sets_and_reports():
+    import torch
+
+    from gsom_env.experiments.runtime import pin_torch_threads
+
+    old = torch.get_num_threads()
+    try:
+        torch.set_num_threads(2)
+        assert pin_torch_threads() == 2 and torch.get_num_threads() == 1
+        assert pin_torch_threads() == 1
+    finally:
+        torch.set_num_threads(old)

@@ -7,7 +7,7 @@ from gsom_env.recon.mapping import FEATURE_SETS
 
 
 def test_sensitivity_runs_every_experiment_on_a_tiny_dataset(tmp_path, tiny_cells, monkeypatch):
-    monkeypatch.setitem(fd_table.DATASETS, "tiny", DatasetSpec(lambda d: tiny_cells, 0.6, ("sum",), "sum", "tiny"))
+    monkeypatch.setitem(fd_table.DATASETS, "tiny", DatasetSpec(lambda d, cfg: tiny_cells, 0.6, ("sum",), "sum", "tiny"))
     cfg = SensitivityConfig(dataset="tiny", fd_epochs=20, mapping_epochs=5, ratios=(0.3, 0.6), sizes=((2, 5),))
     res = run_sensitivity(tmp_path, cfg, progress=False)
     assert res["dataset"] == "tiny" and res["fallback_from"] is None

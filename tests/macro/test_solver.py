@@ -1,8 +1,17 @@
 import numpy as np
 import pytest
 
-from gsom_env.macro import (ARZPressure, CFLViolation, GSOMSolver, MacroModel, arz_model, calibrate_arz_pressure,
-                            gsom_model, lwr_model, tabulate)
+from gsom_env.macro import (
+    ARZPressure,
+    CFLViolation,
+    GSOMSolver,
+    MacroModel,
+    arz_model,
+    calibrate_arz_pressure,
+    gsom_model,
+    lwr_model,
+    tabulate,
+)
 from gsom_env.macro import fd_kernels as K
 from gsom_env.recon.fd import GreenshieldsFD, ScaledFD, TriangularFD
 
