@@ -7,20 +7,23 @@ task). :func:`command` writes it as the one ``gsom-env train`` command that repr
 
 The recipe, and why:
 
-- **action**: ``speed_offset`` (target speed = the AV's own 38 s mean speed + a x 3 m/s,
-  tracked with a 1 s time constant): the structure of PI with saturation, which adapts to any
-  ring length by itself, so the policy learns only the offset;
+- **action** ``pi_residual``: the AV runs PI with saturation (Stern et al. 2018) inside the kernel at
+  every 0.1 s step, and the policy's action a in [-1, 1] shifts PI's speed command by
+  a x ``speed_offset_mps`` (2 m/s). Action 0 is PI itself, so the policy starts from the
+  strongest classic controller and learns only when to deviate from it;
 - **decisions once a second** (``action_repeat`` 10 at dt 0.1 s): exploration noise at 10 Hz
-  excites the humans' waves and buries the credit of a damping decision; at 1 Hz PPO learns
-  damping within minutes;
-- **reward** in the protocol's unit (``reward_speed_norm="equilibrium"``): ``speed`` (the Edie
-  mean speed / v*) minus a weighted ``wave`` (the spatial std of the streaming Edie cell speeds /
-  v*: the stop-and-go amplitude, seen by the reconstruction core), small ``accel`` and
-  ``failsafe`` penalties (smooth driving that does not lean on the safety layer);
-- **observation** ``local+macro`` with the AV's own mean speed: its speed, relative speed and gap,
-  the density, speed and omega of 3 cells downstream and 3 upstream (the waves coming at it);
+  excites the humans' waves and buries the credit of a damping decision;
+- **reward** in the protocol's unit (``reward_speed_norm="equilibrium"``): 2 x ``speed`` (the Edie
+  mean speed / v*) minus ``speed_std`` (the vehicles' speed std / v*: with speed, the protocol's
+  score step by step), ``wave`` (the spatial std of the streaming Edie cell speeds / v*: the
+  stop-and-go amplitude the reconstruction core sees), 5 x ``accel`` (the AV's squared
+  acceleration / max braking), 0.2 x ``failsafe`` (driving that leans on the safety layer) and
+  0.5 x ``action`` (the squared offset from PI: deviations must pay for themselves);
+- **observation** ``local+macro`` with the AV's own 38 s mean speed: its speed, relative speed and
+  gap, the density, speed and omega of 3 cells downstream and 3 upstream (the waves coming at it);
 - PPO: 64 rings, 64 decisions per rollout, minibatch 2048, 10 epochs, gamma 0.99, GAE 0.95,
-  learning rate 3e-4 decaying linearly, initial log std -1, a (64, 64) tanh network.
+  learning rate 3e-4 decaying linearly, initial log std -1.5 (small offsets first), a (64, 64)
+  tanh network; 2 M decisions = 20 M env steps, the issue's budget.
 """
 
 from __future__ import annotations
@@ -28,6 +31,7 @@ from __future__ import annotations
 import copy
 import json
 import shlex
+from typing import Any
 
 __all__ = ["SUGIYAMA22", "ABLATIONS", "command", "train_config"]
 
@@ -36,12 +40,13 @@ SUGIYAMA22 = {
     "timesteps": 2_000_000,  # decisions; x action_repeat 10 = 20 M env steps of 0.1 s
     "num_envs": 64,
     "env_config": {
-        "obs": "local+macro", "obs_mean_speed_s": 38.0, "action_mode": "speed_offset", "action_repeat": 10,
-        "reward_speed_norm": "equilibrium",
-        "reward_weights": {"speed": 1.0, "wave": 4.0, "accel": 0.2, "failsafe": 0.2},
+        "obs": "local+macro", "obs_mean_speed_s": 38.0, "action_mode": "pi_residual", "speed_offset_mps": 2.0,
+        "action_repeat": 10, "reward_speed_norm": "equilibrium",
+        "reward_weights": {"speed": 2.0, "speed_std": 1.0, "wave": 1.0, "accel": 5.0, "failsafe": 0.2,
+                           "action": 0.5},
     },
     "train_config": {
-        "log_std_init": -1.0, "learning_rate": 3e-4, "lr_schedule": "linear", "n_steps": 64, "batch_size": 2048,
+        "log_std_init": -1.5, "learning_rate": 3e-4, "lr_schedule": "linear", "n_steps": 64, "batch_size": 2048,
         "n_epochs": 10, "gamma": 0.99, "gae_lambda": 0.95, "eval_freq_steps": 200_000,
     },
 }
@@ -50,7 +55,7 @@ SUGIYAMA22 = {
 def _variant(**changes) -> dict:
     r = copy.deepcopy(SUGIYAMA22)
     for path, value in changes.items():
-        where = r
+        where: Any = r
         keys = path.split("__")
         for k in keys[:-1]:
             where = where[k]
@@ -65,14 +70,14 @@ ABLATIONS = {
     "recipe": SUGIYAMA22,
     "obs local (no macroscopic cells)": _variant(env_config__obs="local"),
     "no wave term": _variant(env_config__reward_weights__wave=0.0),
-    "uniformity instead of wave": _variant(env_config__reward_weights__wave=0.0,
-                                           env_config__reward_weights__uniformity=4.0),
+    "no speed_std term": _variant(env_config__reward_weights__speed_std=0.0),
+    "no action term": _variant(env_config__reward_weights__action=0.0),
     "+ recon and fd_spread terms": _variant(env_config__reward_weights__recon=1.0,
                                             env_config__reward_weights__fd_spread=1.0),
-    "no failsafe penalty": _variant(env_config__reward_weights__failsafe=0.0),
-    "decisions every 0.1 s": _variant(env_config__action_repeat=1, timesteps=2_000_000,
-                                      train_config__n_steps=512, train_config__gamma=0.999,
-                                      train_config__gae_lambda=0.97),
+    "speed_offset action (no PI inside)": _variant(env_config__action_mode="speed_offset",
+                                                   env_config__speed_offset_mps=3.0),
+    "decisions every 0.1 s": _variant(env_config__action_repeat=1, train_config__n_steps=512,
+                                      train_config__gamma=0.999, train_config__gae_lambda=0.97),
 }
 
 

@@ -77,11 +77,11 @@ def main():
             dst[:] = src
         buf.step(s.position_m, s.speed_mps, s.accel_mps2, 0.1)  # compile / warm
         steps = max(a.steps, 200_000 // n_env)
-        t = time_steps(lambda: buf.step(s.position_m, s.speed_mps, s.accel_mps2, 0.1), steps, a.repeats)
+        t = time_steps(lambda buf=buf, s=s: buf.step(s.position_m, s.speed_mps, s.accel_mps2, 0.1), steps, a.repeats)
         entry = {"vehicle_steps_per_s": n_env * a.vehicles * steps / t}
         if n_env in (64, 1024):
             s2 = state.copy()
-            t_np = time_steps(lambda: numpy_step(s2.position_m, s2.speed_mps, s2.accel_mps2, p, ring, 0.1),
+            t_np = time_steps(lambda s2=s2, p=p, ring=ring: numpy_step(s2.position_m, s2.speed_mps, s2.accel_mps2, p, ring, 0.1),
                               max(20, steps // 10), a.repeats)
             entry["numpy_vehicle_steps_per_s"] = n_env * a.vehicles * max(20, steps // 10) / t_np
             entry["speedup_vs_numpy"] = entry["vehicle_steps_per_s"] / entry["numpy_vehicle_steps_per_s"]

@@ -27,7 +27,7 @@ from gsom_env.envs.sb3 import RingMixedSB3VecEnv  # noqa: E402
 
 
 def make_single():
-    import gsom_env  # noqa: F401  (registers the id in subprocesses)
+    import gsom_env  # noqa: F401,F811  (registers the id in subprocesses)
 
     return gym.make("gsom_env/RingMixed-v0")
 

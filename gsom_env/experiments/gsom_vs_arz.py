@@ -46,6 +46,7 @@ from __future__ import annotations
 import time
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pandas as pd
@@ -114,7 +115,7 @@ class MacroCase:
 
     name: str
     obs: CellFields
-    cells: object
+    cells: Any  # recon.edie.Cells (per_vehicle=True)
     drivers: pd.DataFrame
     facts: dict
 
@@ -134,6 +135,7 @@ def _drivers_calibrated(table, cfg: GsomArzConfig, progress: bool) -> tuple[pd.D
 
 def prepare_case(name: str, cfg: GsomArzConfig, data_dir=None, *, progress: bool = False) -> MacroCase:
     """Trajectories -> driver attributes -> Edie cells with the cell omega (DESIGN 2.5)."""
+    ring: Any = None  # the simulated ring (HeteroRing or HeteroPlatoonRing), where there is one
     from ..recon.jerk import jerk_attributes
 
     facts: dict = {}
@@ -181,6 +183,7 @@ def prepare_case(name: str, cfg: GsomArzConfig, data_dir=None, *, progress: bool
     cells = reconstruct(table, dx_m=dx, dt_s=dt, t0_s=t0, t1_s=t1, ring_length_m=L, per_vehicle=True)
     if abs(cells.grid.shape[1] * dx - L) > 1e-6 * L:
         raise RuntimeError(f"{name}: the cell width {dx} m does not divide the ring {L} m")
+    assert cells.per_vehicle is not None  # reconstructed per vehicle above
     om = cell_omega(cells, DriverTable.from_frame(drivers, cells.per_vehicle.vehicle_ids)).omega
     obs = CellFields(cells.density_vpm, cells.speed_mps, cells.flow_vps, cells.grid.t_edges_s, L, om)
     facts.update({"grid": list(cells.grid.shape), "cell_dx_m": dx, "cell_dt_s": dt, "ring_length_m": L,
@@ -207,7 +210,7 @@ def _slice(f: CellFields, j: int, h: int) -> CellFields:
 def rolling_errors(predict, obs: CellFields, horizon: int) -> dict:
     """Mean over start rows j of the errors predicting rows j+1..j+horizon from row j;
     ``predict(part) -> CellFields`` runs one model on the sliced fields."""
-    acc = {k: [] for k in ("density", "speed", "flow", "density_rel_l2", "speed_rel_l2", "flow_rel_l2")}
+    acc: dict[str, list[float]] = {k: [] for k in ("density", "speed", "flow", "density_rel_l2", "speed_rel_l2", "flow_rel_l2")}
     for j in range(obs.shape[0] - horizon):
         part = _slice(obs, j, horizon)
         e = _errors(part, predict(part))
@@ -221,6 +224,7 @@ def evaluate_case(case: MacroCase, cfg: GsomArzConfig, out: Path | None = None, 
     """Fit the FDs and the pressure, run every model; (errors per model, details)."""
     obs, cells = case.obs, case.cells
     occ = cells.total_time_s > 0
+    assert obs.omega is not None  # prepare_case sets the attribute omega
     ok = occ & np.isfinite(obs.omega)
     rho, v, om = cells.density_vpm[ok], cells.speed_mps[ok], obs.omega[ok]
     epochs = cfg.platoon_fd_epochs if case.name == "hetero_platoon_ring" else cfg.fd_epochs
@@ -252,7 +256,7 @@ def evaluate_case(case: MacroCase, cfg: GsomArzConfig, out: Path | None = None, 
     best_l2 = min(MACRO, key=lambda m: errors[m]["speed_rel_l2"])
     det = {**case.facts,
            "scored_cells": scored["cells"], "cells_below_speed_floor": scored["cells_below_speed_floor"],
-           "fd": {"V(rho,omega)": {**fd2.report.as_dict(), "epochs": epochs, "omega_range": list(fd2.omega_range)},
+           "fd": {"V(rho,omega)": {**fd2.report.as_dict(), "epochs": epochs, "omega_range": list(fd2.omega_range or ())},
                   "V(rho)": {**fd1.report.as_dict(), "epochs": epochs}},
            "arz_pressure": pres_report,
            "tabulation": {k: m.info.get("tabulation") for k, m in models.items() if "tabulation" in m.info},
@@ -280,7 +284,8 @@ def run_gsom_vs_arz(out_dir, cfg: GsomArzConfig | None = None, *, json_out=None,
     unknown = [d for d in cfg.datasets if d not in DATASETS]
     if unknown:
         raise ValueError(f"unknown dataset(s) {unknown}; known: {list(DATASETS)}")
-    errors, details = {}, {"config": asdict(cfg), "data_dir": None if data_dir is None else str(data_dir)}
+    errors: dict[str, Any] = {}
+    details: dict[str, Any] = {"config": asdict(cfg), "data_dir": None if data_dir is None else str(data_dir)}
     wall0, cpu0 = time.perf_counter(), time.process_time()
     for name in tqdm(cfg.datasets, desc="GSOM vs ARZ datasets", disable=not progress):
         w, c = time.perf_counter(), time.process_time()

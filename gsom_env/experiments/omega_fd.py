@@ -123,6 +123,7 @@ def run_omega_fd(out_dir, cfg: OmegaFDConfig | None = None, *, data_dir=None, pr
         drivers = driver_attributes(table, calibration=calib, resample_dt_s=0.1, progress=progress)
         cells = reconstruct(table, dx_m=dx, dt_s=dt, t0_s=t0, t1_s=t1, per_vehicle=True)
         L = cells.grid.ring_length_m
+        assert L is not None and cells.per_vehicle is not None  # a ring, reconstructed per vehicle
         if abs(cells.grid.shape[1] * dx - L) > 1e-6 * L:
             raise RuntimeError(f"{name}: the cell width {dx} m does not divide the ring {L} m")
         ids = cells.per_vehicle.vehicle_ids

@@ -261,7 +261,7 @@ def ring_equilibrium(ring_length_m: float, p: OVMParams):
     f = [np.ascontiguousarray(np.broadcast_to(a, f[3].shape)) for a in f]
     v = np.zeros(1)
     gaps = np.zeros_like(f[3])
-    bad = ring_equilibrium_batch(np.array([float(ring_length_m)]), *f, v, gaps)
+    bad = ring_equilibrium_batch(np.array([float(ring_length_m)]), f[0], f[1], f[2], f[3], v, gaps)
     if bad >= 0:
         raise ValueError(
             f"ring_length_m={ring_length_m} is not longer than the vehicles' total length {float(f[3].sum()):.2f} m; "

@@ -1,8 +1,7 @@
 import numpy as np
 import pytest
 
-from gsom_env.micro.ovm import (OVMParams, ring_equilibrium, ring_low_frequency_growth, string_stability_margin,
-                                v_opt)
+from gsom_env.micro.ovm import OVMParams, ring_equilibrium, ring_low_frequency_growth, string_stability_margin, v_opt
 from gsom_env.micro.ring import RingState, ring_gaps, ring_step, simulate
 from gsom_env.micro.scenarios import SCENARIOS, get_scenario
 

@@ -4,8 +4,15 @@ import torch
 from gsom_env.micro.population import DriverDistribution
 from gsom_env.micro.ring import RingState, simulate
 from gsom_env.micro.trajectory import trajectory_from_simulation
-from gsom_env.recon.mapping import (FEATURE_NAMES, FEATURE_SETS, MappingConfig, OmegaMapping, build_cell_dataset,
-                                    fit_mapping, split_cells)
+from gsom_env.recon.mapping import (
+    FEATURE_NAMES,
+    FEATURE_SETS,
+    MappingConfig,
+    OmegaMapping,
+    build_cell_dataset,
+    fit_mapping,
+    split_cells,
+)
 
 
 def _small_ring():
