@@ -51,8 +51,20 @@ from gsom_env.micro.ovm import OVMParams, ovm_accel
 from gsom_env.micro.safety import safe_accel
 from gsom_env.micro.scenarios import VEHICLE_TYPES
 
-__all__ = ["CONTROLLERS", "BASELINES", "make_controller", "register_controller", "Controller", "FollowerStopper",
-           "PISaturation", "OVMController", "ACC", "ZeroPolicy", "RandomPolicy", "HumanBaseline"]
+__all__ = [
+    "CONTROLLERS",
+    "BASELINES",
+    "make_controller",
+    "register_controller",
+    "Controller",
+    "FollowerStopper",
+    "PISaturation",
+    "OVMController",
+    "ACC",
+    "ZeroPolicy",
+    "RandomPolicy",
+    "HumanBaseline",
+]
 
 
 class Controller:
@@ -201,8 +213,13 @@ class OVMController(Controller):
 
     def __init__(self, config, params: _OVM):
         super().__init__(config)
-        self.p = OVMParams.of(tau_s=params.tau_s, beta_per_s=params.beta_per_s, s0_m=params.s0_m,
-                              time_gap_s=params.time_gap_s, v_free_mps=params.v_free_mps)
+        self.p = OVMParams.of(
+            tau_s=params.tau_s,
+            beta_per_s=params.beta_per_s,
+            s0_m=params.s0_m,
+            time_gap_s=params.time_gap_s,
+            v_free_mps=params.v_free_mps,
+        )
 
     def accel(self, v, v_lead, gap):
         return ovm_accel(gap, v, v_lead, self.p)

@@ -41,8 +41,9 @@ def _episode(policy_name, path):
     spec = str(path) if path else policy_name
     probe = RingMixedEnv(config={**policy_interface(spec), **FORCED_CONFIG}, task="sugiyama22")
     pol = load_policy(spec, probe.config, probe.core.obs_dim, probe.core.slots, task="sugiyama22")
-    env = RingMixedEnv(config={**policy_interface(spec), **FORCED_CONFIG, **getattr(pol, "env_overrides", {})},
-                       task="sugiyama22")
+    env = RingMixedEnv(
+        config={**policy_interface(spec), **FORCED_CONFIG, **getattr(pol, "env_overrides", {})}, task="sugiyama22"
+    )
     obs, _ = env.reset(seed=7, options={"ring_length_m": SHOW_LENGTH_M})
     pol.reset()
     pos, spd = [], []
@@ -54,8 +55,15 @@ def _episode(policy_name, path):
         spd.append(state["speed_mps"])
         if term or trunc:
             break
-    return {"pos": np.array(pos), "speed": np.array(spd), "info": info, "frame": render_frame(env.core, 0),
-            "av": env.core.av_indices(0), "dt": env.core.dt, "L": state["ring_length_m"]}
+    return {
+        "pos": np.array(pos),
+        "speed": np.array(spd),
+        "info": info,
+        "frame": render_frame(env.core, 0),
+        "av": env.core.av_indices(0),
+        "dt": env.core.dt,
+        "L": state["ring_length_m"],
+    }
 
 
 def _figures(runs: dict, out: Path) -> None:
@@ -70,8 +78,15 @@ def _figures(runs: dict, out: Path) -> None:
         r = runs[n]
         t = np.arange(len(r["pos"])) * r["dt"]
         x = np.mod(r["pos"], r["L"])
-        sc = ax.scatter(np.repeat(t, x.shape[1])[::5], x.ravel()[::5], c=r["speed"].ravel()[::5], s=0.3,
-                        cmap="RdYlGn", vmin=0, vmax=12)
+        sc = ax.scatter(
+            np.repeat(t, x.shape[1])[::5],
+            x.ravel()[::5],
+            c=r["speed"].ravel()[::5],
+            s=0.3,
+            cmap="RdYlGn",
+            vmin=0,
+            vmax=12,
+        )
         for j in r["av"]:
             ax.plot(t[::5], x[::5, j], "k.", ms=0.6)
         ax.set_title(n)
@@ -119,8 +134,9 @@ def run_demo(out_dir="runs/demo", *, episodes: int = 5, progress: bool = True) -
         policies["ppo (committed)"] = ppo
     results, runs = {}, {}
     for name, path in tqdm(list(policies.items()), desc="demo: policies", disable=not progress):
-        results[name] = evaluate("sugiyama22", str(path) if path else name, episodes=episodes, progress=False,
-                                 lengths=PROTOCOL["sugiyama22"])
+        results[name] = evaluate(
+            "sugiyama22", str(path) if path else name, episodes=episodes, progress=False, lengths=PROTOCOL["sugiyama22"]
+        )
         runs[name] = _episode(name, path)
     _figures(runs, out)
     metrics = {n: {"aggregate": r["aggregate"], "by_length": r["by_length"]} for n, r in results.items()}
@@ -131,23 +147,40 @@ def run_demo(out_dir="runs/demo", *, episodes: int = 5, progress: bool = True) -
 
 def _report(results: dict, out: Path, ppo) -> None:
     f = lambda m: "n/a" if m is None or m.get("mean") is None else f"{m['mean']:.2f} ± {m['ci95']:.2f}"  # noqa: E731
-    cols = [("mean_speed_mps", "mean speed (m/s)"), ("speed_std_mps", "speed std (m/s)"),
-            ("throughput_vph", "throughput (veh/h)"), ("av_braking_events", "AV braking events"),
-            ("fuel_l_per_100km", "fuel (L/100 km)"), ("recon_error", "recon error V(rho, omega) (%)"),
-            ("recon_error_1d", "recon error V(rho) (%)"), ("collision", "collisions")]
+    cols = [
+        ("mean_speed_mps", "mean speed (m/s)"),
+        ("speed_std_mps", "speed std (m/s)"),
+        ("throughput_vph", "throughput (veh/h)"),
+        ("av_braking_events", "AV braking events"),
+        ("fuel_l_per_100km", "fuel (L/100 km)"),
+        ("recon_error", "recon error V(rho, omega) (%)"),
+        ("recon_error_1d", "recon error V(rho) (%)"),
+        ("collision", "collisions"),
+    ]
     any_r = next(iter(results.values()))
-    lines = ["# gsom_env demo: wave damping on the Sugiyama ring", "",
-             "22 vehicles, 1 AV, OVM human drivers (string-unstable), 75 s warm-up then 300 s of control; seeds "
-             f"{any_r['seeds']}; ring lengths {any_r['ring_lengths']}. Mean ± 95 % interval over "
-             f"{len(any_r['episodes'])} episodes per policy.", "",
-             "| policy | " + " | ".join(c for _, c in cols) + " |", "|---|" + "---|" * len(cols)]
+    lines = [
+        "# gsom_env demo: wave damping on the Sugiyama ring",
+        "",
+        "22 vehicles, 1 AV, OVM human drivers (string-unstable), 75 s warm-up then 300 s of control; seeds "
+        f"{any_r['seeds']}; ring lengths {any_r['ring_lengths']}. Mean ± 95 % interval over "
+        f"{len(any_r['episodes'])} episodes per policy.",
+        "",
+        "| policy | " + " | ".join(c for _, c in cols) + " |",
+        "|---|" + "---|" * len(cols),
+    ]
     for n, r in results.items():
         lines.append(f"| {n} | " + " | ".join(f(r["aggregate"].get(k)) for k, _ in cols) + " |")
-    lines += ["", "Per ring length (mean speed / speed std, m/s):", "",
-              "| policy | " + " | ".join(f"{float(L):.0f} m" for L in any_r["by_length"]) + " |",
-              "|---|" + "---|" * len(any_r["by_length"])]
+    lines += [
+        "",
+        "Per ring length (mean speed / speed std, m/s):",
+        "",
+        "| policy | " + " | ".join(f"{float(L):.0f} m" for L in any_r["by_length"]) + " |",
+        "|---|" + "---|" * len(any_r["by_length"]),
+    ]
     for n, r in results.items():
-        cells = [f"{b['mean_speed_mps']['mean']:.2f} / {b['speed_std_mps']['mean']:.2f}" for b in r["by_length"].values()]
+        cells = [
+            f"{b['mean_speed_mps']['mean']:.2f} / {b['speed_std_mps']['mean']:.2f}" for b in r["by_length"].values()
+        ]
         lines.append(f"| {n} | " + " | ".join(cells) + " |")
     eq = any_r["aggregate"]["equilibrium_speed_mps"]["mean"]
     lines += ["", f"Reference ceiling: the uniform-flow speed, {eq:.2f} m/s on average over these rings.", ""]

@@ -21,8 +21,18 @@ from gsom_env.envs.metrics import fuel_rate_mlps
 from .policies import load_policy, policy_budget, policy_interface
 from .protocol import FORCED_CONFIG, LENGTHS, METRICS, PROTOCOL_VERSION, TEST_SEEDS, aggregate, episode_score
 
-__all__ = ["evaluate", "aggregate", "fuel_rate_mlps", "code_version", "run_episodes", "PROTOCOL", "EVAL_SEEDS",
-           "load_policy", "policy_interface", "METRICS"]
+__all__ = [
+    "evaluate",
+    "aggregate",
+    "fuel_rate_mlps",
+    "code_version",
+    "run_episodes",
+    "PROTOCOL",
+    "EVAL_SEEDS",
+    "load_policy",
+    "policy_interface",
+    "METRICS",
+]
 
 PROTOCOL = LENGTHS  # kept name: per-task ring lengths
 EVAL_SEEDS = TEST_SEEDS
@@ -32,40 +42,82 @@ def code_version() -> str:
     """``git`` short hash of the checkout (``+dirty`` when it has uncommitted changes), or "unknown"."""
     here = Path(__file__).resolve().parent
     try:
-        head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, cwd=here,
-                              check=True).stdout.strip()
-        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no", "--", "gsom_env", "agents"],
-                               capture_output=True, text=True, cwd=here, check=True).stdout.strip()
+        head = subprocess.run(
+            ["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, cwd=here, check=True
+        ).stdout.strip()
+        dirty = subprocess.run(
+            ["git", "status", "--porcelain", "--untracked-files=no", "--", "gsom_env", "agents"],
+            capture_output=True,
+            text=True,
+            cwd=here,
+            check=True,
+        ).stdout.strip()
         return head + ("+dirty" if dirty else "")
     except (OSError, subprocess.CalledProcessError):
         return "unknown"
 
 
 def _episode_record(s: dict, seed: int, kind: str) -> dict:
-    rec = {"seed": int(seed), "range": kind, "ring_length_m": s["ring_length_m"], "steps": s["steps"],
-           "collision": float(s["collision"]), "av_mean_abs_accel_mps2": s["mean_abs_accel_mps2"],
-           "av_mean_abs_jerk_mps3": s["mean_abs_jerk_mps3"]}
-    for k in ("mean_speed_mps", "speed_std_mps", "throughput_vph", "min_gap_m", "av_braking_events",
-              "fuel_l_per_100km", "wave_std_mps", "omega_spread", "fd_spread_vph", "recon_error", "recon_error_1d",
-              "equilibrium_speed_mps", "failsafe_mean_mps2", "num_avs"):
+    rec = {
+        "seed": int(seed),
+        "range": kind,
+        "ring_length_m": s["ring_length_m"],
+        "steps": s["steps"],
+        "collision": float(s["collision"]),
+        "av_mean_abs_accel_mps2": s["mean_abs_accel_mps2"],
+        "av_mean_abs_jerk_mps3": s["mean_abs_jerk_mps3"],
+    }
+    for k in (
+        "mean_speed_mps",
+        "speed_std_mps",
+        "throughput_vph",
+        "min_gap_m",
+        "av_braking_events",
+        "fuel_l_per_100km",
+        "wave_std_mps",
+        "omega_spread",
+        "fd_spread_vph",
+        "recon_error",
+        "recon_error_1d",
+        "equilibrium_speed_mps",
+        "failsafe_mean_mps2",
+        "num_avs",
+    ):
         rec[k] = s[k]
     rec["score"] = episode_score(s["mean_speed_mps"], s["speed_std_mps"], s["equilibrium_speed_mps"])
     return rec
 
 
-def run_episodes(task: str, policy: str, jobs: list[tuple[str, float, int]], cfg_over: dict, *,
-                 allow_task_mismatch: bool = False, trust_pickle: bool = False, policy_obj=None) -> list[dict]:
+def run_episodes(
+    task: str,
+    policy: str,
+    jobs: list[tuple[str, float, int]],
+    cfg_over: dict,
+    *,
+    allow_task_mismatch: bool = False,
+    trust_pickle: bool = False,
+    policy_obj=None,
+) -> list[dict]:
     """One episode per (range kind, ring length, seed) job, all in one batched core."""
     lengths = [L for _, L, _ in jobs]
     base = make_env_config(cfg_over, task)
     hi = base.ring_range[1]
-    cfg = make_env_config({**cfg_over, "max_ring_length_m": max(max(lengths), hi, base.max_ring_length),
-                           "gap_scale_m": base.gap_scale}, task)
+    cfg = make_env_config(
+        {**cfg_over, "max_ring_length_m": max(max(lengths), hi, base.max_ring_length), "gap_scale_m": base.gap_scale},
+        task,
+    )
     probe = policy_obj
     if probe is None:
         probe_core = RingCore(1, cfg)
-        probe = load_policy(policy, cfg.as_dict(), probe_core.obs_dim, probe_core.slots, task=task,
-                            allow_task_mismatch=allow_task_mismatch, trust_pickle=trust_pickle)
+        probe = load_policy(
+            policy,
+            cfg.as_dict(),
+            probe_core.obs_dim,
+            probe_core.slots,
+            task=task,
+            allow_task_mismatch=allow_task_mismatch,
+            trust_pickle=trust_pickle,
+        )
     overrides = getattr(probe, "env_overrides", {}) or {}
     if overrides:
         cfg = make_env_config({**cfg.as_dict(), **overrides, "task": None}, task)
@@ -94,9 +146,18 @@ def run_episodes(task: str, policy: str, jobs: list[tuple[str, float, int]], cfg
     return [_episode_record(summaries[e], jobs[e][2], jobs[e][0]) for e in range(E)]
 
 
-def evaluate(task: str, policy: str, *, episodes: int = len(TEST_SEEDS), config: dict | None = None,
-             lengths: dict | None = None, seeds=None, allow_task_mismatch: bool = False, progress: bool = True,
-             trust_pickle: bool = False) -> dict:
+def evaluate(
+    task: str,
+    policy: str,
+    *,
+    episodes: int = len(TEST_SEEDS),
+    config: dict | None = None,
+    lengths: dict | None = None,
+    seeds=None,
+    allow_task_mismatch: bool = False,
+    progress: bool = True,
+    trust_pickle: bool = False,
+) -> dict:
     """Run the protocol; return the JSON-ready result (``episodes``, ``aggregate``, ...).
 
     ``seeds`` defaults to the first ``episodes`` test seeds; pass ``DEV_SEEDS`` for tuning."""
@@ -114,19 +175,32 @@ def evaluate(task: str, policy: str, *, episodes: int = len(TEST_SEEDS), config:
     jobs = [(kind, float(L), s) for kind, ls in plan.items() for L in ls for s in seeds]
     if progress:
         print(f"evaluate {policy} on {task}: {len(jobs)} episodes in one batch", flush=True)
-    eps = run_episodes(task, policy, jobs, cfg_over, allow_task_mismatch=allow_task_mismatch,
-                       trust_pickle=trust_pickle)
-    by_length = {str(L): aggregate([e for e in eps if e["ring_length_m"] == L]) for L in dict.fromkeys(
-        float(x) for ls in plan.values() for x in ls)}
+    eps = run_episodes(task, policy, jobs, cfg_over, allow_task_mismatch=allow_task_mismatch, trust_pickle=trust_pickle)
+    by_length = {
+        str(L): aggregate([e for e in eps if e["ring_length_m"] == L])
+        for L in dict.fromkeys(float(x) for ls in plan.values() for x in ls)
+    }
     split = {k: [e for e in eps if e["range"] == k] for k in ("in_range", "out_of_range")}
     agg_in = aggregate(split["in_range"]) if split["in_range"] else {}
     agg_out = aggregate(split["out_of_range"]) if split["out_of_range"] else {}
     collisions = int(sum(e["collision"] for e in eps))
-    return {"protocol_version": PROTOCOL_VERSION, "task": task, "policy": policy, "config": cfg_over,
-            "seeds": list(seeds), "seed_set": "test" if list(seeds) == list(TEST_SEEDS[:len(seeds)]) else "custom",
-            "ring_lengths": {k: list(v) for k, v in plan.items()}, "code_version": code_version(),
-            "episodes": eps, "aggregate": aggregate(eps), "by_length": by_length, "in_range": agg_in,
-            "out_of_range": agg_out, "collision_episodes": collisions, "safe": collisions == 0,
-            "primary_score": agg_in.get("score", {}).get("mean") if agg_in else aggregate(eps)["score"]["mean"],
-            "generalization_score": agg_out.get("score", {}).get("mean") if agg_out else None,
-            "budget": policy_budget(policy)}
+    return {
+        "protocol_version": PROTOCOL_VERSION,
+        "task": task,
+        "policy": policy,
+        "config": cfg_over,
+        "seeds": list(seeds),
+        "seed_set": "test" if list(seeds) == list(TEST_SEEDS[: len(seeds)]) else "custom",
+        "ring_lengths": {k: list(v) for k, v in plan.items()},
+        "code_version": code_version(),
+        "episodes": eps,
+        "aggregate": aggregate(eps),
+        "by_length": by_length,
+        "in_range": agg_in,
+        "out_of_range": agg_out,
+        "collision_episodes": collisions,
+        "safe": collisions == 0,
+        "primary_score": agg_in.get("score", {}).get("mean") if agg_in else aggregate(eps)["score"]["mean"],
+        "generalization_score": agg_out.get("score", {}).get("mean") if agg_out else None,
+        "budget": policy_budget(policy),
+    }

@@ -37,10 +37,15 @@ from .protocol import DEV_SEEDS, PROTOCOL_VERSION, TEST_SEEDS, rank_key
 
 __all__ = ["run_leaderboard", "submit", "load_registry", "COLUMNS", "code_hash"]
 
-COLUMNS = (("mean_speed_mps", "mean speed (m/s)"), ("speed_std_mps", "speed std (m/s)"),
-           ("throughput_vph", "throughput (veh/h)"), ("collision", "collision rate"),
-           ("av_braking_events", "AV braking events"), ("fuel_l_per_100km", "fuel (L/100 km)"),
-           ("recon_error", "recon error (%)"))
+COLUMNS = (
+    ("mean_speed_mps", "mean speed (m/s)"),
+    ("speed_std_mps", "speed std (m/s)"),
+    ("throughput_vph", "throughput (veh/h)"),
+    ("collision", "collision rate"),
+    ("av_braking_events", "AV braking events"),
+    ("fuel_l_per_100km", "fuel (L/100 km)"),
+    ("recon_error", "recon error (%)"),
+)
 _ROOT = Path(__file__).resolve().parents[1]
 
 
@@ -59,8 +64,11 @@ def _policy_hash(spec: str) -> str:
     if not p.exists():
         return hashlib.sha256(spec.encode()).hexdigest()[:12]
     h = hashlib.sha256()
-    files = sorted(f for f in (p.rglob("*") if p.is_dir() else [p]) if f.is_file() and "checkpoints" not in f.parts
-                   and "tb" not in f.parts)
+    files = sorted(
+        f
+        for f in (p.rglob("*") if p.is_dir() else [p])
+        if f.is_file() and "checkpoints" not in f.parts and "tb" not in f.parts
+    )
     for f in files:
         if f.suffix in (".safetensors", ".json", ".zip", ".pkl", ".py"):
             h.update(f.name.encode())
@@ -87,8 +95,11 @@ def load_registry(path) -> list[dict]:
 
 def _entry(task, name, spec, meta, episodes, cache_dir, root, trust_pickle=False):
     """One evaluated leaderboard entry (from the cache when it is there)."""
-    target = spec if spec in CONTROLLERS or ":" in spec and not Path(spec).exists() else \
-        str(root / spec if not Path(spec).is_absolute() else spec)
+    target = (
+        spec
+        if spec in CONTROLLERS or ":" in spec and not Path(spec).exists()
+        else str(root / spec if not Path(spec).is_absolute() else spec)
+    )
     key = f"{task}-{name}-{_policy_hash(target)}-{episodes}.json"
     cached = cache_dir / key
     if cached.exists():
@@ -96,18 +107,43 @@ def _entry(task, name, spec, meta, episodes, cache_dir, root, trust_pickle=False
             return json.loads(cached.read_text())
         except json.JSONDecodeError:
             pass
-    entry = {"name": name, "task": task, "policy": spec, **meta, "protocol_version": PROTOCOL_VERSION,
-             "seeds": {"test": list(TEST_SEEDS[:episodes]),
-                       "development": f"{DEV_SEEDS[0]}-{DEV_SEEDS[-1]} (public, for tuning)"},
-             "episodes_per_length": episodes, "code_version": code_version(), "code_hash": code_hash()}
+    entry = {
+        "name": name,
+        "task": task,
+        "policy": spec,
+        **meta,
+        "protocol_version": PROTOCOL_VERSION,
+        "seeds": {
+            "test": list(TEST_SEEDS[:episodes]),
+            "development": f"{DEV_SEEDS[0]}-{DEV_SEEDS[-1]} (public, for tuning)",
+        },
+        "episodes_per_length": episodes,
+        "code_version": code_version(),
+        "code_hash": code_hash(),
+    }
     try:
-        res = evaluate(task, target, episodes=episodes, progress=False, allow_task_mismatch=True,
-                       trust_pickle=trust_pickle)
+        res = evaluate(
+            task, target, episodes=episodes, progress=False, allow_task_mismatch=True, trust_pickle=trust_pickle
+        )
     except GsomError as err:
         entry.update({"error": str(err).replace(f"{root}/", ""), "safe": False, "primary_score": None})
     else:
-        entry.update({k: res[k] for k in ("safe", "collision_episodes", "primary_score", "generalization_score",
-                                          "by_length", "ring_lengths", "config", "in_range", "out_of_range")})
+        entry.update(
+            {
+                k: res[k]
+                for k in (
+                    "safe",
+                    "collision_episodes",
+                    "primary_score",
+                    "generalization_score",
+                    "by_length",
+                    "ring_lengths",
+                    "config",
+                    "in_range",
+                    "out_of_range",
+                )
+            }
+        )
         entry["metrics"] = res["aggregate"]
         entry["budget"] = res["budget"]
     write_json_atomic(cached, entry)
@@ -121,9 +157,20 @@ def _jobs(tasks, registry):
             kind = "baseline" if name in BASELINES else "controller"
             jobs.append((t, name, name, {"kind": kind, "command": f"built-in {kind} {name!r}", "notes": ""}))
         for e in registry:
-            jobs.append((t, e["name"], e["path"], {"kind": "trained", "command": e.get("command", ""),
-                                                   "trained_on": e["task"], "seed": e.get("seed"),
-                                                   "notes": e.get("notes", "")}))
+            jobs.append(
+                (
+                    t,
+                    e["name"],
+                    e["path"],
+                    {
+                        "kind": "trained",
+                        "command": e.get("command", ""),
+                        "trained_on": e["task"],
+                        "seed": e.get("seed"),
+                        "notes": e.get("notes", ""),
+                    },
+                )
+            )
     return jobs
 
 
@@ -132,13 +179,24 @@ def _check_out(out: Path, force: bool) -> None:
         raise OutputError(f"--out {out} is a file; give a folder")
     for f in ("leaderboard.json", "leaderboard.md"):
         if (out / f).exists() and not force:
-            raise OutputError(f"{out / f} exists: refusing to overwrite a leaderboard; pass --force to replace it, or "
-                              "use `gsom-env submit` to add one entry")
+            raise OutputError(
+                f"{out / f} exists: refusing to overwrite a leaderboard; pass --force to replace it, or "
+                "use `gsom-env submit` to add one entry"
+            )
 
 
-def run_leaderboard(out_dir, *, registry="results/policies.json", episodes: int = 10, tasks=None,
-                    backend: str = "local", root=None, progress: bool = True, force: bool = False,
-                    address: str | None = None) -> list[dict]:
+def run_leaderboard(
+    out_dir,
+    *,
+    registry="results/policies.json",
+    episodes: int = 10,
+    tasks=None,
+    backend: str = "local",
+    root=None,
+    progress: bool = True,
+    force: bool = False,
+    address: str | None = None,
+) -> list[dict]:
     """Evaluate every controller and registered policy on every task; write the leaderboard."""
     from tqdm.auto import tqdm
 
@@ -156,16 +214,28 @@ def run_leaderboard(out_dir, *, registry="results/policies.json", episodes: int 
 
         entries = map_jobs(_entry, [(t, n, s, m, episodes, cache, root) for t, n, s, m in jobs], address=address)
     elif backend == "local":
-        entries = [_entry(t, n, s, m, episodes, cache, root)
-                   for t, n, s, m in tqdm(jobs, desc="leaderboard", disable=not progress)]
+        entries = [
+            _entry(t, n, s, m, episodes, cache, root)
+            for t, n, s, m in tqdm(jobs, desc="leaderboard", disable=not progress)
+        ]
     else:
         raise GsomError(f"unknown backend {backend!r}; use 'local' or 'ray'")
     _write(out, entries)
     return entries
 
 
-def submit(task: str, policy: str, name: str, *, out_dir="results", episodes: int = 10, root=None,
-           trust_pickle: bool = False, notes: str = "", progress: bool = True) -> dict:
+def submit(
+    task: str,
+    policy: str,
+    name: str,
+    *,
+    out_dir="results",
+    episodes: int = 10,
+    root=None,
+    trust_pickle: bool = False,
+    notes: str = "",
+    progress: bool = True,
+) -> dict:
     """Evaluate one new entry and add it to ``out/leaderboard.json`` (baselines from the cache)."""
     if task not in TASKS:
         raise GsomError(f"unknown task {task!r}; valid: {', '.join(TASKS)}")
@@ -179,8 +249,9 @@ def submit(task: str, policy: str, name: str, *, out_dir="results", episodes: in
         try:
             entries = json.loads(board.read_text())
         except json.JSONDecodeError as err:
-            raise GsomError(f"{board} is not valid JSON ({err}); repair it or write a new one with `gsom-env "
-                            "leaderboard --force`") from None
+            raise GsomError(
+                f"{board} is not valid JSON ({err}); repair it or write a new one with `gsom-env leaderboard --force`"
+            ) from None
     if name in CONTROLLERS:
         raise GsomError(f"--name {name!r} is a built-in controller's name; choose another")
     cache = out / ".cache" / PROTOCOL_VERSION / code_hash()
@@ -190,15 +261,30 @@ def submit(task: str, policy: str, name: str, *, out_dir="results", episodes: in
             print(f"submit: {m['kind']} {n} on {t} (from the cache after the first time)", flush=True)
         baselines.append(_entry(t, n, s, m, episodes, cache, root))
     kind = "trained" if Path(policy).exists() else ("controller" if policy in CONTROLLERS else "python")
-    new = _entry(task, name, policy, {"kind": kind, "command": f"gsom-env submit --task {task} --policy {policy} "
-                                      f"--name {name}", "notes": notes, "submitted": True}, episodes, cache, root,
-                 trust_pickle=trust_pickle)
+    new = _entry(
+        task,
+        name,
+        policy,
+        {
+            "kind": kind,
+            "command": f"gsom-env submit --task {task} --policy {policy} --name {name}",
+            "notes": notes,
+            "submitted": True,
+        },
+        episodes,
+        cache,
+        root,
+        trust_pickle=trust_pickle,
+    )
     if "error" in new:
         raise GsomError(f"submission {name!r} could not be evaluated: {new['error']}")
     # this task's built-in entries are replaced by the current ones, an entry of the same name by the new one;
     # every other entry is kept as it was (its protocol_version and code_version say when it was made)
-    keep = [e for e in entries if e.get("task") != task
-            or (e.get("kind") not in ("baseline", "controller") and e.get("name") != name)]
+    keep = [
+        e
+        for e in entries
+        if e.get("task") != task or (e.get("kind") not in ("baseline", "controller") and e.get("name") != name)
+    ]
     _write(out, keep + baselines + [new])
     return new
 
@@ -231,8 +317,13 @@ def _pareto(task, rows, path):
     for e in rows:
         m = e["in_range"] or e["metrics"]
         x, y = m["speed_std_mps"]["mean"], m["mean_speed_mps"]["mean"]
-        ax.scatter(x, y, marker="o" if e.get("safe") else "x", s=40, c="C0" if e["kind"] == "trained" else
-                   ("C1" if e["kind"] == "baseline" else "C2"))
+        ax.scatter(
+            x,
+            y,
+            marker="o" if e.get("safe") else "x",
+            s=40,
+            c="C0" if e["kind"] == "trained" else ("C1" if e["kind"] == "baseline" else "C2"),
+        )
         ax.annotate(e["name"], (x, y), fontsize=7, xytext=(3, 3), textcoords="offset points")
     ax.set_xlabel("speed std (m/s), in-range episodes")
     ax.set_ylabel("mean speed (m/s)")
@@ -255,50 +346,83 @@ def _write(out: Path, entries: list[dict]) -> None:
 
 
 def _markdown(by_task) -> str:
-    lines = ["# gsom_env leaderboard", "",
-             f"Protocol `{PROTOCOL_VERSION}` (docs/protocol.md): test seeds {TEST_SEEDS[0]}-{TEST_SEEDS[-1]}, one "
-             "episode per seed and ring length, lengths inside and outside each task's training range, the failsafe "
-             "always on. Ranked safety-first (an entry with any collision is unsafe and ranks below every safe one), "
-             "then by the primary score: mean over in-range episodes of (mean speed - speed std) / uniform-flow "
-             "speed. Mean ± 95 % interval over all episodes. Regenerate with `gsom-env leaderboard --out results/ "
-             "--force`; add an entry with `gsom-env submit`.", ""]
+    lines = [
+        "# gsom_env leaderboard",
+        "",
+        f"Protocol `{PROTOCOL_VERSION}` (docs/protocol.md): test seeds {TEST_SEEDS[0]}-{TEST_SEEDS[-1]}, one "
+        "episode per seed and ring length, lengths inside and outside each task's training range, the failsafe "
+        "always on. Ranked safety-first (an entry with any collision is unsafe and ranks below every safe one), "
+        "then by the primary score: mean over in-range episodes of (mean speed - speed std) / uniform-flow "
+        "speed. Mean ± 95 % interval over all episodes. Regenerate with `gsom-env leaderboard --out results/ "
+        "--force`; add an entry with `gsom-env submit`.",
+        "",
+    ]
     cols = " | ".join(c for _, c in COLUMNS)
     for task, rows in by_task.items():
         ok = sorted((e for e in rows if "metrics" in e), key=rank_key)
-        lines += [f"## {task}", "", f"| rank | entry | kind | safe | primary score | generalization | {cols} | "
-                  "training budget |", "|---|---|---|---|---|---|" + "---|" * len(COLUMNS) + "---|"]
+        lines += [
+            f"## {task}",
+            "",
+            f"| rank | entry | kind | safe | primary score | generalization | {cols} | training budget |",
+            "|---|---|---|---|---|---|" + "---|" * len(COLUMNS) + "---|",
+        ]
         for e in ok:
             b = e.get("budget") or {}
-            budget = (f"{b.get('env_steps', 0) / 1e6:.1f} M steps, {b.get('wall_time_s', 0) / 60:.0f} min, seeds "
-                      f"{b.get('seeds')}") if b.get("env_steps") else "none"
+            budget = (
+                (
+                    f"{b.get('env_steps', 0) / 1e6:.1f} M steps, {b.get('wall_time_s', 0) / 60:.0f} min, seeds "
+                    f"{b.get('seeds')}"
+                )
+                if b.get("env_steps")
+                else "none"
+            )
             gen = e.get("generalization_score")
-            lines.append(f"| {e['rank']} | {e['name']} | {e['kind']} | {'yes' if e['safe'] else '**no**'} | "
-                         f"{e['primary_score']:.3f} | {'n/a' if gen is None else f'{gen:.3f}'} | "
-                         + " | ".join(_fmt(e["metrics"].get(k)) for k, _ in COLUMNS) + f" | {budget} |")
+            lines.append(
+                f"| {e['rank']} | {e['name']} | {e['kind']} | {'yes' if e['safe'] else '**no**'} | "
+                f"{e['primary_score']:.3f} | {'n/a' if gen is None else f'{gen:.3f}'} | "
+                + " | ".join(_fmt(e["metrics"].get(k)) for k, _ in COLUMNS)
+                + f" | {budget} |"
+            )
         for e in rows:
             if "error" in e:
-                lines.append(f"| - | {e['name']} | {e['kind']} | - | not evaluable here: {e['error'][:150]} |"
-                             + " |" * (len(COLUMNS) + 2))
+                lines.append(
+                    f"| - | {e['name']} | {e['kind']} | - | not evaluable here: {e['error'][:150]} |"
+                    + " |" * (len(COLUMNS) + 2)
+                )
         if ok:
             lengths = list(ok[0]["by_length"])
-            lines += ["", "Per ring length: mean speed / speed std (m/s); uniform-flow (equilibrium) speed in the "
-                      "header.", "",
-                      "| entry | " + " | ".join(
-                          f"{float(L):.0f} m (v_eq {ok[0]['by_length'][L]['equilibrium_speed_mps']['mean']:.2f})"
-                          for L in lengths) + " |", "|---|" + "---|" * len(lengths)]
+            lines += [
+                "",
+                "Per ring length: mean speed / speed std (m/s); uniform-flow (equilibrium) speed in the header.",
+                "",
+                "| entry | "
+                + " | ".join(
+                    f"{float(L):.0f} m (v_eq {ok[0]['by_length'][L]['equilibrium_speed_mps']['mean']:.2f})"
+                    for L in lengths
+                )
+                + " |",
+                "|---|" + "---|" * len(lengths),
+            ]
             for e in ok:
                 bl = e["by_length"]
-                lines.append(f"| {e['name']} | " + " | ".join(
-                    f"{bl[L]['mean_speed_mps']['mean']:.2f} / {bl[L]['speed_std_mps']['mean']:.2f}" for L in lengths)
-                    + " |")
+                lines.append(
+                    f"| {e['name']} | "
+                    + " | ".join(
+                        f"{bl[L]['mean_speed_mps']['mean']:.2f} / {bl[L]['speed_std_mps']['mean']:.2f}" for L in lengths
+                    )
+                    + " |"
+                )
             lines += ["", f"![Pareto view](pareto_{task}.png)"]
         lines.append("")
     trained = [e for rows in by_task.values() for e in rows if e["kind"] == "trained"]
     if trained:
         lines += ["## How the trained entries were made", ""]
         for e in {t["name"]: t for t in trained}.values():
-            lines.append(f"- `{e['name']}`" + (f" (trained on {e['trained_on']})" if e.get("trained_on") else "")
-                         + f": `{e['command']}`")
+            lines.append(
+                f"- `{e['name']}`"
+                + (f" (trained on {e['trained_on']})" if e.get("trained_on") else "")
+                + f": `{e['command']}`"
+            )
     return "\n".join(lines) + "\n"
 
 

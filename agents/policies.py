@@ -43,10 +43,22 @@ __all__ = ["load_policy", "policy_interface", "PythonPolicy", "INTERFACE_KEYS", 
 # env keys that define a trained policy's interface (what it observes, what its action means, how
 # many AVs it drives): taken from its config.json so it is evaluated as it was trained. The
 # physics and the protocol (ring lengths, seeds, humans) stay the task's.
-INTERFACE_KEYS = ("obs", "macro_cells", "obs_mean_speed_s", "max_speed_mps", "gap_scale_m", "action_mode",
-                  "action_repeat",
-                  "speed_tracking_s", "speed_offset_mps", "max_accel_mps2", "max_decel_mps2", "failsafe_min_gap_m",
-                  "num_avs", "av_share")
+INTERFACE_KEYS = (
+    "obs",
+    "macro_cells",
+    "obs_mean_speed_s",
+    "max_speed_mps",
+    "gap_scale_m",
+    "action_mode",
+    "action_repeat",
+    "speed_tracking_s",
+    "speed_offset_mps",
+    "max_accel_mps2",
+    "max_decel_mps2",
+    "failsafe_min_gap_m",
+    "num_avs",
+    "av_share",
+)
 
 
 def policy_kind(spec: str) -> str:
@@ -64,8 +76,10 @@ def policy_kind(spec: str) -> str:
         raise GsomError(f"{spec} is neither a policy folder (policy.safetensors + config.json) nor an SB3 model.zip")
     if ":" in spec:
         return "python"
-    raise GsomError(f"unknown policy {spec!r}: not a controller ({', '.join(CONTROLLERS)}), no such file or folder, "
-                    "and not module:callable")
+    raise GsomError(
+        f"unknown policy {spec!r}: not a controller ({', '.join(CONTROLLERS)}), no such file or folder, "
+        "and not module:callable"
+    )
 
 
 def _folder(spec: str) -> Path:
@@ -91,8 +105,11 @@ def policy_interface(spec: str, task: str | None = None) -> dict:
         return {}
     meta = _meta(spec)
     env_cfg = meta.get("env_config", {}) if isinstance(meta.get("env_config"), dict) else {}
-    keys = INTERFACE_KEYS if task in (None, meta.get("task")) else tuple(k for k in INTERFACE_KEYS
-                                                                        if k not in ("num_avs", "av_share"))
+    keys = (
+        INTERFACE_KEYS
+        if task in (None, meta.get("task"))
+        else tuple(k for k in INTERFACE_KEYS if k not in ("num_avs", "av_share"))
+    )
     out = {k: env_cfg[k] for k in keys if k in env_cfg}
     if out.get("gap_scale_m") is None and "ring_length_m" in env_cfg:
         out["gap_scale_m"] = float(max(np.atleast_1d(env_cfg["ring_length_m"])))  # the training scaling
@@ -107,9 +124,12 @@ def policy_budget(spec: str) -> dict:
     tc = meta.get("train_config", {})
     summ = _folder(spec) / "train_summary.json"
     s = json.loads(summ.read_text()) if summ.exists() else {}
-    return {"env_steps": int(s.get("timesteps", tc.get("timesteps", 0)) or 0),
-            "wall_time_s": float(s.get("seconds", 0.0) or 0.0), "seeds": [tc.get("seed")] if "seed" in tc else [],
-            "kind": "trained"}
+    return {
+        "env_steps": int(s.get("timesteps", tc.get("timesteps", 0)) or 0),
+        "wall_time_s": float(s.get("seconds", 0.0) or 0.0),
+        "seeds": [tc.get("seed")] if "seed" in tc else [],
+        "kind": "trained",
+    }
 
 
 class PythonPolicy:
@@ -187,8 +207,11 @@ def _python_policy(spec: str, env_config: dict, slots: int):
     if inspect.isclass(obj):
         make: Callable[..., Any] = obj  # the user's class: it takes the env config or nothing
         try:
-            params = [p for p in inspect.signature(obj).parameters.values()
-                      if p.default is p.empty and p.kind in (p.POSITIONAL_ONLY, p.POSITIONAL_OR_KEYWORD)]
+            params = [
+                p
+                for p in inspect.signature(obj).parameters.values()
+                if p.default is p.empty and p.kind in (p.POSITIONAL_ONLY, p.POSITIONAL_OR_KEYWORD)
+            ]
         except (TypeError, ValueError):
             params = []
         inst = make(env_config) if params else make()
@@ -209,9 +232,11 @@ def _sb3_zip(spec: str, slots: int, trust_pickle: bool) -> LoadedPolicy:
     folder = _folder(spec)
     zip_path = Path(spec) / "model.zip" if Path(spec).is_dir() else Path(spec)
     if not trust_pickle:
-        raise UnsafeFileError(f"{zip_path} is an SB3 model.zip: its entries are pickled and loading it would run any "
-                              "code they carry; pass --trust-pickle (trust_pickle=True) only if you trust its source, "
-                              "or convert it once with `gsom-env convert --trust-pickle`")
+        raise UnsafeFileError(
+            f"{zip_path} is an SB3 model.zip: its entries are pickled and loading it would run any "
+            "code they carry; pass --trust-pickle (trust_pickle=True) only if you trust its source, "
+            "or convert it once with `gsom-env convert --trust-pickle`"
+        )
     meta = _meta(spec)
     warn_pickle(zip_path, "SB3 model")
     model = getattr(sb3, str(meta.get("algo", "ppo")).upper()).load(zip_path, device="cpu")
@@ -225,8 +250,16 @@ def _sb3_zip(spec: str, slots: int, trust_pickle: bool) -> LoadedPolicy:
     return LoadedPolicy(model.policy, norm, slots if ma else 0, meta, folder)
 
 
-def load_policy(spec: str, env_config: dict, obs_dim: int, slots: int, *, task: str | None = None,
-                allow_task_mismatch: bool = False, trust_pickle: bool = False):
+def load_policy(
+    spec: str,
+    env_config: dict,
+    obs_dim: int,
+    slots: int,
+    *,
+    task: str | None = None,
+    allow_task_mismatch: bool = False,
+    trust_pickle: bool = False,
+):
     """The policy named by ``spec`` (module doc), checked against the env's spaces."""
     kind = policy_kind(spec)
     if kind == "controller":
@@ -238,28 +271,39 @@ def load_policy(spec: str, env_config: dict, obs_dim: int, slots: int, *, task: 
 
         rl = RLlibPolicy.load(spec)
         if rl.slot_dim * slots != obs_dim:
-            raise GsomError(f"{spec} was trained on slot observations of {rl.slot_dim} values; the env gives "
-                            f"{obs_dim // max(slots, 1)} per AV slot: evaluate it with the config it was trained with")
+            raise GsomError(
+                f"{spec} was trained on slot observations of {rl.slot_dim} values; the env gives "
+                f"{obs_dim // max(slots, 1)} per AV slot: evaluate it with the config it was trained with"
+            )
         return rl
     meta = _meta(spec)
     trained_task = meta.get("task")
     if task is not None and trained_task is not None and trained_task != task and not allow_task_mismatch:
-        raise GsomError(f"{spec} was trained on task {trained_task!r}, not {task!r}; evaluate it on {trained_task!r} or "
-                        "pass allow_task_mismatch=True (--allow-task-mismatch)")
-    pol = load_policy_folder(_folder(spec) if Path(spec).is_file() else spec, slots=slots) if kind == "trained" \
+        raise GsomError(
+            f"{spec} was trained on task {trained_task!r}, not {task!r}; evaluate it on {trained_task!r} or "
+            "pass allow_task_mismatch=True (--allow-task-mismatch)"
+        )
+    pol = (
+        load_policy_folder(_folder(spec) if Path(spec).is_file() else spec, slots=slots)
+        if kind == "trained"
         else _sb3_zip(spec, slots, trust_pickle)
+    )
     shape = tuple(pol.policy.observation_space.shape)
     n_act = int(pol.policy.action_space.shape[0])
     if pol.per_slot:
         if shape[0] * slots != obs_dim or n_act != 1:
-            raise GsomError(f"{spec} is a shared per-AV policy for slot observations of shape {shape}; the env's "
-                            f"{slots} slots give {obs_dim // max(slots, 1)} values each: it was trained with another "
-                            "observation config")
+            raise GsomError(
+                f"{spec} is a shared per-AV policy for slot observations of shape {shape}; the env's "
+                f"{slots} slots give {obs_dim // max(slots, 1)} values each: it was trained with another "
+                "observation config"
+            )
     else:
         if shape != (obs_dim,):
-            raise GsomError(f"{spec} expects observations of shape {shape} but the env gives ({obs_dim},): it was "
-                            "trained with another observation config (obs mode, macro_cells or AV count); evaluate it "
-                            f"with the config it was trained with ({_folder(spec) / 'config.json'})")
+            raise GsomError(
+                f"{spec} expects observations of shape {shape} but the env gives ({obs_dim},): it was "
+                "trained with another observation config (obs mode, macro_cells or AV count); evaluate it "
+                f"with the config it was trained with ({_folder(spec) / 'config.json'})"
+            )
         if n_act != slots:
             raise GsomError(f"{spec} outputs {n_act} actions; the env has {slots} AV slots")
     tc = meta.get("train_config", {})

@@ -30,8 +30,17 @@ from gsom_env.artifacts import PICKLE_KINDS, file_kind, load_tensors, save_tenso
 from gsom_env.errors import FileFormatError, UnsafeFileError
 from gsom_env.fileio import write_json_atomic
 
-__all__ = ["POLICY_FORMAT", "Normalization", "LoadedPolicy", "save_policy_folder", "load_policy_folder",
-           "convert_sb3_folder", "is_policy_folder", "save_optimizer", "load_optimizer"]
+__all__ = [
+    "POLICY_FORMAT",
+    "Normalization",
+    "LoadedPolicy",
+    "save_policy_folder",
+    "load_policy_folder",
+    "convert_sb3_folder",
+    "is_policy_folder",
+    "save_optimizer",
+    "load_optimizer",
+]
 
 POLICY_FORMAT = "gsom_env.sb3_policy/1"
 _ACTIVATIONS = ("tanh", "relu")
@@ -57,9 +66,18 @@ class Normalization:
 
     @classmethod
     def from_vecnormalize(cls, vn) -> Normalization:
-        return cls(np.asarray(vn.obs_rms.mean, float), np.asarray(vn.obs_rms.var, float), float(vn.obs_rms.count),
-                   float(vn.clip_obs), float(vn.epsilon), float(np.asarray(vn.ret_rms.mean)),
-                   float(np.asarray(vn.ret_rms.var)), float(vn.ret_rms.count), float(vn.clip_reward), float(vn.gamma))
+        return cls(
+            np.asarray(vn.obs_rms.mean, float),
+            np.asarray(vn.obs_rms.var, float),
+            float(vn.obs_rms.count),
+            float(vn.clip_obs),
+            float(vn.epsilon),
+            float(np.asarray(vn.ret_rms.mean)),
+            float(np.asarray(vn.ret_rms.var)),
+            float(vn.ret_rms.count),
+            float(vn.clip_reward),
+            float(vn.gamma),
+        )
 
     def to_vecnormalize(self, vn) -> None:
         vn.obs_rms.mean[:] = self.mean
@@ -70,10 +88,19 @@ class Normalization:
         vn.ret_rms.count = self.ret_count
 
     def as_dict(self) -> dict:
-        return {"format": "gsom_env.vecnormalize/1", "obs_mean": self.mean.tolist(), "obs_var": self.var.tolist(),
-                "obs_count": self.count, "clip_obs": self.clip_obs, "epsilon": self.epsilon,
-                "ret_mean": self.ret_mean, "ret_var": self.ret_var, "ret_count": self.ret_count,
-                "clip_reward": self.clip_reward, "gamma": self.gamma}
+        return {
+            "format": "gsom_env.vecnormalize/1",
+            "obs_mean": self.mean.tolist(),
+            "obs_var": self.var.tolist(),
+            "obs_count": self.count,
+            "clip_obs": self.clip_obs,
+            "epsilon": self.epsilon,
+            "ret_mean": self.ret_mean,
+            "ret_var": self.ret_var,
+            "ret_count": self.ret_count,
+            "clip_reward": self.clip_reward,
+            "gamma": self.gamma,
+        }
 
     @classmethod
     def from_dict(cls, d: dict, where: str, dim: int) -> Normalization:
@@ -86,11 +113,31 @@ class Normalization:
             raise FileFormatError(f"{where}: obs_mean / obs_var missing or not numbers") from None
         if mean.shape != (dim,) or var.shape != (dim,) or not np.all(np.isfinite(mean)) or not np.all(var >= 0):
             raise FileFormatError(f"{where}: obs_mean / obs_var must be {dim} finite values (var >= 0)")
-        f = {k: number(d.get(k, dv), f"{where} {k}", error=FileFormatError) for k, dv in
-             (("obs_count", 1.0), ("clip_obs", 10.0), ("epsilon", 1e-8), ("ret_mean", 0.0), ("ret_var", 1.0),
-              ("ret_count", 1e-4), ("clip_reward", 10.0), ("gamma", 0.99))}
-        return cls(mean, var, f["obs_count"], f["clip_obs"], f["epsilon"], f["ret_mean"], f["ret_var"],
-                   f["ret_count"], f["clip_reward"], f["gamma"])
+        f = {
+            k: number(d.get(k, dv), f"{where} {k}", error=FileFormatError)
+            for k, dv in (
+                ("obs_count", 1.0),
+                ("clip_obs", 10.0),
+                ("epsilon", 1e-8),
+                ("ret_mean", 0.0),
+                ("ret_var", 1.0),
+                ("ret_count", 1e-4),
+                ("clip_reward", 10.0),
+                ("gamma", 0.99),
+            )
+        }
+        return cls(
+            mean,
+            var,
+            f["obs_count"],
+            f["clip_obs"],
+            f["epsilon"],
+            f["ret_mean"],
+            f["ret_var"],
+            f["ret_count"],
+            f["clip_reward"],
+            f["gamma"],
+        )
 
 
 class LoadedPolicy:
@@ -123,8 +170,11 @@ class LoadedPolicy:
 
 
 def _space(s) -> dict:
-    return {"shape": list(s.shape), "low": np.asarray(s.low, float).ravel().tolist(),
-            "high": np.asarray(s.high, float).ravel().tolist()}
+    return {
+        "shape": list(s.shape),
+        "low": np.asarray(s.low, float).ravel().tolist(),
+        "high": np.asarray(s.high, float).ravel().tolist(),
+    }
 
 
 def _box(d, where):
@@ -141,21 +191,44 @@ def _box(d, where):
     return spaces.Box(low, high, dtype=np.float32)
 
 
-def policy_block(model, *, algo: str, net_arch, activation: str = "tanh", log_std_init: float = 0.0,
-                 normalization: bool) -> dict:
-    return {"format": POLICY_FORMAT, "algo": algo, "net_arch": list(net_arch), "activation": activation,
-            "log_std_init": float(log_std_init), "observation_space": _space(model.observation_space),
-            "action_space": _space(model.action_space), "normalization": bool(normalization)}
+def policy_block(
+    model, *, algo: str, net_arch, activation: str = "tanh", log_std_init: float = 0.0, normalization: bool
+) -> dict:
+    return {
+        "format": POLICY_FORMAT,
+        "algo": algo,
+        "net_arch": list(net_arch),
+        "activation": activation,
+        "log_std_init": float(log_std_init),
+        "observation_space": _space(model.observation_space),
+        "action_space": _space(model.action_space),
+        "normalization": bool(normalization),
+    }
 
 
-def save_policy_folder(folder, model, norm: Normalization | None, meta: dict, *, algo: str, net_arch,
-                       activation: str = "tanh", log_std_init: float = 0.0) -> Path:
+def save_policy_folder(
+    folder,
+    model,
+    norm: Normalization | None,
+    meta: dict,
+    *,
+    algo: str,
+    net_arch,
+    activation: str = "tanh",
+    log_std_init: float = 0.0,
+) -> Path:
     """Write ``policy.safetensors``, ``normalization.json`` (if any) and ``config.json`` atomically."""
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     state = {k: v for k, v in model.policy.state_dict().items()}
-    block = policy_block(model, algo=algo, net_arch=net_arch, activation=activation, log_std_init=log_std_init,
-                         normalization=norm is not None)
+    block = policy_block(
+        model,
+        algo=algo,
+        net_arch=net_arch,
+        activation=activation,
+        log_std_init=log_std_init,
+        normalization=norm is not None,
+    )
     save_tensors(folder / "policy.safetensors", state, {"format": POLICY_FORMAT, "algo": algo})
     if norm is not None:
         write_json_atomic(folder / "normalization.json", norm.as_dict())
@@ -173,8 +246,10 @@ def is_policy_folder(path) -> bool:
 def _read_meta(folder: Path) -> dict:
     cfg = folder / "config.json"
     if not cfg.exists():
-        raise FileFormatError(f"policy folder {folder} has no config.json (its interface: observation, action mode, "
-                              "AV count); it must come from `gsom-env train` or `gsom-env convert`")
+        raise FileFormatError(
+            f"policy folder {folder} has no config.json (its interface: observation, action mode, "
+            "AV count); it must come from `gsom-env train` or `gsom-env convert`"
+        )
     try:
         meta = json.loads(cfg.read_text())
     except (json.JSONDecodeError, UnicodeDecodeError) as err:
@@ -219,24 +294,29 @@ def load_policy_folder(folder, *, slots: int | None = None, multi_agent: bool | 
     block = meta.get("policy")
     where = f"policy folder {folder}"
     if not isinstance(block, dict) or block.get("format") != POLICY_FORMAT:
-        raise FileFormatError(f"{where}: config.json has no {POLICY_FORMAT!r} policy block; convert the folder with "
-                              "`gsom-env convert --trust-pickle` if it holds an SB3 model.zip")
+        raise FileFormatError(
+            f"{where}: config.json has no {POLICY_FORMAT!r} policy block; convert the folder with "
+            "`gsom-env convert --trust-pickle` if it holds an SB3 model.zip"
+        )
     policy = build_policy(block, where)
     arrays, _ = load_tensors(folder / "policy.safetensors", formats=(POLICY_FORMAT,), what="policy weights")
     try:
         policy.load_state_dict({k: torch.as_tensor(v) for k, v in arrays.items()})
     except (RuntimeError, TypeError, ValueError) as err:
-        raise FileFormatError(f"{where}: weights do not match the architecture in config.json "
-                              f"({str(err).splitlines()[0]})") from None
+        raise FileFormatError(
+            f"{where}: weights do not match the architecture in config.json ({str(err).splitlines()[0]})"
+        ) from None
     policy.set_training_mode(False)
     norm = None
     dim = int(policy.observation_space.shape[0])
     npath = folder / "normalization.json"
     if block.get("normalization"):
         if not npath.exists():
-            raise FileFormatError(f"{where} was trained with observation normalisation but normalization.json is "
-                                  "missing: evaluating without it would feed the network other inputs than it learned "
-                                  "on; restore the file")
+            raise FileFormatError(
+                f"{where} was trained with observation normalisation but normalization.json is "
+                "missing: evaluating without it would feed the network other inputs than it learned "
+                "on; restore the file"
+            )
         try:
             nd = json.loads(npath.read_text())
         except (json.JSONDecodeError, UnicodeDecodeError) as err:
@@ -295,8 +375,10 @@ def convert_sb3_folder(src, out=None, *, trust_pickle: bool = False) -> Path:
     if not zip_path.exists():
         raise FileNotFoundError(f"no SB3 model at {zip_path}")
     if not trust_pickle:
-        raise UnsafeFileError(f"{zip_path} is an SB3 zip with pickled entries: converting it unpickles them (runs any "
-                              "code they carry); pass --trust-pickle only if you trust its source")
+        raise UnsafeFileError(
+            f"{zip_path} is an SB3 zip with pickled entries: converting it unpickles them (runs any "
+            "code they carry); pass --trust-pickle only if you trust its source"
+        )
     meta = json.loads((folder / "config.json").read_text()) if (folder / "config.json").exists() else {}
     algo = str(meta.get("algo", "ppo")).lower()
     warn_pickle(zip_path, "SB3 model")
@@ -313,5 +395,13 @@ def convert_sb3_folder(src, out=None, *, trust_pickle: bool = False) -> Path:
     net_arch = tc.get("net_arch") or model.policy_kwargs.get("net_arch") or [64, 64]
     act = model.policy_kwargs.get("activation_fn")
     activation = "relu" if act is not None and getattr(act, "__name__", "") == "ReLU" else "tanh"
-    return save_policy_folder(out, model, norm, meta, algo=algo, net_arch=net_arch, activation=activation,
-                              log_std_init=tc.get("log_std_init", model.policy_kwargs.get("log_std_init", 0.0)))
+    return save_policy_folder(
+        out,
+        model,
+        norm,
+        meta,
+        algo=algo,
+        net_arch=net_arch,
+        activation=activation,
+        log_std_init=tc.get("log_std_init", model.policy_kwargs.get("log_std_init", 0.0)),
+    )

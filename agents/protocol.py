@@ -43,8 +43,17 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["PROTOCOL_VERSION", "DEV_SEEDS", "TEST_SEEDS", "LENGTHS", "METRICS", "episode_score", "aggregate",
-           "rank_key", "FORCED_CONFIG"]
+__all__ = [
+    "PROTOCOL_VERSION",
+    "DEV_SEEDS",
+    "TEST_SEEDS",
+    "LENGTHS",
+    "METRICS",
+    "episode_score",
+    "aggregate",
+    "rank_key",
+    "FORCED_CONFIG",
+]
 
 PROTOCOL_VERSION = "gsom_env-protocol-v1"
 DEV_SEEDS = tuple(range(100, 200))
@@ -55,10 +64,25 @@ LENGTHS = {
     "hetero": {"in_range": (400.0, 440.0, 480.0), "out_of_range": (360.0, 520.0)},
 }
 FORCED_CONFIG = {"av_failsafe": "safe_velocity"}
-METRICS = ("score", "mean_speed_mps", "speed_std_mps", "throughput_vph", "collision", "min_gap_m",
-           "av_mean_abs_accel_mps2", "av_mean_abs_jerk_mps3", "av_braking_events", "fuel_l_per_100km", "wave_std_mps",
-           "omega_spread", "fd_spread_vph", "recon_error", "recon_error_1d", "equilibrium_speed_mps",
-           "failsafe_mean_mps2")
+METRICS = (
+    "score",
+    "mean_speed_mps",
+    "speed_std_mps",
+    "throughput_vph",
+    "collision",
+    "min_gap_m",
+    "av_mean_abs_accel_mps2",
+    "av_mean_abs_jerk_mps3",
+    "av_braking_events",
+    "fuel_l_per_100km",
+    "wave_std_mps",
+    "omega_spread",
+    "fd_spread_vph",
+    "recon_error",
+    "recon_error_1d",
+    "equilibrium_speed_mps",
+    "failsafe_mean_mps2",
+)
 
 
 def episode_score(mean_speed_mps: float, speed_std_mps: float, equilibrium_speed_mps: float) -> float:
@@ -76,8 +100,9 @@ def aggregate(episodes: list[dict]) -> dict:
         if vals.size == 0:
             out[m] = {"mean": None, "ci95": None}
             continue
-        half = float(student_t.ppf(0.975, vals.size - 1) * vals.std(ddof=1) / np.sqrt(vals.size)) \
-            if vals.size > 1 else 0.0
+        half = (
+            float(student_t.ppf(0.975, vals.size - 1) * vals.std(ddof=1) / np.sqrt(vals.size)) if vals.size > 1 else 0.0
+        )
         out[m] = {"mean": float(vals.mean()), "ci95": half}
     return out
 

@@ -37,8 +37,10 @@ def require_ray() -> ModuleType:
     try:
         import ray
     except ImportError:
-        raise GsomError("the ray backend needs Ray: pip install -e \".[ray]\" (Ray with its Tune and RLlib parts, "
-                        "see docs/studies.md)") from None
+        raise GsomError(
+            'the ray backend needs Ray: pip install -e ".[ray]" (Ray with its Tune and RLlib parts, '
+            "see docs/studies.md)"
+        ) from None
     return ray
 
 
@@ -70,8 +72,14 @@ def _cause(err: BaseException) -> BaseException:
     return cause if isinstance(cause, BaseException) else err
 
 
-def map_jobs(fn: Callable, args: Iterable[Sequence], *, address: str | None = None, num_cpus: int | None = None,
-             on_result: Callable[[int, object], None] | None = None) -> list:
+def map_jobs(
+    fn: Callable,
+    args: Iterable[Sequence],
+    *,
+    address: str | None = None,
+    num_cpus: int | None = None,
+    on_result: Callable[[int, object], None] | None = None,
+) -> list:
     """``[fn(*a) for a in args]`` as Ray tasks (one CPU each), results in input order.
 
     ``fn`` must be a top-level (importable) function; ``on_result(i, result)`` is called as each

@@ -40,14 +40,24 @@ SUGIYAMA22 = {
     "timesteps": 2_000_000,  # decisions; x action_repeat 10 = 20 M env steps of 0.1 s
     "num_envs": 64,
     "env_config": {
-        "obs": "local+macro", "obs_mean_speed_s": 38.0, "action_mode": "pi_residual", "speed_offset_mps": 2.0,
-        "action_repeat": 10, "reward_speed_norm": "equilibrium",
-        "reward_weights": {"speed": 2.0, "speed_std": 1.0, "wave": 1.0, "accel": 5.0, "failsafe": 0.2,
-                           "action": 0.5},
+        "obs": "local+macro",
+        "obs_mean_speed_s": 38.0,
+        "action_mode": "pi_residual",
+        "speed_offset_mps": 2.0,
+        "action_repeat": 10,
+        "reward_speed_norm": "equilibrium",
+        "reward_weights": {"speed": 2.0, "speed_std": 1.0, "wave": 1.0, "accel": 5.0, "failsafe": 0.2, "action": 0.5},
     },
     "train_config": {
-        "log_std_init": -1.5, "learning_rate": 3e-4, "lr_schedule": "linear", "n_steps": 64, "batch_size": 2048,
-        "n_epochs": 10, "gamma": 0.99, "gae_lambda": 0.95, "eval_freq_steps": 200_000,
+        "log_std_init": -1.5,
+        "learning_rate": 3e-4,
+        "lr_schedule": "linear",
+        "n_steps": 64,
+        "batch_size": 2048,
+        "n_epochs": 10,
+        "gamma": 0.99,
+        "gae_lambda": 0.95,
+        "eval_freq_steps": 200_000,
     },
 }
 
@@ -72,25 +82,36 @@ ABLATIONS = {
     "no wave term": _variant(env_config__reward_weights__wave=0.0),
     "no speed_std term": _variant(env_config__reward_weights__speed_std=0.0),
     "no action term": _variant(env_config__reward_weights__action=0.0),
-    "+ recon and fd_spread terms": _variant(env_config__reward_weights__recon=1.0,
-                                            env_config__reward_weights__fd_spread=1.0),
-    "speed_offset action (no PI inside)": _variant(env_config__action_mode="speed_offset",
-                                                   env_config__speed_offset_mps=3.0),
-    "decisions every 0.1 s": _variant(env_config__action_repeat=1, train_config__n_steps=512,
-                                      train_config__gamma=0.999, train_config__gae_lambda=0.97),
+    "+ recon and fd_spread terms": _variant(
+        env_config__reward_weights__recon=1.0, env_config__reward_weights__fd_spread=1.0
+    ),
+    "speed_offset action (no PI inside)": _variant(
+        env_config__action_mode="speed_offset", env_config__speed_offset_mps=3.0
+    ),
+    "decisions every 0.1 s": _variant(
+        env_config__action_repeat=1, train_config__n_steps=512, train_config__gamma=0.999, train_config__gae_lambda=0.97
+    ),
 }
 
 
 def command(recipe: dict, *, seed: int, out: str) -> str:
     """The ``gsom-env train`` command line of a recipe."""
-    return (f"gsom-env train --task {recipe['task']} --timesteps {recipe['timesteps']} --seed {seed} "
-            f"--num-envs {recipe['num_envs']} --config {shlex.quote(json.dumps(recipe['env_config']))} "
-            f"--train-config {shlex.quote(json.dumps(recipe['train_config']))} --out {out} --no-progress")
+    return (
+        f"gsom-env train --task {recipe['task']} --timesteps {recipe['timesteps']} --seed {seed} "
+        f"--num-envs {recipe['num_envs']} --config {shlex.quote(json.dumps(recipe['env_config']))} "
+        f"--train-config {shlex.quote(json.dumps(recipe['train_config']))} --out {out} --no-progress"
+    )
 
 
 def train_config(recipe: dict, *, seed: int):
     """The :class:`agents.train.TrainConfig` of a recipe."""
     from .train import TrainConfig
 
-    return TrainConfig(task=recipe["task"], timesteps=recipe["timesteps"], seed=seed, num_envs=recipe["num_envs"],
-                       env_config=copy.deepcopy(recipe["env_config"]), **recipe["train_config"])
+    return TrainConfig(
+        task=recipe["task"],
+        timesteps=recipe["timesteps"],
+        seed=seed,
+        num_envs=recipe["num_envs"],
+        env_config=copy.deepcopy(recipe["env_config"]),
+        **recipe["train_config"],
+    )

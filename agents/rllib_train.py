@@ -37,8 +37,15 @@ import numpy as np
 
 from gsom_env.errors import GsomError
 
-__all__ = ["RLlibConfig", "train_rllib", "build_ppo_config", "export_policy", "RLlibPolicy", "POLICY_FORMAT",
-           "ENV_NAME"]
+__all__ = [
+    "RLlibConfig",
+    "train_rllib",
+    "build_ppo_config",
+    "export_policy",
+    "RLlibPolicy",
+    "POLICY_FORMAT",
+    "ENV_NAME",
+]
 
 POLICY_FORMAT = "gsom_env.rllib_policy/1"
 ENV_NAME = "gsom_ring_multiagent"
@@ -83,19 +90,31 @@ class RLlibConfig:
             raise GsomError(f"policies must be 'shared' or 'per_agent', got {self.policies!r}")
         if self.activation not in ("tanh", "relu"):
             raise GsomError(f"activation must be 'tanh' or 'relu', got {self.activation!r}")
-        for k, lo in (("timesteps", 1), ("train_batch_size", 2), ("minibatch_size", 1), ("num_epochs", 1),
-                      ("num_env_runners", 0), ("eval_episodes", 0)):
+        for k, lo in (
+            ("timesteps", 1),
+            ("train_batch_size", 2),
+            ("minibatch_size", 1),
+            ("num_epochs", 1),
+            ("num_env_runners", 0),
+            ("eval_episodes", 0),
+        ):
             setattr(self, k, integer(getattr(self, k), k, lo=lo))
         self.seed = integer(self.seed, "seed", lo=0)
-        for k, lo, hi in (("lr", 0.0, 1.0), ("gamma", 0.0, 1.0), ("lambda_", 0.0, 1.0), ("clip_param", 0.0, 10.0),
-                          ("entropy_coeff", 0.0, 10.0)):
+        for k, lo, hi in (
+            ("lr", 0.0, 1.0),
+            ("gamma", 0.0, 1.0),
+            ("lambda_", 0.0, 1.0),
+            ("clip_param", 0.0, 10.0),
+            ("entropy_coeff", 0.0, 10.0),
+        ):
             setattr(self, k, number(getattr(self, k), k, lo=lo, hi=hi, lo_open=k == "lr"))
         self.hidden = tuple(integer(w, "hidden width", lo=1, hi=4096) for w in self.hidden)
         if not isinstance(self.env_config, dict):
             raise GsomError("env_config must be a dict of env config keys")
         if self.minibatch_size > self.train_batch_size:
-            raise GsomError(f"minibatch_size {self.minibatch_size} is larger than train_batch_size "
-                            f"{self.train_batch_size}")
+            raise GsomError(
+                f"minibatch_size {self.minibatch_size} is larger than train_batch_size {self.train_batch_size}"
+            )
 
 
 def _env_creator(cfg: dict):
@@ -139,15 +158,24 @@ def build_ppo_config(cfg: RLlibConfig):
     agents = env_agents(cfg)
     policies = {"shared"} if cfg.policies == "shared" else set(agents)
     mapping = _map_shared if cfg.policies == "shared" else _map_own
-    return (PPOConfig()
-            .environment(ENV_NAME, env_config={**cfg.env_config, "task": cfg.task})
-            .multi_agent(policies=policies, policy_mapping_fn=mapping)
-            .rl_module(model_config=DefaultModelConfig(fcnet_hiddens=list(cfg.hidden), fcnet_activation=cfg.activation))
-            .env_runners(num_env_runners=cfg.num_env_runners)
-            .training(lr=cfg.lr, gamma=cfg.gamma, lambda_=cfg.lambda_,
-                      train_batch_size_per_learner=cfg.train_batch_size, minibatch_size=cfg.minibatch_size,
-                      num_epochs=cfg.num_epochs, clip_param=cfg.clip_param, entropy_coeff=cfg.entropy_coeff)
-            .debugging(seed=cfg.seed))
+    return (
+        PPOConfig()
+        .environment(ENV_NAME, env_config={**cfg.env_config, "task": cfg.task})
+        .multi_agent(policies=policies, policy_mapping_fn=mapping)
+        .rl_module(model_config=DefaultModelConfig(fcnet_hiddens=list(cfg.hidden), fcnet_activation=cfg.activation))
+        .env_runners(num_env_runners=cfg.num_env_runners)
+        .training(
+            lr=cfg.lr,
+            gamma=cfg.gamma,
+            lambda_=cfg.lambda_,
+            train_batch_size_per_learner=cfg.train_batch_size,
+            minibatch_size=cfg.minibatch_size,
+            num_epochs=cfg.num_epochs,
+            clip_param=cfg.clip_param,
+            entropy_coeff=cfg.entropy_coeff,
+        )
+        .debugging(seed=cfg.seed)
+    )
 
 
 # ------------------------------------------------------------------------------ safe export
@@ -170,8 +198,13 @@ def actor_layers(module) -> list:
     for seq in seqs:
         for layer in seq:
             if isinstance(layer, torch.nn.Linear):
-                ops.append(("linear", layer.weight.detach().cpu().numpy().astype(np.float32),
-                            layer.bias.detach().cpu().numpy().astype(np.float32)))
+                ops.append(
+                    (
+                        "linear",
+                        layer.weight.detach().cpu().numpy().astype(np.float32),
+                        layer.bias.detach().cpu().numpy().astype(np.float32),
+                    )
+                )
             elif type(layer).__name__ in _ACTIVATIONS:
                 ops.append((_ACTIVATIONS[type(layer).__name__],))
             else:
@@ -195,9 +228,19 @@ def export_policy(module, folder, *, policy_id: str, agents: list[str], obs_dim:
     if out_dim != 2:
         raise GsomError(f"the RLlib policy outputs {out_dim} values; expected a Gaussian over one action (2)")
     path = Path(folder) / "rllib_policy.safetensors"
-    save_tensors(path, tensors, {"format": POLICY_FORMAT, "policy_id": policy_id, "agents": agents,
-                                 "ops": spec, "obs_dim": int(obs_dim), "action": "mean of the Gaussian, clipped to "
-                                 "[-1, 1]", **meta})
+    save_tensors(
+        path,
+        tensors,
+        {
+            "format": POLICY_FORMAT,
+            "policy_id": policy_id,
+            "agents": agents,
+            "ops": spec,
+            "obs_dim": int(obs_dim),
+            "action": "mean of the Gaussian, clipped to [-1, 1]",
+            **meta,
+        },
+    )
     return path
 
 
@@ -223,8 +266,10 @@ class RLlibPolicy:
         out = Path(out_dir)
         files = sorted(out.glob("policy_*/rllib_policy.safetensors"))
         if not files:
-            raise GsomError(f"{out} holds no exported RLlib policy (policy_*/rllib_policy.safetensors); train with "
-                            "`gsom-env train --backend rllib`")
+            raise GsomError(
+                f"{out} holds no exported RLlib policy (policy_*/rllib_policy.safetensors); train with "
+                "`gsom-env train --backend rllib`"
+            )
         nets, mapping, dims = {}, {}, set()
         for f in files:
             arrays, meta = load_tensors(f, formats=(POLICY_FORMAT,), what="RLlib policy")
@@ -286,8 +331,13 @@ def _versions() -> dict:
     import ray
     import torch
 
-    return {"python": sys.version.split()[0], "ray": ray.__version__, "gymnasium": gymnasium.__version__,
-            "torch": torch.__version__, "numpy": np.__version__}
+    return {
+        "python": sys.version.split()[0],
+        "ray": ray.__version__,
+        "gymnasium": gymnasium.__version__,
+        "torch": torch.__version__,
+        "numpy": np.__version__,
+    }
 
 
 def _evaluate(cfg: RLlibConfig, policy: RLlibPolicy) -> dict:
@@ -300,12 +350,22 @@ def _evaluate(cfg: RLlibConfig, policy: RLlibPolicy) -> dict:
     jobs = [("in_range", float(L), s) for L in LENGTHS[cfg.task]["in_range"] for s in DEV_SEEDS[: cfg.eval_episodes]]
     eps = run_episodes(cfg.task, "rllib", jobs, {**cfg.env_config, **FORCED_CONFIG}, policy_obj=policy)
     agg = aggregate(eps)
-    return {"seeds": list(DEV_SEEDS[: cfg.eval_episodes]), "episodes": len(eps),
-            **{k: agg[k] for k in ("score", "mean_speed_mps", "speed_std_mps", "collision")}}
+    return {
+        "seeds": list(DEV_SEEDS[: cfg.eval_episodes]),
+        "episodes": len(eps),
+        **{k: agg[k] for k in ("score", "mean_speed_mps", "speed_std_mps", "collision")},
+    }
 
 
-def train_rllib(cfg: RLlibConfig, out_dir, *, resume: bool = False, progress: bool = True,
-                command: str | None = None, num_cpus: int | None = None) -> dict:
+def train_rllib(
+    cfg: RLlibConfig,
+    out_dir,
+    *,
+    resume: bool = False,
+    progress: bool = True,
+    command: str | None = None,
+    num_cpus: int | None = None,
+) -> dict:
     """Train (or resume) to ``cfg.timesteps`` env steps; export, evaluate, return the summary."""
     from tqdm.auto import tqdm
 
@@ -323,9 +383,16 @@ def train_rllib(cfg: RLlibConfig, out_dir, *, resume: bool = False, progress: bo
     env = RingMultiAgentEnv(config=cfg.env_config, task=cfg.task)  # a clear error before Ray starts
     agents, obs_dim = list(env.possible_agents), int(env.observation_space(env.possible_agents[0]).shape[0])
     out.mkdir(parents=True, exist_ok=True)
-    meta = {"backend": "rllib", "algo": "ppo", "task": cfg.task, "train_config": asdict(cfg),
-            "env_config": env.config, "agents": agents, "versions": _versions(),
-            "command": command or " ".join(shlex.quote(a) for a in sys.argv)}
+    meta = {
+        "backend": "rllib",
+        "algo": "ppo",
+        "task": cfg.task,
+        "train_config": asdict(cfg),
+        "env_config": env.config,
+        "agents": agents,
+        "versions": _versions(),
+        "command": command or " ".join(shlex.quote(a) for a in sys.argv),
+    }
     write_json_atomic(out / "config.json", json.loads(json.dumps(meta, default=str)))
     t0 = time.perf_counter()
     rows = []
@@ -342,8 +409,14 @@ def train_rllib(cfg: RLlibConfig, out_dir, *, resume: bool = False, progress: bo
                 bar.update(max(new - steps, 0))
                 steps = new
                 ret = res.get("env_runners", {}).get("episode_return_mean")
-                rows.append((int(res["training_iteration"]), steps, None if ret is None else float(ret),
-                             round(time.perf_counter() - t0, 2)))
+                rows.append(
+                    (
+                        int(res["training_iteration"]),
+                        steps,
+                        None if ret is None else float(ret),
+                        round(time.perf_counter() - t0, 2),
+                    )
+                )
                 if steps >= cfg.timesteps:
                     break
             bar.close()
@@ -351,27 +424,50 @@ def train_rllib(cfg: RLlibConfig, out_dir, *, resume: bool = False, progress: bo
             pids = sorted({"shared"} if cfg.policies == "shared" else set(agents))
             for pid in pids:
                 owned = agents if pid == "shared" else [pid]
-                export_policy(algo.get_module(pid), out / f"policy_{pid}", policy_id=pid, agents=owned,
-                              obs_dim=obs_dim, meta={"task": cfg.task, "policies": cfg.policies})
+                export_policy(
+                    algo.get_module(pid),
+                    out / f"policy_{pid}",
+                    policy_id=pid,
+                    agents=owned,
+                    obs_dim=obs_dim,
+                    meta={"task": cfg.task, "policies": cfg.policies},
+                )
         finally:
             algo.stop()
     seconds = time.perf_counter() - t0
-    write_text_atomic(out / "progress.csv", "iteration,env_steps,episode_return_mean,seconds\n" + "".join(
-        f"{i},{s},{'' if r is None else repr(r)},{t}\n" for i, s, r, t in rows))
+    write_text_atomic(
+        out / "progress.csv",
+        "iteration,env_steps,episode_return_mean,seconds\n"
+        + "".join(f"{i},{s},{'' if r is None else repr(r)},{t}\n" for i, s, r, t in rows),
+    )
     policy = RLlibPolicy.load(out)
-    summary = {"backend": "rllib", "task": cfg.task, "policies": cfg.policies, "agents": agents,
-               "timesteps": rows[-1][1], "iterations": rows[-1][0], "seconds": round(seconds, 2),
-               "episode_return_mean": rows[-1][2], "policy_folders": sorted(p.parent.name for p in
-                                                                          out.glob("policy_*/rllib_policy.safetensors")),
-               "eval_dev_seeds": _evaluate(cfg, policy)}
+    summary = {
+        "backend": "rllib",
+        "task": cfg.task,
+        "policies": cfg.policies,
+        "agents": agents,
+        "timesteps": rows[-1][1],
+        "iterations": rows[-1][0],
+        "seconds": round(seconds, 2),
+        "episode_return_mean": rows[-1][2],
+        "policy_folders": sorted(p.parent.name for p in out.glob("policy_*/rllib_policy.safetensors")),
+        "eval_dev_seeds": _evaluate(cfg, policy),
+    }
     write_json_atomic(out / "train_summary.json", summary)
     return summary
 
 
 # `gsom-env train` flags of the SB3 settings (TrainConfig) that mean the same with RLlib's PPO
-SB3_FLAGS = {"learning_rate": "lr", "gamma": "gamma", "gae_lambda": "lambda_", "n_epochs": "num_epochs",
-             "batch_size": "minibatch_size", "ent_coef": "entropy_coeff", "clip_range": "clip_param",
-             "net_arch": "hidden"}
+SB3_FLAGS = {
+    "learning_rate": "lr",
+    "gamma": "gamma",
+    "gae_lambda": "lambda_",
+    "n_epochs": "num_epochs",
+    "batch_size": "minibatch_size",
+    "ent_coef": "entropy_coeff",
+    "clip_range": "clip_param",
+    "net_arch": "hidden",
+}
 
 
 def train_from_cli(a) -> dict:
@@ -388,16 +484,20 @@ def train_from_cli(a) -> dict:
     known = {f for f in RLlibConfig.__dataclass_fields__}
     unknown = sorted(set(a.train_config) - known)
     if unknown:
-        raise GsomError(f"unknown --train-config key(s) {unknown} for --backend rllib; valid: "
-                        f"{', '.join(sorted(known - set(own)))}")
+        raise GsomError(
+            f"unknown --train-config key(s) {unknown} for --backend rllib; valid: {', '.join(sorted(known - set(own)))}"
+        )
     values = dict(a.train_config)
     try:  # the SB3 TrainConfig flags that have an RLlib counterpart; any other one is refused, not ignored
         from dataclasses import fields
 
         from .train import TrainConfig
 
-        sb3_fields = [f.name for f in fields(TrainConfig) if f.name not in ("task", "algo", "timesteps", "seed",
-                                                                            "num_envs", "multi_agent", "env_config")]
+        sb3_fields = [
+            f.name
+            for f in fields(TrainConfig)
+            if f.name not in ("task", "algo", "timesteps", "seed", "num_envs", "multi_agent", "env_config")
+        ]
     except ImportError:  # pragma: no cover - agents.train always ships with agents
         sb3_fields = []
     for name in sb3_fields:
@@ -405,8 +505,10 @@ def train_from_cli(a) -> dict:
         if v is None:
             continue
         if name not in SB3_FLAGS:
-            raise GsomError(f"--{name.replace('_', '-')} is a Stable-Baselines3 setting; with --backend rllib give "
-                            f"RLlib's settings in --train-config (keys: {', '.join(sorted(known - set(own)))})")
+            raise GsomError(
+                f"--{name.replace('_', '-')} is a Stable-Baselines3 setting; with --backend rllib give "
+                f"RLlib's settings in --train-config (keys: {', '.join(sorted(known - set(own)))})"
+            )
         values[SB3_FLAGS[name]] = list(v) if isinstance(v, (list, tuple)) else v
     values = coerce_fields(RLlibConfig, values, "--train-config")
     cfg = RLlibConfig(task=a.task, timesteps=a.timesteps, seed=a.seed, env_config=a.config, **values)

@@ -78,21 +78,57 @@ from gsom_env.errors import GsomError
 
 from .protocol import DEV_SEEDS, FORCED_CONFIG, PROTOCOL_VERSION, episode_score
 
-__all__ = ["StudySpec", "Population", "Job", "METRICS", "STUDY_VERSION", "make_spec", "spread_ranges", "scale_table",
-           "select_population", "plan_jobs", "split_job", "run_job", "wave_growth", "linear_stability", "interval",
-           "assemble", "run_study", "UNCONTROLLED"]
+__all__ = [
+    "StudySpec",
+    "Population",
+    "Job",
+    "METRICS",
+    "STUDY_VERSION",
+    "make_spec",
+    "spread_ranges",
+    "scale_table",
+    "select_population",
+    "plan_jobs",
+    "split_job",
+    "run_job",
+    "wave_growth",
+    "linear_stability",
+    "interval",
+    "assemble",
+    "run_study",
+    "UNCONTROLLED",
+]
 
 STUDY_VERSION = "gsom_env-study-v1"
 UNCONTROLLED = "human"  # the controller that is uncontrolled traffic (agents.controllers.HumanBaseline)
-METRICS = ("mean_speed_mps", "speed_std_mps", "throughput_vph", "fd_spread_vph", "omega_mean", "omega_spread",
-           "recon_error", "wave_std_mps", "linear_growth_s2", "unstable_share", "wave_growth_per_s", "collision",
-           "min_gap_m", "score", "equilibrium_speed_mps")
+METRICS = (
+    "mean_speed_mps",
+    "speed_std_mps",
+    "throughput_vph",
+    "fd_spread_vph",
+    "omega_mean",
+    "omega_spread",
+    "recon_error",
+    "wave_std_mps",
+    "linear_growth_s2",
+    "unstable_share",
+    "wave_growth_per_s",
+    "collision",
+    "min_gap_m",
+    "score",
+    "equilibrium_speed_mps",
+)
 SPREAD_KEYS = ("tau_s", "beta_per_s", "s0_m", "time_gap_s", "v_free_mps", "accel_noise_mps2")
 TABLE_KEYS = ("tau_s", "beta_per_s", "s0_m", "T_s", "v_free_mps")
 _POSITIVE = ("tau_s", "time_gap_s", "T_s")  # the rest must stay >= 0
 # relative half-widths (half-range / centre) of the default DriverDistribution, for tasks with identical humans
-_DEFAULT_REL = {"tau_s": 0.4 / 1.2, "beta_per_s": 0.2 / 0.8, "s0_m": 2.0 / 5.0, "time_gap_s": 0.25 / 0.75,
-                "v_free_mps": 5.0 / 20.0}
+_DEFAULT_REL = {
+    "tau_s": 0.4 / 1.2,
+    "beta_per_s": 0.2 / 0.8,
+    "s0_m": 2.0 / 5.0,
+    "time_gap_s": 0.25 / 0.75,
+    "v_free_mps": 5.0 / 20.0,
+}
 WAVE_FLOOR_MPS = 0.01
 
 
@@ -126,8 +162,9 @@ class StudySpec:
     config: dict = field(default_factory=dict)
 
 
-def make_spec(task, av_shares, policies, episodes, *, human_spreads=None, lengths=None, drivers=None,
-              av_drivers=None, config=None) -> StudySpec:
+def make_spec(
+    task, av_shares, policies, episodes, *, human_spreads=None, lengths=None, drivers=None, av_drivers=None, config=None
+) -> StudySpec:
     """A checked :class:`StudySpec` (every value validated, duplicates refused)."""
     from gsom_env.envs.config import TASKS, make_env_config
     from gsom_env.validate import integer, number
@@ -137,35 +174,62 @@ def make_spec(task, av_shares, policies, episodes, *, human_spreads=None, length
     if task not in TASKS:
         raise GsomError(f"unknown task {task!r}; valid tasks: {', '.join(TASKS)}")
     shares = tuple(number(s, "--av-share value", lo=0.0, hi=1.0) for s in _nonempty(av_shares, "--av-share"))
-    spreads = (None,) if human_spreads is None else tuple(
-        number(h, "--human-spread value", lo=0.0, hi=100.0) for h in _nonempty(human_spreads, "--human-spread"))
+    spreads = (
+        (None,)
+        if human_spreads is None
+        else tuple(
+            number(h, "--human-spread value", lo=0.0, hi=100.0) for h in _nonempty(human_spreads, "--human-spread")
+        )
+    )
     pols = tuple(str(p).strip() for p in _nonempty(policies, "--policy"))
     for p in pols:
         policy_kind(p)  # a clear error for an unknown policy
     n = integer(episodes, "--episodes", lo=1, hi=len(DEV_SEEDS))
-    lens = None if lengths is None else tuple(number(L, "--lengths value", lo=0.0, lo_open=True, hi=1e6)
-                                              for L in _nonempty(lengths, "--lengths"))
-    for name, values in (("--av-share", shares), ("--human-spread", spreads), ("--policy", pols),
-                         ("--lengths", lens or ())):
+    lens = (
+        None
+        if lengths is None
+        else tuple(number(L, "--lengths value", lo=0.0, lo_open=True, hi=1e6) for L in _nonempty(lengths, "--lengths"))
+    )
+    for name, values in (
+        ("--av-share", shares),
+        ("--human-spread", spreads),
+        ("--policy", pols),
+        ("--lengths", lens or ()),
+    ):
         if len(set(values)) != len(values):
             raise GsomError(f"{name} lists a value twice: {list(values)}")
     cfg = dict(config or {})
-    clash = sorted(set(cfg) & {"num_avs", "av_share", "human_distribution", "drivers_csv", "av_drivers_csv",
-                               "av_policy", "ring_length_m"})
+    clash = sorted(
+        set(cfg)
+        & {"num_avs", "av_share", "human_distribution", "drivers_csv", "av_drivers_csv", "av_policy", "ring_length_m"}
+    )
     if clash:
-        raise GsomError(f"--config keys {clash} are set by the study's own flags (--av-share, --human-spread, "
-                        "--drivers, --av-drivers, --lengths, --policy)")
+        raise GsomError(
+            f"--config keys {clash} are set by the study's own flags (--av-share, --human-spread, "
+            "--drivers, --av-drivers, --lengths, --policy)"
+        )
     base = make_env_config(cfg, task)
     N = base.num_vehicles
     for s in shares:
         if s > 0 and round(s * N) < 1:
-            raise GsomError(f"--av-share {s:g} gives no AV among {N} vehicles (round(s N) = 0); use a share of at "
-                            f"least {1 / (2 * N):.3f}, or 0 for uncontrolled traffic")
+            raise GsomError(
+                f"--av-share {s:g} gives no AV among {N} vehicles (round(s N) = 0); use a share of at "
+                f"least {1 / (2 * N):.3f}, or 0 for uncontrolled traffic"
+            )
     for p in (drivers, av_drivers):
         if p is not None and not Path(p).is_file():
             raise GsomError(f"drivers table {p} not found; give the drivers.csv written by `gsom-env attributes`")
-    return StudySpec(task, shares, pols, n, spreads, lens, None if drivers is None else str(drivers),
-                     None if av_drivers is None else str(av_drivers), cfg)
+    return StudySpec(
+        task,
+        shares,
+        pols,
+        n,
+        spreads,
+        lens,
+        None if drivers is None else str(drivers),
+        None if av_drivers is None else str(av_drivers),
+        cfg,
+    )
 
 
 def _nonempty(values, name) -> list:
@@ -186,9 +250,11 @@ def spread_ranges(base, h: float) -> dict:
         bad = new[0] <= 0 if name in _POSITIVE else new[0] < 0
         if bad:
             limit = c / ((hi - lo) / 2.0)
-            raise GsomError(f"--human-spread {h:g} stretches {name} [{lo:g}, {hi:g}] to [{new[0]:.3g}, {new[1]:.3g}], "
-                            f"outside the model's domain; the largest valid spread here is "
-                            f"{'below ' if name in _POSITIVE else ''}{limit:.3g}")
+            raise GsomError(
+                f"--human-spread {h:g} stretches {name} [{lo:g}, {hi:g}] to [{new[0]:.3g}, {new[1]:.3g}], "
+                f"outside the model's domain; the largest valid spread here is "
+                f"{'below ' if name in _POSITIVE else ''}{limit:.3g}"
+            )
         out[name] = [new[0], new[1]]
     out["length_m"] = [float(v) for v in base.length_m]
     return out
@@ -228,8 +294,10 @@ def scale_table(df, h: float):
         med = float(np.median(x))
         y = med + h * (x - med)
         if (y <= 0).any() if c in _POSITIVE else (y < 0).any():
-            raise GsomError(f"--human-spread {h:g} moves calibrated {c} values outside the model's domain "
-                            f"(min {y.min():.3g}); use a spread <= 1 with --drivers")
+            raise GsomError(
+                f"--human-spread {h:g} moves calibrated {c} values outside the model's domain "
+                f"(min {y.min():.3g}); use a spread <= 1 with --drivers"
+            )
         out[c] = y
     return out
 
@@ -305,21 +373,30 @@ def plan_jobs(spec: StudySpec, *, scatter_episodes: int = 2) -> list[Job]:
         trained_share = policy_interface(runner, spec.task).get("av_share")
         slot_share = [lo_share, hi_share] if trained_share is None else [float(x) for x in trained_share]
         if trained_share is not None and round(max(shares) * N) > round(slot_share[1] * N):
-            raise GsomError(f"{runner} drives at most {round(slot_share[1] * N)} AVs (trained with av_share "
-                            f"{trained_share}); the grid asks for {round(max(shares) * N)}")
+            raise GsomError(
+                f"{runner} drives at most {round(slot_share[1] * N)} AVs (trained with av_share "
+                f"{trained_share}); the grid asks for {round(max(shares) * N)}"
+            )
         for h in spec.human_spreads:
             over = {**face, **spec.config, **FORCED_CONFIG}
             over.setdefault("gap_scale_m", base.gap_scale)  # the task's observation scaling at every length
-            over.update({"av_share": slot_share, "num_avs": None, "max_ring_length_m": longest,
-                         "av_policy": "human" if runner == UNCONTROLLED else "external"})
+            over.update(
+                {
+                    "av_share": slot_share,
+                    "num_avs": None,
+                    "max_ring_length_m": longest,
+                    "av_policy": "human" if runner == UNCONTROLLED else "external",
+                }
+            )
             humans = None
             if spec.drivers:
                 humans = make_population(spec.drivers, "HV", h)
             elif h is not None:
                 over["human_distribution"] = spread_ranges(base_distribution(base), h)
             eps = tuple((s, int(round(s * N)), L, int(seed)) for s in sorted(shares) for L in lengths for seed in seeds)
-            jobs.append(Job(spec.task, runner, h, over, humans, avs, eps, tuple(int(x) for x in
-                                                                                 seeds[:scatter_episodes])))
+            jobs.append(
+                Job(spec.task, runner, h, over, humans, avs, eps, tuple(int(x) for x in seeds[:scatter_episodes]))
+            )
     return jobs
 
 
@@ -411,19 +488,39 @@ def _episode_end(core, e: int) -> tuple:
     L = float(core.ring.ring_length_m[e])
     growth, unstable = linear_stability(params, L, ovm)
     pts = core.fd_scatter(e).copy()
-    extra = {"omega_mean": float(pts[:, 3].mean()) if len(pts) else None, "linear_growth_s2": growth,
-             "unstable_share": unstable,
-             "wave_growth_per_s": wave_growth(core.speed_history(e), float(core.config.cell_dt_s))}
+    extra = {
+        "omega_mean": float(pts[:, 3].mean()) if len(pts) else None,
+        "linear_growth_s2": growth,
+        "unstable_share": unstable,
+        "wave_growth_per_s": wave_growth(core.speed_history(e), float(core.config.cell_dt_s)),
+    }
     return core.episode_summary(e), extra, pts
 
 
 def _record(s: dict, extra: dict, share, a, L, seed, job: Job) -> dict:
-    rec = {"seed": int(seed), "av_share": float(share), "num_avs": int(a), "human_spread": job.spread,
-           "ring_length_m": s["ring_length_m"], "length_drawn": L is None, "runner": job.runner,
-           "steps": s["steps"], "collision": float(s["collision"]),
-           "score": episode_score(s["mean_speed_mps"], s["speed_std_mps"], s["equilibrium_speed_mps"])}
-    for k in ("mean_speed_mps", "speed_std_mps", "throughput_vph", "fd_spread_vph", "omega_spread", "recon_error",
-              "wave_std_mps", "min_gap_m", "equilibrium_speed_mps"):
+    rec = {
+        "seed": int(seed),
+        "av_share": float(share),
+        "num_avs": int(a),
+        "human_spread": job.spread,
+        "ring_length_m": s["ring_length_m"],
+        "length_drawn": L is None,
+        "runner": job.runner,
+        "steps": s["steps"],
+        "collision": float(s["collision"]),
+        "score": episode_score(s["mean_speed_mps"], s["speed_std_mps"], s["equilibrium_speed_mps"]),
+    }
+    for k in (
+        "mean_speed_mps",
+        "speed_std_mps",
+        "throughput_vph",
+        "fd_spread_vph",
+        "omega_spread",
+        "recon_error",
+        "wave_std_mps",
+        "min_gap_m",
+        "equilibrium_speed_mps",
+    ):
         rec[k] = s[k]
     rec.update(extra)
     return rec
@@ -492,21 +589,40 @@ def assemble(spec: StudySpec, records: list[dict]) -> list[dict]:
         for h in spec.human_spreads:
             for s in spec.av_shares:
                 for L in spec.lengths or (None,):
-                    eps = sorted(index.get((_runner(p, s), h, float(s), None if L is None else float(L)), []),
-                                 key=lambda r: r["seed"])
+                    eps = sorted(
+                        index.get((_runner(p, s), h, float(s), None if L is None else float(L)), []),
+                        key=lambda r: r["seed"],
+                    )
                     if len(eps) != spec.episodes:
-                        raise GsomError(f"internal: point ({p}, spread {h}, share {s}, length {L}) has {len(eps)} "
-                                        f"episodes, expected {spec.episodes}")
-                    points.append({"policy": p, "av_share": float(s), "num_avs": eps[0]["num_avs"],
-                                   "human_spread": h, "ring_length_m": None if L is None else float(L),
-                                   "uncontrolled": _runner(p, s) == UNCONTROLLED,
-                                   "metrics": {m: interval([e.get(m) for e in eps]) for m in METRICS},
-                                   "episodes": eps})
+                        raise GsomError(
+                            f"internal: point ({p}, spread {h}, share {s}, length {L}) has {len(eps)} "
+                            f"episodes, expected {spec.episodes}"
+                        )
+                    points.append(
+                        {
+                            "policy": p,
+                            "av_share": float(s),
+                            "num_avs": eps[0]["num_avs"],
+                            "human_spread": h,
+                            "ring_length_m": None if L is None else float(L),
+                            "uncontrolled": _runner(p, s) == UNCONTROLLED,
+                            "metrics": {m: interval([e.get(m) for e in eps]) for m in METRICS},
+                            "episodes": eps,
+                        }
+                    )
     return points
 
 
-def run_study(spec: StudySpec, out_dir, *, backend: str = "local", address: str | None = None,
-              progress: bool = True, force: bool = False, num_cpus: int | None = None) -> dict:
+def run_study(
+    spec: StudySpec,
+    out_dir,
+    *,
+    backend: str = "local",
+    address: str | None = None,
+    progress: bool = True,
+    force: bool = False,
+    num_cpus: int | None = None,
+) -> dict:
     """Run the grid on ``backend`` ('local' or 'ray'); write study.json, study.md and PNGs in ``out_dir``."""
     from tqdm.auto import tqdm
 
@@ -532,35 +648,58 @@ def run_study(spec: StudySpec, out_dir, *, backend: str = "local", address: str 
         from .ray_backend import map_jobs
 
         pieces = [p for j in jobs for p in split_job(j)]
-        results = map_jobs(run_job, [(p,) for p in pieces], address=address, num_cpus=num_cpus,
-                           on_result=lambda i, r: bar.update(len(pieces[i].episodes)))
+        results = map_jobs(
+            run_job,
+            [(p,) for p in pieces],
+            address=address,
+            num_cpus=num_cpus,
+            on_result=lambda i, r: bar.update(len(pieces[i].episodes)),
+        )
         tasks = len(pieces)
     bar.close()
     here = code_hash()
     other = sorted({r["code"] for r in results} - {here})
     if other:
-        raise GsomError(f"the Ray workers run other gsom_env sources (code hash {other[0]}, here {here}): install the "
-                        "same checkout on every node (docs/studies.md)")
+        raise GsomError(
+            f"the Ray workers run other gsom_env sources (code hash {other[0]}, here {here}): install the "
+            "same checkout on every node (docs/studies.md)"
+        )
     records = [rec for r in results for rec in r["records"]]
     scatter: dict = {}
     for j, r in zip(jobs if backend == "local" else pieces, results):
         for k, pts in r["scatter"].items():
             scatter[(j.runner, j.spread, k)] = pts
     points = assemble(spec, records)
-    result = {"study_version": STUDY_VERSION, "protocol_version": PROTOCOL_VERSION, "task": spec.task,
-              "grid": {"av_share": list(spec.av_shares), "human_spread": list(spec.human_spreads),
-                       "policies": list(spec.policies),
-                       "lengths": "drawn" if spec.lengths is None else list(spec.lengths), "episodes": spec.episodes},
-              "seeds": list(DEV_SEEDS[: spec.episodes]),
-              "seed_rule": "every point runs the protocol's development seeds DEV_SEEDS[:episodes] (common random "
-                           "numbers); an episode with seed s is a single env reset with seed s",
-              "populations": {"humans": None if spec.drivers is None else
-                              make_population(spec.drivers, "HV").describe(),
-                              "avs": None if spec.av_drivers is None else
-                              make_population(spec.av_drivers, "AV").describe()},
-              "config": spec.config, "points": points,
-              "run": {"backend": backend, "address": address, "jobs": len(jobs), "tasks": tasks,
-                      "episodes": total, "wall_s": round(time.perf_counter() - t0, 2),
-                      "code_version": code_version(), "code_hash": here}}
+    result = {
+        "study_version": STUDY_VERSION,
+        "protocol_version": PROTOCOL_VERSION,
+        "task": spec.task,
+        "grid": {
+            "av_share": list(spec.av_shares),
+            "human_spread": list(spec.human_spreads),
+            "policies": list(spec.policies),
+            "lengths": "drawn" if spec.lengths is None else list(spec.lengths),
+            "episodes": spec.episodes,
+        },
+        "seeds": list(DEV_SEEDS[: spec.episodes]),
+        "seed_rule": "every point runs the protocol's development seeds DEV_SEEDS[:episodes] (common random "
+        "numbers); an episode with seed s is a single env reset with seed s",
+        "populations": {
+            "humans": None if spec.drivers is None else make_population(spec.drivers, "HV").describe(),
+            "avs": None if spec.av_drivers is None else make_population(spec.av_drivers, "AV").describe(),
+        },
+        "config": spec.config,
+        "points": points,
+        "run": {
+            "backend": backend,
+            "address": address,
+            "jobs": len(jobs),
+            "tasks": tasks,
+            "episodes": total,
+            "wall_s": round(time.perf_counter() - t0, 2),
+            "code_version": code_version(),
+            "code_hash": here,
+        },
+    }
     write_study(out, result, scatter)
     return result

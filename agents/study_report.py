@@ -22,14 +22,27 @@ from gsom_env.fileio import atomic_path, write_json_atomic, write_text_atomic
 
 __all__ = ["check_out", "write_study", "markdown", "COLUMNS", "IMPACT"]
 
-COLUMNS = (("mean_speed_mps", "mean speed (m/s)", 2), ("speed_std_mps", "speed std (m/s)", 2),
-           ("throughput_vph", "throughput (veh/h)", 0), ("fd_spread_vph", "FD spread (veh/h)", 1),
-           ("omega_mean", "omega mean", 2), ("omega_spread", "omega spread", 2), ("recon_error", "E_FD (%)", 1),
-           ("linear_growth_s2", "linear growth (s^2)", 2), ("unstable_share", "unstable share", 2),
-           ("wave_growth_per_s", "wave growth (1/s)", 4), ("collision", "collisions", 2))
-IMPACT = (("mean_speed_mps", "mean speed (m/s)"), ("speed_std_mps", "speed std (m/s)"),
-          ("throughput_vph", "throughput (veh/h)"), ("fd_spread_vph", "FD spread (veh/h)"),
-          ("omega_spread", "omega spread"), ("wave_growth_per_s", "measured wave growth (1/s)"))
+COLUMNS = (
+    ("mean_speed_mps", "mean speed (m/s)", 2),
+    ("speed_std_mps", "speed std (m/s)", 2),
+    ("throughput_vph", "throughput (veh/h)", 0),
+    ("fd_spread_vph", "FD spread (veh/h)", 1),
+    ("omega_mean", "omega mean", 2),
+    ("omega_spread", "omega spread", 2),
+    ("recon_error", "E_FD (%)", 1),
+    ("linear_growth_s2", "linear growth (s^2)", 2),
+    ("unstable_share", "unstable share", 2),
+    ("wave_growth_per_s", "wave growth (1/s)", 4),
+    ("collision", "collisions", 2),
+)
+IMPACT = (
+    ("mean_speed_mps", "mean speed (m/s)"),
+    ("speed_std_mps", "speed std (m/s)"),
+    ("throughput_vph", "throughput (veh/h)"),
+    ("fd_spread_vph", "FD spread (veh/h)"),
+    ("omega_spread", "omega spread"),
+    ("wave_growth_per_s", "measured wave growth (1/s)"),
+)
 _OUTPUTS = ("study.json", "study.md")
 
 
@@ -38,8 +51,9 @@ def check_out(out: Path, force: bool) -> None:
         raise OutputError(f"--out {out} is a file; give a folder")
     for f in _OUTPUTS:
         if (out / f).exists() and not force:
-            raise OutputError(f"{out / f} exists: refusing to overwrite a study; pass --force to replace it or choose "
-                              "another --out")
+            raise OutputError(
+                f"{out / f} exists: refusing to overwrite a study; pass --force to replace it or choose another --out"
+            )
 
 
 def _slug(text) -> str:
@@ -86,18 +100,24 @@ def _points(result, **match) -> list:
 def markdown(result: dict) -> str:
     g = result["grid"]
     seeds = result["seeds"]
-    lines = [f"# Heterogeneity study: {result['task']}", "",
-             f"AV share {g['av_share']} x human spread {g['human_spread']} x policies {g['policies']} x ring length "
-             f"{g['lengths']}; {g['episodes']} episodes per point on the development seeds {seeds[0]}-{seeds[-1]} "
-             f"(`{result['protocol_version']}`, failsafe on). Mean ± 95 % half-width over the episodes "
-             "(t-interval). AV share 0 is uncontrolled traffic, the same episodes for every policy; `human` is "
-             "uncontrolled traffic at every share (the AV slots drive as themselves). Definitions: docs/studies.md "
-             "and `agents/study.py`.", ""]
+    lines = [
+        f"# Heterogeneity study: {result['task']}",
+        "",
+        f"AV share {g['av_share']} x human spread {g['human_spread']} x policies {g['policies']} x ring length "
+        f"{g['lengths']}; {g['episodes']} episodes per point on the development seeds {seeds[0]}-{seeds[-1]} "
+        f"(`{result['protocol_version']}`, failsafe on). Mean ± 95 % half-width over the episodes "
+        "(t-interval). AV share 0 is uncontrolled traffic, the same episodes for every policy; `human` is "
+        "uncontrolled traffic at every share (the AV slots drive as themselves). Definitions: docs/studies.md "
+        "and `agents/study.py`.",
+        "",
+    ]
     pops = result["populations"]
     for role, p in (("humans", pops["humans"]), ("AVs", pops["avs"])):
         if p:
-            lines.append(f"- {role}: calibrated population `{p['source']}` ({p['rows']} {p['role']} rows, sha256 "
-                         f"{p['sha256'][:12]})")
+            lines.append(
+                f"- {role}: calibrated population `{p['source']}` ({p['rows']} {p['role']} rows, sha256 "
+                f"{p['sha256'][:12]})"
+            )
     if result["config"]:
         lines.append(f"- env overrides: `{result['config']}`")
     lines.append("")
@@ -105,19 +125,29 @@ def markdown(result: dict) -> str:
     for h in g["human_spread"]:
         for L in _lengths(result):
             where = "the task's humans" if h is None else f"human spread {h:g}"
-            lines += [f"## {where}, ring length {'drawn from the task range' if L is None else f'{L:g} m'}", "",
-                      head, "|---|---|" + "---|" * len(COLUMNS)]
+            lines += [
+                f"## {where}, ring length {'drawn from the task range' if L is None else f'{L:g} m'}",
+                "",
+                head,
+                "|---|---|" + "---|" * len(COLUMNS),
+            ]
             for p in _points(result, human_spread=h, ring_length_m=L):
                 avs = "no AV" if p["num_avs"] == 0 else f"{p['num_avs']} AVs"
-                lines.append(f"| {p['policy']} | {p['av_share']:g} ({avs}) | "
-                             + " | ".join(_fmt(p["metrics"][k], d) for k, _, d in COLUMNS) + " |")
+                lines.append(
+                    f"| {p['policy']} | {p['av_share']:g} ({avs}) | "
+                    + " | ".join(_fmt(p["metrics"][k], d) for k, _, d in COLUMNS)
+                    + " |"
+                )
             lines.append("")
         lines += [f"![impact of AV share, {_spread_name(h)}](impact_{_spread_name(h)}.png)", ""]
     for i, p in enumerate(g["policies"]):
         lines += [f"![FD scatter coloured by omega: {p}](fd_{i}_{_slug(p)}.png)", ""]
     run = result["run"]
-    lines += [f"Run: backend `{run['backend']}`, {run['episodes']} episodes in {run['jobs']} batched jobs "
-              f"({run['tasks']} tasks), {run['wall_s']:.1f} s, code {run['code_version']}.", ""]
+    lines += [
+        f"Run: backend `{run['backend']}`, {run['episodes']} episodes in {run['jobs']} batched jobs "
+        f"({run['tasks']} tasks), {run['wall_s']:.1f} s, code {run['code_version']}.",
+        "",
+    ]
     return "\n".join(lines)
 
 
@@ -147,9 +177,17 @@ def _impact_plot(result: dict, h, path: Path) -> None:
                 y = [p["metrics"][key]["mean"] for p in pts]
                 e = [p["metrics"][key]["ci95"] for p in pts]
                 ok = [k for k, v in enumerate(y) if v is not None]
-                ax.errorbar([x[k] for k in ok], [y[k] for k in ok], yerr=[e[k] for k in ok], color=f"C{i}",
-                            ls=styles[j % len(styles)], marker="o", ms=4, capsize=3,
-                            label=pol if L is None else f"{pol}, {L:g} m")
+                ax.errorbar(
+                    [x[k] for k in ok],
+                    [y[k] for k in ok],
+                    yerr=[e[k] for k in ok],
+                    color=f"C{i}",
+                    ls=styles[j % len(styles)],
+                    marker="o",
+                    ms=4,
+                    capsize=3,
+                    label=pol if L is None else f"{pol}, {L:g} m",
+                )
                 ax.set_xlabel("AV share")
                 ax.set_ylabel(label)
     axes[0, 0].legend(fontsize=7)
@@ -168,30 +206,56 @@ def _fd_plot(result: dict, policy: str, scatter: dict, path: Path) -> None:
     for r, h in enumerate(spreads):
         for c, s in enumerate(shares):
             runner = "human" if s == 0 else policy
-            parts = [v for (run, sp, key), v in scatter.items() if run == runner and sp == h
-                     and key.split("|")[0] == repr(float(s))]
+            parts = [
+                v
+                for (run, sp, key), v in scatter.items()
+                if run == runner and sp == h and key.split("|")[0] == repr(float(s))
+            ]
             if parts:
                 panels[(r, c)] = np.concatenate(parts)
     allv = np.concatenate([v[:, 3] for v in panels.values()]) if panels else np.zeros(1)
-    lo, hi = (np.percentile(allv, [2, 98]) if allv.size > 1 else (0.0, 1.0))
+    lo, hi = np.percentile(allv, [2, 98]) if allv.size > 1 else (0.0, 1.0)
     if hi <= lo:
         hi = lo + 1e-6
-    fig, axes = plt.subplots(len(spreads), len(shares), figsize=(max(2.8 * len(shares) + 1.2, 6.5),
-                                                                 2.5 * len(spreads) + 0.9),
-                             squeeze=False, sharex=True, sharey=True, layout="constrained")
+    fig, axes = plt.subplots(
+        len(spreads),
+        len(shares),
+        figsize=(max(2.8 * len(shares) + 1.2, 6.5), 2.5 * len(spreads) + 0.9),
+        squeeze=False,
+        sharex=True,
+        sharey=True,
+        layout="constrained",
+    )
     sc = None
     for r, h in enumerate(spreads):
         for c, s in enumerate(shares):
             ax = axes[r, c]
             pts = panels.get((r, c))
             if pts is not None and len(pts):
-                sc = ax.scatter(pts[:, 0] * 1000, pts[:, 1] * 3600, c=pts[:, 3], s=3, cmap="viridis", vmin=lo,
-                                vmax=hi, rasterized=True)
-            point = next((p for p in result["points"] if p["policy"] == policy and p["human_spread"] == h
-                          and p["av_share"] == s), None)
+                sc = ax.scatter(
+                    pts[:, 0] * 1000,
+                    pts[:, 1] * 3600,
+                    c=pts[:, 3],
+                    s=3,
+                    cmap="viridis",
+                    vmin=lo,
+                    vmax=hi,
+                    rasterized=True,
+                )
+            point = next(
+                (
+                    p
+                    for p in result["points"]
+                    if p["policy"] == policy and p["human_spread"] == h and p["av_share"] == s
+                ),
+                None,
+            )
             spread = point["metrics"]["fd_spread_vph"]["mean"] if point else None
-            ax.set_title(f"share {s:g}, {'task' if h is None else f'h {h:g}'}"
-                         + (f"\nFD spread {spread:.0f} veh/h" if spread is not None else ""), fontsize=7)
+            ax.set_title(
+                f"share {s:g}, {'task' if h is None else f'h {h:g}'}"
+                + (f"\nFD spread {spread:.0f} veh/h" if spread is not None else ""),
+                fontsize=7,
+            )
             if r == len(spreads) - 1:
                 ax.set_xlabel("density (veh/km)", fontsize=7)
             if c == 0:
@@ -199,7 +263,8 @@ def _fd_plot(result: dict, policy: str, scatter: dict, path: Path) -> None:
             ax.tick_params(labelsize=6)
     if sc is not None:
         fig.colorbar(sc, ax=axes, shrink=0.8, label="omega")
-    fig.suptitle(f"{result['task']}: FD scatter coloured by omega, policy {policy} (first episodes of each setting)",
-                 fontsize=9)
+    fig.suptitle(
+        f"{result['task']}: FD scatter coloured by omega, policy {policy} (first episodes of each setting)", fontsize=9
+    )
     _save(fig, path)
     plt.close(fig)

@@ -80,12 +80,26 @@ class TrainConfig:
 
         if self.algo not in ALGOS:
             raise GsomError(f"unknown algo {self.algo!r}; use one of {ALGOS}")
-        for k, lo in (("timesteps", 1), ("num_envs", 1), ("eval_envs", 1), ("eval_freq_steps", 1),
-                      ("checkpoint_freq_steps", 1), ("n_steps", 2), ("batch_size", 2), ("n_epochs", 1)):
+        for k, lo in (
+            ("timesteps", 1),
+            ("num_envs", 1),
+            ("eval_envs", 1),
+            ("eval_freq_steps", 1),
+            ("checkpoint_freq_steps", 1),
+            ("n_steps", 2),
+            ("batch_size", 2),
+            ("n_epochs", 1),
+        ):
             setattr(self, k, integer(getattr(self, k), f"train config {k}", lo=lo))
-        for k, lo, hi in (("learning_rate", 0.0, 1.0), ("gamma", 0.0, 1.0), ("gae_lambda", 0.0, 1.0),
-                          ("ent_coef", 0.0, 1.0), ("clip_range", 0.0, 10.0), ("log_std_init", -20.0, 5.0),
-                          ("residual_mps", 0.0, 50.0)):
+        for k, lo, hi in (
+            ("learning_rate", 0.0, 1.0),
+            ("gamma", 0.0, 1.0),
+            ("gae_lambda", 0.0, 1.0),
+            ("ent_coef", 0.0, 1.0),
+            ("clip_range", 0.0, 10.0),
+            ("log_std_init", -20.0, 5.0),
+            ("residual_mps", 0.0, 50.0),
+        ):
             setattr(self, k, number(getattr(self, k), f"train config {k}", lo=lo, hi=hi))
         self.net_arch = tuple(integer(w, "train config net_arch", lo=1, hi=8192) for w in self.net_arch)
         if self.lr_schedule not in ("constant", "linear"):
@@ -103,9 +117,15 @@ def _versions() -> dict:
 
     from .evaluate import code_version
 
-    return {"python": platform.python_version(), "numpy": np.__version__, "torch": torch.__version__,
-            "gymnasium": gymnasium.__version__, "stable_baselines3": stable_baselines3.__version__,
-            "gsom_env": gsom_env.__version__, "code_version": code_version()}
+    return {
+        "python": platform.python_version(),
+        "numpy": np.__version__,
+        "torch": torch.__version__,
+        "gymnasium": gymnasium.__version__,
+        "stable_baselines3": stable_baselines3.__version__,
+        "gsom_env": gsom_env.__version__,
+        "code_version": code_version(),
+    }
 
 
 def make_vec_env(cfg: TrainConfig, num_envs: int, seed: int):
@@ -123,15 +143,19 @@ def make_vec_env(cfg: TrainConfig, num_envs: int, seed: int):
 
         from .residual import ResidualVecEnv
 
-        venv = ResidualVecEnv(venv, make_config(cfg.env_config, cfg.task), base=cfg.residual_on,
-                              residual_mps=cfg.residual_mps)
+        venv = ResidualVecEnv(
+            venv, make_config(cfg.env_config, cfg.task), base=cfg.residual_on, residual_mps=cfg.residual_mps
+        )
     return venv
 
 
 def latest_checkpoint(folder: Path):
     """The ``checkpoints/step_N`` folder with the largest N, or None."""
-    steps = sorted((int(p.name.split("_")[1]), p) for p in Path(folder).glob("step_*")
-                   if p.is_dir() and p.name.split("_")[1].isdigit() and (p / "optimizer.safetensors").exists())
+    steps = sorted(
+        (int(p.name.split("_")[1]), p)
+        for p in Path(folder).glob("step_*")
+        if p.is_dir() and p.name.split("_")[1].isdigit() and (p / "optimizer.safetensors").exists()
+    )
     return steps[-1][1] if steps else None
 
 
@@ -141,11 +165,21 @@ def _callbacks(cfg, out, meta, venv_norm):
     from .policy_io import Normalization, save_optimizer, save_policy_folder
 
     def save(model, folder, with_optimizer):
-        save_policy_folder(folder, model, Normalization.from_vecnormalize(venv_norm), meta, algo=cfg.algo,
-                           net_arch=cfg.net_arch, log_std_init=cfg.log_std_init)
+        save_policy_folder(
+            folder,
+            model,
+            Normalization.from_vecnormalize(venv_norm),
+            meta,
+            algo=cfg.algo,
+            net_arch=cfg.net_arch,
+            log_std_init=cfg.log_std_init,
+        )
         if with_optimizer:
-            save_optimizer(Path(folder) / "optimizer.safetensors", model.policy.optimizer,
-                           {"num_timesteps": int(model.num_timesteps), "n_updates": int(getattr(model, "_n_updates", 0))})
+            save_optimizer(
+                Path(folder) / "optimizer.safetensors",
+                model.policy.optimizer,
+                {"num_timesteps": int(model.num_timesteps), "n_updates": int(getattr(model, "_n_updates", 0))},
+            )
 
     class Checkpoints(BaseCallback):
         def __init__(self, every):
@@ -189,7 +223,9 @@ def _callbacks(cfg, out, meta, venv_norm):
     return save, Checkpoints, Best, Traffic
 
 
-def train(cfg: TrainConfig, out_dir, *, resume: bool = False, progress: bool = True, command: str | None = None) -> dict:
+def train(
+    cfg: TrainConfig, out_dir, *, resume: bool = False, progress: bool = True, command: str | None = None
+) -> dict:
     """Train, save (safe format), return a summary (timesteps, seconds, final eval)."""
     import torch
     from stable_baselines3 import PPO, SAC
@@ -206,10 +242,12 @@ def train(cfg: TrainConfig, out_dir, *, resume: bool = False, progress: bool = T
     out.mkdir(parents=True, exist_ok=True)
     torch.set_num_threads(1)
     env_cfg = make_config(cfg.env_config, cfg.task)
-    venv = VecNormalize(VecMonitor(make_vec_env(cfg, cfg.num_envs, cfg.seed)), norm_obs=True, norm_reward=True,
-                        gamma=cfg.gamma)
-    eval_env = VecNormalize(VecMonitor(make_vec_env(cfg, cfg.eval_envs, DEV_SEEDS[0])), norm_obs=True,
-                            norm_reward=False, training=False)
+    venv = VecNormalize(
+        VecMonitor(make_vec_env(cfg, cfg.num_envs, cfg.seed)), norm_obs=True, norm_reward=True, gamma=cfg.gamma
+    )
+    eval_env = VecNormalize(
+        VecMonitor(make_vec_env(cfg, cfg.eval_envs, DEV_SEEDS[0])), norm_obs=True, norm_reward=False, training=False
+    )
     latest = latest_checkpoint(out / "checkpoints") if resume else None
     if resume and latest is None:
         print(f"no checkpoint in {out / 'checkpoints'}: starting from scratch", file=sys.stderr)
@@ -217,15 +255,38 @@ def train(cfg: TrainConfig, out_dir, *, resume: bool = False, progress: bool = T
     lr = cfg.learning_rate if cfg.lr_schedule == "constant" else (lambda progress: cfg.learning_rate * progress)
     model: PPO | SAC
     if cfg.algo == "ppo":
-        model = PPO("MlpPolicy", venv, learning_rate=lr, n_steps=cfg.n_steps, batch_size=cfg.batch_size,
-                    n_epochs=cfg.n_epochs, gamma=cfg.gamma, gae_lambda=cfg.gae_lambda, ent_coef=cfg.ent_coef,
-                    clip_range=cfg.clip_range, policy_kwargs=policy_kwargs, tensorboard_log=str(out / "tb"),
-                    seed=cfg.seed, device="cpu", verbose=0)
+        model = PPO(
+            "MlpPolicy",
+            venv,
+            learning_rate=lr,
+            n_steps=cfg.n_steps,
+            batch_size=cfg.batch_size,
+            n_epochs=cfg.n_epochs,
+            gamma=cfg.gamma,
+            gae_lambda=cfg.gae_lambda,
+            ent_coef=cfg.ent_coef,
+            clip_range=cfg.clip_range,
+            policy_kwargs=policy_kwargs,
+            tensorboard_log=str(out / "tb"),
+            seed=cfg.seed,
+            device="cpu",
+            verbose=0,
+        )
     else:
         policy_kwargs.pop("log_std_init")
-        model = SAC("MlpPolicy", venv, learning_rate=lr, gamma=cfg.gamma, policy_kwargs=policy_kwargs,
-                    tensorboard_log=str(out / "tb"), seed=cfg.seed, device="cpu", train_freq=1,
-                    gradient_steps=max(1, cfg.num_envs // 8), verbose=0)
+        model = SAC(
+            "MlpPolicy",
+            venv,
+            learning_rate=lr,
+            gamma=cfg.gamma,
+            policy_kwargs=policy_kwargs,
+            tensorboard_log=str(out / "tb"),
+            seed=cfg.seed,
+            device="cpu",
+            train_freq=1,
+            gradient_steps=max(1, cfg.num_envs // 8),
+            verbose=0,
+        )
     remaining = cfg.timesteps
     if latest is not None:
         loaded = load_policy_folder(latest)
@@ -236,25 +297,50 @@ def train(cfg: TrainConfig, out_dir, *, resume: bool = False, progress: bool = T
         if loaded.norm is not None:
             loaded.norm.to_vecnormalize(venv)
         remaining = max(cfg.timesteps - model.num_timesteps, 0)
-    meta = {"task": cfg.task, "algo": cfg.algo, "train_config": asdict(cfg), "versions": _versions(),
-            "command": command or " ".join(shlex.quote(a) for a in sys.argv), "resumed_from": str(latest or ""),
-            "env_config": env_cfg}
+    meta = {
+        "task": cfg.task,
+        "algo": cfg.algo,
+        "train_config": asdict(cfg),
+        "versions": _versions(),
+        "command": command or " ".join(shlex.quote(a) for a in sys.argv),
+        "resumed_from": str(latest or ""),
+        "env_config": env_cfg,
+    }
     save, Checkpoints, Best, Traffic = _callbacks(cfg, out, meta, venv)
     n = venv.num_envs
-    callbacks = CallbackList([
-        Checkpoints(cfg.checkpoint_freq_steps), Traffic(),
-        EvalCallback(eval_env, eval_freq=max(cfg.eval_freq_steps // n, 1), n_eval_episodes=cfg.eval_envs,
-                     best_model_save_path=None, callback_on_new_best=Best(), log_path=str(out / "eval"),
-                     deterministic=True, verbose=0),
-    ])
+    callbacks = CallbackList(
+        [
+            Checkpoints(cfg.checkpoint_freq_steps),
+            Traffic(),
+            EvalCallback(
+                eval_env,
+                eval_freq=max(cfg.eval_freq_steps // n, 1),
+                n_eval_episodes=cfg.eval_envs,
+                best_model_save_path=None,
+                callback_on_new_best=Best(),
+                log_path=str(out / "eval"),
+                deterministic=True,
+                verbose=0,
+            ),
+        ]
+    )
     write_json_atomic(out / "config.json", json.loads(json.dumps(meta, default=str)))
     t0 = time.perf_counter()
-    model.learn(total_timesteps=remaining, callback=callbacks, progress_bar=progress, reset_num_timesteps=latest is None,
-                tb_log_name=cfg.algo)
+    model.learn(
+        total_timesteps=remaining,
+        callback=callbacks,
+        progress_bar=progress,
+        reset_num_timesteps=latest is None,
+        tb_log_name=cfg.algo,
+    )
     seconds = time.perf_counter() - t0
     save(model, out, False)
-    summary = {"timesteps": int(model.num_timesteps), "seconds": seconds, "steps_per_s": remaining / max(seconds, 1e-9),
-               "out": str(out)}
+    summary = {
+        "timesteps": int(model.num_timesteps),
+        "seconds": seconds,
+        "steps_per_s": remaining / max(seconds, 1e-9),
+        "out": str(out),
+    }
     ev = out / "eval" / "evaluations.npz"
     if ev.exists():
         data = np.load(ev, allow_pickle=False)

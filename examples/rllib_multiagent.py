@@ -24,8 +24,12 @@ def build_config(num_avs: int = 2, *, per_agent: bool = False, env_config: dict 
     from agents.rllib_train import RLlibConfig, build_ppo_config
 
     settings = {"train_batch_size": 600, "minibatch_size": 200, "num_epochs": 5, "hidden": (64, 64), **training}
-    cfg = RLlibConfig(task="paper600", policies="per_agent" if per_agent else "shared",
-                      env_config={**SMALL_ENV, **(env_config or {}), "num_avs": num_avs}, **settings)
+    cfg = RLlibConfig(
+        task="paper600",
+        policies="per_agent" if per_agent else "shared",
+        env_config={**SMALL_ENV, **(env_config or {}), "num_avs": num_avs},
+        **settings,
+    )
     return build_ppo_config(cfg)
 
 
@@ -36,8 +40,10 @@ def drive(algo, env_config: dict | None = None, seed: int = 0) -> dict:
     from gsom_env.envs.multiagent import RingMultiAgentEnv
 
     cfg = algo.config
-    env = RingMultiAgentEnv(config={k: v for k, v in (env_config or cfg.env_config).items() if k != "task"},
-                            task=(env_config or cfg.env_config).get("task", "paper600"))
+    env = RingMultiAgentEnv(
+        config={k: v for k, v in (env_config or cfg.env_config).items() if k != "task"},
+        task=(env_config or cfg.env_config).get("task", "paper600"),
+    )
     obs, _ = env.reset(seed=seed)
     total = {a: 0.0 for a in env.agents}
     steps = 0
@@ -52,8 +58,13 @@ def drive(algo, env_config: dict | None = None, seed: int = 0) -> dict:
             total[a] += r
         steps += 1
     info = env.core.episode_summary(0)
-    return {"steps": steps, "returns": total, "mean_speed_mps": info["mean_speed_mps"],
-            "speed_std_mps": info["speed_std_mps"], "collision": info["collision"]}
+    return {
+        "steps": steps,
+        "returns": total,
+        "mean_speed_mps": info["mean_speed_mps"],
+        "speed_std_mps": info["speed_std_mps"],
+        "collision": info["collision"],
+    }
 
 
 def main(argv=None) -> None:

@@ -20,8 +20,18 @@ from pathlib import Path
 METRIC = "env_runners/episode_return_mean"
 
 
-def run_sweep(out_dir, *, lrs=(1e-4, 1e-3), gammas=(0.99,), timesteps: int = 2000, num_samples: int = 1,
-              env_config: dict | None = None, address: str | None = None, num_cpus: int | None = None, **training):
+def run_sweep(
+    out_dir,
+    *,
+    lrs=(1e-4, 1e-3),
+    gammas=(0.99,),
+    timesteps: int = 2000,
+    num_samples: int = 1,
+    env_config: dict | None = None,
+    address: str | None = None,
+    num_cpus: int | None = None,
+    **training,
+):
     """Run the grid; return the results as a DataFrame sorted by :data:`METRIC` (best first)."""
     from ray import tune
 
@@ -37,17 +47,32 @@ def run_sweep(out_dir, *, lrs=(1e-4, 1e-3), gammas=(0.99,), timesteps: int = 200
     if num_samples > 1:  # repeats with their own (fixed) seeds 0 .. num_samples - 1
         space = space.debugging(seed=tune.grid_search(list(range(num_samples))))
     with ray_session(address, num_cpus):
-        tuner = tune.Tuner("PPO", param_space=space,
-                           tune_config=tune.TuneConfig(metric=METRIC, mode="max"),
-                           run_config=tune.RunConfig(storage_path=str(out), name="tune_ppo", verbose=0,
-                                                     stop={"num_env_steps_sampled_lifetime": timesteps}))
+        tuner = tune.Tuner(
+            "PPO",
+            param_space=space,
+            tune_config=tune.TuneConfig(metric=METRIC, mode="max"),
+            run_config=tune.RunConfig(
+                storage_path=str(out), name="tune_ppo", verbose=0, stop={"num_env_steps_sampled_lifetime": timesteps}
+            ),
+        )
         grid = tuner.fit()
     errors = [r.error for r in grid if r.error is not None]
     if errors:
         raise RuntimeError(f"{len(errors)} trial(s) failed; first: {errors[0]}")
     df = grid.get_dataframe()
-    keep = [c for c in ("config/lr", "config/gamma", "config/seed", METRIC, "num_env_steps_sampled_lifetime",
-                        "training_iteration", "time_total_s") if c in df]
+    keep = [
+        c
+        for c in (
+            "config/lr",
+            "config/gamma",
+            "config/seed",
+            METRIC,
+            "num_env_steps_sampled_lifetime",
+            "training_iteration",
+            "time_total_s",
+        )
+        if c in df
+    ]
     df = df[keep].sort_values(METRIC, ascending=False).reset_index(drop=True)
     with atomic_path(out / "tune_results.csv") as tmp:
         df.to_csv(tmp, index=False)
@@ -63,8 +88,7 @@ def main(argv=None) -> None:
     p.add_argument("--out", type=Path, default=Path("runs/tune_ppo"))
     p.add_argument("--address", default=None, help="an existing Ray cluster (default: a local Ray)")
     a = p.parse_args(argv)
-    df = run_sweep(a.out, lrs=a.lr, gammas=a.gamma, timesteps=a.timesteps, num_samples=a.num_samples,
-                   address=a.address)
+    df = run_sweep(a.out, lrs=a.lr, gammas=a.gamma, timesteps=a.timesteps, num_samples=a.num_samples, address=a.address)
     print(df.to_string(index=False))
 
 

@@ -62,8 +62,9 @@ def save_tensors(path, tensors: dict, meta: dict) -> Path:
     return Path(path)
 
 
-def load_tensors(path, *, formats: tuple[str, ...], what: str, trust_pickle: bool = False
-                 ) -> tuple[dict[str, np.ndarray], dict]:
+def load_tensors(
+    path, *, formats: tuple[str, ...], what: str, trust_pickle: bool = False
+) -> tuple[dict[str, np.ndarray], dict]:
     """(arrays, metadata) of a safetensors artefact whose ``format`` is one of ``formats``.
 
     A pickled file raises :class:`UnsafeFileError` (see module doc); ``trust_pickle`` is only
@@ -74,10 +75,13 @@ def load_tensors(path, *, formats: tuple[str, ...], what: str, trust_pickle: boo
         raise UnsafeFileError(
             f"{what} {p} is a pickled file ({kind}), e.g. one written by an older gsom_env: loading it would run any "
             "code it contains. Load it once with trust_pickle=True (CLI: --trust-pickle) if you trust its source, "
-            "then save it again in the safe format (`gsom-env convert`)")
+            "then save it again in the safe format (`gsom-env convert`)"
+        )
     if kind != "safetensors":
-        raise FileFormatError(f"{what} {p} is not a gsom_env artefact (expected a .safetensors file, found {kind} "
-                              "content); was it written by gsom_env?")
+        raise FileFormatError(
+            f"{what} {p} is not a gsom_env artefact (expected a .safetensors file, found {kind} "
+            "content); was it written by gsom_env?"
+        )
     from safetensors import SafetensorError
     from safetensors.numpy import load_file
 
@@ -96,16 +100,17 @@ def load_tensors(path, *, formats: tuple[str, ...], what: str, trust_pickle: boo
 
 
 def warn_pickle(path, what: str) -> None:
-    print(f"gsom-env: trust_pickle: unpickling {what} {path}; this runs any code the file carries",
-          file=sys.stderr)
+    print(f"gsom-env: trust_pickle: unpickling {what} {path}; this runs any code the file carries", file=sys.stderr)
 
 
 def load_pickled(path, *, what: str, trust_pickle: bool):
     """Load a pickled file only with the opt-in: restricted ``torch.load`` first, then full."""
     p = require_file(path, what)
     if not trust_pickle:
-        raise UnsafeFileError(f"{what} {p} is a pickled file: loading it would run any code it contains; pass "
-                              "trust_pickle=True (CLI: --trust-pickle) only if you trust its source")
+        raise UnsafeFileError(
+            f"{what} {p} is a pickled file: loading it would run any code it contains; pass "
+            "trust_pickle=True (CLI: --trust-pickle) only if you trust its source"
+        )
     import torch
 
     warn_pickle(p, what)

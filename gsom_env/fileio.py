@@ -23,8 +23,17 @@ from pathlib import Path
 
 from .errors import FileFormatError, OutputError
 
-__all__ = ["atomic_path", "atomic_open", "write_text_atomic", "write_bytes_atomic", "write_json_atomic",
-           "guard_outputs", "require_file", "require_dir_or_new", "same_file"]
+__all__ = [
+    "atomic_path",
+    "atomic_open",
+    "write_text_atomic",
+    "write_bytes_atomic",
+    "write_json_atomic",
+    "guard_outputs",
+    "require_file",
+    "require_dir_or_new",
+    "same_file",
+]
 
 
 def _umask() -> int:
@@ -110,8 +119,9 @@ def guard_outputs(outputs: Iterable, inputs: Iterable) -> None:
     for out in (Path(p) for p in outputs if p is not None):
         for src in ins:
             if same_file(out, src):
-                raise OutputError(f"output {out} is the input {src}: refusing to overwrite an input; choose another "
-                                  "output path")
+                raise OutputError(
+                    f"output {out} is the input {src}: refusing to overwrite an input; choose another output path"
+                )
 
 
 def require_file(path, what: str = "input file") -> Path:

@@ -37,5 +37,6 @@ def require_memory(nbytes: float, what: str, fix: str) -> None:
     """Raise :class:`ResourceError` if ``nbytes`` exceeds the share of available memory we allow."""
     avail = available_memory_bytes()
     if not nbytes <= MEMORY_FRACTION * avail:
-        raise ResourceError(f"{what} would need {fmt_bytes(float(nbytes))} of memory ({fmt_bytes(avail)} available); "
-                            f"{fix}")
+        raise ResourceError(
+            f"{what} would need {fmt_bytes(float(nbytes))} of memory ({fmt_bytes(avail)} available); {fix}"
+        )

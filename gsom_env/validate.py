@@ -23,8 +23,17 @@ def describe_range(lo=None, hi=None, lo_open=False, hi_open=False) -> str:
     return f"{left}{'-inf' if lo is None else lo}, {'inf' if hi is None else hi}{right}"
 
 
-def number(value, field: str, *, lo=None, hi=None, lo_open: bool = False, hi_open: bool = False,
-           allow_inf: bool = False, error=GsomError) -> float:
+def number(
+    value,
+    field: str,
+    *,
+    lo=None,
+    hi=None,
+    lo_open: bool = False,
+    hi_open: bool = False,
+    allow_inf: bool = False,
+    error=GsomError,
+) -> float:
     """``value`` as a float, or ``error`` naming ``field`` and the allowed range."""
     rng = describe_range(lo, hi, lo_open, hi_open)
     if isinstance(value, bool) or not isinstance(value, Real):

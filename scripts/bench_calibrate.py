@@ -49,10 +49,18 @@ def load_pairs(n, data_dir=None):
         from gsom_env.micro.synthetic import synthetic_pairs_table
 
         rng = np.random.default_rng(0)
-        true = np.column_stack([rng.uniform(0.5, 2, n), rng.uniform(0.1, 0.9, n), rng.uniform(2, 6, n),
-                                rng.uniform(0.8, 1.6, n), rng.uniform(14, 24, n)])
-        pairs = extract_pairs(synthetic_pairs_table(true, duration_s=65.0, position_noise_m=0.3,
-                                                    speed_noise_mps=0.2, seed=1))
+        true = np.column_stack(
+            [
+                rng.uniform(0.5, 2, n),
+                rng.uniform(0.1, 0.9, n),
+                rng.uniform(2, 6, n),
+                rng.uniform(0.8, 1.6, n),
+                rng.uniform(14, 24, n),
+            ]
+        )
+        pairs = extract_pairs(
+            synthetic_pairs_table(true, duration_s=65.0, position_noise_m=0.3, speed_noise_mps=0.2, seed=1)
+        )
         source = "synthetic (noisy)"
     return pairs.select(np.arange(min(n, len(pairs)))), source
 
@@ -66,8 +74,9 @@ def scipy_de(sub, generations, seed):
         pair_cost(0, z.reshape(1, 5), out, *arrays)
         return float(out[0])
 
-    r = differential_evolution(f, param_bounds(sub.dt_s[0]), maxiter=generations, popsize=10, tol=0, atol=0,
-                               polish=False, seed=seed)
+    r = differential_evolution(
+        f, param_bounds(sub.dt_s[0]), maxiter=generations, popsize=10, tol=0, atol=0, polish=False, seed=seed
+    )
     return float(r.fun)
 
 
@@ -77,15 +86,24 @@ def main():
     ap.add_argument("--vehicles", type=int, default=20)
     ap.add_argument("--generations", type=int, default=500)
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--data-dir", default=None, help="folder holding ngsim_i80_cf_pairs/ (default: $GSOM_ENV_DATA "
-                                                     "or the user cache)")
+    ap.add_argument(
+        "--data-dir",
+        default=None,
+        help="folder holding ngsim_i80_cf_pairs/ (default: $GSOM_ENV_DATA or the user cache)",
+    )
     a = ap.parse_args()
     pairs, source = load_pairs(a.vehicles, a.data_dir)
     calibrate_pairs(pairs.select([0]), CalibrationConfig(generations=2), progress=False)  # compile
     calibrate_pairs(pairs.select([0]), CalibrationConfig(generations=2, method="ga"), progress=False)
     scipy_de(pairs.select([0]), 1, 0)
-    out = {"source": source, "vehicles": len(pairs), "generations": a.generations, "population": 50,
-           "mean_samples_per_vehicle": float(pairs.n.mean()), "numba_threads": int(os.environ["NUMBA_NUM_THREADS"])}
+    out = {
+        "source": source,
+        "vehicles": len(pairs),
+        "generations": a.generations,
+        "population": 50,
+        "mean_samples_per_vehicle": float(pairs.n.mean()),
+        "numba_threads": int(os.environ["NUMBA_NUM_THREADS"]),
+    }
     results = {}
     for name, method in (("ours", "de"), ("ga", "ga")):
         cfg = CalibrationConfig(method=method, generations=a.generations, seed=a.seed)
@@ -93,23 +111,31 @@ def main():
         res = calibrate_pairs(pairs, cfg, progress=False)
         el = time.perf_counter() - t0
         results[name] = res.objective
-        out[name] = {"method": f"{cfg.islands} islands, {method}", "vehicles_per_s": len(pairs) / el,
-                     "objective": float(res.objective.mean()), "seconds": el,
-                     "evaluations_per_vehicle": float(res.n_evaluations.mean()),
-                     "converged_share": float(res.converged.mean())}
+        out[name] = {
+            "method": f"{cfg.islands} islands, {method}",
+            "vehicles_per_s": len(pairs) / el,
+            "objective": float(res.objective.mean()),
+            "seconds": el,
+            "evaluations_per_vehicle": float(res.n_evaluations.mean()),
+            "converged_share": float(res.converged.mean()),
+        }
     t0 = time.perf_counter()
     results["scipy_de"] = np.array([scipy_de(pairs.select([m]), a.generations, a.seed + m) for m in range(len(pairs))])
     el = time.perf_counter() - t0
-    out["scipy_de"] = {"method": "scipy best1bin, popsize 10 (50), one vehicle at a time, compiled objective",
-                       "vehicles_per_s": len(pairs) / el, "objective": float(results["scipy_de"].mean()),
-                       "seconds": el, "evaluations_per_vehicle": 50.0 * (a.generations + 1)}
+    out["scipy_de"] = {
+        "method": "scipy best1bin, popsize 10 (50), one vehicle at a time, compiled objective",
+        "vehicles_per_s": len(pairs) / el,
+        "objective": float(results["scipy_de"].mean()),
+        "seconds": el,
+        "evaluations_per_vehicle": 50.0 * (a.generations + 1),
+    }
     out["speedup"] = out["ours"]["vehicles_per_s"] / out["scipy_de"]["vehicles_per_s"]
     ratio = results["ours"] / results["scipy_de"]
     worse = results["ours"] > results["scipy_de"] * (1 + EQUAL_RTOL)
-    out["per_vehicle"] = [{"vehicle_id": str(v), "ours": float(o), "scipy_de": float(s), "ga": float(g),
-                           "ours_over_scipy": float(r)}
-                          for v, o, s, g, r in zip(pairs.follower_id, results["ours"], results["scipy_de"],
-                                                   results["ga"], ratio)]
+    out["per_vehicle"] = [
+        {"vehicle_id": str(v), "ours": float(o), "scipy_de": float(s), "ga": float(g), "ours_over_scipy": float(r)}
+        for v, o, s, g, r in zip(pairs.follower_id, results["ours"], results["scipy_de"], results["ga"], ratio)
+    ]
     out["ours_equal_or_better_every_vehicle"] = bool(not worse.any())
     out["n_vehicles_worse"] = int(worse.sum())
     out["max_ratio_ours_to_scipy"] = float(ratio.max())

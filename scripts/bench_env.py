@@ -140,8 +140,10 @@ def main():
     out["env_steps_per_s_single"] = single_steps / t
 
     n_sync = 16
-    sync = gym.vector.SyncVectorEnv([lambda: gym.make("gsom_env/RingMixed-v0") for _ in range(n_sync)],
-                                    autoreset_mode=gym.vector.AutoresetMode.SAME_STEP)
+    sync = gym.vector.SyncVectorEnv(
+        [lambda: gym.make("gsom_env/RingMixed-v0") for _ in range(n_sync)],
+        autoreset_mode=gym.vector.AutoresetMode.SAME_STEP,
+    )
     o, _ = sync.reset(seed=0)
 
     def sync_step(act):
@@ -153,8 +155,12 @@ def main():
     out["sync_num_envs"] = n_sync
     out["vector_over_sync"] = out["env_steps_per_s_vector"] / out["env_steps_per_s_sync"]
     out["highway_wrapper"] = highway_wrapper_bench(a.repeats)
-    out["reference_env_steps_per_s"] = {"libsumo_22_vehicle_ring": 20_000, "flow_traci": 250,
-                                        "highway_env": "5-60", "source": "issue #6 (measured there, not here)"}
+    out["reference_env_steps_per_s"] = {
+        "libsumo_22_vehicle_ring": 20_000,
+        "flow_traci": 250,
+        "highway_env": "5-60",
+        "source": "issue #6 (measured there, not here)",
+    }
     print(json.dumps(out, indent=2))
 
 

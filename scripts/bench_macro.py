@@ -51,8 +51,9 @@ def main():
     t_end = 2000 * 0.9 * dx / (25.0 * 1.4)  # the adaptive step runs >= 1000 steps (max speed < 25 x 1.4)
     out = {"analytic": measure(gsom_model(fd), rho0, w0, dx, t_end, a.repeats)}
     table, rep = tabulate(fd, 0.15, (0.6, 1.4))
-    out["analytic_tabulated"] = measure(MacroModel.make("gsom", K.TABLE, (), 0.15, (0.6, 1.4), table), rho0, w0, dx,
-                                        t_end, a.repeats)
+    out["analytic_tabulated"] = measure(
+        MacroModel.make("gsom", K.TABLE, (), 0.15, (0.6, 1.4), table), rho0, w0, dx, t_end, a.repeats
+    )
     rng = np.random.default_rng(0)
     r, om = rng.uniform(0, 0.15, 3000), rng.uniform(0.6, 1.4, 3000)
     nfd = fit_neural_fd(r, fd(r, om), om, NeuralFDConfig(inputs=2, epochs=1500), progress=False)

@@ -23,9 +23,14 @@ from gsom_env.micro.ring import RingBuffers, RingState  # noqa: E402
 def make_batch(n_env: int, n_veh: int, seed: int = 0):
     rng = np.random.default_rng(seed)
     shape = (n_env, n_veh)
-    p = OVMParams.of(tau_s=rng.uniform(1.0, 2.0, shape), beta_per_s=rng.uniform(0.3, 0.9, shape),
-                     s0_m=rng.uniform(2.0, 4.0, shape), time_gap_s=rng.uniform(0.5, 1.0, shape),
-                     v_free_mps=rng.uniform(25.0, 35.0, shape), length_m=np.full(shape, 5.0))
+    p = OVMParams.of(
+        tau_s=rng.uniform(1.0, 2.0, shape),
+        beta_per_s=rng.uniform(0.3, 0.9, shape),
+        s0_m=rng.uniform(2.0, 4.0, shape),
+        time_gap_s=rng.uniform(0.5, 1.0, shape),
+        v_free_mps=rng.uniform(25.0, 35.0, shape),
+        length_m=np.full(shape, 5.0),
+    )
     ring = np.full(n_env, 250.0)
     pos = np.tile(np.arange(n_veh) * ring[0] / n_veh, (n_env, 1)) + rng.uniform(-0.5, 0.5, shape)
     return RingState(pos, np.full(shape, 5.0), np.zeros(shape)), p, ring
@@ -72,8 +77,9 @@ def main():
         state, p, ring = make_batch(n_env, a.vehicles)
         buf = RingBuffers(p, ring)
         s = buf.new_state()
-        for dst, src in zip((s.position_m, s.speed_mps, s.accel_mps2), (state.position_m, state.speed_mps,
-                                                                        state.accel_mps2)):
+        for dst, src in zip(
+            (s.position_m, s.speed_mps, s.accel_mps2), (state.position_m, state.speed_mps, state.accel_mps2)
+        ):
             dst[:] = src
         buf.step(s.position_m, s.speed_mps, s.accel_mps2, 0.1)  # compile / warm
         steps = max(a.steps, 200_000 // n_env)
@@ -81,8 +87,11 @@ def main():
         entry = {"vehicle_steps_per_s": n_env * a.vehicles * steps / t}
         if n_env in (64, 1024):
             s2 = state.copy()
-            t_np = time_steps(lambda s2=s2, p=p, ring=ring: numpy_step(s2.position_m, s2.speed_mps, s2.accel_mps2, p, ring, 0.1),
-                              max(20, steps // 10), a.repeats)
+            t_np = time_steps(
+                lambda s2=s2, p=p, ring=ring: numpy_step(s2.position_m, s2.speed_mps, s2.accel_mps2, p, ring, 0.1),
+                max(20, steps // 10),
+                a.repeats,
+            )
             entry["numpy_vehicle_steps_per_s"] = n_env * a.vehicles * max(20, steps // 10) / t_np
             entry["speedup_vs_numpy"] = entry["vehicle_steps_per_s"] / entry["numpy_vehicle_steps_per_s"]
         out["batch_sizes"][str(n_env)] = entry

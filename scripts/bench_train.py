@@ -33,8 +33,17 @@ def make_single():
 
 
 def run(venv, timesteps, seed=0):
-    model = PPO("MlpPolicy", venv, n_steps=256, batch_size=1024, n_epochs=4, seed=seed, device="cpu", verbose=0,
-                policy_kwargs={"net_arch": [64, 64]})
+    model = PPO(
+        "MlpPolicy",
+        venv,
+        n_steps=256,
+        batch_size=1024,
+        n_epochs=4,
+        seed=seed,
+        device="cpu",
+        verbose=0,
+        policy_kwargs={"net_arch": [64, 64]},
+    )
     t0 = time.perf_counter()
     model.learn(total_timesteps=timesteps)
     return timesteps / (time.perf_counter() - t0)

@@ -64,16 +64,20 @@ def scipy_reference(pairs, seed):
             pair_cost(0, z.reshape(1, 5), out, *arrays)
             return float(out[0])
 
-        r = differential_evolution(f, param_bounds(sub.dt_s[0]), maxiter=1000, popsize=20, tol=0, atol=0,
-                                   polish=True, seed=seed + 1000 * m)
+        r = differential_evolution(
+            f, param_bounds(sub.dt_s[0]), maxiter=1000, popsize=20, tol=0, atol=0, polish=True, seed=seed + 1000 * m
+        )
         obj[m] = r.fun
     return obj
 
 
 def run_methods(pairs, seeds, ref_seeds, cache: dict, key: str, save) -> dict:
-    plan = [("default", {}, range(seeds)), ("single_best1bin", dict(islands=1, strategies=("best1bin",)),
-                                             range(seeds)),
-            ("ga", dict(method="ga"), range(seeds)), ("big", BIG, range(1000, 1000 + ref_seeds))]
+    plan = [
+        ("default", {}, range(seeds)),
+        ("single_best1bin", dict(islands=1, strategies=("best1bin",)), range(seeds)),
+        ("ga", dict(method="ga"), range(seeds)),
+        ("big", BIG, range(1000, 1000 + ref_seeds)),
+    ]
     for name, kw, ss in plan:
         for s in ss:
             k = (key, name, s)
@@ -81,8 +85,13 @@ def run_methods(pairs, seeds, ref_seeds, cache: dict, key: str, save) -> dict:
                 continue
             t0 = time.perf_counter()
             r = calibrate_pairs(pairs, CalibrationConfig(seed=s, **kw), progress=False)
-            cache[k] = {"obj": r.objective, "params": r.params, "seconds": time.perf_counter() - t0,
-                        "evals": float(r.n_evaluations.mean()), "converged": float(r.converged.mean())}
+            cache[k] = {
+                "obj": r.objective,
+                "params": r.params,
+                "seconds": time.perf_counter() - t0,
+                "evals": float(r.n_evaluations.mean()),
+                "converged": float(r.converged.mean()),
+            }
             save()
             print(f"{key} {name} seed {s}: {cache[k]['seconds']:.1f} s", flush=True)
     k = (key, "scipy_de_pop100_g1000", 0)
@@ -105,20 +114,32 @@ def identity(pairs) -> dict:
         r = calibrate_pairs(pairs.select([m]), cfg, progress=False)
         alone_p[m], alone_j[m] = r.params[0], r.objective[0]
     inv = np.argsort(perm)
-    return {"vehicles": len(pairs),
-            "alone_equals_batch": bool(np.array_equal(alone_p, batch.params) and np.array_equal(alone_j,
-                                                                                             batch.objective)),
-            "shuffled_equals_batch": bool(np.array_equal(shuffled.params[inv], batch.params)
-                                          and np.array_equal(shuffled.objective[inv], batch.objective)),
-            "max_abs_param_diff_alone": float(np.abs(alone_p - batch.params).max())}
+    return {
+        "vehicles": len(pairs),
+        "alone_equals_batch": bool(np.array_equal(alone_p, batch.params) and np.array_equal(alone_j, batch.objective)),
+        "shuffled_equals_batch": bool(
+            np.array_equal(shuffled.params[inv], batch.params)
+            and np.array_equal(shuffled.objective[inv], batch.objective)
+        ),
+        "max_abs_param_diff_alone": float(np.abs(alone_p - batch.params).max()),
+    }
 
 
 def summarise(runs: dict, n: int) -> dict:
     best = np.min([v["obj"] for v in runs.values()], axis=0)
     methods: dict = {}
     for (name, seed), v in sorted(runs.items(), key=lambda kv: (kv[0][0], kv[0][1])):
-        m = methods.setdefault(name, {"seeds": [], "share_above_1pct": [], "vehicles_above_1pct": [],
-                                      "max_ratio": [], "seconds": [], "evaluations_per_vehicle": []})
+        m = methods.setdefault(
+            name,
+            {
+                "seeds": [],
+                "share_above_1pct": [],
+                "vehicles_above_1pct": [],
+                "max_ratio": [],
+                "seconds": [],
+                "evaluations_per_vehicle": [],
+            },
+        )
         ratio = v["obj"] / best
         m["seeds"].append(seed)
         m["share_above_1pct"].append(float(np.mean(ratio > 1.01)))
@@ -141,8 +162,12 @@ def main() -> None:
     ap.add_argument("--ref-seeds", type=int, default=5)
     ap.add_argument("--datasets", default="openacc,cats,cats_1hz")
     ap.add_argument("--data-dir", default=None)
-    ap.add_argument("--cache", type=Path, default=None, help="resume from / save partial results here (pickle of "
-                                                             "numbers this script wrote)")
+    ap.add_argument(
+        "--cache",
+        type=Path,
+        default=None,
+        help="resume from / save partial results here (pickle of numbers this script wrote)",
+    )
     a = ap.parse_args()
     cache = pickle.loads(a.cache.read_bytes()) if a.cache and a.cache.exists() else {}
 
@@ -152,8 +177,12 @@ def main() -> None:
 
             write_bytes_atomic(a.cache, pickle.dumps(cache))
 
-    out = {"config_default": CalibrationConfig().__dict__, "config_big": BIG, "numba_threads":
-           int(os.environ["NUMBA_NUM_THREADS"]), "datasets": {}}
+    out = {
+        "config_default": CalibrationConfig().__dict__,
+        "config_big": BIG,
+        "numba_threads": int(os.environ["NUMBA_NUM_THREADS"]),
+        "datasets": {},
+    }
     for name in a.datasets.split(","):
         pairs = dataset_pairs(name, a.data_dir)
         runs = run_methods(pairs, a.seeds, a.ref_seeds, cache, name, save)

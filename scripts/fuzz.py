@@ -84,8 +84,10 @@ def write_sb3_zip_payload(path: Path, marker: Path) -> None:
     import base64
 
     blob = base64.b64encode(pickle.dumps(_Payload(marker))).decode()
-    data = {"policy_class": {":type:": "<class 'abc.ABCMeta'>", ":serialized:": blob},
-            "observation_space": {":type:": "<class 'gymnasium.spaces.box.Box'>", ":serialized:": blob}}
+    data = {
+        "policy_class": {":type:": "<class 'abc.ABCMeta'>", ":serialized:": blob},
+        "observation_space": {":type:": "<class 'gymnasium.spaces.box.Box'>", ":serialized:": blob},
+    }
     with zipfile.ZipFile(path, "w") as z:
         z.writestr("data", json.dumps(data))
         z.writestr("_stable_baselines3_version", "2.9.2")
@@ -217,8 +219,9 @@ def case_action(action_fn, expect, tokens, *, num_envs=None, before_reset=False,
 
         cfg = {"control_steps": 5, "warmup_s": 5.0}
         if num_envs:
-            env = gym.make_vec("gsom_env/RingMixed-v0", num_envs=num_envs, vectorization_mode="vector_entry_point",
-                               config=cfg)
+            env = gym.make_vec(
+                "gsom_env/RingMixed-v0", num_envs=num_envs, vectorization_mode="vector_entry_point", config=cfg
+            )
         else:
             env = gym.make("gsom_env/RingMixed-v0", config=cfg, disable_env_checker=True).unwrapped
         try:
@@ -275,8 +278,9 @@ def case_traj(make, expect, tokens, extra=()):
         src = Path(tmp) / "traj.csv"
         make(src)
         before = _hash(src)
-        rc, _, err = run_cli(["reconstruct", str(src), "--dx-m", "20", "--dt-s", "10", "--out", "cells.csv", *extra],
-                             tmp)
+        rc, _, err = run_cli(
+            ["reconstruct", str(src), "--dx-m", "20", "--dt-s", "10", "--out", "cells.csv", *extra], tmp
+        )
         if before is not None and _hash(src) != before:
             return "data loss", "the input changed"
         out = Path(tmp) / "cells.csv"
@@ -335,8 +339,10 @@ def _sample_cells(tmp: Path, name="cells.csv", n=200, seed=0):
     v = 25.0 * (1 - rho / 0.14)
     lines = ["t0_s,t1_s,x0_m,x1_m,density_vpm,flow_vps,speed_mps,n_vehicles,omega"]
     for i in range(n):
-        lines.append(f"{(i // 10) * 30},{(i // 10 + 1) * 30},{(i % 10) * 30},{(i % 10 + 1) * 30},{rho[i]},"
-                     f"{rho[i] * v[i]},{v[i]},3,{20 + rng.normal()}")
+        lines.append(
+            f"{(i // 10) * 30},{(i // 10 + 1) * 30},{(i % 10) * 30},{(i % 10 + 1) * 30},{rho[i]},"
+            f"{rho[i] * v[i]},{v[i]},3,{20 + rng.normal()}"
+        )
     (tmp / name).write_text("\n".join(lines) + "\n")
 
 
@@ -346,11 +352,30 @@ def build_cases(seed: int = 0) -> list[tuple[str, str, object]]:  # noqa: C901 -
     add = lambda cls, name, fn: cases.append((cls, name, fn))  # noqa: E731
 
     # ------------------------------------------------------------ env configs
-    numeric = ["ring_length_m", "vehicle_length_m", "dt_s", "warmup_s", "control_steps", "num_vehicles", "num_avs",
-               "speed_tracking_s", "speed_offset_mps", "max_accel_mps2", "max_decel_mps2", "failsafe_min_gap_m",
-               "max_speed_mps", "cell_dx_m", "cell_dt_s", "macro_cells", "obs_mean_speed_s",
-               "human_accel_noise_mps2", "initial_perturbation_m", "max_ring_length_m", "gap_scale_m",
-               "human_omega_L"]
+    numeric = [
+        "ring_length_m",
+        "vehicle_length_m",
+        "dt_s",
+        "warmup_s",
+        "control_steps",
+        "num_vehicles",
+        "num_avs",
+        "speed_tracking_s",
+        "speed_offset_mps",
+        "max_accel_mps2",
+        "max_decel_mps2",
+        "failsafe_min_gap_m",
+        "max_speed_mps",
+        "cell_dx_m",
+        "cell_dt_s",
+        "macro_cells",
+        "obs_mean_speed_s",
+        "human_accel_noise_mps2",
+        "initial_perturbation_m",
+        "max_ring_length_m",
+        "gap_scale_m",
+        "human_omega_L",
+    ]
     bad = [float("nan"), float("inf"), -float("inf"), -1.0, 1e15, "abc", True, [1, 2, 3]]
     may_be_negative = {"human_omega_L"}
     for key in numeric:
@@ -363,63 +388,106 @@ def build_cases(seed: int = 0) -> list[tuple[str, str, object]]:  # noqa: C901 -
             add("env_config", f"human.{hk}={v!r}", case_env_config(("human", hk), v, "reject", [hk]))
     for term in ("speed", "wave", "accel"):
         for v in (float("nan"), float("inf"), "x"):
-            add("env_config", f"reward_weights.{term}={v!r}", case_env_config(("reward_weights", term), v, "reject",
-                                                                              [term]))
+            add(
+                "env_config",
+                f"reward_weights.{term}={v!r}",
+                case_env_config(("reward_weights", term), v, "reject", [term]),
+            )
     for L in (105.0, 110.0, 120.0, 150.0, 175.0):
-        add("env_config", f"sugiyama22 ring {L} m", case_env_dict({"ring_length_m": L}, "reject",
-                                                                   ["ring_length_m", "minimum feasible", "too short"]))
-    add("env_config", "paper600 ring 400 m", case_env_dict({"ring_length_m": 400.0}, "reject", ["ring_length_m"],
-                                                           task="paper600"))
+        add(
+            "env_config",
+            f"sugiyama22 ring {L} m",
+            case_env_dict({"ring_length_m": L}, "reject", ["ring_length_m", "minimum feasible", "too short"]),
+        )
+    add(
+        "env_config",
+        "paper600 ring 400 m",
+        case_env_dict({"ring_length_m": 400.0}, "reject", ["ring_length_m"], task="paper600"),
+    )
     add("env_config", "unknown key", case_env_dict({"speed_limit": 3}, "reject", ["speed_limit"]))
     add("env_config", "bad choice obs", case_env_dict({"obs": "pixels"}, "reject", ["obs"]))
     add("env_config", "bad choice action_mode", case_env_dict({"action_mode": "warp"}, "reject", ["action_mode"]))
     add("env_config", "cell_dt not whole steps", case_env_dict({"cell_dt_s": 0.25}, "reject", ["cell_dt_s"]))
-    add("env_config", "speed_offset without window", case_env_dict({"action_mode": "speed_offset"}, "reject",
-                                                                    ["obs_mean_speed_s"]))
+    add(
+        "env_config",
+        "speed_offset without window",
+        case_env_dict({"action_mode": "speed_offset"}, "reject", ["obs_mean_speed_s"]),
+    )
     add("env_config", "num_avs > vehicles", case_env_dict({"num_avs": 30}, "reject", ["num_avs"]))
-    add("env_config", "fd_path missing file", case_env_dict({"fd_path": "/nonexistent/fd.safetensors"}, "reject",
-                                                            ["fd", "does not exist"]))
-    for name, cfg in (("numpy float ring", {"ring_length_m": np.float64(235.0)}),
-                      ("numpy int vehicles", {"num_vehicles": np.int64(22)}),
-                      ("numpy float32 dt", {"dt_s": np.float32(0.1)}),
-                      ("tuple ring range", {"ring_length_m": (225.0, 260.0)}),
-                      ("numpy array ring range", {"ring_length_m": np.array([225.0, 260.0])}),
-                      ("int speed", {"max_speed_mps": 20}),
-                      ("speed action", {"action_mode": "speed"}),
-                      ("noise", {"human_accel_noise_mps2": 0.3})):
+    add(
+        "env_config",
+        "fd_path missing file",
+        case_env_dict({"fd_path": "/nonexistent/fd.safetensors"}, "reject", ["fd", "does not exist"]),
+    )
+    for name, cfg in (
+        ("numpy float ring", {"ring_length_m": np.float64(235.0)}),
+        ("numpy int vehicles", {"num_vehicles": np.int64(22)}),
+        ("numpy float32 dt", {"dt_s": np.float32(0.1)}),
+        ("tuple ring range", {"ring_length_m": (225.0, 260.0)}),
+        ("numpy array ring range", {"ring_length_m": np.array([225.0, 260.0])}),
+        ("int speed", {"max_speed_mps": 20}),
+        ("speed action", {"action_mode": "speed"}),
+        ("noise", {"human_accel_noise_mps2": 0.3}),
+    ):
         add("env_config", f"valid: {name}", case_env_dict(cfg, "accept", []))
     for task in ("sugiyama22", "paper600", "hetero"):
         add("env_config", f"valid task {task}", case_env_dict({"control_steps": 30}, "accept", [], task=task))
 
     # ------------------------------------------------------------ actions
-    one = lambda v: (lambda env: np.full(env.action_space.shape, v, dtype=np.float32))  # noqa: E731
+    one = lambda v: lambda env: np.full(env.action_space.shape, v, dtype=np.float32)  # noqa: E731
     for v in (float("nan"), float("inf"), -float("inf")):
         add("actions", f"single {v}", case_action(one(v), "reject", ["finite"]))
         add("actions", f"vector {v}", case_action(one(v), "reject", ["finite"], num_envs=3))
     add("actions", "single wrong size", case_action(lambda env: np.zeros(3, np.float32), "reject", ["shape"]))
     add("actions", "single string", case_action(lambda env: "fast", "reject", ["action", "number", "shape"]))
-    add("actions", "vector transposed", case_action(lambda env: np.zeros((1, 3), np.float32), "reject", ["shape"],
-                                                    num_envs=3))
-    add("actions", "vector too few", case_action(lambda env: np.zeros((2, 1), np.float32), "reject", ["shape"],
-                                                 num_envs=3))
-    add("actions", "vector object", case_action(lambda env: np.array([[None]] * 3, dtype=object), "reject",
-                                                ["number", "shape", "action"], num_envs=3))
+    add(
+        "actions",
+        "vector transposed",
+        case_action(lambda env: np.zeros((1, 3), np.float32), "reject", ["shape"], num_envs=3),
+    )
+    add(
+        "actions",
+        "vector too few",
+        case_action(lambda env: np.zeros((2, 1), np.float32), "reject", ["shape"], num_envs=3),
+    )
+    add(
+        "actions",
+        "vector object",
+        case_action(
+            lambda env: np.array([[None]] * 3, dtype=object), "reject", ["number", "shape", "action"], num_envs=3
+        ),
+    )
     add("actions", "step before reset", case_action(one(0.0), "reject", ["reset"], before_reset=True))
     add("actions", "step after end", case_action(one(0.0), "reject", ["reset"], after_end=True))
     add("actions", "valid: huge action clipped", case_action(one(1e30), "accept", []))
-    add("actions", "valid: vector (E,) for one slot", case_action(lambda env: np.zeros(3, np.float32), "accept", [],
-                                                                  num_envs=3))
+    add(
+        "actions",
+        "valid: vector (E,) for one slot",
+        case_action(lambda env: np.zeros(3, np.float32), "accept", [], num_envs=3),
+    )
     add("actions", "valid: python float list", case_action(lambda env: [0.1], "accept", []))
     add("actions", "multiagent array", case_multiagent(np.zeros(2), "reject", ["dict"]))
     add("actions", "multiagent missing agent", case_multiagent({"av_0": np.zeros(1)}, "reject", ["av_1"]))
-    add("actions", "multiagent unknown agent", case_multiagent({"av_0": np.zeros(1), "av_1": np.zeros(1),
-                                                                "av_7": np.zeros(1)}, "reject", ["av_7"]))
-    add("actions", "multiagent NaN", case_multiagent({"av_0": np.array([np.nan]), "av_1": np.zeros(1)}, "reject",
-                                                     ["finite"]))
-    add("actions", "multiagent wrong size", case_multiagent({"av_0": np.zeros(4), "av_1": np.zeros(1)}, "reject",
-                                                            ["av_0", "shape", "value"]))
-    add("actions", "valid: multiagent dict", case_multiagent({"av_0": np.zeros(1), "av_1": np.array([0.3])}, "accept",
-                                                             []))
+    add(
+        "actions",
+        "multiagent unknown agent",
+        case_multiagent({"av_0": np.zeros(1), "av_1": np.zeros(1), "av_7": np.zeros(1)}, "reject", ["av_7"]),
+    )
+    add(
+        "actions",
+        "multiagent NaN",
+        case_multiagent({"av_0": np.array([np.nan]), "av_1": np.zeros(1)}, "reject", ["finite"]),
+    )
+    add(
+        "actions",
+        "multiagent wrong size",
+        case_multiagent({"av_0": np.zeros(4), "av_1": np.zeros(1)}, "reject", ["av_0", "shape", "value"]),
+    )
+    add(
+        "actions",
+        "valid: multiagent dict",
+        case_multiagent({"av_0": np.zeros(1), "av_1": np.array([0.3])}, "accept", []),
+    )
 
     # ------------------------------------------------------------ trajectory tables
     good = _good_traj()
@@ -429,16 +497,25 @@ def build_cases(seed: int = 0) -> list[tuple[str, str, object]]:  # noqa: C901 -
         return lambda p: write_traj_csv(p, rows, hdr, comment)
 
     add("trajectory", "valid ring table", case_traj(mk(good), "accept", []))
-    add("trajectory", "missing speed column", case_traj(mk([r[:3] for r in good], "vehicle_id,time_s,position_m"),
-                                                        "reject", ["speed_mps"]))
-    add("trajectory", "missing vehicle_id column", case_traj(mk([r[1:] for r in good], "time_s,position_m,speed_mps"),
-                                                             "reject", ["vehicle_id"]))
+    add(
+        "trajectory",
+        "missing speed column",
+        case_traj(mk([r[:3] for r in good], "vehicle_id,time_s,position_m"), "reject", ["speed_mps"]),
+    )
+    add(
+        "trajectory",
+        "missing vehicle_id column",
+        case_traj(mk([r[1:] for r in good], "time_s,position_m,speed_mps"), "reject", ["vehicle_id"]),
+    )
     for col in (1, 2, 3):
         for v in ("nan", "inf", "abc", ""):
             rows = [list(r) for r in good]
             rows[int(rng.integers(5, len(rows) - 5))][col] = v
-            add("trajectory", f"{header.split(',')[col]}={v!r}", case_traj(mk(rows), "reject",
-                                                                          [header.split(",")[col], "row"]))
+            add(
+                "trajectory",
+                f"{header.split(',')[col]}={v!r}",
+                case_traj(mk(rows), "reject", [header.split(",")[col], "row"]),
+            )
     rows = [list(r) for r in good]
     rows[10] = list(rows[9])
     add("trajectory", "duplicate sample", case_traj(mk(rows), "reject", ["duplicate"]))
@@ -451,55 +528,117 @@ def build_cases(seed: int = 0) -> list[tuple[str, str, object]]:  # noqa: C901 -
     add("trajectory", "position in feet labelled SI", case_traj(mk(feet), "reject", ["position_m", "feet", "ft"]))
     over = [(k, t, (x if k != 1 else x - 50.0 + 1.0), v) for k, t, x, v in good]
     over = [(k, t, x, v) for k, t, x, v in good] + [(9, t, x + 1.0, v) for k, t, x, v in good if k == 0]
-    add("trajectory", "overlapping vehicles", case_traj(mk(over, header + ",leader_id" if False else header), "reject",
-                                                        ["overlap", "gap"]))
+    add(
+        "trajectory",
+        "overlapping vehicles",
+        case_traj(mk(over, header + ",leader_id" if False else header), "reject", ["overlap", "gap"]),
+    )
     wrapped = _good_traj(wrap=True)
-    add("trajectory", "wrapped positions without ring length", case_traj(mk(wrapped, comment=None), "reject",
-                                                                          ["ring", "wrap"]))
+    add(
+        "trajectory",
+        "wrapped positions without ring length",
+        case_traj(mk(wrapped, comment=None), "reject", ["ring", "wrap"]),
+    )
     add("trajectory", "valid: wrapped with ring length", case_traj(mk(wrapped), "accept", []))
-    add("trajectory", "unit-suffixed column", case_traj(mk(good, "vehicle_id,time_s,position_ft,speed_mps"), "reject",
-                                                        ["position_ft"]))
-    add("trajectory", "empty file", case_traj(lambda p: p.write_text(""), "reject", ["traj.csv", "empty", "column",
-                                                                                      "rows"]))
+    add(
+        "trajectory",
+        "unit-suffixed column",
+        case_traj(mk(good, "vehicle_id,time_s,position_ft,speed_mps"), "reject", ["position_ft"]),
+    )
+    add(
+        "trajectory",
+        "empty file",
+        case_traj(lambda p: p.write_text(""), "reject", ["traj.csv", "empty", "column", "rows"]),
+    )
     add("trajectory", "header only", case_traj(lambda p: p.write_text(header + "\n"), "reject", ["rows", "empty"]))
-    add("trajectory", "binary garbage", case_traj(lambda p: p.write_bytes(bytes(rng.integers(0, 256, 4000,
-                                                                                             dtype=np.uint8))),
-                                                  "reject", ["traj.csv"]))
-    add("trajectory", "huge values", case_traj(mk([(k, t, x * 1e200, v) for k, t, x, v in good]), "reject",
-                                               ["position_m", "speed", "implausible", "ring"]))
-    add("trajectory", "negative length", case_traj(mk([(k, t, x, v, -5) for k, t, x, v in good], header + ",length_m"),
-                                                   "reject", ["length_m"]))
-    add("trajectory", "directory as file", case_cli(lambda t: ["reconstruct", str(t), "--dx-m", "20", "--dt-s", "10",
-                                                               "--out", "c.csv"], "reject", ["director",
-                                                                                            "file type", "file"]))
-    add("trajectory", "nonexistent file", case_cli(lambda t: ["reconstruct", "nope.csv", "--dx-m", "20", "--dt-s",
-                                                              "10", "--out", "c.csv"], "reject", ["nope.csv"]))
+    add(
+        "trajectory",
+        "binary garbage",
+        case_traj(lambda p: p.write_bytes(bytes(rng.integers(0, 256, 4000, dtype=np.uint8))), "reject", ["traj.csv"]),
+    )
+    add(
+        "trajectory",
+        "huge values",
+        case_traj(
+            mk([(k, t, x * 1e200, v) for k, t, x, v in good]), "reject", ["position_m", "speed", "implausible", "ring"]
+        ),
+    )
+    add(
+        "trajectory",
+        "negative length",
+        case_traj(mk([(k, t, x, v, -5) for k, t, x, v in good], header + ",length_m"), "reject", ["length_m"]),
+    )
+    add(
+        "trajectory",
+        "directory as file",
+        case_cli(
+            lambda t: ["reconstruct", str(t), "--dx-m", "20", "--dt-s", "10", "--out", "c.csv"],
+            "reject",
+            ["director", "file type", "file"],
+        ),
+    )
+    add(
+        "trajectory",
+        "nonexistent file",
+        case_cli(
+            lambda t: ["reconstruct", "nope.csv", "--dx-m", "20", "--dt-s", "10", "--out", "c.csv"],
+            "reject",
+            ["nope.csv"],
+        ),
+    )
     for _ in range(20):  # random corruptions of a good table
         rows = [list(r) for r in good]
         i, c = int(rng.integers(0, len(rows))), int(rng.integers(1, 4))
         rows[i][c] = rng.choice(["nan", "-inf", "1e999", "x1", "--", "0x10"])
-        add("trajectory", f"random cell row {i} col {c} = {rows[i][c]}", case_traj(mk(rows), "reject",
-                                                                                   [header.split(",")[c], "row"]))
+        add(
+            "trajectory",
+            f"random cell row {i} col {c} = {rows[i][c]}",
+            case_traj(mk(rows), "reject", [header.split(",")[c], "row"]),
+        )
 
     # ------------------------------------------------------------ payloads
     def plant_fd(kind):
         def plant(tmp, marker):
             (write_pickle_payload if kind == "pickle" else write_torch_payload)(tmp / "fd.pt", marker)
             _sample_cells(tmp)
+
         return plant
 
     for kind in ("pickle", "torch"):
-        add("payload", f"fd eval ({kind})", case_payload(plant_fd(kind), lambda t: run_cli(
-            ["fd", "eval", "fd.pt", "cells.csv"], t)))
-        add("payload", f"macro --fd ({kind})", case_payload(plant_fd(kind), lambda t: run_cli(
-            ["macro", "--cells", "cells.csv", "--fd", "fd.pt", "--model", "gsom", "--out", "m"], t)))
-        add("payload", f"convert without --trust-pickle ({kind})", case_payload(plant_fd(kind), lambda t: run_cli(
-            ["convert", "fd.pt"], t)))
+        add(
+            "payload",
+            f"fd eval ({kind})",
+            case_payload(plant_fd(kind), lambda t: run_cli(["fd", "eval", "fd.pt", "cells.csv"], t)),
+        )
+        add(
+            "payload",
+            f"macro --fd ({kind})",
+            case_payload(
+                plant_fd(kind),
+                lambda t: run_cli(
+                    ["macro", "--cells", "cells.csv", "--fd", "fd.pt", "--model", "gsom", "--out", "m"], t
+                ),
+            ),
+        )
+        add(
+            "payload",
+            f"convert without --trust-pickle ({kind})",
+            case_payload(plant_fd(kind), lambda t: run_cli(["convert", "fd.pt"], t)),
+        )
         for key in ("fd_path", "fd1_path"):
-            add("payload", f"env {key} ({kind})", case_payload(plant_fd(kind), lambda t, key=key: _env_steps(
-                {key: str(t / "fd.pt")})))
-        add("payload", f"env mapping_path ({kind})", case_payload(plant_fd(kind), lambda t: _env_steps(
-            {"attributes": "data-driven", "mapping_path": str(t / "fd.pt")}, task="hetero")))
+            add(
+                "payload",
+                f"env {key} ({kind})",
+                case_payload(plant_fd(kind), lambda t, key=key: _env_steps({key: str(t / "fd.pt")})),
+            )
+        add(
+            "payload",
+            f"env mapping_path ({kind})",
+            case_payload(
+                plant_fd(kind),
+                lambda t: _env_steps({"attributes": "data-driven", "mapping_path": str(t / "fd.pt")}, task="hetero"),
+            ),
+        )
 
         def lib_fd(t):
             from gsom_env.recon import fd as fdm
@@ -523,21 +662,50 @@ def build_cases(seed: int = 0) -> list[tuple[str, str, object]]:  # noqa: C901 -
             if with_pkl:
                 write_pickle_payload(d / "vecnormalize.pkl", marker)
             (d / "config.json").write_text(json.dumps({"task": "sugiyama22", "algo": "ppo"}))
+
         return plant
 
     for zip_, pkl in ((True, True), (True, False), (False, True)):
         label = f"zip={zip_} pkl={pkl}"
-        add("payload", f"evaluate policy folder ({label})", case_payload(plant_policy(zip_, pkl), lambda t: run_cli(
-            ["evaluate", "--task", "sugiyama22", "--policy", "pol", "--episodes", "1", "--json", "e.json"], t),
-            tokens=("pickle", "trust", "policy", "pol")))
-        add("payload", f"evaluate model.zip ({label})", case_payload(plant_policy(zip_, pkl), lambda t: run_cli(
-            ["evaluate", "--task", "sugiyama22", "--policy", "pol/model.zip", "--episodes", "1", "--json", "e.json"],
-            t), tokens=("pickle", "trust", "model.zip", "pol")))
+        add(
+            "payload",
+            f"evaluate policy folder ({label})",
+            case_payload(
+                plant_policy(zip_, pkl),
+                lambda t: run_cli(
+                    ["evaluate", "--task", "sugiyama22", "--policy", "pol", "--episodes", "1", "--json", "e.json"], t
+                ),
+                tokens=("pickle", "trust", "policy", "pol"),
+            ),
+        )
+        add(
+            "payload",
+            f"evaluate model.zip ({label})",
+            case_payload(
+                plant_policy(zip_, pkl),
+                lambda t: run_cli(
+                    [
+                        "evaluate",
+                        "--task",
+                        "sugiyama22",
+                        "--policy",
+                        "pol/model.zip",
+                        "--episodes",
+                        "1",
+                        "--json",
+                        "e.json",
+                    ],
+                    t,
+                ),
+                tokens=("pickle", "trust", "model.zip", "pol"),
+            ),
+        )
 
         def lb(t):
             (t / "reg.json").write_text(json.dumps([{"name": "evil", "path": str(t / "pol"), "task": "sugiyama22"}]))
-            rc, out, err = run_cli(["leaderboard", "--out", "lb", "--registry", "reg.json", "--episodes", "1",
-                                    "--tasks", "sugiyama22"], t)
+            rc, out, err = run_cli(
+                ["leaderboard", "--out", "lb", "--registry", "reg.json", "--episodes", "1", "--tasks", "sugiyama22"], t
+            )
             board = t / "lb" / "leaderboard.json"
             if rc == 0 and board.exists():  # evaluated, with the malicious entry reported as not evaluable
                 entry = [e for e in json.loads(board.read_text()) if e.get("name") == "evil"]
@@ -558,74 +726,195 @@ def build_cases(seed: int = 0) -> list[tuple[str, str, object]]:  # noqa: C901 -
         write_pickle_payload(step / "policy.safetensors", marker)
         (step / "config.json").write_text("{}")
 
-    add("payload", "train --resume on planted checkpoints", case_payload(plant_ckpt, lambda t: run_cli(
-        ["train", "--task", "sugiyama22", "--timesteps", "256", "--num-envs", "2", "--out", "run", "--resume",
-         "--no-progress", "--config", json.dumps({"control_steps": 20, "warmup_s": 2.0}),
-         "--train-config", json.dumps({"n_steps": 64, "batch_size": 64, "n_epochs": 1, "eval_envs": 1,
-                                       "eval_freq_steps": 10**9, "checkpoint_freq_steps": 10**9})], t),
-        tokens=("pickle", "trust", "optimizer", "policy", "checkpoint", "step_1024")))
+    add(
+        "payload",
+        "train --resume on planted checkpoints",
+        case_payload(
+            plant_ckpt,
+            lambda t: run_cli(
+                [
+                    "train",
+                    "--task",
+                    "sugiyama22",
+                    "--timesteps",
+                    "256",
+                    "--num-envs",
+                    "2",
+                    "--out",
+                    "run",
+                    "--resume",
+                    "--no-progress",
+                    "--config",
+                    json.dumps({"control_steps": 20, "warmup_s": 2.0}),
+                    "--train-config",
+                    json.dumps(
+                        {
+                            "n_steps": 64,
+                            "batch_size": 64,
+                            "n_epochs": 1,
+                            "eval_envs": 1,
+                            "eval_freq_steps": 10**9,
+                            "checkpoint_freq_steps": 10**9,
+                        }
+                    ),
+                ],
+                t,
+            ),
+            tokens=("pickle", "trust", "optimizer", "policy", "checkpoint", "step_1024"),
+        ),
+    )
 
     def bad_safetensors(meta, name="fd.safetensors"):
         def plant(tmp, marker):
             hdr = json.dumps({"__metadata__": {"gsom_env": json.dumps(meta)}}).encode()
             (tmp / name).write_bytes(len(hdr).to_bytes(8, "little") + hdr)
             _sample_cells(tmp)
+
         return plant
 
-    for meta in ({"format": "gsom_env.neural_fd/2", "config": {"inputs": 1, "hidden_layers": 10**6, "width": 10**6}},
-                 {"format": "gsom_env.neural_fd/2", "config": {"inputs": 1}, "normalization": {"rho_lo": "x"}},
-                 {"format": "gsom_env.analytic_fd/2", "spec": {"kind": "__import__", "params": {}}},
-                 {"format": "gsom_env.analytic_fd/2", "spec": {"kind": "ovm", "params": {"s0_m": float("nan")}}},
-                 {"format": "other"}):
-        add("payload", f"malformed safetensors FD {str(meta)[:60]}", case_payload(bad_safetensors(meta), lambda t: run_cli(
-            ["fd", "eval", "fd.safetensors", "cells.csv"], t), tokens=("fd", "format", "config", "normalization",
-                                                                       "spec", "kind", "s0_m", "hidden_layers")))
+    for meta in (
+        {"format": "gsom_env.neural_fd/2", "config": {"inputs": 1, "hidden_layers": 10**6, "width": 10**6}},
+        {"format": "gsom_env.neural_fd/2", "config": {"inputs": 1}, "normalization": {"rho_lo": "x"}},
+        {"format": "gsom_env.analytic_fd/2", "spec": {"kind": "__import__", "params": {}}},
+        {"format": "gsom_env.analytic_fd/2", "spec": {"kind": "ovm", "params": {"s0_m": float("nan")}}},
+        {"format": "other"},
+    ):
+        add(
+            "payload",
+            f"malformed safetensors FD {str(meta)[:60]}",
+            case_payload(
+                bad_safetensors(meta),
+                lambda t: run_cli(["fd", "eval", "fd.safetensors", "cells.csv"], t),
+                tokens=("fd", "format", "config", "normalization", "spec", "kind", "s0_m", "hidden_layers"),
+            ),
+        )
 
     # ------------------------------------------------------------ CLI numbers
     traj_setup = lambda t: write_traj_csv(t / "traj.csv", good, header, "# ring_length_m=200.0")  # noqa: E731
-    for flag, base in (("--dx-m", ["reconstruct", "traj.csv", "--dt-s", "10", "--out", "c.csv"]),
-                       ("--dt-s", ["reconstruct", "traj.csv", "--dx-m", "20", "--out", "c.csv"]),
-                       ("--ring-length-m", ["reconstruct", "traj.csv", "--dx-m", "20", "--dt-s", "10", "--out",
-                                            "c.csv"])):
+    for flag, base in (
+        ("--dx-m", ["reconstruct", "traj.csv", "--dt-s", "10", "--out", "c.csv"]),
+        ("--dt-s", ["reconstruct", "traj.csv", "--dx-m", "20", "--out", "c.csv"]),
+        ("--ring-length-m", ["reconstruct", "traj.csv", "--dx-m", "20", "--dt-s", "10", "--out", "c.csv"]),
+    ):
         for v in ("nan", "inf", "-1", "0", "abc"):
-            add("cli_numbers", f"reconstruct {flag} {v}", case_cli(lambda t, f=flag, v=v, b=base: b + [f, v], "reject",
-                                                                   [flag], setup=traj_setup))
-    add("cli_numbers", "reconstruct tiny cells (memory)", case_cli(lambda t: ["reconstruct", "traj.csv", "--dx-m",
-                                                                              "1e-6", "--dt-s", "1e-6", "--out",
-                                                                              "c.csv"], "reject", ["memory"],
-                                                                   setup=traj_setup))
+            add(
+                "cli_numbers",
+                f"reconstruct {flag} {v}",
+                case_cli(lambda t, f=flag, v=v, b=base: b + [f, v], "reject", [flag], setup=traj_setup),
+            )
+    add(
+        "cli_numbers",
+        "reconstruct tiny cells (memory)",
+        case_cli(
+            lambda t: ["reconstruct", "traj.csv", "--dx-m", "1e-6", "--dt-s", "1e-6", "--out", "c.csv"],
+            "reject",
+            ["memory"],
+            setup=traj_setup,
+        ),
+    )
     sim = ["simulate", "--scenario", "hv", "--out", "s.csv"]
-    for flag, _ok in (("--vehicles", "20"), ("--duration-s", "30"), ("--dt-s", "0.1"), ("--sample-dt-s", "0.5"),
-                     ("--ring-length-m", "600")):
+    for flag, _ok in (
+        ("--vehicles", "20"),
+        ("--duration-s", "30"),
+        ("--dt-s", "0.1"),
+        ("--sample-dt-s", "0.5"),
+        ("--ring-length-m", "600"),
+    ):
         rest = [x for pair in (("--vehicles", "20"), ("--duration-s", "30")) if pair[0] != flag for x in pair]
         for v in ("nan", "inf", "-3", "0", "abc"):
-            add("cli_numbers", f"simulate {flag} {v}", case_cli(lambda t, f=flag, v=v, r=rest: sim + r + [f, v],
-                                                                "reject", [flag]))
-    add("cli_numbers", "simulate too long (memory)", case_cli(lambda t: sim + ["--vehicles", "20", "--duration-s",
-                                                                               "1e12"], "reject",
-                                                              ["memory", "duration", "steps"]))
+            add(
+                "cli_numbers",
+                f"simulate {flag} {v}",
+                case_cli(lambda t, f=flag, v=v, r=rest: sim + r + [f, v], "reject", [flag]),
+            )
+    add(
+        "cli_numbers",
+        "simulate too long (memory)",
+        case_cli(
+            lambda t: sim + ["--vehicles", "20", "--duration-s", "1e12"], "reject", ["memory", "duration", "steps"]
+        ),
+    )
     for flag in ("--episodes",):
         for v in ("0", "-1", "nan", "11", "1e9"):
-            add("cli_numbers", f"evaluate {flag} {v}", case_cli(lambda t, v=v, f=flag: [
-                "evaluate", "--task", "sugiyama22", "--policy", "human", f, v, "--json", "e.json"], "reject", [flag]))
+            add(
+                "cli_numbers",
+                f"evaluate {flag} {v}",
+                case_cli(
+                    lambda t, v=v, f=flag: [
+                        "evaluate",
+                        "--task",
+                        "sugiyama22",
+                        "--policy",
+                        "human",
+                        f,
+                        v,
+                        "--json",
+                        "e.json",
+                    ],
+                    "reject",
+                    [flag],
+                ),
+            )
     for key, v in (("gamma", "x"), ("learning_rate", -1), ("net_arch", "big"), ("n_steps", 0), ("bogus", 1)):
-        add("cli_numbers", f"train --train-config {key}={v!r}", case_cli(lambda t, k=key, v=v: [
-            "train", "--task", "sugiyama22", "--timesteps", "100", "--out", "r", "--train-config",
-            json.dumps({k: v})], "reject", [key]))
-    add("cli_numbers", "train --config not JSON", case_cli(lambda t: ["train", "--task", "sugiyama22", "--timesteps",
-                                                                      "100", "--out", "r", "--config", "{oops"],
-                                                           "reject", ["--config", "JSON"]))
-    add("cli_numbers", "train --num-envs huge (memory)", case_cli(lambda t: [
-        "train", "--task", "sugiyama22", "--timesteps", "100", "--out", "r", "--num-envs", "2000000000"], "reject",
-        ["memory", "envs"]))
+        add(
+            "cli_numbers",
+            f"train --train-config {key}={v!r}",
+            case_cli(
+                lambda t, k=key, v=v: [
+                    "train",
+                    "--task",
+                    "sugiyama22",
+                    "--timesteps",
+                    "100",
+                    "--out",
+                    "r",
+                    "--train-config",
+                    json.dumps({k: v}),
+                ],
+                "reject",
+                [key],
+            ),
+        )
+    add(
+        "cli_numbers",
+        "train --config not JSON",
+        case_cli(
+            lambda t: ["train", "--task", "sugiyama22", "--timesteps", "100", "--out", "r", "--config", "{oops"],
+            "reject",
+            ["--config", "JSON"],
+        ),
+    )
+    add(
+        "cli_numbers",
+        "train --num-envs huge (memory)",
+        case_cli(
+            lambda t: ["train", "--task", "sugiyama22", "--timesteps", "100", "--out", "r", "--num-envs", "2000000000"],
+            "reject",
+            ["memory", "envs"],
+        ),
+    )
     for flag, v in (("--sub-cells", "0"), ("--sub-cells", "nan"), ("--ring-length-m", "-5")):
-        add("cli_numbers", f"macro {flag} {v}", case_cli(lambda t, f=flag, v=v: [
-            "macro", "--cells", "cells.csv", "--model", "arz", "--out", "m", f, v], "reject", [flag],
-            setup=lambda t: _sample_cells(t)))
+        add(
+            "cli_numbers",
+            f"macro {flag} {v}",
+            case_cli(
+                lambda t, f=flag, v=v: ["macro", "--cells", "cells.csv", "--model", "arz", "--out", "m", f, v],
+                "reject",
+                [flag],
+                setup=lambda t: _sample_cells(t),
+            ),
+        )
     for flag, v in (("--epochs", "0"), ("--width", "-1"), ("--hidden-layers", "nan")):
-        add("cli_numbers", f"fd fit {flag} {v}", case_cli(lambda t, f=flag, v=v: [
-            "fd", "fit", "cells.csv", "--inputs", "rho", "--out", "fd.safetensors", f, v], "reject", [flag],
-            setup=lambda t: _sample_cells(t)))
+        add(
+            "cli_numbers",
+            f"fd fit {flag} {v}",
+            case_cli(
+                lambda t, f=flag, v=v: ["fd", "fit", "cells.csv", "--inputs", "rho", "--out", "fd.safetensors", f, v],
+                "reject",
+                [flag],
+                setup=lambda t: _sample_cells(t),
+            ),
+        )
 
     # ------------------------------------------------------------ outputs
     def link_setup(kind):
@@ -635,34 +924,76 @@ def build_cases(seed: int = 0) -> list[tuple[str, str, object]]:  # noqa: C901 -
                 (t / "alias.csv").symlink_to(t / "traj.csv")
             elif kind == "hardlink":
                 os.link(t / "traj.csv", t / "alias.csv")
+
         return s
 
-    for spelling, target in (("same", "traj.csv"), ("dot", "./traj.csv"), ("abs", None), ("symlink", "alias.csv"),
-                             ("hardlink", "alias.csv"), ("parent", "../{d}/traj.csv")):
+    for spelling, target in (
+        ("same", "traj.csv"),
+        ("dot", "./traj.csv"),
+        ("abs", None),
+        ("symlink", "alias.csv"),
+        ("hardlink", "alias.csv"),
+        ("parent", "../{d}/traj.csv"),
+    ):
+
         def argv(t, target=target):
             out = str(t / "traj.csv") if target is None else target.format(d=t.name)
             return ["reconstruct", "traj.csv", "--dx-m", "20", "--dt-s", "10", "--out", out]
-        add("outputs", f"reconstruct --out = input ({spelling})", case_cli(argv, "reject", ["input"],
-                                                                           setup=link_setup(spelling),
-                                                                           check_unchanged=("traj.csv",)))
-    add("outputs", "import-ngsim --out = input", case_cli(lambda t: ["import-ngsim", "traj.csv", "--out", "traj.csv"],
-                                                          "reject", ["input"], setup=traj_setup,
-                                                          check_unchanged=("traj.csv",)))
-    add("outputs", "attributes --out = input", case_cli(lambda t: ["attributes", "traj.csv", "--out", "traj.csv",
-                                                                   "--generations", "2"], "reject", ["input"],
-                                                        setup=traj_setup, check_unchanged=("traj.csv",)))
-    add("outputs", "fd fit --out = input", case_cli(lambda t: ["fd", "fit", "cells.csv", "--inputs", "rho", "--out",
-                                                               "cells.csv", "--epochs", "5"], "reject", ["input"],
-                                                    setup=lambda t: _sample_cells(t),
-                                                    check_unchanged=("cells.csv",)))
+
+        add(
+            "outputs",
+            f"reconstruct --out = input ({spelling})",
+            case_cli(argv, "reject", ["input"], setup=link_setup(spelling), check_unchanged=("traj.csv",)),
+        )
+    add(
+        "outputs",
+        "import-ngsim --out = input",
+        case_cli(
+            lambda t: ["import-ngsim", "traj.csv", "--out", "traj.csv"],
+            "reject",
+            ["input"],
+            setup=traj_setup,
+            check_unchanged=("traj.csv",),
+        ),
+    )
+    add(
+        "outputs",
+        "attributes --out = input",
+        case_cli(
+            lambda t: ["attributes", "traj.csv", "--out", "traj.csv", "--generations", "2"],
+            "reject",
+            ["input"],
+            setup=traj_setup,
+            check_unchanged=("traj.csv",),
+        ),
+    )
+    add(
+        "outputs",
+        "fd fit --out = input",
+        case_cli(
+            lambda t: ["fd", "fit", "cells.csv", "--inputs", "rho", "--out", "cells.csv", "--epochs", "5"],
+            "reject",
+            ["input"],
+            setup=lambda t: _sample_cells(t),
+            check_unchanged=("cells.csv",),
+        ),
+    )
 
     def failing_fit_setup(t):
         (t / "cells.csv").write_text("density_vpm,speed_mps\n0.01,10\n0.01,11\n0.01,12\n")
         (t / "fd.safetensors").write_bytes(b"existing result")
 
-    add("outputs", "failing fd fit keeps the existing output", case_cli(lambda t: [
-        "fd", "fit", "cells.csv", "--inputs", "rho", "--out", "fd.safetensors", "--epochs", "5"], "reject",
-        ["density"], setup=failing_fit_setup, check_unchanged=("fd.safetensors", "cells.csv")))
+    add(
+        "outputs",
+        "failing fd fit keeps the existing output",
+        case_cli(
+            lambda t: ["fd", "fit", "cells.csv", "--inputs", "rho", "--out", "fd.safetensors", "--epochs", "5"],
+            "reject",
+            ["density"],
+            setup=failing_fit_setup,
+            check_unchanged=("fd.safetensors", "cells.csv"),
+        ),
+    )
 
     def killed_writer(tmp):
         """A writer killed half-way must leave the old output or none, never a truncated file."""
@@ -673,9 +1004,24 @@ def build_cases(seed: int = 0) -> list[tuple[str, str, object]]:  # noqa: C901 -
         out = Path(tmp) / "cells.csv"
         out.write_text("old\n")
         for delay in (0.3, 0.8, 1.5, 2.5):
-            p = subprocess.Popen([sys.executable, "-m", "gsom_env.cli", "reconstruct", str(traj), "--dx-m", "0.5",
-                                  "--dt-s", "0.1", "--out", str(out)], stdout=subprocess.DEVNULL,
-                                 stderr=subprocess.DEVNULL, cwd=tmp)
+            p = subprocess.Popen(
+                [
+                    sys.executable,
+                    "-m",
+                    "gsom_env.cli",
+                    "reconstruct",
+                    str(traj),
+                    "--dx-m",
+                    "0.5",
+                    "--dt-s",
+                    "0.1",
+                    "--out",
+                    str(out),
+                ],
+                stdout=subprocess.DEVNULL,
+                stderr=subprocess.DEVNULL,
+                cwd=tmp,
+            )
             time.sleep(delay)
             p.kill()
             p.wait()
@@ -764,10 +1110,16 @@ def main():
         by_class.setdefault(r["class"], {o: 0 for o in OUTCOMES})[r["outcome"]] += 1
     invalid = [r for r in results if not r["case"].startswith("valid") and r["case"] != "writer killed half-way"]
     clear = sum(r["outcome"] == "clean error" for r in invalid)
-    report = {"cases": len(results), "seconds": round(time.time() - t0, 1), "counts": counts, "by_class": by_class,
-              "invalid_inputs": len(invalid), "invalid_rejected_clearly": clear,
-              "invalid_rejected_clearly_pct": round(100.0 * clear / max(len(invalid), 1), 1),
-              "not_ok": [r for r in results if r["outcome"] not in ("ok", "clean error")]}
+    report = {
+        "cases": len(results),
+        "seconds": round(time.time() - t0, 1),
+        "counts": counts,
+        "by_class": by_class,
+        "invalid_inputs": len(invalid),
+        "invalid_rejected_clearly": clear,
+        "invalid_rejected_clearly_pct": round(100.0 * clear / max(len(invalid), 1), 1),
+        "not_ok": [r for r in results if r["outcome"] not in ("ok", "clean error")],
+    }
     text = json.dumps(report, indent=2)
     if a.out:
         a.out.write_text(text + "\n")

@@ -29,8 +29,15 @@ def main() -> None:
     if a.datasets:
         cfg = replace(cfg, datasets=tuple(a.datasets))
     res = run_gsom_vs_arz(out, cfg, json_out=json_out, data_dir=data_dir)
-    print(json.dumps({d: {m: {k: round(e[k], 2) for k in ("density", "speed", "flow")} for m, e in by.items()}
-                      for d, by in res.items()}, indent=1))
+    print(
+        json.dumps(
+            {
+                d: {m: {k: round(e[k], 2) for k in ("density", "speed", "flow")} for m, e in by.items()}
+                for d, by in res.items()
+            },
+            indent=1,
+        )
+    )
 
 
 if __name__ == "__main__":

@@ -36,10 +36,20 @@ IN_RANGE = LENGTHS["sugiyama22"]["in_range"]
 
 def _summary(res: dict) -> dict:
     bl = res["by_length"]
-    return {"primary_score": res["primary_score"], "generalization_score": res["generalization_score"],
-            "safe": res["safe"], "collision_episodes": res["collision_episodes"],
-            "by_length": {L: {"mean_speed_mps": b["mean_speed_mps"]["mean"], "speed_std_mps": b["speed_std_mps"]["mean"],
-                              "equilibrium_speed_mps": b["equilibrium_speed_mps"]["mean"]} for L, b in bl.items()}}
+    return {
+        "primary_score": res["primary_score"],
+        "generalization_score": res["generalization_score"],
+        "safe": res["safe"],
+        "collision_episodes": res["collision_episodes"],
+        "by_length": {
+            L: {
+                "mean_speed_mps": b["mean_speed_mps"]["mean"],
+                "speed_std_mps": b["speed_std_mps"]["mean"],
+                "equilibrium_speed_mps": b["equilibrium_speed_mps"]["mean"],
+            }
+            for L, b in bl.items()
+        },
+    }
 
 
 def _train(recipe, seed, out: Path, timesteps=None) -> dict:
@@ -49,9 +59,12 @@ def _train(recipe, seed, out: Path, timesteps=None) -> dict:
     cmd = command(r, seed=seed, out=str(out))
     t0 = time.perf_counter()
     s = train(train_config(r, seed=seed), out, progress=False, command=cmd)
-    return {"command": cmd, "timesteps": s["timesteps"],
-            "env_steps": s["timesteps"] * r["env_config"].get("action_repeat", 1),
-            "wall_time_s": time.perf_counter() - t0}
+    return {
+        "command": cmd,
+        "timesteps": s["timesteps"],
+        "env_steps": s["timesteps"] * r["env_config"].get("action_repeat", 1),
+        "wall_time_s": time.perf_counter() - t0,
+    }
 
 
 def _curves(runs: dict, path: Path) -> None:
@@ -83,19 +96,24 @@ def _row(name, s, ref=None):
         mark = ""
         if ref is not None:
             r = ref["by_length"][L]
-            mark = (" ✓" if b["mean_speed_mps"] >= r["mean_speed_mps"] else " ✗") + \
-                   ("✓" if b["speed_std_mps"] <= r["speed_std_mps"] else "✗")
+            mark = (" ✓" if b["mean_speed_mps"] >= r["mean_speed_mps"] else " ✗") + (
+                "✓" if b["speed_std_mps"] <= r["speed_std_mps"] else "✗"
+            )
         cells.append(f"{b['mean_speed_mps']:.2f} / {b['speed_std_mps']:.2f}{mark}")
     out = [s["by_length"][str(x)] for x in LENGTHS["sugiyama22"]["out_of_range"]]
     cells += [f"{b['mean_speed_mps']:.2f} / {b['speed_std_mps']:.2f}" for b in out]
-    return (f"| {name} | {s['primary_score']:.3f} | {s['generalization_score']:.3f} | "
-            f"{'yes' if s['safe'] else 'NO'} | " + " | ".join(cells) + " |")
+    return (
+        f"| {name} | {s['primary_score']:.3f} | {s['generalization_score']:.3f} | "
+        f"{'yes' if s['safe'] else 'NO'} | " + " | ".join(cells) + " |"
+    )
 
 
 def _table(title, rows, note):
     lens = list(IN_RANGE) + list(LENGTHS["sugiyama22"]["out_of_range"])
-    head = ("| run | primary score | generalization | safe | " + " | ".join(f"{L:.0f} m" for L in lens) + " |\n"
-            "|---|---|---|---|" + "---|" * len(lens))
+    head = (
+        "| run | primary score | generalization | safe | " + " | ".join(f"{L:.0f} m" for L in lens) + " |\n"
+        "|---|---|---|---|" + "---|" * len(lens)
+    )
     return f"## {title}\n\n{note}\n\n{head}\n" + "\n".join(rows) + "\n"
 
 
@@ -130,10 +148,14 @@ def main():
     pi = base["pi_saturation"]
     rows = [_row(n, r["eval"], pi) for n, r in result["runs"].items()]
     rows += [_row(n, s) for n, s in base.items()]
-    note = (f"Protocol v1 on the {seed_set} seeds, mean speed / speed std (m/s) per ring length; ✓/✗ after a run: "
-            "mean speed >= PI with saturation's and speed std <= PI's at that length. Training: "
-            + "; ".join(f"{n}: {r['env_steps'] / 1e6:.1f} M env steps, {r['wall_time_s'] / 60:.1f} min"
-                        for n, r in result["runs"].items()))
+    note = (
+        f"Protocol v1 on the {seed_set} seeds, mean speed / speed std (m/s) per ring length; ✓/✗ after a run: "
+        "mean speed >= PI with saturation's and speed std <= PI's at that length. Training: "
+        + "; ".join(
+            f"{n}: {r['env_steps'] / 1e6:.1f} M env steps, {r['wall_time_s'] / 60:.1f} min"
+            for n, r in result["runs"].items()
+        )
+    )
     md = _table("Learned policy vs classic controllers" if a.mode == "seeds" else "Ablation", rows, note)
     md += "\nCommands:\n\n" + "\n".join(f"- {n}: `{r['command']}`" for n, r in result["runs"].items()) + "\n"
     md += "\n![learning curves](learning_curves.png)\n"

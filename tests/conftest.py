@@ -6,7 +6,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-DATA_DIR = Path(os.environ.get("GSOM_ENV_DATA", Path(__file__).resolve().parents[1] / ".." / "shared" / "data")).resolve()
+DATA_DIR = Path(
+    os.environ.get("GSOM_ENV_DATA", Path(__file__).resolve().parents[1] / ".." / "shared" / "data")
+).resolve()
 
 
 @pytest.fixture(autouse=True)

@@ -14,8 +14,15 @@ FAST = ["--generations", "150", "--islands", "3", "--population", "20", "--min-a
 
 def test_attributes_writes_the_table_summary_and_figures(tmp_path, capsys):
     traj = tmp_path / "pairs.csv"
-    write_trajectory(synthetic_pairs_table(np.array([[1.0, 0.5, 3.0, 1.1, 20.0], [1.5, 0.3, 4.0, 1.3, 18.0]]),
-                                           duration_s=120.0, position_noise_m=0.2, speed_noise_mps=0.1), traj)
+    write_trajectory(
+        synthetic_pairs_table(
+            np.array([[1.0, 0.5, 3.0, 1.1, 20.0], [1.5, 0.3, 4.0, 1.3, 18.0]]),
+            duration_s=120.0,
+            position_noise_m=0.2,
+            speed_noise_mps=0.1,
+        ),
+        traj,
+    )
     out = tmp_path / "run" / "drivers.csv"
     assert main(["attributes", str(traj), "--out", str(out), *FAST]) == 0
     printed = capsys.readouterr().out
@@ -27,10 +34,32 @@ def test_attributes_writes_the_table_summary_and_figures(tmp_path, capsys):
     assert s["status"] == {"ok": 2, "no_leader": 2} and set(s["examples"]) == {"best", "median", "worst"}
     assert s["report"]["leaders"]["source"] == "leader_id" and s["config"]["calibration"]["islands"] == 3
     d = pd.read_csv(out)
-    assert list(d.columns[:13]) == ["vehicle_id", "vehicle_type", "tau_s", "beta_per_s", "s0_m", "T_s", "v_free_mps",
-                                    "E_s_pct", "E_v_pct", "omega_L", "CE_pct", "fit_corr", "objective"]
-    assert {"pair_status", "calib_status", "jerk_status", "status", "at_bound", "sens_tau_s", "E_v_var_pct",
-            "converged", "jerk_window_s"} <= set(d.columns)
+    assert list(d.columns[:13]) == [
+        "vehicle_id",
+        "vehicle_type",
+        "tau_s",
+        "beta_per_s",
+        "s0_m",
+        "T_s",
+        "v_free_mps",
+        "E_s_pct",
+        "E_v_pct",
+        "omega_L",
+        "CE_pct",
+        "fit_corr",
+        "objective",
+    ]
+    assert {
+        "pair_status",
+        "calib_status",
+        "jerk_status",
+        "status",
+        "at_bound",
+        "sens_tau_s",
+        "E_v_var_pct",
+        "converged",
+        "jerk_window_s",
+    } <= set(d.columns)
 
 
 def test_one_hz_data_reports_the_widened_jerk_window(tmp_path, capsys):

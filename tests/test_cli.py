@@ -10,8 +10,9 @@ from gsom_env.cli import main
 
 def test_simulate_then_reconstruct(tmp_path, capsys):
     traj = tmp_path / "traj.parquet"
-    assert main(["simulate", "--scenario", "hv_av1", "--vehicles", "20", "--duration-s", "120",
-                 "--out", str(traj)]) == 0
+    assert (
+        main(["simulate", "--scenario", "hv_av1", "--vehicles", "20", "--duration-s", "120", "--out", str(traj)]) == 0
+    )
     status = json.loads(capsys.readouterr().out)
     assert status["collided"] is False and status["string_unstable"] is True
     cells = tmp_path / "cells.csv"
@@ -49,8 +50,20 @@ def test_attributes_command_writes_one_row_per_vehicle(tmp_path, capsys):
     out = tmp_path / "drivers.csv"
     assert main(["attributes", str(traj), "--out", str(out), "--generations", "40", "--seed", "1"]) == 0
     df = pd.read_csv(out)
-    assert list(df.columns[:12]) == ["vehicle_id", "vehicle_type", "tau_s", "beta_per_s", "s0_m", "T_s",
-                                     "v_free_mps", "E_s_pct", "E_v_pct", "omega_L", "CE_pct", "fit_corr"]
+    assert list(df.columns[:12]) == [
+        "vehicle_id",
+        "vehicle_type",
+        "tau_s",
+        "beta_per_s",
+        "s0_m",
+        "T_s",
+        "v_free_mps",
+        "E_s_pct",
+        "E_v_pct",
+        "omega_L",
+        "CE_pct",
+        "fit_corr",
+    ]
     assert set(df.vehicle_id) == {"f0", "l0"}
     row = df.set_index("vehicle_id").loc["f0"]
     assert row["status"] == "ok" and row["E_v_pct"] < 1.0

@@ -13,11 +13,29 @@ from gsom_env.envs.core import RingCore
 from gsom_env.micro.trajectory import TrajectoryError, validate_trajectory
 
 SETTINGS = settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-NUMERIC_KEYS = ["ring_length_m", "dt_s", "warmup_s", "control_steps", "max_speed_mps", "max_accel_mps2",
-                "max_decel_mps2", "failsafe_min_gap_m", "speed_offset_mps", "cell_dx_m", "cell_dt_s",
-                "initial_perturbation_m", "human_accel_noise_mps2", "num_vehicles", "macro_cells", "obs_mean_speed_s"]
-values = st.one_of(st.floats(allow_nan=True, allow_infinity=True), st.integers(-10**6, 10**6),
-                   st.sampled_from([None, "x", True, [1.0, 2.0], [3.0]]))
+NUMERIC_KEYS = [
+    "ring_length_m",
+    "dt_s",
+    "warmup_s",
+    "control_steps",
+    "max_speed_mps",
+    "max_accel_mps2",
+    "max_decel_mps2",
+    "failsafe_min_gap_m",
+    "speed_offset_mps",
+    "cell_dx_m",
+    "cell_dt_s",
+    "initial_perturbation_m",
+    "human_accel_noise_mps2",
+    "num_vehicles",
+    "macro_cells",
+    "obs_mean_speed_s",
+]
+values = st.one_of(
+    st.floats(allow_nan=True, allow_infinity=True),
+    st.integers(-(10**6), 10**6),
+    st.sampled_from([None, "x", True, [1.0, 2.0], [3.0]]),
+)
 
 
 @SETTINGS
@@ -76,8 +94,11 @@ def _table(n_veh=3, n_t=40, dt=0.5):
 
 
 @SETTINGS
-@given(st.integers(0, 119), st.sampled_from(["time_s", "position_m", "speed_mps"]),
-       st.one_of(st.floats(allow_nan=True, allow_infinity=True), st.sampled_from(["x", "", None])))
+@given(
+    st.integers(0, 119),
+    st.sampled_from(["time_s", "position_m", "speed_mps"]),
+    st.one_of(st.floats(allow_nan=True, allow_infinity=True), st.sampled_from(["x", "", None])),
+)
 def test_any_corrupted_trajectory_cell_is_reported_or_harmless(row, col, value):
     df = _table().astype(object)
     df.loc[row, col] = value

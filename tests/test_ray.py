@@ -62,8 +62,22 @@ def test_map_jobs_keeps_input_order_runs_in_workers_and_reraises(ray_local):
 
 
 def test_study_ray_backend_gives_the_local_numbers(ray_local, tmp_path, capsys):
-    args = ["study", "--task", "hetero", "--av-share", "0,0.2,0.5", "--human-spread", "0,1", "--policy",
-            "human,pi_saturation", "--episodes", "2", "--config", json.dumps(SHORT), "--no-progress"]
+    args = [
+        "study",
+        "--task",
+        "hetero",
+        "--av-share",
+        "0,0.2,0.5",
+        "--human-spread",
+        "0,1",
+        "--policy",
+        "human,pi_saturation",
+        "--episodes",
+        "2",
+        "--config",
+        json.dumps(SHORT),
+        "--no-progress",
+    ]
     assert main(args + ["--out", str(tmp_path / "A")]) == 0
     assert main(args + ["--out", str(tmp_path / "B"), "--backend", "ray"]) == 0
     a, b = _without_run(tmp_path / "A" / "study.json"), _without_run(tmp_path / "B" / "study.json")
@@ -73,7 +87,11 @@ def test_study_ray_backend_gives_the_local_numbers(ray_local, tmp_path, capsys):
     assert (ra["backend"], rb["backend"]) == ("local", "ray") and rb["tasks"] > ra["jobs"] == ra["tasks"]
     for d in ("A", "B"):
         assert sorted(p.name for p in (tmp_path / d).glob("*.png")) == [
-            "fd_0_human.png", "fd_1_pi_saturation.png", "impact_spread_0.png", "impact_spread_1.png"]
+            "fd_0_human.png",
+            "fd_1_pi_saturation.png",
+            "impact_spread_0.png",
+            "impact_spread_1.png",
+        ]
         assert (tmp_path / d / "study.md").read_text().count("± ") > 50
 
 
@@ -82,9 +100,26 @@ def test_study_ray_backend_ships_calibrated_populations_by_content(ray_local, tm
 
     path = tmp_path / "drivers.csv"
     drivers_table().to_csv(path, index=False)
-    args = ["study", "--task", "hetero", "--av-share", "0,0.5", "--human-spread", "0,1", "--policy", "human",
-            "--drivers", str(path), "--av-drivers", str(path), "--episodes", "2", "--config", json.dumps(SHORT),
-            "--no-progress"]
+    args = [
+        "study",
+        "--task",
+        "hetero",
+        "--av-share",
+        "0,0.5",
+        "--human-spread",
+        "0,1",
+        "--policy",
+        "human",
+        "--drivers",
+        str(path),
+        "--av-drivers",
+        str(path),
+        "--episodes",
+        "2",
+        "--config",
+        json.dumps(SHORT),
+        "--no-progress",
+    ]
     assert main(args + ["--out", str(tmp_path / "A")]) == 0
     assert main(args + ["--out", str(tmp_path / "B"), "--backend", "ray"]) == 0
     a = _without_run(tmp_path / "A" / "study.json")
@@ -106,8 +141,9 @@ def test_leaderboard_ray_backend_gives_the_local_entries(ray_local, tmp_path):
 
     assert len(local) == 8 and all("metrics" in e and e["code_hash"] for e in local + remote)
     assert results(local) == results(remote)
-    assert results(json.loads((tmp_path / "L" / "leaderboard.json").read_text())) == \
-        results(json.loads((tmp_path / "R" / "leaderboard.json").read_text()))
+    assert results(json.loads((tmp_path / "L" / "leaderboard.json").read_text())) == results(
+        json.loads((tmp_path / "R" / "leaderboard.json").read_text())
+    )
 
 
 def _free_port() -> int:
@@ -132,17 +168,46 @@ def test_study_on_an_existing_cluster_through_address(tmp_path):
     port = _free_port()
     ray_bin = Path(sys.executable).parent / "ray"
     temp = tempfile.mkdtemp(prefix="gr", dir="/tmp")  # short: Ray's socket paths must stay under 107 characters
-    head = subprocess.Popen([str(ray_bin), "start", "--head", "--block", f"--port={port}", "--num-cpus=1",
-                             "--include-dashboard=false", f"--temp-dir={temp}"],
-                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+    head = subprocess.Popen(
+        [
+            str(ray_bin),
+            "start",
+            "--head",
+            "--block",
+            f"--port={port}",
+            "--num-cpus=1",
+            "--include-dashboard=false",
+            f"--temp-dir={temp}",
+        ],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+        start_new_session=True,
+    )
     gsom = str(Path(sys.executable).parent / "gsom-env")
-    args = ["study", "--task", "sugiyama22", "--av-share", "0,0.1", "--policy", "pi_saturation", "--episodes", "2",
-            "--config", json.dumps(SHORT), "--no-progress"]
+    args = [
+        "study",
+        "--task",
+        "sugiyama22",
+        "--av-share",
+        "0,0.1",
+        "--policy",
+        "pi_saturation",
+        "--episodes",
+        "2",
+        "--config",
+        json.dumps(SHORT),
+        "--no-progress",
+    ]
     try:
         _wait_for_port(port, 120)
         time.sleep(3)  # the raylet registers after the GCS opens its port
-        r = subprocess.run([gsom, *args, "--out", str(tmp_path / "B"), "--backend", "ray", "--address",
-                            f"127.0.0.1:{port}"], capture_output=True, text=True, cwd=ROOT, timeout=240)
+        r = subprocess.run(
+            [gsom, *args, "--out", str(tmp_path / "B"), "--backend", "ray", "--address", f"127.0.0.1:{port}"],
+            capture_output=True,
+            text=True,
+            cwd=ROOT,
+            timeout=240,
+        )
         assert r.returncode == 0, r.stderr[-2000:]
     finally:
         os.killpg(head.pid, signal.SIGTERM)
@@ -167,8 +232,9 @@ def test_rllib_training_exports_a_policy_that_matches_the_rlmodule_and_drives(ra
         res = algo.train()
         assert res["num_env_steps_sampled_lifetime"] >= 200
         module = algo.get_module("shared")
-        export_policy(module, tmp_path / "policy_shared", policy_id="shared", agents=["av_0", "av_1"], obs_dim=21,
-                      meta={})
+        export_policy(
+            module, tmp_path / "policy_shared", policy_id="shared", agents=["av_0", "av_1"], obs_dim=21, meta={}
+        )
         pol = RLlibPolicy.load(tmp_path)
         obs = np.random.default_rng(0).uniform(-1, 1, (64, 21)).astype(np.float32)
         with torch.no_grad():
@@ -192,8 +258,26 @@ def test_train_backend_rllib_cli_writes_safe_policies_and_evaluates(ray_local, t
 
     out = tmp_path / "rl"
     tc = json.dumps({**TINY_RL, "policies": "per_agent"})
-    argv = ["train", "--backend", "rllib", "--task", "paper600", "--timesteps", "400", "--seed", "1", "--out",
-            str(out), "--config", json.dumps(RL_ENV), "--train-config", tc, "--gamma", "0.95", "--no-progress"]
+    argv = [
+        "train",
+        "--backend",
+        "rllib",
+        "--task",
+        "paper600",
+        "--timesteps",
+        "400",
+        "--seed",
+        "1",
+        "--out",
+        str(out),
+        "--config",
+        json.dumps(RL_ENV),
+        "--train-config",
+        tc,
+        "--gamma",
+        "0.95",
+        "--no-progress",
+    ]
     assert main(argv) == 0
     summary = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert summary["timesteps"] >= 400 and summary["iterations"] == 2 and summary["policies"] == "per_agent"
@@ -217,13 +301,27 @@ def test_train_backend_rllib_cli_writes_safe_policies_and_evaluates(ray_local, t
     assert main([*argv[:6], "800", *argv[7:], "--resume"]) == 0
     again = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert again["timesteps"] >= 800 and again["iterations"] == 4
-    errs = [(["--algo", "sac"], "trains PPO"), (["--train-config", '{"policies": "all"}'], "'shared' or 'per_agent'"),
-            (["--train-config", '{"lr_x": 1}'], "unknown --train-config key"),
-            (["--n-steps", "64"], "--n-steps is a Stable-Baselines3 setting"),
-            (["--config", '{"num_avs": null, "av_share": [0.1, 0.2]}'], "fixed number of AVs")]
+    errs = [
+        (["--algo", "sac"], "trains PPO"),
+        (["--train-config", '{"policies": "all"}'], "'shared' or 'per_agent'"),
+        (["--train-config", '{"lr_x": 1}'], "unknown --train-config key"),
+        (["--n-steps", "64"], "--n-steps is a Stable-Baselines3 setting"),
+        (["--config", '{"num_avs": null, "av_share": [0.1, 0.2]}'], "fixed number of AVs"),
+    ]
     for extra, msg in errs:
-        bad = ["train", "--backend", "rllib", "--task", "paper600", "--timesteps", "10", "--out", str(tmp_path / "x"),
-               "--no-progress", *extra]
+        bad = [
+            "train",
+            "--backend",
+            "rllib",
+            "--task",
+            "paper600",
+            "--timesteps",
+            "10",
+            "--out",
+            str(tmp_path / "x"),
+            "--no-progress",
+            *extra,
+        ]
         assert main(bad) == 2
         assert msg in capsys.readouterr().err
 
@@ -232,9 +330,17 @@ def test_train_backend_rllib_cli_writes_safe_policies_and_evaluates(ray_local, t
 def test_tune_example_sweeps_learning_rates(ray_local, tmp_path):
     from examples.tune_ppo import METRIC, run_sweep
 
-    df = run_sweep(tmp_path, lrs=(1e-4, 1e-3), gammas=(0.99,), timesteps=200,
-                   env_config={"control_steps": 100, "warmup_s": 10.0}, train_batch_size=200, minibatch_size=100,
-                   num_epochs=1, hidden=(16, 16))
+    df = run_sweep(
+        tmp_path,
+        lrs=(1e-4, 1e-3),
+        gammas=(0.99,),
+        timesteps=200,
+        env_config={"control_steps": 100, "warmup_s": 10.0},
+        train_batch_size=200,
+        minibatch_size=100,
+        num_epochs=1,
+        hidden=(16, 16),
+    )
     assert sorted(df["config/lr"]) == [1e-4, 1e-3] and (df["num_env_steps_sampled_lifetime"] >= 200).all()
     assert df[METRIC].notna().all() and list(df[METRIC]) == sorted(df[METRIC], reverse=True)
     assert (tmp_path / "tune_results.csv").exists()

@@ -64,11 +64,17 @@ def test_fd_and_mapping_payloads_run_no_code_anywhere(tmp_path, plant, kind, cap
     cells = _cells(tmp_path / "cells.csv")
     assert main(["fd", "eval", str(bad), str(cells)]) == 2
     assert "trust-pickle" in capsys.readouterr().err
-    assert main(["macro", "--cells", str(cells), "--fd", str(bad), "--model", "gsom", "--out", str(tmp_path / "m")]) == 2
+    assert (
+        main(["macro", "--cells", str(cells), "--fd", str(bad), "--model", "gsom", "--out", str(tmp_path / "m")]) == 2
+    )
     assert main(["convert", str(bad)]) == 2
-    for call in (lambda: fdm.load(bad), lambda: OmegaMapping.load(bad),
-                 lambda: RingCore(1, {"fd_path": str(bad)}), lambda: RingCore(1, {"fd1_path": str(bad)}),
-                 lambda: RingCore(1, {"attributes": "data-driven", "mapping_path": str(bad), "task": "hetero"})):
+    for call in (
+        lambda: fdm.load(bad),
+        lambda: OmegaMapping.load(bad),
+        lambda: RingCore(1, {"fd_path": str(bad)}),
+        lambda: RingCore(1, {"fd1_path": str(bad)}),
+        lambda: RingCore(1, {"attributes": "data-driven", "mapping_path": str(bad), "task": "hetero"}),
+    ):
         with pytest.raises(UnsafeFileError, match="pickled"):
             call()
     assert not plant.marker.exists()
@@ -81,8 +87,22 @@ def test_policy_payloads_run_no_code_through_evaluate_leaderboard_and_resume(tmp
     plant("pickle", pol / "vecnormalize.pkl")
     (pol / "config.json").write_text(json.dumps({"task": "sugiyama22", "algo": "ppo"}))
     for spec in (str(pol), str(pol / "model.zip")):
-        assert main(["evaluate", "--task", "sugiyama22", "--policy", spec, "--episodes", "1", "--json",
-                     str(tmp_path / "e.json")]) == 2
+        assert (
+            main(
+                [
+                    "evaluate",
+                    "--task",
+                    "sugiyama22",
+                    "--policy",
+                    spec,
+                    "--episodes",
+                    "1",
+                    "--json",
+                    str(tmp_path / "e.json"),
+                ]
+            )
+            == 2
+        )
         assert "trust-pickle" in capsys.readouterr().err
     reg = tmp_path / "reg.json"
     reg.write_text(json.dumps([{"name": "evil", "path": str(pol), "task": "sugiyama22"}]))
@@ -97,10 +117,34 @@ def test_policy_payloads_run_no_code_through_evaluate_leaderboard_and_resume(tmp
     plant("pickle", run / "policy.safetensors")
     (run / "config.json").write_text("{}")
     plant("sb3zip", tmp_path / "run" / "checkpoints" / "rl_model_512_steps.zip")
-    rc = main(["train", "--task", "sugiyama22", "--timesteps", "64", "--num-envs", "2", "--out", str(tmp_path / "run"),
-               "--resume", "--no-progress", "--config", json.dumps({"control_steps": 20, "warmup_s": 2.0}),
-               "--train-config", json.dumps({"n_steps": 32, "batch_size": 64, "n_epochs": 1, "eval_envs": 1,
-                                             "eval_freq_steps": 10**9, "checkpoint_freq_steps": 10**9})])
+    rc = main(
+        [
+            "train",
+            "--task",
+            "sugiyama22",
+            "--timesteps",
+            "64",
+            "--num-envs",
+            "2",
+            "--out",
+            str(tmp_path / "run"),
+            "--resume",
+            "--no-progress",
+            "--config",
+            json.dumps({"control_steps": 20, "warmup_s": 2.0}),
+            "--train-config",
+            json.dumps(
+                {
+                    "n_steps": 32,
+                    "batch_size": 64,
+                    "n_epochs": 1,
+                    "eval_envs": 1,
+                    "eval_freq_steps": 10**9,
+                    "checkpoint_freq_steps": 10**9,
+                }
+            ),
+        ]
+    )
     err = capsys.readouterr().err
     assert rc == 2 and ("pickled" in err or "policy block" in err), err
     assert not plant.marker.exists()
@@ -109,11 +153,24 @@ def test_policy_payloads_run_no_code_through_evaluate_leaderboard_and_resume(tmp
 def test_the_opt_in_loads_a_legacy_file_and_says_so(tmp_path, capsys):
     from gsom_env.recon import fd as fdm
 
-    fd = fdm.fit_neural_fd(np.linspace(0.01, 0.1, 40), 25 * (1 - np.linspace(0.01, 0.1, 40) / 0.14), None,
-                           fdm.NeuralFDConfig(inputs=1, epochs=50), progress=False)
+    fd = fdm.fit_neural_fd(
+        np.linspace(0.01, 0.1, 40),
+        25 * (1 - np.linspace(0.01, 0.1, 40) / 0.14),
+        None,
+        fdm.NeuralFDConfig(inputs=1, epochs=50),
+        progress=False,
+    )
     legacy = tmp_path / "old.pt"
-    torch.save({"format": "gsom_env.neural_fd/1", "state_dict": fd.model.state_dict(),
-                "config": fd.config.__dict__, "normalization": fd.norm, "report": fd.report.as_dict()}, legacy)
+    torch.save(
+        {
+            "format": "gsom_env.neural_fd/1",
+            "state_dict": fd.model.state_dict(),
+            "config": fd.config.__dict__,
+            "normalization": fd.norm,
+            "report": fd.report.as_dict(),
+        },
+        legacy,
+    )
     with pytest.raises(UnsafeFileError):
         fdm.load(legacy)
     loaded = fdm.load(legacy, trust_pickle=True)

@@ -74,8 +74,9 @@ def _one_line(err: BaseException) -> str:
     from ..errors import GsomError
 
     msg = " ".join(str(err).split()) or type(err).__name__
-    if isinstance(err, (GsomError, ValueError, FileNotFoundError, PermissionError, IsADirectoryError,
-                        NotADirectoryError)):
+    if isinstance(
+        err, (GsomError, ValueError, FileNotFoundError, PermissionError, IsADirectoryError, NotADirectoryError)
+    ):
         return msg
     if isinstance(err, MemoryError):
         return "out of memory; use a smaller problem (fewer cells, envs or episodes)"

@@ -11,9 +11,19 @@ from pathlib import Path
 from ..errors import GsomError
 from ..fileio import guard_outputs, require_file
 
-__all__ = ["read_cells", "positive_float", "positive_int", "nonneg_float", "json_object", "guard",
-           "add_dataclass_flags", "dataclass_from_flags", "coerce_fields", "add_trajectory_check_flags",
-           "trajectory_checks"]
+__all__ = [
+    "read_cells",
+    "positive_float",
+    "positive_int",
+    "nonneg_float",
+    "json_object",
+    "guard",
+    "add_dataclass_flags",
+    "dataclass_from_flags",
+    "coerce_fields",
+    "add_trajectory_check_flags",
+    "trajectory_checks",
+]
 
 
 def _typed(kind, check, desc):
@@ -58,8 +68,10 @@ def read_cells(path: Path, need=("density_vpm", "speed_mps")):
     try:
         df = pd.read_parquet(p) if p.suffix in (".parquet", ".pq") else pd.read_csv(p)
     except Exception as err:  # noqa: BLE001 - any parser failure is a bad file
-        raise GsomError(f"cells table {p} could not be read ({type(err).__name__}: {err}); give a CSV or parquet "
-                        "file made by `gsom-env reconstruct`") from None
+        raise GsomError(
+            f"cells table {p} could not be read ({type(err).__name__}: {err}); give a CSV or parquet "
+            "file made by `gsom-env reconstruct`"
+        ) from None
     missing = [c for c in need if c not in df]
     if missing:
         raise GsomError(f"cells table {p} lacks column(s) {missing}; make it with `gsom-env reconstruct`")
@@ -138,15 +150,32 @@ def add_dataclass_flags(p: argparse.ArgumentParser, cls, *, skip=(), group: str 
         helptext = f.metadata.get("help", "")
         flag = "--" + f.name.replace("_", "-")
         if t is bool:
-            target.add_argument(flag, dest=f.name, action=argparse.BooleanOptionalAction, default=None,
-                                help=f"{helptext} (default: {default})")
+            target.add_argument(
+                flag,
+                dest=f.name,
+                action=argparse.BooleanOptionalAction,
+                default=None,
+                help=f"{helptext} (default: {default})",
+            )
         elif t in (int, float, str):
-            target.add_argument(flag, dest=f.name, type=t, default=None, metavar=t.__name__.upper(),
-                                help=f"{helptext} (default: {default})")
+            target.add_argument(
+                flag,
+                dest=f.name,
+                type=t,
+                default=None,
+                metavar=t.__name__.upper(),
+                help=f"{helptext} (default: {default})",
+            )
         elif typing.get_origin(t) is tuple:
             inner = typing.get_args(t)[0]
-            target.add_argument(flag, dest=f.name, type=inner, nargs="+", default=None,
-                                help=f"{helptext} (default: {' '.join(map(str, default))})")
+            target.add_argument(
+                flag,
+                dest=f.name,
+                type=inner,
+                nargs="+",
+                default=None,
+                help=f"{helptext} (default: {' '.join(map(str, default))})",
+            )
 
 
 def dataclass_from_flags(cls, args: argparse.Namespace, base: dict | None = None, *, where: str = "flags"):
@@ -164,12 +193,22 @@ def add_trajectory_check_flags(p: argparse.ArgumentParser) -> None:
     """``--no-check-units``, ``--allow-overlap``, ``--allow-jumps`` (see
     :mod:`gsom_env.micro.plausibility`) for commands that read a trajectory table."""
     g = p.add_argument_group("plausibility checks of the trajectory (gsom_env.micro.plausibility)")
-    g.add_argument("--no-check-units", dest="check_units", action="store_false",
-                   help="do not check speed against d(position)/dt nor the magnitudes (km/h or feet caught)")
-    g.add_argument("--allow-overlap", action="store_true",
-                   help="keep vehicles that overlap their leader (negative gaps; counted in the report)")
-    g.add_argument("--allow-jumps", action="store_true",
-                   help="allow positions to jump back (they do when wrapped around a ring: give --ring-length-m)")
+    g.add_argument(
+        "--no-check-units",
+        dest="check_units",
+        action="store_false",
+        help="do not check speed against d(position)/dt nor the magnitudes (km/h or feet caught)",
+    )
+    g.add_argument(
+        "--allow-overlap",
+        action="store_true",
+        help="keep vehicles that overlap their leader (negative gaps; counted in the report)",
+    )
+    g.add_argument(
+        "--allow-jumps",
+        action="store_true",
+        help="allow positions to jump back (they do when wrapped around a ring: give --ring-length-m)",
+    )
 
 
 def trajectory_checks(a: argparse.Namespace) -> dict:

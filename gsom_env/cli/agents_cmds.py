@@ -21,19 +21,29 @@ def _tasks():
 def _train_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--task", choices=_tasks(), required=True)
     p.add_argument("--algo", choices=["ppo", "sac"], default="ppo")
-    p.add_argument("--backend", choices=["sb3", "rllib"], default="sb3",
-                   help="sb3: Stable-Baselines3 on the batched env; rllib: RLlib's PPO on the PettingZoo multi-agent "
-                        "ring (--train-config then takes agents.rllib_train.RLlibConfig keys, e.g. policies)")
+    p.add_argument(
+        "--backend",
+        choices=["sb3", "rllib"],
+        default="sb3",
+        help="sb3: Stable-Baselines3 on the batched env; rllib: RLlib's PPO on the PettingZoo multi-agent "
+        "ring (--train-config then takes agents.rllib_train.RLlibConfig keys, e.g. policies)",
+    )
     p.add_argument("--timesteps", type=positive_int, required=True, help="total environment steps")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", type=Path, required=True, help="output folder (model, logs, config)")
     p.add_argument("--num-envs", type=positive_int, default=32, help="rings in the batched training env")
     p.add_argument("--resume", action="store_true", help="continue from the latest checkpoint in OUT")
     p.add_argument("--multi-agent", action="store_true", help="shared policy over every AV of every ring")
-    p.add_argument("--config", type=json_object, default={}, help='env config overrides as JSON, e.g. \'{"num_avs": 2}\'')
-    p.add_argument("--train-config", type=json_object, default={},
-                   help='TrainConfig field overrides as JSON, e.g. \'{"gamma": 0.999, "log_std_init": -1}\' '
-                        "(the flags below win over it)")
+    p.add_argument(
+        "--config", type=json_object, default={}, help="env config overrides as JSON, e.g. '{\"num_avs\": 2}'"
+    )
+    p.add_argument(
+        "--train-config",
+        type=json_object,
+        default={},
+        help='TrainConfig field overrides as JSON, e.g. \'{"gamma": 0.999, "log_std_init": -1}\' '
+        "(the flags below win over it)",
+    )
     p.add_argument("--no-progress", action="store_true")
     from agents.train import TrainConfig  # light at import time: torch and SB3 load inside train()
 
@@ -60,8 +70,16 @@ def _train(a: argparse.Namespace) -> int:
     clash = sorted(set(a.train_config) & set(_TRAIN_OWN))
     if clash:
         raise GsomError(f"--train-config keys {clash} have their own flags (--{clash[0].replace('_', '-')})")
-    base = {**a.train_config, "task": a.task, "algo": a.algo, "timesteps": a.timesteps, "seed": a.seed,
-            "num_envs": a.num_envs, "multi_agent": a.multi_agent, "env_config": a.config}
+    base = {
+        **a.train_config,
+        "task": a.task,
+        "algo": a.algo,
+        "timesteps": a.timesteps,
+        "seed": a.seed,
+        "num_envs": a.num_envs,
+        "multi_agent": a.multi_agent,
+        "env_config": a.config,
+    }
     cfg = dataclass_from_flags(TrainConfig, a, base, where="--train-config")
     print(json.dumps(train(cfg, a.out, resume=a.resume, progress=not a.no_progress)))
     return 0
@@ -88,12 +106,26 @@ def _evaluate(a: argparse.Namespace) -> int:
     guard([a.json_out], [a.policy if Path(a.policy).exists() else None])
     from agents.protocol import DEV_SEEDS
 
-    res = evaluate(a.task, a.policy, episodes=a.episodes, config=a.config, allow_task_mismatch=a.allow_task_mismatch,
-                   trust_pickle=a.trust_pickle, seeds=DEV_SEEDS[: a.episodes] if a.dev_seeds else None)
+    res = evaluate(
+        a.task,
+        a.policy,
+        episodes=a.episodes,
+        config=a.config,
+        allow_task_mismatch=a.allow_task_mismatch,
+        trust_pickle=a.trust_pickle,
+        seeds=DEV_SEEDS[: a.episodes] if a.dev_seeds else None,
+    )
     write_json_atomic(a.json_out, res)
     agg = res["aggregate"]
-    print(json.dumps({**{k: agg[k] for k in ("mean_speed_mps", "speed_std_mps", "collision")},
-                      "primary_score": res["primary_score"], "safe": res["safe"]}))
+    print(
+        json.dumps(
+            {
+                **{k: agg[k] for k in ("mean_speed_mps", "speed_std_mps", "collision")},
+                "primary_score": res["primary_score"],
+                "safe": res["safe"],
+            }
+        )
+    )
     return 0
 
 
@@ -122,8 +154,15 @@ def _leaderboard(a: argparse.Namespace) -> int:
     from agents.leaderboard import run_leaderboard
 
     guard([a.out / "leaderboard.json", a.out / "leaderboard.md"], [a.registry])
-    entries = run_leaderboard(a.out, registry=a.registry, episodes=a.episodes, tasks=a.tasks, backend=a.backend,
-                              force=a.force, address=a.address)
+    entries = run_leaderboard(
+        a.out,
+        registry=a.registry,
+        episodes=a.episodes,
+        tasks=a.tasks,
+        backend=a.backend,
+        force=a.force,
+        address=a.address,
+    )
     print(json.dumps({"entries": len(entries), "out": str(a.out / "leaderboard.md")}))
     return 0
 
@@ -131,8 +170,12 @@ def _leaderboard(a: argparse.Namespace) -> int:
 # -------------------------------------------------------------------------------------------- submit
 def _submit_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--task", choices=_tasks(), required=True)
-    p.add_argument("--policy", required=True, help="a trained policy folder, or module:callable (a Python "
-                                                   "controller: a function obs -> action or a class with act(obs))")
+    p.add_argument(
+        "--policy",
+        required=True,
+        help="a trained policy folder, or module:callable (a Python "
+        "controller: a function obs -> action or a class with act(obs))",
+    )
     p.add_argument("--name", required=True, help="the entry's name on the leaderboard")
     p.add_argument("--out", type=Path, default=Path("results"), help="leaderboard folder")
     p.add_argument("--episodes", type=_episodes, default=10, help="test seeds per ring length (<= 10)")
@@ -145,10 +188,19 @@ def _submit(a: argparse.Namespace) -> int:
     from agents.leaderboard import submit
 
     guard([a.out / "leaderboard.json", a.out / "leaderboard.md"], [a.policy if Path(a.policy).exists() else None])
-    e = submit(a.task, a.policy, a.name, out_dir=a.out, episodes=a.episodes, trust_pickle=a.trust_pickle,
-               notes=a.notes)
-    print(json.dumps({"name": e["name"], "task": e["task"], "rank": e.get("rank"), "safe": e["safe"],
-                      "primary_score": e["primary_score"], "out": str(a.out / "leaderboard.md")}))
+    e = submit(a.task, a.policy, a.name, out_dir=a.out, episodes=a.episodes, trust_pickle=a.trust_pickle, notes=a.notes)
+    print(
+        json.dumps(
+            {
+                "name": e["name"],
+                "task": e["task"],
+                "rank": e.get("rank"),
+                "safe": e["safe"],
+                "primary_score": e["primary_score"],
+                "out": str(a.out / "leaderboard.md"),
+            }
+        )
+    )
     return 0
 
 
@@ -163,7 +215,13 @@ def _demo(a: argparse.Namespace) -> int:
     from agents.demo import run_demo
 
     metrics = run_demo(a.out, episodes=2 if a.quick else 5)
-    print(json.dumps({n: {k: round(m["aggregate"][k]["mean"], 3) for k in ("mean_speed_mps", "speed_std_mps")}
-                      for n, m in metrics.items()}))
+    print(
+        json.dumps(
+            {
+                n: {k: round(m["aggregate"][k]["mean"], 3) for k in ("mean_speed_mps", "speed_std_mps")}
+                for n, m in metrics.items()
+            }
+        )
+    )
     print(f"report: {a.out / 'report.md'}")
     return 0

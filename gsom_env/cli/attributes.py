@@ -23,13 +23,22 @@ REPORT_FILES = ("summary.json", "summary.md", "fits.png", "params_hist.png", "er
 
 def _attributes_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("traj", type=Path, help="trajectory table (.parquet, .csv, .csv.gz)")
-    p.add_argument("--out", type=Path, required=True,
-                   help="drivers table (.csv); the summary and figures go next to it")
+    p.add_argument(
+        "--out", type=Path, required=True, help="drivers table (.csv); the summary and figures go next to it"
+    )
     p.add_argument("--segment-s", type=positive_float, default=10.0, help="jerk segment length (s)")
-    p.add_argument("--jerk-window-s", type=positive_float, default=1.0,
-                   help="Savitzky-Golay window for jerk (s); widened to 5 samples at coarse sampling (reported)")
-    p.add_argument("--jerk-floor-rel", type=nonneg_float, default=0.05,
-                   help="segments with mean |jerk| below this fraction of the vehicle's median are quiet")
+    p.add_argument(
+        "--jerk-window-s",
+        type=positive_float,
+        default=1.0,
+        help="Savitzky-Golay window for jerk (s); widened to 5 samples at coarse sampling (reported)",
+    )
+    p.add_argument(
+        "--jerk-floor-rel",
+        type=nonneg_float,
+        default=0.05,
+        help="segments with mean |jerk| below this fraction of the vehicle's median are quiet",
+    )
     g = p.add_argument_group("calibration search (gsom_env.recon.calibrate)")
     g.add_argument("--method", choices=["de", "ga"], default="de", help="DE islands (default) or the paper's GA")
     g.add_argument("--generations", type=positive_int, default=500, help="most generations per island")
@@ -56,16 +65,37 @@ def _attributes(a: argparse.Namespace) -> int:
     folder = a.out.parent
     outputs = [a.out] + [folder / f for f in REPORT_FILES if a.no_plots is False or not f.endswith(".png")]
     guard(outputs, [a.traj])
-    cfg = CalibrationConfig(method=a.method, generations=a.generations, population=a.population, islands=a.islands,
-                            min_agree=a.min_agree, seed=a.seed).validate()
+    cfg = CalibrationConfig(
+        method=a.method,
+        generations=a.generations,
+        population=a.population,
+        islands=a.islands,
+        min_agree=a.min_agree,
+        seed=a.seed,
+    ).validate()
     table = read_table(a.traj)
-    opts = dict(min_pair_s=a.min_pair_s, resample_dt_s=a.resample_dt_s, ring_length_m=a.ring_length_m,
-                fill_gaps_s=a.fill_gaps_s, **trajectory_checks(a))
-    out = driver_attributes(table, segment_s=a.segment_s, calibration=cfg, jerk_window_s=a.jerk_window_s,
-                            jerk_floor_rel=a.jerk_floor_rel, **opts)
+    opts = dict(
+        min_pair_s=a.min_pair_s,
+        resample_dt_s=a.resample_dt_s,
+        ring_length_m=a.ring_length_m,
+        fill_gaps_s=a.fill_gaps_s,
+        **trajectory_checks(a),
+    )
+    out = driver_attributes(
+        table,
+        segment_s=a.segment_s,
+        calibration=cfg,
+        jerk_window_s=a.jerk_window_s,
+        jerk_floor_rel=a.jerk_floor_rel,
+        **opts,
+    )
     summary = summarize_drivers(out)
-    summary["config"] = {"calibration": {k: (list(v) if isinstance(v, tuple) else v) for k, v in vars(cfg).items()},
-                         "segment_s": a.segment_s, "jerk_window_s": a.jerk_window_s, **{k: v for k, v in opts.items()}}
+    summary["config"] = {
+        "calibration": {k: (list(v) if isinstance(v, tuple) else v) for k, v in vars(cfg).items()},
+        "segment_s": a.segment_s,
+        "jerk_window_s": a.jerk_window_s,
+        **{k: v for k, v in opts.items()},
+    }
     with atomic_path(a.out) as tmp:
         out.to_csv(tmp, index=False)
     figures = []
@@ -83,6 +113,14 @@ def _attributes(a: argparse.Namespace) -> int:
     write_text_atomic(folder / "summary.md", summary_markdown(summary, figures))
     for line in summary_lines(summary):
         print(line)
-    print(json.dumps({"out": str(a.out), "vehicles": len(out), "status": summary.get("status", {}),
-                      "report": [str(folder / f) for f in ("summary.json", "summary.md", *figures)]}))
+    print(
+        json.dumps(
+            {
+                "out": str(a.out),
+                "vehicles": len(out),
+                "status": summary.get("status", {}),
+                "report": [str(folder / f) for f in ("summary.json", "summary.md", *figures)],
+            }
+        )
+    )
     return 0

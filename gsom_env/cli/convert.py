@@ -14,8 +14,12 @@ from ._common import guard
 
 def _convert_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("src", type=Path, help="a .pt FD / omega-mapping file, an SB3 model.zip or a folder holding one")
-    p.add_argument("--out", type=Path, default=None,
-                   help="output (.safetensors file, or a policy folder); default: next to the input")
+    p.add_argument(
+        "--out",
+        type=Path,
+        default=None,
+        help="output (.safetensors file, or a policy folder); default: next to the input",
+    )
     p.add_argument("--kind", choices=["auto", "fd", "mapping", "policy"], default="auto")
     p.add_argument("--trust-pickle", action="store_true", help="required: unpickling runs the file's embedded code")
 

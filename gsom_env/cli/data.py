@@ -40,15 +40,33 @@ def _data(a: argparse.Namespace) -> int:
             require_dir_or_new(a.dest, "--dest")
         folder = fetch(a.name, a.dest, progress=True)
         st = dataset_status(a.name, folder.parent, verify=False)
-        print(json.dumps({"dataset": a.name, "folder": str(folder), "files": st["files"], "present": st["present"],
-                          "use": f"set {ENV_VAR}={folder.parent}" if a.dest is not None else "found by default"}))
+        print(
+            json.dumps(
+                {
+                    "dataset": a.name,
+                    "folder": str(folder),
+                    "files": st["files"],
+                    "present": st["present"],
+                    "use": f"set {ENV_VAR}={folder.parent}" if a.dest is not None else "found by default",
+                }
+            )
+        )
         return 0
     rows = []
     for name, ds in DATASETS.items():
         st = dataset_status(name, verify=a.verify)
-        rows.append({"name": name, "title": ds.title, "source": ds.source, "files": len(ds.files),
-                     "size_mb": round(ds.size / 1e6, 1), "present": st["present"],
-                     **({"verified": st["verified"]} if a.verify else {}), "terms": ds.terms})
+        rows.append(
+            {
+                "name": name,
+                "title": ds.title,
+                "source": ds.source,
+                "files": len(ds.files),
+                "size_mb": round(ds.size / 1e6, 1),
+                "present": st["present"],
+                **({"verified": st["verified"]} if a.verify else {}),
+                "terms": ds.terms,
+            }
+        )
     if a.json:
         print(json.dumps({"data_dir": str(data_dir()), "datasets": rows}, indent=1))
         return 0

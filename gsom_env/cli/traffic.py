@@ -30,7 +30,9 @@ def _simulate_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", type=Path, required=True, help="trajectory file (.parquet or .csv)")
     p.add_argument("--dt-s", type=positive_float, default=0.1, help="integration step (s)")
     p.add_argument("--sample-dt-s", type=positive_float, default=0.5, help="recording interval (s), a multiple of dt")
-    p.add_argument("--ring-length-m", type=positive_float, default=None, help="ring length (default: the scenario's 600 m)")
+    p.add_argument(
+        "--ring-length-m", type=positive_float, default=None, help="ring length (default: the scenario's 600 m)"
+    )
     p.add_argument("--wrap", action="store_true", help="write positions modulo the ring length")
     p.add_argument("--render", type=Path, default=None, help="also write a video (.gif or .mp4) of the run")
 
@@ -54,23 +56,40 @@ def _simulate(a: argparse.Namespace) -> int:
         sc = replace(sc, ring_length_m=a.ring_length_m)
     need = a.vehicles * 5.0
     if not sc.ring_length_m > need:
-        raise GsomError(f"--ring-length-m {sc.ring_length_m} is too short for {a.vehicles} vehicles of 5 m ({need:.0f} m "
-                        f"of vehicles): use a ring longer than {need:.0f} m or fewer --vehicles")
+        raise GsomError(
+            f"--ring-length-m {sc.ring_length_m} is too short for {a.vehicles} vehicles of 5 m ({need:.0f} m "
+            f"of vehicles): use a ring longer than {need:.0f} m or fewer --vehicles"
+        )
     every = int(round(a.sample_dt_s / a.dt_s))
     if every < 1 or abs(every * a.dt_s - a.sample_dt_s) > 1e-9:
         raise GsomError(f"--sample-dt-s {a.sample_dt_s} must be a positive multiple of --dt-s {a.dt_s}")
     n_steps = int(round(a.duration_s / a.dt_s))
     n_rec = n_steps // every + 1
-    require_memory(3 * 8.0 * n_rec * a.vehicles * 3, f"recording {n_rec} samples of {a.vehicles} vehicles",
-                   "shorten --duration-s or raise --sample-dt-s")
+    require_memory(
+        3 * 8.0 * n_rec * a.vehicles * 3,
+        f"recording {n_rec} samples of {a.vehicles} vehicles",
+        "shorten --duration-s or raise --sample-dt-s",
+    )
     guard([a.out, a.render], [])
-    sim = simulate(sc.initial_state(a.vehicles), sc.params(a.vehicles).broadcast((1, a.vehicles)), sc.ring_length_m,
-                   a.dt_s, n_steps, record_every=every)
+    sim = simulate(
+        sc.initial_state(a.vehicles),
+        sc.params(a.vehicles).broadcast((1, a.vehicles)),
+        sc.ring_length_m,
+        a.dt_s,
+        n_steps,
+        record_every=every,
+    )
     df = trajectory_from_simulation(sim, vehicle_types=sc.vehicle_types(a.vehicles), wrap=a.wrap)
     write_trajectory(df, a.out)
-    status = {"out": str(a.out), "rows": len(df), "vehicles": a.vehicles, "ring_length_m": sc.ring_length_m,
-              "collided": bool(sim.collided[0]), "min_gap_m": float(sim.min_gap_m[0]),
-              "string_unstable": sc.is_string_unstable(a.vehicles)}
+    status = {
+        "out": str(a.out),
+        "rows": len(df),
+        "vehicles": a.vehicles,
+        "ring_length_m": sc.ring_length_m,
+        "collided": bool(sim.collided[0]),
+        "min_gap_m": float(sim.min_gap_m[0]),
+        "string_unstable": sc.is_string_unstable(a.vehicles),
+    }
     if a.render is not None:
         from ..envs.render import render_simulation_video
 
@@ -88,8 +107,12 @@ def _reconstruct_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--ring-length-m", type=positive_float, default=None, help="ring length (default: from the file)")
     p.add_argument("--lane", type=int, default=None, help="only this lane_id")
     p.add_argument("--drop-bad", action="store_true", help="drop bad rows (NaN, duplicates) and report counts")
-    p.add_argument("--drivers", type=Path, default=None,
-                   help="drivers.csv (gsom-env attributes): add the cell attribute omega (DESIGN 2.5)")
+    p.add_argument(
+        "--drivers",
+        type=Path,
+        default=None,
+        help="drivers.csv (gsom-env attributes): add the cell attribute omega (DESIGN 2.5)",
+    )
     p.add_argument("--out", type=Path, required=True, help="cells table (.csv or .parquet)")
     add_trajectory_check_flags(p)
 
@@ -129,8 +152,12 @@ def _import_ngsim_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", type=Path, required=True, help="trajectory table (.parquet or .csv)")
     p.add_argument("--frame-s", type=positive_float, default=0.1, help="frame period (s)")
     p.add_argument("--drop-bad", action="store_true")
-    p.add_argument("--no-check-units", dest="check_units", action="store_false",
-                   help="do not check speed against d(position)/dt nor the magnitudes")
+    p.add_argument(
+        "--no-check-units",
+        dest="check_units",
+        action="store_false",
+        help="do not check speed against d(position)/dt nor the magnitudes",
+    )
     p.add_argument("--allow-overlap", action="store_true", help="keep overlapping vehicles (nominal lengths)")
 
 
@@ -141,8 +168,13 @@ def _import_ngsim(a: argparse.Namespace) -> int:
     from ..micro.trajectory import write_trajectory
 
     guard([a.out], [a.src])
-    df, report = import_ngsim(require_file(a.src, "NGSIM file"), frame_s=a.frame_s, drop_bad=a.drop_bad,
-                              allow_overlap=a.allow_overlap or None, check_units=a.check_units)
+    df, report = import_ngsim(
+        require_file(a.src, "NGSIM file"),
+        frame_s=a.frame_s,
+        drop_bad=a.drop_bad,
+        allow_overlap=a.allow_overlap or None,
+        check_units=a.check_units,
+    )
     write_trajectory(df, a.out)
     print(json.dumps({"out": str(a.out), "rows": len(df), "validation": report.summary()}))
     return 0
@@ -178,15 +210,22 @@ def _fd(a: argparse.Namespace) -> int:
         cells = read_cells(a.cells)
         if two and "omega" not in cells:
             raise GsomError(f"{a.cells}: no omega column; add it with `gsom-env reconstruct --drivers drivers.csv`")
-        cfg = fdm.NeuralFDConfig(inputs=2 if two else 1, epochs=a.epochs, hidden_layers=a.hidden_layers,
-                                 width=a.width, seed=a.seed)
-        fd = fdm.fit_neural_fd(cells["density_vpm"].to_numpy(), cells["speed_mps"].to_numpy(),
-                               cells["omega"].to_numpy() if two else None, cfg)
+        cfg = fdm.NeuralFDConfig(
+            inputs=2 if two else 1, epochs=a.epochs, hidden_layers=a.hidden_layers, width=a.width, seed=a.seed
+        )
+        fd = fdm.fit_neural_fd(
+            cells["density_vpm"].to_numpy(),
+            cells["speed_mps"].to_numpy(),
+            cells["omega"].to_numpy() if two else None,
+            cfg,
+        )
         report = {"out": str(a.out), **fd.report.as_dict()}
         if not fd.report.ok:  # a failed fit leaves an existing output untouched
             report["out"] = None
             print(json.dumps(report))
-            print(f"gsom-env fd fit: error: {fd.report.message}; {a.out} was not written", file=__import__("sys").stderr)
+            print(
+                f"gsom-env fd fit: error: {fd.report.message}; {a.out} was not written", file=__import__("sys").stderr
+            )
             return 1
         fd.save(a.out)
         print(json.dumps(report))
@@ -198,8 +237,9 @@ def _fd(a: argparse.Namespace) -> int:
         if "omega" not in cells:
             raise GsomError(f"{a.fd} is V(rho, omega) but {a.cells} has no omega column")
         omega = cells["omega"].to_numpy()
-    rho, v, omega = fdm.validate_fd_data(cells["density_vpm"].to_numpy(), cells["speed_mps"].to_numpy(), omega,
-                                         inputs=fd.inputs)
+    rho, v, omega = fdm.validate_fd_data(
+        cells["density_vpm"].to_numpy(), cells["speed_mps"].to_numpy(), omega, inputs=fd.inputs
+    )
     err, n = fdm.fd_error_pct(fd, rho, v, omega)
     out = {"E_FD_pct": err, "cells_used": n, "cells": int(rho.size)}
     if isinstance(fd, fdm.NeuralFD):
@@ -211,17 +251,30 @@ def _fd(a: argparse.Namespace) -> int:
 
 # --------------------------------------------------------------------------------------------- macro
 def _macro_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--cells", type=Path, required=True,
-                   help="ring cells table (gsom-env reconstruct; with omega for --omega-init attribute)")
-    p.add_argument("--fd", type=Path, default=None, help="FD file (gsom-env fd fit): V(rho, omega) for gsom, "
-                                                        "V(rho) for lwr; arz calibrates its pressure on the cells")
+    p.add_argument(
+        "--cells",
+        type=Path,
+        required=True,
+        help="ring cells table (gsom-env reconstruct; with omega for --omega-init attribute)",
+    )
+    p.add_argument(
+        "--fd",
+        type=Path,
+        default=None,
+        help="FD file (gsom-env fd fit): V(rho, omega) for gsom, "
+        "V(rho) for lwr; arz calibrates its pressure on the cells",
+    )
     p.add_argument("--model", choices=["gsom", "arz", "lwr"], required=True)
     p.add_argument("--out", type=Path, required=True, help="output folder")
     p.add_argument("--ring-length-m", type=positive_float, default=None, help="default: the cells' largest x1_m")
     p.add_argument("--sub-cells", type=positive_int, default=4, help="solver cells per Edie cell (>= 1)")
     p.add_argument("--flux", choices=["godunov", "hll", "rusanov"], default="godunov")
-    p.add_argument("--omega-init", choices=["inverted", "attribute"], default="inverted",
-                   help="GSOM initial omega: invert the FD to the observed speed, or the cells' omega column")
+    p.add_argument(
+        "--omega-init",
+        choices=["inverted", "attribute"],
+        default="inverted",
+        help="GSOM initial omega: invert the FD to the observed speed, or the cells' omega column",
+    )
     p.add_argument("--trust-pickle", action="store_true", help="allow loading a pickled (older) FD file")
 
 
@@ -259,10 +312,17 @@ def _macro(a: argparse.Namespace) -> int:
     n_t, n_x = fields.shape
     jj, ii = np.meshgrid(np.arange(n_t), np.arange(n_x), indexing="ij")
     dx = fields.dx_m
-    table = pd.DataFrame({"t0_s": fields.t_edges_s[jj].ravel(), "t1_s": fields.t_edges_s[jj + 1].ravel(),
-                          "x0_m": (ii * dx).ravel(), "x1_m": ((ii + 1) * dx).ravel(),
-                          "density_vpm": pred.density_vpm.ravel(), "flow_vps": pred.flow_vps.ravel(),
-                          "speed_mps": pred.speed_mps.ravel()})
+    table = pd.DataFrame(
+        {
+            "t0_s": fields.t_edges_s[jj].ravel(),
+            "t1_s": fields.t_edges_s[jj + 1].ravel(),
+            "x0_m": (ii * dx).ravel(),
+            "x1_m": ((ii + 1) * dx).ravel(),
+            "density_vpm": pred.density_vpm.ravel(),
+            "flow_vps": pred.flow_vps.ravel(),
+            "speed_mps": pred.speed_mps.ravel(),
+        }
+    )
     _write_table(table, out / "predicted_cells.csv")
     info = {"model": a.model, "errors": errors, "flux": a.flux, "sub_cells": a.sub_cells, **model.info}
     write_json_atomic(out / "errors.json", json.loads(json.dumps(info, default=str)))
@@ -270,4 +330,3 @@ def _macro(a: argparse.Namespace) -> int:
         plot_space_time(fields, pred, tmp, title=f"{a.model.upper()} vs Edie cells")
     print(json.dumps(errors))
     return 0
-

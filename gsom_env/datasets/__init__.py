@@ -20,5 +20,13 @@ LOADERS = {
     "arizona_ring": load_arizona_ring,
 }
 
-__all__ = ["LOADERS", "LoadedData", "default_data_dir", "load_arizona_ring", "load_cats", "load_cats_1hz",
-           "load_ngsim_pairs", "load_openacc"]
+__all__ = [
+    "LOADERS",
+    "LoadedData",
+    "default_data_dir",
+    "load_arizona_ring",
+    "load_cats",
+    "load_cats_1hz",
+    "load_ngsim_pairs",
+    "load_openacc",
+]

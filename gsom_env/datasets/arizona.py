@@ -58,14 +58,23 @@ def load_arizona_ring(data_dir: Path | None = None, *, resample_hz: float | None
     rows = []
     for i in range(1, 21):
         a = raw[i][:n:stride]
-        rows.append(pd.DataFrame({
-            "vehicle_id": i, "time_s": a[:, 0], "position_m": a[:, 2], "speed_mps": a[:, 1],
-            "length_m": lengths.get(i, 5.0), "leader_id": 20 if i == 1 else i - 1,
-        }))
+        rows.append(
+            pd.DataFrame(
+                {
+                    "vehicle_id": i,
+                    "time_s": a[:, 0],
+                    "position_m": a[:, 2],
+                    "speed_mps": a[:, 1],
+                    "length_m": lengths.get(i, 5.0),
+                    "leader_id": 20 if i == 1 else i - 1,
+                }
+            )
+        )
     df = pd.concat(rows, ignore_index=True)
     df, report = validate_trajectory(df, ring_length_m=ring)
-    out = LoadedData("arizona_ring", df, dropped, meta={"ring_length_m": ring, "sample_hz": 30.0 / stride,
-                                                         "lengths_m": lengths})
+    out = LoadedData(
+        "arizona_ring", df, dropped, meta={"ring_length_m": ring, "sample_hz": 30.0 / stride, "lengths_m": lengths}
+    )
     out.absorb(report)
     out.notes.append(f"ring length {ring:.2f} m estimated from vehicle 8's gap (not recorded in the files)")
     out.notes.append("which vehicle, if any, was automated is not recorded: vehicle_type left unknown")

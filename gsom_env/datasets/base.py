@@ -57,12 +57,15 @@ def find_file(folder: Path, name: str) -> Path:
     for cand in (folder / name, folder / (name + ".gz")):
         if cand.is_file():
             return cand
-    raise FileNotFoundError(f"{folder / name} not found (nor {name}.gz); fetch the dataset again with "
-                            f"`gsom-env data fetch {folder.name}`")
+    raise FileNotFoundError(
+        f"{folder / name} not found (nor {name}.gz); fetch the dataset again with `gsom-env data fetch {folder.name}`"
+    )
 
 
 def require(path: Path, what: str) -> Path:
     if not path.exists():
-        raise FileNotFoundError(f"{what}: {path} not found; run `gsom-env data fetch {path.name}`, set GSOM_ENV_DATA "
-                                "to a folder holding it, or pass data_dir=")
+        raise FileNotFoundError(
+            f"{what}: {path} not found; run `gsom-env data fetch {path.name}`, set GSOM_ENV_DATA "
+            "to a folder holding it, or pass data_dir="
+        )
     return path

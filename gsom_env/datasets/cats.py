@@ -96,13 +96,29 @@ def _head_path(hx, hy, ht, vertex_spacing_m=1.0, extension_m=300.0, max_segment_
     bx, by = x[0] - steps[::-1] * d0[0], y[0] - steps[::-1] * d0[1]
     ex, ey = x[-1] + steps * d1[0], y[-1] + steps * d1[1]
     ext = np.concatenate([np.ones(steps.size, bool), np.zeros(x.size, bool), np.ones(steps.size, bool)])
-    return (np.concatenate([bx, x, ex]), np.concatenate([by, y, ey]),
-            np.concatenate([np.full(steps.size, np.nan), t, np.full(steps.size, np.nan)]),
-            np.concatenate([-steps[::-1], s, s[-1] + steps]), ext)
+    return (
+        np.concatenate([bx, x, ex]),
+        np.concatenate([by, y, ey]),
+        np.concatenate([np.full(steps.size, np.nan), t, np.full(steps.size, np.nan)]),
+        np.concatenate([-steps[::-1], s, s[-1] + steps]),
+        ext,
+    )
 
 
-def _project_on_path(px, py, pt, path_x, path_y, path_t, path_s, match_radius_m, max_lag_s=180.0, max_lead_s=5.0,
-                     extension=None, same_pass_s=30.0):
+def _project_on_path(
+    px,
+    py,
+    pt,
+    path_x,
+    path_y,
+    path_t,
+    path_s,
+    match_radius_m,
+    max_lag_s=180.0,
+    max_lead_s=5.0,
+    extension=None,
+    same_pass_s=30.0,
+):
     from scipy.spatial import cKDTree
 
     tree = cKDTree(np.column_stack([path_x, path_y]))
@@ -155,7 +171,7 @@ def _clean_sheet(out: LoadedData, t, lon, lat, v, outlier_s: float, parked_mps: 
     moving = np.flatnonzero(v[order] >= parked_mps)
     parked = np.ones(t.size, bool)
     if moving.size:
-        parked[order[moving[0]:moving[-1] + 1]] = False
+        parked[order[moving[0] : moving[-1] + 1]] = False
     _count(out, "parked before the first / after the last move", parked.sum())
     return np.round(t[~parked], 3), lon[~parked], lat[~parked], v[~parked]
 
@@ -180,11 +196,20 @@ def _platoon(out: LoadedData, run: str, veh: dict, names: dict, types: dict, mat
         s = _project_on_path(x, y, t, px_, py_, pt_, ps_, match_radius_m, extension=ext)
         ok = np.isfinite(s)
         _count(out, "off the head vehicle's path", (~ok).sum())
-        frames.append(pd.DataFrame({
-            "vehicle_id": f"{run}/{names[k]}", "time_s": t[ok], "position_m": s[ok], "speed_mps": v[ok],
-            "length_m": 5.0, "leader_id": f"{run}/{names[k - 1]}" if k > 1 else None,
-            "vehicle_type": types.get(k), "run_id": run,
-        }))
+        frames.append(
+            pd.DataFrame(
+                {
+                    "vehicle_id": f"{run}/{names[k]}",
+                    "time_s": t[ok],
+                    "position_m": s[ok],
+                    "speed_mps": v[ok],
+                    "length_m": 5.0,
+                    "leader_id": f"{run}/{names[k - 1]}" if k > 1 else None,
+                    "vehicle_type": types.get(k),
+                    "run_id": run,
+                }
+            )
+        )
     return frames
 
 
@@ -200,8 +225,14 @@ def _finish(out: LoadedData, frames: list) -> LoadedData:
     return out
 
 
-def load_cats(data_dir: Path | None = None, tests: list[str] | None = None, *, outlier_s: float = 30.0,
-              match_radius_m: float = 5.0, parked_mps: float = 0.5) -> LoadedData:
+def load_cats(
+    data_dir: Path | None = None,
+    tests: list[str] | None = None,
+    *,
+    outlier_s: float = 30.0,
+    match_radius_m: float = 5.0,
+    parked_mps: float = 0.5,
+) -> LoadedData:
     """Load platoon tests (default: all 15) into one table; vehicle ids ``"{test}/veh{k}"``,
     ``run_id`` the test."""
     folder = dataset_folder(FOLDER, data_dir)
@@ -222,8 +253,9 @@ def load_cats(data_dir: Path | None = None, tests: list[str] | None = None, *, o
     return _finish(out, frames)
 
 
-def load_cats_1hz(data_dir: Path | None = None, *, outlier_s: float = 30.0, match_radius_m: float = 5.0,
-                  parked_mps: float = 0.5) -> LoadedData:
+def load_cats_1hz(
+    data_dir: Path | None = None, *, outlier_s: float = 30.0, match_radius_m: float = 5.0, parked_mps: float = 0.5
+) -> LoadedData:
     """The 2-car ACC runs of ``test0501`` (1 Hz): one run per sheet (``1-8`` .. ``33-40``),
     vehicle ids ``"test0501/{sheet}/leader"`` and ``".../follower"`` (the ACC car, ``AV``; the
     leader's type is not recorded). ``meta["headway_setting"]`` maps each run to its ACC headway

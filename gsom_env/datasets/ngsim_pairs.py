@@ -28,8 +28,9 @@ def _period(src: str) -> str:
     return m.group(1) if m else src
 
 
-def load_ngsim_pairs(data_dir: Path | None = None, *, periods: list[str] | None = None,
-                     split: str | None = None) -> LoadedData:
+def load_ngsim_pairs(
+    data_dir: Path | None = None, *, periods: list[str] | None = None, split: str | None = None
+) -> LoadedData:
     """``periods`` like ``["0400pm"]`` and ``split`` (``train``/``test``) filter the manifest."""
     folder = dataset_folder(FOLDER, data_dir)
     manifest = pd.read_csv(folder / "manifest.csv")
@@ -42,17 +43,35 @@ def load_ngsim_pairs(data_dir: Path | None = None, *, periods: list[str] | None 
     for row in manifest.itertuples():
         p = pd.read_csv(find_file(folder, row.path))
         fid, lid = f"{row.period}:{int(row.follower)}", f"{row.period}:{int(row.leader)}"
-        followers.append(pd.DataFrame({
-            "vehicle_id": fid, "time_s": p["t"], "position_m": p["x_follower"] * FT_TO_M,
-            "speed_mps": p["v_follower"] * FT_TO_M, "accel_mps2": p["a_follower"] * FT_TO_M,
-            "lane_id": int(row.lane), "leader_id": lid, "vehicle_type": "HV",
-        }))
-        leaders.append(pd.DataFrame({
-            "vehicle_id": lid, "time_s": p["t"], "position_m": p["x_leader"] * FT_TO_M,
-            "speed_mps": p["v_leader"] * FT_TO_M, "accel_mps2": p["a_leader"] * FT_TO_M,
-            "lane_id": int(row.lane), "length_m": p["leader_length"] * FT_TO_M, "leader_id": None,
-            "vehicle_type": "HV",
-        }))
+        followers.append(
+            pd.DataFrame(
+                {
+                    "vehicle_id": fid,
+                    "time_s": p["t"],
+                    "position_m": p["x_follower"] * FT_TO_M,
+                    "speed_mps": p["v_follower"] * FT_TO_M,
+                    "accel_mps2": p["a_follower"] * FT_TO_M,
+                    "lane_id": int(row.lane),
+                    "leader_id": lid,
+                    "vehicle_type": "HV",
+                }
+            )
+        )
+        leaders.append(
+            pd.DataFrame(
+                {
+                    "vehicle_id": lid,
+                    "time_s": p["t"],
+                    "position_m": p["x_leader"] * FT_TO_M,
+                    "speed_mps": p["v_leader"] * FT_TO_M,
+                    "accel_mps2": p["a_leader"] * FT_TO_M,
+                    "lane_id": int(row.lane),
+                    "length_m": p["leader_length"] * FT_TO_M,
+                    "leader_id": None,
+                    "vehicle_type": "HV",
+                }
+            )
+        )
     df = pd.concat(followers + leaders, ignore_index=True)
     n0 = len(df)
     df["time_s"] = df["time_s"].round(6)

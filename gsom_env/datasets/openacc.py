@@ -65,18 +65,37 @@ def load_openacc(data_dir: Path | None = None, runs: list[str] | None = None) ->
         rows = [dict(pos=1, x=x, v=v, a=a, kind=kind, leader=None, make=head["leader_make"])]
         for link, p in zip(links.itertuples(), pairs):
             x = x - NOMINAL_LENGTH_M - p["spacing"].to_numpy()
-            rows.append(dict(pos=link.follower_position, x=x, v=p["v_follower"].to_numpy(),
-                             a=p["a_follower"].to_numpy(), kind="AV" if bool(link.is_av_follower) else "HV",
-                             leader=f"{run}/{link.follower_position - 1}", make=link.follower_make))
+            rows.append(
+                dict(
+                    pos=link.follower_position,
+                    x=x,
+                    v=p["v_follower"].to_numpy(),
+                    a=p["a_follower"].to_numpy(),
+                    kind="AV" if bool(link.is_av_follower) else "HV",
+                    leader=f"{run}/{link.follower_position - 1}",
+                    make=link.follower_make,
+                )
+            )
         for r in rows:
-            frames.append(pd.DataFrame({
-                "vehicle_id": f"{run}/{r['pos']}", "time_s": t, "position_m": r["x"], "speed_mps": r["v"],
-                "accel_mps2": r["a"], "length_m": NOMINAL_LENGTH_M, "leader_id": r["leader"],
-                "vehicle_type": r["kind"],
-            }))
-        meta_runs[run] = {"acc": str(links["distance_setting"].iloc[0]),
-                          "acc_engaged": bool(links["acc_engaged"].any()),
-                          "makes": [r["make"] for r in rows]}
+            frames.append(
+                pd.DataFrame(
+                    {
+                        "vehicle_id": f"{run}/{r['pos']}",
+                        "time_s": t,
+                        "position_m": r["x"],
+                        "speed_mps": r["v"],
+                        "accel_mps2": r["a"],
+                        "length_m": NOMINAL_LENGTH_M,
+                        "leader_id": r["leader"],
+                        "vehicle_type": r["kind"],
+                    }
+                )
+            )
+        meta_runs[run] = {
+            "acc": str(links["distance_setting"].iloc[0]),
+            "acc_engaged": bool(links["acc_engaged"].any()),
+            "makes": [r["make"] for r in rows],
+        }
     if not frames:
         raise FileNotFoundError(f"no OpenACC pair files found in {folder}")
     df, report = validate_trajectory(pd.concat(frames, ignore_index=True))

@@ -41,8 +41,18 @@ from urllib.parse import quote, unquote, urlparse
 from ..errors import GsomError
 from ._registry_files import FILES
 
-__all__ = ["Dataset", "RemoteFile", "DATASETS", "data_dir", "dataset_dir", "fetch", "dataset_status",
-           "file_downloader", "sha256_of", "ENV_VAR"]
+__all__ = [
+    "Dataset",
+    "RemoteFile",
+    "DATASETS",
+    "data_dir",
+    "dataset_dir",
+    "fetch",
+    "dataset_status",
+    "file_downloader",
+    "sha256_of",
+    "ENV_VAR",
+]
 
 ENV_VAR = "GSOM_ENV_DATA"
 
@@ -84,25 +94,56 @@ def _dataset(name, title, repo, commit, upstream_dir, loader, terms) -> Dataset:
 
 
 _NO_LICENSE = "no license stated upstream; cite the original authors (see the dataset's upstream README)"
-DATASETS: dict[str, Dataset] = {d.name: d for d in (
-    _dataset("openacc_astazero_pairs", "OpenACC AstaZero platoons as leader-follower pairs (SI, 10 Hz)",
-             "TeRyZh/Segment-based-Calibration-of-Car-Following-Dynamics", "89f4f0c2fc4bfe1d975c70c7ce681d080a16f19c",
-             "oa_cf_pairs/", "load_openacc",
-             "OpenACC (Makridis et al. 2021, TR-C 125:103047), JRC; " + _NO_LICENSE),
-    _dataset("ngsim_i80_cf_pairs", "NGSIM I-80 car-following pairs (feet, 10 Hz)",
-             "TeRyZh/Segment-based-Calibration-of-Car-Following-Dynamics", "89f4f0c2fc4bfe1d975c70c7ce681d080a16f19c",
-             "cf_ngsim_I80/", "load_ngsim_pairs", "NGSIM (US DOT / FHWA); " + _NO_LICENSE),
-    _dataset("cats_acc_tampa", "CATS Lab ACC field data, Tampa: GPS platoons (10 Hz) and 2-car runs (1 Hz)",
-             "CATS-Lab/Filed-Experiment-Data-ACC_Data", "c680d560976a5b78afe485e54416730e97d3a5cb", "",
-             "load_cats", "cite Shi & Li (2021), TR-C, doi:10.1016/j.trc.2021.103134; " + _NO_LICENSE),
-    _dataset("ring_stern2018_arizona_expA", "Arizona ring experiment A (20 vehicles, 30 Hz)",
-             "georgegunter/Car-Following-Stability-Analysis", "e580e59f502c7133de6229c3a40e15ccf0884336",
-             "Stability Anbalysis/ARED Data - Experiment A/", "load_arizona_ring",
-             "Stern et al. (2018), TR-C 89:205-221 (inferred origin); " + _NO_LICENSE),
-    _dataset("ngsim_i80_coifman_li_2017", "NGSIM I-80 4:00-4:15 pm re-extracted by Coifman & Li (2017)",
-             "hchen549/CAVH", "3527b734f7371ad6668ff215e92ccdbc05a83e2d", "data/", "import_ngsim",
-             "cite Coifman & Li (2017), TR-B 105:362-377; NGSIM (US DOT / FHWA); " + _NO_LICENSE),
-)}
+DATASETS: dict[str, Dataset] = {
+    d.name: d
+    for d in (
+        _dataset(
+            "openacc_astazero_pairs",
+            "OpenACC AstaZero platoons as leader-follower pairs (SI, 10 Hz)",
+            "TeRyZh/Segment-based-Calibration-of-Car-Following-Dynamics",
+            "89f4f0c2fc4bfe1d975c70c7ce681d080a16f19c",
+            "oa_cf_pairs/",
+            "load_openacc",
+            "OpenACC (Makridis et al. 2021, TR-C 125:103047), JRC; " + _NO_LICENSE,
+        ),
+        _dataset(
+            "ngsim_i80_cf_pairs",
+            "NGSIM I-80 car-following pairs (feet, 10 Hz)",
+            "TeRyZh/Segment-based-Calibration-of-Car-Following-Dynamics",
+            "89f4f0c2fc4bfe1d975c70c7ce681d080a16f19c",
+            "cf_ngsim_I80/",
+            "load_ngsim_pairs",
+            "NGSIM (US DOT / FHWA); " + _NO_LICENSE,
+        ),
+        _dataset(
+            "cats_acc_tampa",
+            "CATS Lab ACC field data, Tampa: GPS platoons (10 Hz) and 2-car runs (1 Hz)",
+            "CATS-Lab/Filed-Experiment-Data-ACC_Data",
+            "c680d560976a5b78afe485e54416730e97d3a5cb",
+            "",
+            "load_cats",
+            "cite Shi & Li (2021), TR-C, doi:10.1016/j.trc.2021.103134; " + _NO_LICENSE,
+        ),
+        _dataset(
+            "ring_stern2018_arizona_expA",
+            "Arizona ring experiment A (20 vehicles, 30 Hz)",
+            "georgegunter/Car-Following-Stability-Analysis",
+            "e580e59f502c7133de6229c3a40e15ccf0884336",
+            "Stability Anbalysis/ARED Data - Experiment A/",
+            "load_arizona_ring",
+            "Stern et al. (2018), TR-C 89:205-221 (inferred origin); " + _NO_LICENSE,
+        ),
+        _dataset(
+            "ngsim_i80_coifman_li_2017",
+            "NGSIM I-80 4:00-4:15 pm re-extracted by Coifman & Li (2017)",
+            "hchen549/CAVH",
+            "3527b734f7371ad6668ff215e92ccdbc05a83e2d",
+            "data/",
+            "import_ngsim",
+            "cite Coifman & Li (2017), TR-B 105:362-377; NGSIM (US DOT / FHWA); " + _NO_LICENSE,
+        ),
+    )
+}
 
 
 def data_dir() -> Path:
@@ -132,7 +173,8 @@ def dataset_dir(name: str, base: Path | str | None = None) -> Path:
         raise FileNotFoundError(
             f"{ds.title}: {folder} not found. Get it with `gsom-env data fetch {name}` (downloads "
             f"{ds.size / 1e6:.0f} MB from {ds.source}), or set {ENV_VAR} to a folder that holds {name}/, "
-            "or pass data_dir=")
+            "or pass data_dir="
+        )
     return folder
 
 
@@ -155,8 +197,9 @@ def _local(folder: Path, f: RemoteFile) -> Path | None:
     return None
 
 
-def dataset_status(name: str, base: Path | str | None = None, *, verify: bool = False,
-                   registry: dict | None = None) -> dict:
+def dataset_status(
+    name: str, base: Path | str | None = None, *, verify: bool = False, registry: dict | None = None
+) -> dict:
     """Which files of ``name`` are present under ``base`` (as fetched, or gzip-compressed) and,
     with ``verify``, have the registered SHA-256."""
     ds = _get(name, registry)
@@ -180,8 +223,9 @@ def file_downloader(url: str, output_file, pooch_obj=None) -> None:
         shutil.copyfile(src, output_file)
 
 
-def fetch(name: str, dest: Path | str | None = None, *, registry: dict | None = None, progress: bool = False,
-          downloader=None) -> Path:
+def fetch(
+    name: str, dest: Path | str | None = None, *, registry: dict | None = None, progress: bool = False, downloader=None
+) -> Path:
     """Download dataset ``name`` into ``dest/name`` (default :func:`data_dir`), checking every
     file's SHA-256; files already present with the right hash are kept. Returns the folder."""
     import pooch
@@ -194,11 +238,19 @@ def fetch(name: str, dest: Path | str | None = None, *, registry: dict | None = 
         target = folder / f.path
         dl = downloader or (file_downloader if f.url.startswith("file://") else None)
         try:
-            pooch.retrieve(f.url, known_hash=f"sha256:{f.sha256}", fname=target.name, path=target.parent,
-                           downloader=dl, progressbar=progress)
+            pooch.retrieve(
+                f.url,
+                known_hash=f"sha256:{f.sha256}",
+                fname=target.name,
+                path=target.parent,
+                downloader=dl,
+                progressbar=progress,
+            )
         except ValueError as err:  # pooch: hash mismatch (the partial download is removed by pooch)
-            raise GsomError(f"{name}/{f.path}: {err}; the download is not the registered file. Retry, or report "
-                            f"it if {f.url} changed") from None
+            raise GsomError(
+                f"{name}/{f.path}: {err}; the download is not the registered file. Retry, or report "
+                f"it if {f.url} changed"
+            ) from None
     return folder
 
 

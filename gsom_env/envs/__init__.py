@@ -10,8 +10,11 @@ def register_envs() -> None:
     import gymnasium as gym
 
     if ENV_ID not in gym.registry:
-        gym.register(id=ENV_ID, entry_point="gsom_env.envs.ring_env:RingMixedEnv",
-                     vector_entry_point="gsom_env.envs.vector:RingMixedVectorEnv")
+        gym.register(
+            id=ENV_ID,
+            entry_point="gsom_env.envs.ring_env:RingMixedEnv",
+            vector_entry_point="gsom_env.envs.vector:RingMixedVectorEnv",
+        )
 
 
 __all__ = ["ENV_ID", "TASKS", "ConfigError", "default_config", "make_config", "register_envs"]

@@ -87,13 +87,23 @@ def av_accelerations_block(ids, lo, hi, live, r, av, sp):  # pragma: no cover - 
                 act = min(max(actions[e, q], -1.0), 1.0)
                 a = min(max((max(c + act * sp.offset_mps, 0.0) - v) / sp.dt, -sp.max_decel), sp.max_accel)
             else:
-                a = decode_action_scalar(actions[e, q], v, mem_mean[e, q], sp.action_mode, sp.max_accel,
-                                         sp.max_decel, sp.v_scale, sp.offset_mps, sp.tau_track)
+                a = decode_action_scalar(
+                    actions[e, q],
+                    v,
+                    mem_mean[e, q],
+                    sp.action_mode,
+                    sp.max_accel,
+                    sp.max_decel,
+                    sp.v_scale,
+                    sp.offset_mps,
+                    sp.tau_track,
+                )
             commanded[e, q] = a
             if sp.failsafe:
                 ld = j + 1 if j + 1 < n else 0
-                u = safe_speed_scalar(gap[e, j], v, speed[e, ld], sp.max_decel, sp.human_decel, sp.min_gap, sp.dt,
-                                      sp.v_scale)
+                u = safe_speed_scalar(
+                    gap[e, j], v, speed[e, ld], sp.max_decel, sp.human_decel, sp.min_gap, sp.dt, sp.v_scale
+                )
                 a = min(a, (u - v) / sp.dt)
             ext[e, j] = a
 
@@ -111,16 +121,20 @@ def check_actions(actions, num_envs: int, slots: int, nan_mode: str) -> tuple[np
     elif slots == 1 and a.shape == (num_envs,):
         a = a.reshape(num_envs, 1)
     else:
-        raise GsomError(f"actions have shape {a.shape}; expected ({num_envs}, {slots}): one row per env, one value in "
-                        "[-1, 1] per AV slot")
+        raise GsomError(
+            f"actions have shape {a.shape}; expected ({num_envs}, {slots}): one row per env, one value in "
+            "[-1, 1] per AV slot"
+        )
     a = a.astype(np.float64)
     finite = np.isfinite(a)
     bad = np.zeros(num_envs, dtype=np.int64)
     if not finite.all():
         if nan_mode == "raise":
             e, q = np.argwhere(~finite)[0]
-            raise GsomError(f"action [{e}, {q}] is {a[e, q]}: actions must be finite numbers in [-1, 1] (or set config "
-                            "nan_action='zero' to replace and count them)")
+            raise GsomError(
+                f"action [{e}, {q}] is {a[e, q]}: actions must be finite numbers in [-1, 1] (or set config "
+                "nan_action='zero' to replace and count them)"
+            )
         bad = (~finite).sum(axis=1)
         a = np.where(finite, a, 0.0)
     return a, bad

@@ -42,12 +42,31 @@ from typing import Any
 from ..errors import GsomError
 from ..validate import integer, number
 
-__all__ = ["default_config", "TASKS", "make_config", "make_env_config", "ConfigError", "REWARD_TERMS", "EnvConfig",
-           "HUMAN_KEYS"]
+__all__ = [
+    "default_config",
+    "TASKS",
+    "make_config",
+    "make_env_config",
+    "ConfigError",
+    "REWARD_TERMS",
+    "EnvConfig",
+    "HUMAN_KEYS",
+]
 
 # Named reward terms, in kernel order (documented in gsom_env.envs.reward).
-REWARD_TERMS = ("speed", "wave", "heterogeneity", "accel", "collision", "uniformity", "failsafe", "recon",
-                "fd_spread", "speed_std", "action")
+REWARD_TERMS = (
+    "speed",
+    "wave",
+    "heterogeneity",
+    "accel",
+    "collision",
+    "uniformity",
+    "failsafe",
+    "recon",
+    "fd_spread",
+    "speed_std",
+    "action",
+)
 HUMAN_KEYS = ("tau_s", "beta_per_s", "s0_m", "time_gap_s", "v_free_mps")
 
 
@@ -64,96 +83,163 @@ class EnvConfig:
     """Every env setting, with its unit and meaning (``field.metadata["help"]``); see module doc."""
 
     # ring and vehicles
-    ring_length_m: Any = field(default=(220.0, 270.0), metadata=_h("ring length (m): a number, or [low, high] drawn "
-                                                                   "uniformly per episode"))
-    max_ring_length_m: float | None = field(default=None, metadata=_h("longest ring a reset may ask for (sizes the "
-                                                                      "cell arrays; default the high end)"))
-    gap_scale_m: float | None = field(default=None, metadata=_h("gap normalisation of the local observation (m; "
-                                                                "default the high end of ring_length_m)"))
+    ring_length_m: Any = field(
+        default=(220.0, 270.0), metadata=_h("ring length (m): a number, or [low, high] drawn uniformly per episode")
+    )
+    max_ring_length_m: float | None = field(
+        default=None, metadata=_h("longest ring a reset may ask for (sizes the cell arrays; default the high end)")
+    )
+    gap_scale_m: float | None = field(
+        default=None,
+        metadata=_h("gap normalisation of the local observation (m; default the high end of ring_length_m)"),
+    )
     num_vehicles: int = field(default=22, metadata=_h("vehicles on the ring"))
     num_avs: int | None = field(default=1, metadata=_h("AVs (evenly spaced); None when av_share varies it"))
-    av_share: Any = field(default=None, metadata=_h("[low, high]: draw the AV count per episode as a share of "
-                                                    "num_vehicles"))
-    av_policy: str = field(default="external", metadata=_h("'external': the actions drive the AVs; 'human': the "
-                                                           "AV slots drive as their own human driver",
-                                                           choices=("external", "human")))
+    av_share: Any = field(
+        default=None, metadata=_h("[low, high]: draw the AV count per episode as a share of num_vehicles")
+    )
+    av_policy: str = field(
+        default="external",
+        metadata=_h(
+            "'external': the actions drive the AVs; 'human': the AV slots drive as their own human driver",
+            choices=("external", "human"),
+        ),
+    )
     vehicle_length_m: float = field(default=5.0, metadata=_h("vehicle length (m)"))
     # human drivers (OVM)
-    human: dict = field(default_factory=lambda: {"tau_s": 1.0, "beta_per_s": 1.2, "s0_m": 3.0, "time_gap_s": 0.4,
-                                                 "v_free_mps": 15.0},
-                        metadata=_h("OVM parameters of every human (DESIGN 2.1)"))
-    human_distribution: Any = field(default=None, metadata=_h("'default' or a dict of DriverDistribution ranges: "
-                                                              "per-driver draws"))
-    drivers_csv: str | None = field(default=None, metadata=_h("calibrated drivers (gsom-env attributes) to resample "
-                                                              "the humans from (its HV rows if it has any)"))
-    av_drivers_csv: str | None = field(default=None, metadata=_h(
-        "calibrated drivers to resample the AV slots' own OVM parameters from (used while they drive as themselves: "
-        "the warm-up and av_policy='human'), e.g. ACC-on followers"))
-    human_accel_noise_mps2: float = field(default=0.0, metadata=_h("std of additive acceleration noise of every "
-                                                                   "human (m/s^2)"))
+    human: dict = field(
+        default_factory=lambda: {"tau_s": 1.0, "beta_per_s": 1.2, "s0_m": 3.0, "time_gap_s": 0.4, "v_free_mps": 15.0},
+        metadata=_h("OVM parameters of every human (DESIGN 2.1)"),
+    )
+    human_distribution: Any = field(
+        default=None, metadata=_h("'default' or a dict of DriverDistribution ranges: per-driver draws")
+    )
+    drivers_csv: str | None = field(
+        default=None,
+        metadata=_h("calibrated drivers (gsom-env attributes) to resample the humans from (its HV rows if it has any)"),
+    )
+    av_drivers_csv: str | None = field(
+        default=None,
+        metadata=_h(
+            "calibrated drivers to resample the AV slots' own OVM parameters from (used while they drive as themselves: "
+            "the warm-up and av_policy='human'), e.g. ACC-on followers"
+        ),
+    )
+    human_accel_noise_mps2: float = field(
+        default=0.0, metadata=_h("std of additive acceleration noise of every human (m/s^2)")
+    )
     human_failsafe_min_gap_m: float | None = field(
-        default=1.0, metadata=_h("humans' emergency brake: the OVM acceleration capped by the safe-velocity law "
-                                 "keeping this gap (m) behind the leader's stopping point; None: pure OVM, which can "
-                                 "run into a stopped vehicle"))
-    human_omega_L: float = field(default=1.0, metadata=_h("jerk attribute omega^L assumed for humans in the oracle "
-                                                          "cell omega"))
-    accel_bounds_mps2: Any = field(default=(-9.0, 4.0), metadata=_h("[min, max] acceleration of every vehicle "
-                                                                    "(m/s^2); -min is the humans' braking"))
-    initial_perturbation_m: float = field(default=1.0, metadata=_h("std of random offsets of the initial uniform "
-                                                                   "spacing (m; clipped to a quarter of the "
-                                                                   "smallest gap)"))
+        default=1.0,
+        metadata=_h(
+            "humans' emergency brake: the OVM acceleration capped by the safe-velocity law "
+            "keeping this gap (m) behind the leader's stopping point; None: pure OVM, which can "
+            "run into a stopped vehicle"
+        ),
+    )
+    human_omega_L: float = field(
+        default=1.0, metadata=_h("jerk attribute omega^L assumed for humans in the oracle cell omega")
+    )
+    accel_bounds_mps2: Any = field(
+        default=(-9.0, 4.0),
+        metadata=_h("[min, max] acceleration of every vehicle (m/s^2); -min is the humans' braking"),
+    )
+    initial_perturbation_m: float = field(
+        default=1.0,
+        metadata=_h(
+            "std of random offsets of the initial uniform spacing (m; clipped to a quarter of the smallest gap)"
+        ),
+    )
     # time
     dt_s: float = field(default=0.1, metadata=_h("time step (s)"))
     warmup_s: float = field(default=75.0, metadata=_h("warm-up before control (s), AVs driving as humans"))
     control_steps: int = field(default=3000, metadata=_h("steps (of dt_s) per episode after the warm-up"))
-    action_repeat: int = field(default=1, metadata=_h("steps each action holds (its reward is their sum): 10 at "
-                                                      "dt 0.1 s is one decision per second"))
+    action_repeat: int = field(
+        default=1,
+        metadata=_h("steps each action holds (its reward is their sum): 10 at dt 0.1 s is one decision per second"),
+    )
     # AV action
-    action_mode: str = field(default="accel", metadata=_h("'accel': action -> acceleration; 'speed': target speed "
-                                                          "(a + 1) / 2 x speed_scale; 'speed_offset': own mean speed "
-                                                          "+ a x speed_offset_mps; 'pi_residual': PI with saturation's "
-                                                          "speed command (computed every step) + a x speed_offset_mps",
-                                                          choices=("accel", "speed", "speed_offset", "pi_residual")))
+    action_mode: str = field(
+        default="accel",
+        metadata=_h(
+            "'accel': action -> acceleration; 'speed': target speed "
+            "(a + 1) / 2 x speed_scale; 'speed_offset': own mean speed "
+            "+ a x speed_offset_mps; 'pi_residual': PI with saturation's "
+            "speed command (computed every step) + a x speed_offset_mps",
+            choices=("accel", "speed", "speed_offset", "pi_residual"),
+        ),
+    )
     speed_tracking_s: float = field(default=1.0, metadata=_h("time constant of speed tracking (s)"))
     speed_offset_mps: float = field(default=3.0, metadata=_h("speed_offset range (m/s)"))
     max_accel_mps2: float = field(default=3.0, metadata=_h("AV acceleration at action +1 (m/s^2)"))
     max_decel_mps2: float = field(default=9.0, metadata=_h("AV deceleration at action -1 (m/s^2)"))
-    nan_action: str = field(default="raise", metadata=_h("non-finite actions: 'raise', or 'zero' (replaced and "
-                                                         "counted)", choices=("raise", "zero")))
-    av_failsafe: str | None = field(default="safe_velocity", metadata=_h("'safe_velocity' (gsom_env.micro.safety) "
-                                                                         "or None", choices=(None, "safe_velocity")))
-    failsafe_min_gap_m: float = field(default=2.0, metadata=_h("gap the failsafe keeps behind the leader's "
-                                                               "stopping point (m)"))
+    nan_action: str = field(
+        default="raise",
+        metadata=_h("non-finite actions: 'raise', or 'zero' (replaced and counted)", choices=("raise", "zero")),
+    )
+    av_failsafe: str | None = field(
+        default="safe_velocity",
+        metadata=_h("'safe_velocity' (gsom_env.micro.safety) or None", choices=(None, "safe_velocity")),
+    )
+    failsafe_min_gap_m: float = field(
+        default=2.0, metadata=_h("gap the failsafe keeps behind the leader's stopping point (m)")
+    )
     # observation
-    obs: str = field(default="local+macro", metadata=_h("observation", choices=("local", "macro", "local+macro",
-                                                                                "global")))
+    obs: str = field(
+        default="local+macro", metadata=_h("observation", choices=("local", "macro", "local+macro", "global"))
+    )
     macro_cells: int = field(default=3, metadata=_h("K cells downstream and K upstream of each AV"))
-    obs_mean_speed_s: float = field(default=0.0, metadata=_h("> 0: one more value per AV, its own mean speed over "
-                                                             "the last obs_mean_speed_s (s; over the speeds seen so "
-                                                             "far until the window is full, as PI with saturation)"))
-    max_speed_mps: float | None = field(default=None, metadata=_h("speed scale and AV speed cap (m/s); default the "
-                                                                  "drivers' largest free speed"))
+    obs_mean_speed_s: float = field(
+        default=0.0,
+        metadata=_h(
+            "> 0: one more value per AV, its own mean speed over "
+            "the last obs_mean_speed_s (s; over the speeds seen so "
+            "far until the window is full, as PI with saturation)"
+        ),
+    )
+    max_speed_mps: float | None = field(
+        default=None, metadata=_h("speed scale and AV speed cap (m/s); default the drivers' largest free speed")
+    )
     # streaming reconstruction
     cell_dx_m: float = field(default=20.0, metadata=_h("cell length (m)"))
     cell_dt_s: float = field(default=5.0, metadata=_h("cell duration (s), a whole number of steps"))
-    attributes: str = field(default="oracle", metadata=_h("cell omega: 'oracle' (simulator's parameters) or "
-                                                          "'data-driven' (mapping file)",
-                                                          choices=("oracle", "data-driven")))
+    attributes: str = field(
+        default="oracle",
+        metadata=_h(
+            "cell omega: 'oracle' (simulator's parameters) or 'data-driven' (mapping file)",
+            choices=("oracle", "data-driven"),
+        ),
+    )
     mapping_path: str | None = field(default=None, metadata=_h("OmegaMapping file for attributes='data-driven'"))
     fd_path: str | None = field(default=None, metadata=_h("learned V(rho, omega) file for recon_error"))
     fd1_path: str | None = field(default=None, metadata=_h("learned V(rho) file for recon_error_1d"))
-    trust_pickle: bool = field(default=False, metadata=_h("allow pickled (older) FD / mapping files; they can run "
-                                                          "code"))
+    trust_pickle: bool = field(
+        default=False, metadata=_h("allow pickled (older) FD / mapping files; they can run code")
+    )
     # reward
-    reward_weights: dict = field(default_factory=lambda: {"speed": 1.0, "wave": 0.5, "heterogeneity": 0.0,
-                                                          "accel": 0.05, "collision": 10.0, "uniformity": 0.0,
-                                                          "failsafe": 0.0, "recon": 0.0, "fd_spread": 0.0,
-                                                          "speed_std": 0.0, "action": 0.0},
-                                 metadata=_h("weight of every named reward term (gsom_env.envs.reward)"))
-    reward_speed_norm: str = field(default="speed_scale", metadata=_h(
-        "divide the speed, wave and fd_spread terms by the speed scale ('speed_scale') or by the ring's uniform-flow "
-        "speed ('equilibrium': the protocol's unit, comparable across ring lengths)",
-        choices=("speed_scale", "equilibrium")))
+    reward_weights: dict = field(
+        default_factory=lambda: {
+            "speed": 1.0,
+            "wave": 0.5,
+            "heterogeneity": 0.0,
+            "accel": 0.05,
+            "collision": 10.0,
+            "uniformity": 0.0,
+            "failsafe": 0.0,
+            "recon": 0.0,
+            "fd_spread": 0.0,
+            "speed_std": 0.0,
+            "action": 0.0,
+        },
+        metadata=_h("weight of every named reward term (gsom_env.envs.reward)"),
+    )
+    reward_speed_norm: str = field(
+        default="speed_scale",
+        metadata=_h(
+            "divide the speed, wave and fd_spread terms by the speed scale ('speed_scale') or by the ring's uniform-flow "
+            "speed ('equilibrium': the protocol's unit, comparable across ring lengths)",
+            choices=("speed_scale", "equilibrium"),
+        ),
+    )
     render_mode: str | None = field(default=None, metadata=_h("None or 'rgb_array'", choices=(None, "rgb_array")))
     task: str | None = field(default=None, metadata=_h("the task preset these values came from"))
 
@@ -260,12 +346,20 @@ def default_config() -> dict:
 TASKS: dict[str, dict] = {
     "sugiyama22": {},
     "paper600": {
-        "ring_length_m": 600.0, "num_vehicles": 24, "num_avs": 2,
+        "ring_length_m": 600.0,
+        "num_vehicles": 24,
+        "num_avs": 2,
         "human": {"tau_s": 1.7, "beta_per_s": 0.9, "s0_m": 15.0, "time_gap_s": 0.5, "v_free_mps": 40.0},
-        "cell_dx_m": 30.0, "cell_dt_s": 5.0, "max_accel_mps2": 4.0, "max_decel_mps2": 9.0,
+        "cell_dx_m": 30.0,
+        "cell_dt_s": 5.0,
+        "max_accel_mps2": 4.0,
+        "max_decel_mps2": 9.0,
     },
     "hetero": {
-        "ring_length_m": [400.0, 480.0], "num_vehicles": 30, "num_avs": None, "av_share": [0.05, 0.5],
+        "ring_length_m": [400.0, 480.0],
+        "num_vehicles": 30,
+        "num_avs": None,
+        "av_share": [0.05, 0.5],
         "human_distribution": "default",
     },
 }
@@ -298,8 +392,9 @@ def make_env_config(config=None, task: str | None = None, **overrides) -> EnvCon
     """As :func:`make_config`, returning the frozen :class:`EnvConfig`."""
     if isinstance(config, EnvConfig):
         if task is not None or overrides:
-            return make_env_config({k: v for k, v in config.as_dict().items() if k != "task"},
-                                   task or config.task, **overrides)
+            return make_env_config(
+                {k: v for k, v in config.as_dict().items() if k != "task"}, task or config.task, **overrides
+            )
         return config
     if task is not None and (not isinstance(task, str) or task not in TASKS):
         raise ConfigError(f"unknown task {task!r}; valid tasks: {', '.join(TASKS)}")
@@ -357,8 +452,7 @@ def _dist_range(dist, name):
     from ..micro.population import DriverDistribution
 
     d = DriverDistribution() if dist == "default" else dist
-    return tuple(getattr(d, name)) if not isinstance(d, dict) else tuple(d.get(name, getattr(DriverDistribution,
-                                                                                             name)))
+    return tuple(getattr(d, name)) if not isinstance(d, dict) else tuple(d.get(name, getattr(DriverDistribution, name)))
 
 
 def _set(cfg, key, value) -> None:
@@ -369,8 +463,9 @@ def _validate(cfg: EnvConfig) -> None:  # noqa: C901 - one check per key, in ord
     for f in dataclasses.fields(cfg):
         choices = f.metadata.get("choices")
         if choices is not None and getattr(cfg, f.name) not in choices:
-            raise ConfigError(f"config[{f.name!r}] = {getattr(cfg, f.name)!r}; valid values: "
-                              f"{', '.join(map(repr, choices))}")
+            raise ConfigError(
+                f"config[{f.name!r}] = {getattr(cfg, f.name)!r}; valid values: {', '.join(map(repr, choices))}"
+            )
     if cfg.task is not None and cfg.task not in TASKS:
         raise ConfigError(f"unknown task {cfg.task!r}; valid tasks: {', '.join(TASKS)}")
     n = integer(cfg.num_vehicles, "config['num_vehicles']", lo=2, hi=10_000, error=ConfigError)
@@ -384,8 +479,9 @@ def _validate(cfg: EnvConfig) -> None:  # noqa: C901 - one check per key, in ord
         _set(cfg, "num_avs", None)
     else:
         if cfg.num_avs is None:
-            raise ConfigError("config['num_avs'] is None but av_share is not set: give num_avs (an integer) or "
-                              "av_share [low, high]")
+            raise ConfigError(
+                "config['num_avs'] is None but av_share is not set: give num_avs (an integer) or av_share [low, high]"
+            )
         a = integer(cfg.num_avs, "config['num_avs']", lo=0, error=ConfigError)
         if a > n:
             raise ConfigError(f"config['num_avs'] = {a} is more than num_vehicles = {n}; lower num_avs or add vehicles")
@@ -397,8 +493,10 @@ def _validate(cfg: EnvConfig) -> None:  # noqa: C901 - one check per key, in ord
     _set(cfg, "ring_length_m", lo if lo == hi and isinstance(cfg.ring_length_m, Real) else (lo, hi))
     need = n * length
     if lo <= need:
-        raise ConfigError(f"config['ring_length_m'] = {cfg.ring_length_m!r} is too short for {n} vehicles of "
-                          f"{length} m ({need:.1f} m of vehicles): use a ring longer than {need:.1f} m or fewer vehicles")
+        raise ConfigError(
+            f"config['ring_length_m'] = {cfg.ring_length_m!r} is too short for {n} vehicles of "
+            f"{length} m ({need:.1f} m of vehicles): use a ring longer than {need:.1f} m or fewer vehicles"
+        )
     for key in ("max_ring_length_m", "gap_scale_m", "max_speed_mps"):
         if getattr(cfg, key) is not None:
             _set(cfg, key, _num(cfg, key, lo=0, lo_open=True, hi=1e6 if key != "max_speed_mps" else 200))
@@ -406,10 +504,14 @@ def _validate(cfg: EnvConfig) -> None:  # noqa: C901 - one check per key, in ord
         raise ConfigError(f"config['max_ring_length_m'] = {cfg.max_ring_length_m} is below the longest ring {hi} m")
     # human drivers
     if not isinstance(cfg.human, dict) or set(cfg.human) != set(HUMAN_KEYS):
-        raise ConfigError(f"config['human'] must be a dict with exactly the keys {list(HUMAN_KEYS)}, got "
-                          f"{cfg.human!r}")
-    bounds = {"tau_s": (0.0, 100.0, True), "beta_per_s": (0.0, 20.0, False), "s0_m": (0.0, 200.0, False),
-              "time_gap_s": (0.0, 20.0, True), "v_free_mps": (0.0, 100.0, True)}
+        raise ConfigError(f"config['human'] must be a dict with exactly the keys {list(HUMAN_KEYS)}, got {cfg.human!r}")
+    bounds = {
+        "tau_s": (0.0, 100.0, True),
+        "beta_per_s": (0.0, 20.0, False),
+        "s0_m": (0.0, 200.0, False),
+        "time_gap_s": (0.0, 20.0, True),
+        "v_free_mps": (0.0, 100.0, True),
+    }
     hum = {}
     for k, (blo, bhi, open_lo) in bounds.items():
         hum[k] = number(cfg.human[k], f"config['human'][{k!r}]", lo=blo, hi=bhi, lo_open=open_lo, error=ConfigError)
@@ -433,36 +535,51 @@ def _validate(cfg: EnvConfig) -> None:  # noqa: C901 - one check per key, in ord
     dt = _num(cfg, "dt_s", lo=0, lo_open=True, hi=10.0)
     _set(cfg, "dt_s", dt)
     _set(cfg, "warmup_s", _num(cfg, "warmup_s", lo=0, hi=1e5))
-    _set(cfg, "control_steps", integer(cfg.control_steps, "config['control_steps']", lo=1, hi=10**8,
-                                       error=ConfigError))
+    _set(cfg, "control_steps", integer(cfg.control_steps, "config['control_steps']", lo=1, hi=10**8, error=ConfigError))
     _set(cfg, "action_repeat", integer(cfg.action_repeat, "config['action_repeat']", lo=1, hi=1000, error=ConfigError))
     # action
-    for key, top in (("max_accel_mps2", 100.0), ("max_decel_mps2", 100.0), ("speed_tracking_s", 1e4),
-                     ("speed_offset_mps", 200.0), ("cell_dx_m", 1e5), ("cell_dt_s", 1e5)):
+    for key, top in (
+        ("max_accel_mps2", 100.0),
+        ("max_decel_mps2", 100.0),
+        ("speed_tracking_s", 1e4),
+        ("speed_offset_mps", 200.0),
+        ("cell_dx_m", 1e5),
+        ("cell_dt_s", 1e5),
+    ):
         _set(cfg, key, _num(cfg, key, lo=0, lo_open=True, hi=top))
     _set(cfg, "failsafe_min_gap_m", _num(cfg, "failsafe_min_gap_m", lo=0, hi=1e3))
     _set(cfg, "obs_mean_speed_s", _num(cfg, "obs_mean_speed_s", lo=0, hi=1e4))
     if cfg.max_decel_mps2 > -amin or cfg.max_accel_mps2 > amax:
-        raise ConfigError("the AV action range (max_accel_mps2, max_decel_mps2) must lie inside accel_bounds_mps2 "
-                          f"{list(cfg.accel_bounds_mps2)}")
+        raise ConfigError(
+            "the AV action range (max_accel_mps2, max_decel_mps2) must lie inside accel_bounds_mps2 "
+            f"{list(cfg.accel_bounds_mps2)}"
+        )
     if cfg.action_mode in ("speed_offset", "pi_residual") and cfg.obs_mean_speed_s <= 0:
-        raise ConfigError(f"action_mode={cfg.action_mode!r} uses the AV's own mean speed over obs_mean_speed_s: set "
-                          "obs_mean_speed_s > 0 (e.g. 38.0, PI with saturation's window)")
+        raise ConfigError(
+            f"action_mode={cfg.action_mode!r} uses the AV's own mean speed over obs_mean_speed_s: set "
+            "obs_mean_speed_s > 0 (e.g. 38.0, PI with saturation's window)"
+        )
     if cfg.obs_mean_speed_s > 0 and cfg.mem_steps < 1:
         raise ConfigError(f"config['obs_mean_speed_s'] = {cfg.obs_mean_speed_s} is shorter than one step dt_s = {dt}")
     steps_per_row = cfg.cell_dt_s / dt
     if abs(steps_per_row - round(steps_per_row)) > 1e-6 * max(1.0, steps_per_row) or round(steps_per_row) < 1:
-        raise ConfigError(f"config['cell_dt_s'] = {cfg.cell_dt_s} must be a whole number of time steps of "
-                          f"dt_s = {dt} (cells align with steps, so streaming Edie stays exact)")
+        raise ConfigError(
+            f"config['cell_dt_s'] = {cfg.cell_dt_s} must be a whole number of time steps of "
+            f"dt_s = {dt} (cells align with steps, so streaming Edie stays exact)"
+        )
     if cfg.cell_dx_m > lo:
         raise ConfigError(f"config['cell_dx_m'] = {cfg.cell_dx_m} is longer than the shortest ring {lo} m")
     _set(cfg, "macro_cells", integer(cfg.macro_cells, "config['macro_cells']", lo=1, hi=1000, error=ConfigError))
     if cfg.nx_max > 100_000:
-        raise ConfigError(f"{cfg.nx_max} cells per ring ({cfg.max_ring_length} m / cell_dx_m {cfg.cell_dx_m} m) is "
-                          "too many: use larger cells")
+        raise ConfigError(
+            f"{cfg.nx_max} cells per ring ({cfg.max_ring_length} m / cell_dx_m {cfg.cell_dx_m} m) is "
+            "too many: use larger cells"
+        )
     if cfg.attributes == "data-driven" and not cfg.mapping_path:
-        raise ConfigError("attributes='data-driven' needs config['mapping_path'] (an OmegaMapping file trained "
-                          "with streaming kinematics, see scripts/train_env_mapping.py)")
+        raise ConfigError(
+            "attributes='data-driven' needs config['mapping_path'] (an OmegaMapping file trained "
+            "with streaming kinematics, see scripts/train_env_mapping.py)"
+        )
     for key in ("mapping_path", "fd_path", "fd1_path"):
         v = getattr(cfg, key)
         if v is not None and not isinstance(v, (str, bytes)) and not hasattr(v, "__fspath__"):
@@ -476,8 +593,10 @@ def _validate(cfg: EnvConfig) -> None:  # noqa: C901 - one check per key, in ord
     unknown = sorted(set(w) - set(REWARD_TERMS))
     if unknown:
         raise ConfigError(f"unknown reward term(s) {unknown}; valid terms: {', '.join(REWARD_TERMS)}")
-    full = {t: number(w.get(t, 0.0), f"config['reward_weights'][{t!r}]", lo=-1e6, hi=1e6, error=ConfigError)
-            for t in REWARD_TERMS}
+    full = {
+        t: number(w.get(t, 0.0), f"config['reward_weights'][{t!r}]", lo=-1e6, hi=1e6, error=ConfigError)
+        for t in REWARD_TERMS
+    }
     _set(cfg, "reward_weights", full)
     # a ring too short for its drivers to move (uniform flow at rest) is refused
     if cfg.drivers_csv is None:
@@ -487,7 +606,8 @@ def _validate(cfg: EnvConfig) -> None:  # noqa: C901 - one check per key, in ord
             raise ConfigError(
                 f"config['ring_length_m'] = {cfg.ring_length_m!r} leaves the drivers no room to move: {n} vehicles of "
                 f"{length} m with jam gap s0 = {s0:g} m need a ring longer than the minimum feasible ring length "
-                f"{room:.1f} m; use ring_length_m > {room:.1f} or fewer vehicles")
+                f"{room:.1f} m; use ring_length_m > {room:.1f} or fewer vehicles"
+            )
     _ = Integral  # (numbers.Integral is what integer() accepts)
 
 

@@ -61,6 +61,8 @@ def default_threads() -> int:
     except ValueError:
         value = raw
     return integer(value, "environment variable GSOM_ENV_NUM_THREADS", lo=1, hi=1024)
+
+
 _EP = {name: i for i, name in enumerate(EP_FIELDS)}
 
 
@@ -71,8 +73,14 @@ class ResetNeeded(GsomError):
 class RingCore:
     """E ring-road envs in arrays. Shells call :meth:`seed`, :meth:`reset` and :meth:`step`."""
 
-    def __init__(self, num_envs: int, config: dict | EnvConfig | None = None, *, collect_features: bool = False,
-                 threads: int | None = None):
+    def __init__(
+        self,
+        num_envs: int,
+        config: dict | EnvConfig | None = None,
+        *,
+        collect_features: bool = False,
+        threads: int | None = None,
+    ):
         from ..validate import integer
 
         self.threads = default_threads() if threads is None else integer(threads, "threads", lo=1, hi=1024)
@@ -98,19 +106,46 @@ class RingCore:
         self.obs_dim = self.slot_dim * self.slots
         lo, hi = obs_bounds(mode, cfg.macro_cells, nx, cfg.variable_avs, cfg.mem_steps > 0)
         self.obs_low, self.obs_high = np.tile(lo, self.slots), np.tile(hi, self.slots)
-        per_env = 8.0 * (2 * N * nx + (N * nx * N_FEATURE_SUMS if use_feat else 0) + self.rows_max * nx * 4.2
-                         + 12 * nx + 30 * N + self.slots * (max(cfg.mem_steps, 1) + 8) + self.obs_dim / 2)
-        require_memory(E * per_env, f"{E} envs of {N} vehicles and {nx} cells",
-                       "use fewer envs (num_envs), fewer cells (larger cell_dx_m) or a shorter episode")
+        per_env = 8.0 * (
+            2 * N * nx
+            + (N * nx * N_FEATURE_SUMS if use_feat else 0)
+            + self.rows_max * nx * 4.2
+            + 12 * nx
+            + 30 * N
+            + self.slots * (max(cfg.mem_steps, 1) + 8)
+            + self.obs_dim / 2
+        )
+        require_memory(
+            E * per_env,
+            f"{E} envs of {N} vehicles and {nx} cells",
+            "use fewer envs (num_envs), fewer cells (larger cell_dx_m) or a shorter episode",
+        )
         self._load_models(cfg)
         self.spec = make_spec(cfg, OBS_MODES[mode], self.fd1 is None and self.fd2 is None, self.data_driven)
-        self.rspec = ReconSpec(self.dx, float(cfg.cell_dt_s), self.dt, use_feat, not self.data_driven,
-                               self.data_driven, MIN_SPEED_FOR_ERROR_MPS)
+        self.rspec = ReconSpec(
+            self.dx,
+            float(cfg.cell_dt_s),
+            self.dt,
+            use_feat,
+            not self.data_driven,
+            self.data_driven,
+            MIN_SPEED_FOR_ERROR_MPS,
+        )
         h = cfg.human
-        base = OVMParams.of(tau_s=h["tau_s"], beta_per_s=h["beta_per_s"], s0_m=h["s0_m"], time_gap_s=h["time_gap_s"],
-                            v_free_mps=h["v_free_mps"], length_m=self.length).broadcast((E, N))
-        self._params = OVMParams(*(a.copy() for a in (base.tau_s, base.beta_per_s, base.s0_m, base.time_gap_s,
-                                                      base.v_free_mps, base.length_m)))
+        base = OVMParams.of(
+            tau_s=h["tau_s"],
+            beta_per_s=h["beta_per_s"],
+            s0_m=h["s0_m"],
+            time_gap_s=h["time_gap_s"],
+            v_free_mps=h["v_free_mps"],
+            length_m=self.length,
+        ).broadcast((E, N))
+        self._params = OVMParams(
+            *(
+                a.copy()
+                for a in (base.tau_s, base.beta_per_s, base.s0_m, base.time_gap_s, base.v_free_mps, base.length_m)
+            )
+        )
         self.drivers = driver_arrays(base, cfg.human_accel_noise_mps2)
         z = np.zeros
         f = lambda: np.zeros((E, N), order="F")  # noqa: E731 - (E, N) state in Fortran order (the ring step's)
@@ -132,8 +167,21 @@ class RingCore:
         self._av_distribution = self._av_population(cfg)
         self._use_noise = bool(np.any(self.drivers.noise_std_mps2 > 0))
         self.ring.scratch_cap[:] = float(cfg.accel_bounds_mps2[1])  # the cap without the humans' brake
-        self._state = KernelState(self.ring, self.drivers, self.av, self.recon, self.episode, self.out, self._pending,
-                                  self._pos_prev, self._accel_prev, self.spec, self.rspec, self._live, f())
+        self._state = KernelState(
+            self.ring,
+            self.drivers,
+            self.av,
+            self.recon,
+            self.episode,
+            self.out,
+            self._pending,
+            self._pos_prev,
+            self._accel_prev,
+            self.spec,
+            self.rspec,
+            self._live,
+            f(),
+        )
 
     # ------------------------------------------------------------------------------ set-up
     def _load_models(self, cfg: EnvConfig) -> None:
@@ -152,8 +200,10 @@ class RingCore:
 
             self.mapping = OmegaMapping.load(cfg.mapping_path, trust_pickle=tp)
             if self.mapping.report.get("kinematics") != "streaming":
-                raise ConfigError(f"{cfg.mapping_path} was not trained on streamed features (kinematics "
-                                  "'streaming'); train it with scripts/train_env_mapping.py")
+                raise ConfigError(
+                    f"{cfg.mapping_path} was not trained on streamed features (kinematics "
+                    "'streaming'); train it with scripts/train_env_mapping.py"
+                )
 
     @staticmethod
     def _av_population(cfg: EnvConfig):
@@ -174,7 +224,9 @@ class RingCore:
             return DriverDistribution.from_drivers_table(read_drivers(cfg.drivers_csv))
         if cfg.human_distribution is not None:
             hd = cfg.human_distribution
-            return DriverDistribution() if hd == "default" else DriverDistribution(**{k: tuple(v) for k, v in hd.items()})
+            return (
+                DriverDistribution() if hd == "default" else DriverDistribution(**{k: tuple(v) for k, v in hd.items()})
+            )
         return None
 
     # ------------------------------------------------------------------------------- seeding
@@ -229,9 +281,11 @@ class RingCore:
         if fixed_L is not None:
             fixed_L = number(fixed_L, "reset option ring_length_m", lo=N * self.length, lo_open=True)
             if np.ceil(fixed_L / self.dx - 1e-9) > self.nx_max:
-                raise GsomError(f"reset option ring_length_m = {fixed_L} needs more than the {self.nx_max} cells sized "
-                                f"for the longest ring {cfg.max_ring_length} m; set config max_ring_length_m >= "
-                                f"{fixed_L}")
+                raise GsomError(
+                    f"reset option ring_length_m = {fixed_L} needs more than the {self.nx_max} cells sized "
+                    f"for the longest ring {cfg.max_ring_length} m; set config max_ring_length_m >= "
+                    f"{fixed_L}"
+                )
         fixed_a = options.get("num_avs")
         if fixed_a is not None:
             fixed_a = integer(fixed_a, "reset option num_avs", lo=0 if not self.external else 1, hi=self.slots)
@@ -286,8 +340,9 @@ class RingCore:
             d.inv_time_gap[ids] = 1.0 / p.time_gap_s[ids]
             d.v_free_mps[ids] = p.v_free_mps[ids]
             d.length_m[ids] = p.length_m[ids]
-        self.recon.pop[ids] = np.column_stack([p.s0_m[ids].mean(1), p.time_gap_s[ids].mean(1),
-                                               p.v_free_mps[ids].mean(1), p.length_m[ids].mean(1)])
+        self.recon.pop[ids] = np.column_stack(
+            [p.s0_m[ids].mean(1), p.time_gap_s[ids].mean(1), p.v_free_mps[ids].mean(1), p.length_m[ids].mean(1)]
+        )
         self._use_noise = bool(np.any(d.noise_std_mps2 > 0))
 
     def _initial_state(self, ids) -> None:
@@ -296,15 +351,24 @@ class RingCore:
         v_star = np.zeros(n)
         gaps = np.zeros((n, self.N))
         c = np.ascontiguousarray
-        ring_equilibrium_batch(c(r.ring_length_m[ids]), c(p.s0_m[ids]), c(p.time_gap_s[ids]), c(p.v_free_mps[ids]),
-                               c(p.length_m[ids]), v_star, gaps)
+        ring_equilibrium_batch(
+            c(r.ring_length_m[ids]),
+            c(p.s0_m[ids]),
+            c(p.time_gap_s[ids]),
+            c(p.v_free_mps[ids]),
+            c(p.length_m[ids]),
+            v_star,
+            gaps,
+        )
         jammed = np.flatnonzero(v_star <= 0.0)
         if jammed.size:
             e = int(ids[jammed[0]])
             need = float(p.length_m[e].sum() + p.s0_m[e].sum())
-            raise ConfigError(f"env {e}: a {r.ring_length_m[e]:g} m ring leaves its {self.N} drivers no room to move "
-                              f"(jam gaps and lengths sum to {need:.1f} m): the minimum feasible ring length for these "
-                              f"drivers is {need:.1f} m; use a longer ring_length_m or fewer vehicles")
+            raise ConfigError(
+                f"env {e}: a {r.ring_length_m[e]:g} m ring leaves its {self.N} drivers no room to move "
+                f"(jam gaps and lengths sum to {need:.1f} m): the minimum feasible ring length for these "
+                f"drivers is {need:.1f} m; use a longer ring_length_m or fewer vehicles"
+            )
         lead_len = np.roll(p.length_m[ids], -1, axis=1)
         x = np.concatenate([np.zeros((n, 1)), np.cumsum(gaps[:, :-1] + lead_len[:, :-1], axis=1)], axis=1)
         sigma = float(self.config.initial_perturbation_m)
@@ -337,8 +401,22 @@ class RingCore:
         av.actions[ids] = 0.0
         av.commanded[ids] = 0.0
         av.braking[ids] = False
-        for a in (rec.tot_t, rec.tot_x, rec.veh_t, rec.veh_x, rec.row_rho, rec.row_q, rec.row_v, rec.row_om,
-                  rec.row_ok, rec.hist_rows, rec.err, rec.row_stats, rec.ep_rows, rec.step_in_row):
+        for a in (
+            rec.tot_t,
+            rec.tot_x,
+            rec.veh_t,
+            rec.veh_x,
+            rec.row_rho,
+            rec.row_q,
+            rec.row_v,
+            rec.row_om,
+            rec.row_ok,
+            rec.hist_rows,
+            rec.err,
+            rec.row_stats,
+            rec.ep_rows,
+            rec.step_in_row,
+        ):
             a[ids] = 0
         if self.rspec.use_feat:
             rec.feat[ids] = 0.0
@@ -370,10 +448,12 @@ class RingCore:
         if bad.size:
             e = int(bad[0])
             L = self.ring.ring_length_m[e]
-            raise GsomError(f"env {e}: the warm-up on a {L:g} m ring ended in a collision of its human drivers "
-                            f"({self.N} vehicles, {L / self.N - self.length:.2f} m of gap each): these drivers are not "
-                            "collision-free at this density; use a longer ring_length_m, a smaller "
-                            "initial_perturbation_m or human_accel_noise_mps2, or stronger drivers (beta_per_s)")
+            raise GsomError(
+                f"env {e}: the warm-up on a {L:g} m ring ended in a collision of its human drivers "
+                f"({self.N} vehicles, {L / self.N - self.length:.2f} m of gap each): these drivers are not "
+                "collision-free at this density; use a longer ring_length_m, a smaller "
+                "initial_perturbation_m or human_accel_noise_mps2, or stronger drivers (beta_per_s)"
+            )
         p = self.av
         v0 = np.take_along_axis(self.ring.speed_mps[ids], np.maximum(p.av_idx[ids], 0), axis=1)
         p.pi_cmd[ids] = v0  # PI's command starts at the AV's speed (action_mode "pi_residual")
@@ -441,9 +521,15 @@ class RingCore:
         feats, flat = row_features(rec, pend)
         if self.collected is not None and record:
             sel = rec.row_ok[pend].ravel()
-            self.collected.append({"density_vpm": rec.row_rho[pend].ravel()[sel], "speed_mps": rec.row_v[pend].ravel()[sel],
-                                   "flow_vps": rec.row_q[pend].ravel()[sel], "features": feats,
-                                   "cell": np.cumsum(sel)[flat] - 1})
+            self.collected.append(
+                {
+                    "density_vpm": rec.row_rho[pend].ravel()[sel],
+                    "speed_mps": rec.row_v[pend].ravel()[sel],
+                    "flow_vps": rec.row_q[pend].ravel()[sel],
+                    "features": feats,
+                    "cell": np.cumsum(sel)[flat] - 1,
+                }
+            )
         if self.data_driven:
             if self.mapping is None:
                 raise RuntimeError("data-driven attributes without an omega mapping (config['mapping_path'])")
@@ -507,9 +593,13 @@ class RingCore:
     def vehicle_state(self, e: int) -> dict:
         """Copies of env ``e``'s positions (unwrapped), speeds, accelerations and gaps (N,)."""
         r = self.ring
-        return {"position_m": r.position_m[e].copy(), "speed_mps": r.speed_mps[e].copy(),
-                "accel_mps2": r.accel_mps2[e].copy(), "gap_m": r.gap_m[e].copy(),
-                "ring_length_m": float(r.ring_length_m[e])}
+        return {
+            "position_m": r.position_m[e].copy(),
+            "speed_mps": r.speed_mps[e].copy(),
+            "accel_mps2": r.accel_mps2[e].copy(),
+            "gap_m": r.gap_m[e].copy(),
+            "ring_length_m": float(r.ring_length_m[e]),
+        }
 
     def av_indices(self, e: int) -> np.ndarray:
         a = self.av.av_idx[e]
@@ -518,17 +608,23 @@ class RingCore:
     def driver_params(self, e: int) -> OVMParams:
         """The OVM parameters of env ``e``'s drivers this episode (N,)."""
         p = self._params
-        return OVMParams(*(getattr(p, f)[e].copy() for f in ("tau_s", "beta_per_s", "s0_m", "time_gap_s",
-                                                             "v_free_mps", "length_m")))
+        return OVMParams(
+            *(getattr(p, f)[e].copy() for f in ("tau_s", "beta_per_s", "s0_m", "time_gap_s", "v_free_mps", "length_m"))
+        )
 
     def equilibrium_speed(self, e: int) -> float:
         return float(self.episode.v_eq[e])
 
     def latest_row(self, e: int) -> dict:
         rec = self.recon
-        return {"density_vpm": rec.row_rho[e].copy(), "flow_vps": rec.row_q[e].copy(),
-                "speed_mps": rec.row_v[e].copy(), "omega": rec.row_om[e].copy(), "cell_valid": rec.row_ok[e].copy(),
-                "n_cells": int(rec.n_cells[e])}
+        return {
+            "density_vpm": rec.row_rho[e].copy(),
+            "flow_vps": rec.row_q[e].copy(),
+            "speed_mps": rec.row_v[e].copy(),
+            "omega": rec.row_om[e].copy(),
+            "cell_valid": rec.row_ok[e].copy(),
+            "n_cells": int(rec.n_cells[e]),
+        }
 
     def fd_scatter(self, e: int) -> np.ndarray:
         """(k, 4) rho (veh/m), q (veh/s), v (m/s), omega of the cells completed this episode."""
@@ -546,7 +642,7 @@ class RingCore:
 
     def recon_error(self, e: int | None = None):
         """E_FD (%) of V(rho, omega) and of V(rho) over the episode's scored cells (NaN before any)."""
-        err = self.recon.err if e is None else self.recon.err[e: e + 1]
+        err = self.recon.err if e is None else self.recon.err[e : e + 1]
         e2, e1 = efd_pct(err[:, 0], err[:, 1]), efd_pct(err[:, 2], err[:, 3])
         return (e2, e1) if e is None else (float(e2[0]), float(e1[0]))
 
@@ -562,10 +658,16 @@ class RingCore:
     def place_avs(self, e: int, positions) -> None:
         """Put env ``e``'s AVs at these vehicle indices (one per slot, distinct), right after a reset."""
         pos = np.asarray(positions)
-        if pos.dtype.kind not in "iu" or pos.shape != (self.slots,) or np.any(pos < 0) or np.any(pos >= self.N) \
-                or len(set(pos.tolist())) != pos.size:
-            raise GsomError(f"av_positions must be {self.slots} distinct vehicle indices in [0, {self.N}), got "
-                            f"{positions!r}")
+        if (
+            pos.dtype.kind not in "iu"
+            or pos.shape != (self.slots,)
+            or np.any(pos < 0)
+            or np.any(pos >= self.N)
+            or len(set(pos.tolist())) != pos.size
+        ):
+            raise GsomError(
+                f"av_positions must be {self.slots} distinct vehicle indices in [0, {self.N}), got {positions!r}"
+            )
         av = self.av
         av.controlled[e] = False
         av.av_idx[e] = pos
@@ -590,10 +692,17 @@ class RingCore:
         scatter[: len(pts)] = pts
         e2, e1 = self.recon_error(e)
         scored = int(rec.err[e, 1])
-        info = {**self.latest_row(e), "fd_scatter": scatter, "fd_scatter_count": len(pts),
-                "recon_error": e2 if scored else 0.0, "recon_error_1d": e1 if scored else 0.0, "recon_cells": scored,
-                "recon_error_valid": scored > 0, "ring_length_m": float(self.ring.ring_length_m[e]),
-                "num_avs": int(self.av.n_avs[e])}
+        info = {
+            **self.latest_row(e),
+            "fd_scatter": scatter,
+            "fd_scatter_count": len(pts),
+            "recon_error": e2 if scored else 0.0,
+            "recon_error_1d": e1 if scored else 0.0,
+            "recon_cells": scored,
+            "recon_error_valid": scored > 0,
+            "ring_length_m": float(self.ring.ring_length_m[e]),
+            "num_avs": int(self.av.n_avs[e]),
+        }
         self._row_info_cache[e] = (key, info)
         return info
 
@@ -607,20 +716,30 @@ class RingCore:
         r, st = self.ring, self.episode.stats[e]
         n = self.N
         row = {k: (v.copy() if isinstance(v, np.ndarray) else v) for k, v in self._row_info(e).items()}
-        return {**row, "rewards": dict(zip(REWARD_TERMS, self.out.terms[e].tolist())),
-                "collision": bool(self.out.terminated[e]), "min_gap_m": float(r.min_gap_m[e]),
-                "mean_speed_mps": float(self.recon.step_distance[e] / (n * self.dt)),
-                "speed_std_mps": float(r.speed_mps[e].std()), "nan_actions": int(st[_EP["nan_actions"]])}
+        return {
+            **row,
+            "rewards": dict(zip(REWARD_TERMS, self.out.terms[e].tolist())),
+            "collision": bool(self.out.terminated[e]),
+            "min_gap_m": float(r.min_gap_m[e]),
+            "mean_speed_mps": float(self.recon.step_distance[e] / (n * self.dt)),
+            "speed_std_mps": float(r.speed_mps[e].std()),
+            "nan_actions": int(st[_EP["nan_actions"]]),
+        }
 
     def step_infos(self) -> dict:
         """Per-step values of every env as arrays (Gymnasium's dict-of-arrays convention)."""
         e2, e1 = self.recon_error()
         valid = self.recon.err[:, 1] > 0
-        return {"mean_speed_mps": self.recon.step_distance / (self.N * self.dt),
-                "speed_std_mps": self.ring.speed_mps.std(axis=1), "min_gap_m": self.ring.min_gap_m.copy(),
-                "collision": self.out.terminated.copy(), "recon_error": np.where(valid, e2, 0.0),
-                "recon_error_1d": np.where(valid, e1, 0.0), "recon_error_valid": valid,
-                "rewards": {t: self.out.terms[:, i].copy() for i, t in enumerate(REWARD_TERMS)}}
+        return {
+            "mean_speed_mps": self.recon.step_distance / (self.N * self.dt),
+            "speed_std_mps": self.ring.speed_mps.std(axis=1),
+            "min_gap_m": self.ring.min_gap_m.copy(),
+            "collision": self.out.terminated.copy(),
+            "recon_error": np.where(valid, e2, 0.0),
+            "recon_error_1d": np.where(valid, e1, 0.0),
+            "recon_error_valid": valid,
+            "rewards": {t: self.out.terms[:, i].copy() for i, t in enumerate(REWARD_TERMS)},
+        }
 
     def episode_summary(self, e: int) -> dict:
         """The episode's metrics (the evaluation protocol's, see :mod:`agents.protocol`)."""
@@ -634,18 +753,25 @@ class RingCore:
         dist_km = mean_speed * st[_EP["steps"]] * self.dt * self.N / 1000.0
         pts = self.fd_scatter(e)
         rows = self.recon.ep_rows[e]
-        return {"steps": int(st[_EP["steps"]]), "mean_speed_mps": mean_speed,
-                "speed_std_mps": float(st[_EP["speed_std_sum"]] / n), "min_gap_m": float(st[_EP["min_gap"]]),
-                "mean_abs_accel_mps2": float(st[_EP["av_abs_accel_sum"]] / n),
-                "mean_abs_jerk_mps3": float(st[_EP["av_abs_jerk_sum"]] / n),
-                "collision": bool(self.out.terminated[e]), "recon_error": None if np.isnan(e2) else e2,
-                "recon_error_1d": None if np.isnan(e1) else e1, "ring_length_m": L,
-                "throughput_vph": mean_speed * self.N / L * 3600.0,
-                "fuel_l_per_100km": float(st[_EP["fuel_ml"]] / 1000.0 / max(dist_km, 1e-9) * 100.0),
-                "av_braking_events": float(st[_EP["av_braking_events"]]),
-                "failsafe_mean_mps2": float(st[_EP["failsafe_sum"]] / n * self.spec.max_decel),
-                "wave_std_mps": float(st[_EP["wave_sum"]] / n),
-                "omega_spread": float(rows[1] / rows[0]) if rows[0] > 0 else 0.0,
-                "fd_spread_vph": fd_spread(pts[:, 0] * 1000, pts[:, 1] * 3600, 2.0) if len(pts) > 2 else 0.0,
-                "nan_actions": int(st[_EP["nan_actions"]]), "equilibrium_speed_mps": float(self.episode.v_eq[e]),
-                "num_avs": int(self.av.n_avs[e])}
+        return {
+            "steps": int(st[_EP["steps"]]),
+            "mean_speed_mps": mean_speed,
+            "speed_std_mps": float(st[_EP["speed_std_sum"]] / n),
+            "min_gap_m": float(st[_EP["min_gap"]]),
+            "mean_abs_accel_mps2": float(st[_EP["av_abs_accel_sum"]] / n),
+            "mean_abs_jerk_mps3": float(st[_EP["av_abs_jerk_sum"]] / n),
+            "collision": bool(self.out.terminated[e]),
+            "recon_error": None if np.isnan(e2) else e2,
+            "recon_error_1d": None if np.isnan(e1) else e1,
+            "ring_length_m": L,
+            "throughput_vph": mean_speed * self.N / L * 3600.0,
+            "fuel_l_per_100km": float(st[_EP["fuel_ml"]] / 1000.0 / max(dist_km, 1e-9) * 100.0),
+            "av_braking_events": float(st[_EP["av_braking_events"]]),
+            "failsafe_mean_mps2": float(st[_EP["failsafe_sum"]] / n * self.spec.max_decel),
+            "wave_std_mps": float(st[_EP["wave_sum"]] / n),
+            "omega_spread": float(rows[1] / rows[0]) if rows[0] > 0 else 0.0,
+            "fd_spread_vph": fd_spread(pts[:, 0] * 1000, pts[:, 1] * 3600, 2.0) if len(pts) > 2 else 0.0,
+            "nan_actions": int(st[_EP["nan_actions"]]),
+            "equilibrium_speed_mps": float(self.episode.v_eq[e]),
+            "num_avs": int(self.av.n_avs[e]),
+        }

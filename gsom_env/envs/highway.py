@@ -42,7 +42,10 @@ if TYPE_CHECKING:
 __all__ = ["OVMVehicle", "MacroViewWrapper", "DEFAULT_POPULATION"]
 
 DEFAULT_POPULATION = {
-    "tau_s": (0.8, 1.6), "beta_per_s": (0.6, 1.0), "s0_m": (2.0, 5.0), "time_gap_s": (0.8, 1.6),
+    "tau_s": (0.8, 1.6),
+    "beta_per_s": (0.6, 1.0),
+    "s0_m": (2.0, 5.0),
+    "time_gap_s": (0.8, 1.6),
     "v_free_mps": (22.0, 32.0),
 }
 
@@ -53,10 +56,21 @@ class OVMVehicle(IDMVehicle):
     POPULATION = dict(DEFAULT_POPULATION)
     ACC_BOUNDS = (-6.0, 3.0)
 
-    def __init__(self, road, position, heading=0, speed=0, target_lane_index=None, target_speed=None, route=None,
-                 enable_lane_change=True, timer=None):
-        super().__init__(road, position, heading, speed, target_lane_index, target_speed, route, enable_lane_change,
-                         timer)
+    def __init__(
+        self,
+        road,
+        position,
+        heading=0,
+        speed=0,
+        target_lane_index=None,
+        target_speed=None,
+        route=None,
+        enable_lane_change=True,
+        timer=None,
+    ):
+        super().__init__(
+            road, position, heading, speed, target_lane_index, target_speed, route, enable_lane_change, timer
+        )
         self.randomize_behavior()
 
     def randomize_behavior(self):
@@ -74,8 +88,11 @@ class OVMVehicle(IDMVehicle):
             v_lead = float(front_vehicle.speed)
         else:
             gap, v_lead = np.inf, v
-        a = float(ovm_accel_scalar(gap, v, v_lead, p["s0_m"], 1.0 / p["time_gap_s"], p["v_free_mps"],
-                                   1.0 / p["tau_s"], p["beta_per_s"]))
+        a = float(
+            ovm_accel_scalar(
+                gap, v, v_lead, p["s0_m"], 1.0 / p["time_gap_s"], p["v_free_mps"], 1.0 / p["tau_s"], p["beta_per_s"]
+            )
+        )
         return float(np.clip(a, *self.ACC_BOUNDS))
 
 
@@ -91,12 +108,31 @@ class MacroViewWrapper(Wrapper, RecordConstructorArgs):
         mapping_path: an OmegaMapping (data-driven omega, needs fd_path for V(rho)).
     """
 
-    def __init__(self, env, *, cell_dx_m: float = 50.0, cell_dt_s: float = 5.0, x0_m: float = 0.0,
-                 x1_m: float = 1000.0, max_steps: int = 2000, fd_path=None, mapping_path=None, trust_pickle: bool = False,
-                 ovm_population: dict | None = None):
-        RecordConstructorArgs.__init__(self, cell_dx_m=cell_dx_m, cell_dt_s=cell_dt_s, x0_m=x0_m, x1_m=x1_m,
-                                       max_steps=max_steps, fd_path=fd_path, mapping_path=mapping_path,
-                                       ovm_population=ovm_population)
+    def __init__(
+        self,
+        env,
+        *,
+        cell_dx_m: float = 50.0,
+        cell_dt_s: float = 5.0,
+        x0_m: float = 0.0,
+        x1_m: float = 1000.0,
+        max_steps: int = 2000,
+        fd_path=None,
+        mapping_path=None,
+        trust_pickle: bool = False,
+        ovm_population: dict | None = None,
+    ):
+        RecordConstructorArgs.__init__(
+            self,
+            cell_dx_m=cell_dx_m,
+            cell_dt_s=cell_dt_s,
+            x0_m=x0_m,
+            x1_m=x1_m,
+            max_steps=max_steps,
+            fd_path=fd_path,
+            mapping_path=mapping_path,
+            ovm_population=ovm_population,
+        )
         Wrapper.__init__(self, env)
         if ovm_population is not None:
             OVMVehicle.POPULATION = {**DEFAULT_POPULATION, **ovm_population}
@@ -125,8 +161,16 @@ class MacroViewWrapper(Wrapper, RecordConstructorArgs):
                 self._ids[v] = len(self._ids)
             lane = v.lane_index[2] if v.lane_index is not None else -1
             x = v.lane.local_coordinates(v.position)[0] if v.lane is not None else float(v.position[0])
-            rows.append((self._ids[v], lane, x, float(v.speed), float(getattr(v, "LENGTH", 5.0)),
-                         "AV" if v is self.env.unwrapped.vehicle else "HV"))
+            rows.append(
+                (
+                    self._ids[v],
+                    lane,
+                    x,
+                    float(v.speed),
+                    float(getattr(v, "LENGTH", 5.0)),
+                    "AV" if v is self.env.unwrapped.vehicle else "HV",
+                )
+            )
         return rows
 
     def _record(self, rows):
@@ -140,8 +184,14 @@ class MacroViewWrapper(Wrapper, RecordConstructorArgs):
         lanes = len(self.env.unwrapped.road.network.all_side_lanes(self.env.unwrapped.vehicle.lane_index))
         self.n_lanes = lanes
         rows_max = int(np.ceil(self.max_steps * self._policy_dt() / self.dt_cell)) + 1
-        self.grid = EdieGrid.regular(dx_m=self.dx, dt_s=self.dt_cell, t0_s=0.0, t1_s=rows_max * self.dt_cell,
-                                     x0_m=self.x0, x1_m=self.x0 + self.n_x * self.dx)
+        self.grid = EdieGrid.regular(
+            dx_m=self.dx,
+            dt_s=self.dt_cell,
+            t0_s=0.0,
+            t1_s=rows_max * self.dt_cell,
+            x0_m=self.x0,
+            x1_m=self.x0 + self.n_x * self.dx,
+        )
         n_t = self.grid.shape[0]
         self.tot_t = np.zeros((lanes, n_t, self.n_x))
         self.tot_x = np.zeros((lanes, n_t, self.n_x))
@@ -155,8 +205,11 @@ class MacroViewWrapper(Wrapper, RecordConstructorArgs):
         obs, reward, terminated, truncated, info = self.env.step(action)
         t_prev, self._t = self._t, self._t + self._policy_dt()
         rows = self._snapshot()
-        seg = [(vid, lane, self._last[vid][1], x) for vid, lane, x, *_ in rows
-               if vid in self._last and self._last[vid][0] == lane and 0 <= lane < self.n_lanes]
+        seg = [
+            (vid, lane, self._last[vid][1], x)
+            for vid, lane, x, *_ in rows
+            if vid in self._last and self._last[vid][0] == lane and 0 <= lane < self.n_lanes
+        ]
         for lane in range(self.n_lanes):
             sel = [(vid, xa, xb) for vid, ln, xa, xb in seg if ln == lane]
             if not sel:
@@ -205,9 +258,18 @@ class MacroViewWrapper(Wrapper, RecordConstructorArgs):
         cap = self.n_lanes * self.grid.shape[0] * self.n_x
         scatter = np.zeros((cap, 4))
         scatter[: len(pts)] = pts
-        return {"density_vpm": last(rho), "flow_vps": last(q), "speed_mps": last(v), "cell_valid": last(ok),
-                "omega": last(omega), "rows_completed": k, "fd_scatter": scatter, "fd_scatter_count": len(pts),
-                "recon_error_1d": err, "recon_cells": n}
+        return {
+            "density_vpm": last(rho),
+            "flow_vps": last(q),
+            "speed_mps": last(v),
+            "cell_valid": last(ok),
+            "omega": last(omega),
+            "rows_completed": k,
+            "fd_scatter": scatter,
+            "fd_scatter_count": len(pts),
+            "recon_error_1d": err,
+            "recon_cells": n,
+        }
 
     def _mapping_row(self, row: int, ok) -> np.ndarray:
         """Data-driven omega (DESIGN 2.7) of one completed row: the mapping on the per-vehicle
@@ -221,8 +283,16 @@ class MacroViewWrapper(Wrapper, RecordConstructorArgs):
             df = df[(df["time_s"] >= t0 - 2.0) & (df["time_s"] <= t1 + 1e-9) & (df["lane_id"] >= 0)]
             out = np.zeros((self.n_lanes, self.n_x))
             if len(df) > 2:
-                data = build_cell_dataset(df, dx_m=self.dx, dt_s=self.dt_cell, per_lane=True, t0_s=t0, t1_s=t1,
-                                          x0_m=self.x0, x1_m=self.x0 + self.n_x * self.dx)
+                data = build_cell_dataset(
+                    df,
+                    dx_m=self.dx,
+                    dt_s=self.dt_cell,
+                    per_lane=True,
+                    t0_s=t0,
+                    t1_s=t1,
+                    x0_m=self.x0,
+                    x1_m=self.x0 + self.n_x * self.dx,
+                )
                 if self.mapping is None:
                     raise RuntimeError("data-driven omega without a mapping (mapping_path)")
                 om = self.mapping.predict(data.features, data.cell, len(data))
@@ -234,6 +304,8 @@ class MacroViewWrapper(Wrapper, RecordConstructorArgs):
 
     def trajectory_table(self) -> pd.DataFrame:
         """The recording as a trajectory table (DESIGN 4; positions are lane coordinates)."""
-        df = pd.DataFrame(self._table, columns=["vehicle_id", "time_s", "position_m", "speed_mps", "lane_id",
-                                                "length_m", "vehicle_type"])
+        df = pd.DataFrame(
+            self._table,
+            columns=["vehicle_id", "time_s", "position_m", "speed_mps", "lane_id", "length_m", "vehicle_type"],
+        )
         return df.sort_values(["vehicle_id", "time_s"], kind="stable").reset_index(drop=True)

@@ -28,9 +28,15 @@ if TYPE_CHECKING:
 __all__ = ["HeteroTraffic", "ACCVehicle", "simulate_highway", "highway_cell_dataset", "HIGHWAY_CONFIG"]
 
 SHARES = {"ovm": 0.6, "idm": 0.3, "acc": 0.1}
-HIGHWAY_CONFIG: dict[str, Any] = {"lanes_count": 4, "vehicles_count": 60, "duration": 300, "policy_frequency": 5,
-                                  "simulation_frequency": 15, "vehicles_density": 1.5,
-                                  "other_vehicles_type": "gsom_env.envs.highway_data.HeteroTraffic"}
+HIGHWAY_CONFIG: dict[str, Any] = {
+    "lanes_count": 4,
+    "vehicles_count": 60,
+    "duration": 300,
+    "policy_frequency": 5,
+    "simulation_frequency": 15,
+    "vehicles_density": 1.5,
+    "other_vehicles_type": "gsom_env.envs.highway_data.HeteroTraffic",
+}
 
 
 class ACCVehicle(IDMVehicle):
@@ -84,8 +90,14 @@ def simulate_highway(*, seed: int = 0, duration_s: float = 300.0, progress: bool
     from tqdm.auto import tqdm
 
     cfg = {**HIGHWAY_CONFIG, "duration": duration_s}
-    env = MacroViewWrapper(_EgoAsACC(gym.make("highway-v0", config=cfg)), cell_dx_m=100.0, cell_dt_s=5.0, x0_m=0.0,
-                           x1_m=10_000.0, max_steps=int(duration_s * cfg["policy_frequency"]) + 5)
+    env = MacroViewWrapper(
+        _EgoAsACC(gym.make("highway-v0", config=cfg)),
+        cell_dx_m=100.0,
+        cell_dt_s=5.0,
+        x0_m=0.0,
+        x1_m=10_000.0,
+        max_steps=int(duration_s * cfg["policy_frequency"]) + 5,
+    )
     env.reset(seed=seed)
     hw = cast("AbstractEnv", env.unwrapped)
     idle = hw.action_type.actions_indexes["IDLE"]
@@ -95,12 +107,15 @@ def simulate_highway(*, seed: int = 0, duration_s: float = 300.0, progress: bool
             break
     df = env.trajectory_table()
     road = hw.road
-    kinds = {env._ids[v]: ("AV" if getattr(v, "IS_AV", False) or v is hw.vehicle else "HV")
-             for v in road.vehicles}
+    kinds = {env._ids[v]: ("AV" if getattr(v, "IS_AV", False) or v is hw.vehicle else "HV") for v in road.vehicles}
     df["vehicle_type"] = df["vehicle_id"].map(kinds).fillna("HV")
-    meta = {"vehicles": int(df["vehicle_id"].nunique()), "samples": len(df),
-            "lane_changes": int((df.groupby("vehicle_id")["lane_id"].diff().fillna(0) != 0).sum()),
-            "av_share": float(np.mean(list(kinds.values()) == np.array("AV"))), "config": cfg}
+    meta = {
+        "vehicles": int(df["vehicle_id"].nunique()),
+        "samples": len(df),
+        "lane_changes": int((df.groupby("vehicle_id")["lane_id"].diff().fillna(0) != 0).sum()),
+        "av_share": float(np.mean(list(kinds.values()) == np.array("AV"))),
+        "config": cfg,
+    }
     env.close()
     return df, meta
 

@@ -52,8 +52,14 @@ def _tail_block(ids, lo, hi, live, r, av, rec, ep, out, accel_prev, sp, rsp):  #
             truncated[e] = control_step[e] >= sp.control_steps and not collided
     reward_block(ids, lo, hi, live, r, av, rec, ep, out, accel_prev, sp)
     if sp.use_mean_speed:
-        mem, mem_sum, mem_mean, av_idx, speed, head = av.mem, av.mem_sum, av.mem_mean, av.av_idx, r.speed_mps, \
-            av.mem_head
+        mem, mem_sum, mem_mean, av_idx, speed, head = (
+            av.mem,
+            av.mem_sum,
+            av.mem_mean,
+            av.av_idx,
+            r.speed_mps,
+            av.mem_head,
+        )
         count = av.mem_count
         for t in range(lo, hi):
             e = ids[t]
@@ -122,11 +128,47 @@ def run_block(ids, lo, hi, n_steps, phase, control, record, stream_from, use_noi
         if use_ctrl:
             av_accelerations_block(ids, lo, hi, live, r, av, sp)
         if contiguous:  # the common case: the inner loop runs over consecutive envs
-            step_ring_block(ids, ids[lo], ids[lo] + hi - lo, False, r, d, av.ext_accel, av.controlled, use_ctrl,
-                            noise_mode, st.zeros, ep.episode, clock, sp.amin, sp.amax, sp.dt, sp.human_min_gap, live)
+            step_ring_block(
+                ids,
+                ids[lo],
+                ids[lo] + hi - lo,
+                False,
+                r,
+                d,
+                av.ext_accel,
+                av.controlled,
+                use_ctrl,
+                noise_mode,
+                st.zeros,
+                ep.episode,
+                clock,
+                sp.amin,
+                sp.amax,
+                sp.dt,
+                sp.human_min_gap,
+                live,
+            )
         else:
-            step_ring_block(ids, lo, hi, True, r, d, av.ext_accel, av.controlled, use_ctrl, noise_mode, st.zeros,
-                            ep.episode, clock, sp.amin, sp.amax, sp.dt, sp.human_min_gap, live)
+            step_ring_block(
+                ids,
+                lo,
+                hi,
+                True,
+                r,
+                d,
+                av.ext_accel,
+                av.controlled,
+                use_ctrl,
+                noise_mode,
+                st.zeros,
+                ep.episode,
+                clock,
+                sp.amin,
+                sp.amax,
+                sp.dt,
+                sp.human_min_gap,
+                live,
+            )
         for t in range(lo, hi):
             e = ids[t]
             if live[e]:
@@ -134,8 +176,20 @@ def run_block(ids, lo, hi, n_steps, phase, control, record, stream_from, use_noi
                 if not control and min_gap[e] < 0.0:
                     warmup_collided[e] = True
         if s >= stream_from:
-            stream_block(ids, lo, hi, live, pos_prev, r.position_m, r.speed_mps, r.accel_mps2, accel_prev,
-                         r.ring_length_m, rec, rsp)
+            stream_block(
+                ids,
+                lo,
+                hi,
+                live,
+                pos_prev,
+                r.position_m,
+                r.speed_mps,
+                r.accel_mps2,
+                accel_prev,
+                r.ring_length_m,
+                rec,
+                rsp,
+            )
             for t in range(lo, hi):
                 e = ids[t]
                 if live[e] and step_in_row[e] >= sp.steps_per_row:  # a row completed (rare: every cell_dt_s)
@@ -173,4 +227,3 @@ def run_parallel(ids, n_steps, phase, control, record, stream_from, use_noise, s
     for b in prange(n_blocks):
         lo = b * BLOCK
         run_block(ids, lo, min(ids.size, lo + BLOCK), n_steps, phase, control, record, stream_from, use_noise, st)
-

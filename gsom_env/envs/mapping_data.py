@@ -23,8 +23,9 @@ from .core import RingCore
 __all__ = ["collect_cells", "train_env_mapping"]
 
 
-def collect_cells(config: dict | None = None, task: str | None = "hetero", *, num_envs: int = 8, episodes: int = 2,
-                  seed: int = 0) -> CellDataset:
+def collect_cells(
+    config: dict | None = None, task: str | None = "hetero", *, num_envs: int = 8, episodes: int = 2, seed: int = 0
+) -> CellDataset:
     """Cells and per-vehicle features of ``episodes`` rounds of ``num_envs`` envs."""
     cfg = make_config({"av_policy": "human", **(config or {})}, task)
     core = RingCore(num_envs, cfg, collect_features=True)
@@ -45,22 +46,48 @@ def collect_cells(config: dict | None = None, task: str | None = "hetero", *, nu
     cell = np.concatenate([p["cell"] + o for p, o in zip(parts, offsets[:-1])])
     n = cat["density_vpm"].size
     zeros = np.zeros(n)
-    return CellDataset(cat["density_vpm"], cat["speed_mps"], cat["flow_vps"], zeros, zeros, np.full(n, -1),
-                       np.bincount(cell, minlength=n), cell, feats, {"source": "streamed env features", "task": task})
+    return CellDataset(
+        cat["density_vpm"],
+        cat["speed_mps"],
+        cat["flow_vps"],
+        zeros,
+        zeros,
+        np.full(n, -1),
+        np.bincount(cell, minlength=n),
+        cell,
+        feats,
+        {"source": "streamed env features", "task": task},
+    )
 
 
-def train_env_mapping(out_dir, *, task: str | None = "hetero", config: dict | None = None, num_envs: int = 8,
-                      episodes: int = 2, fd_epochs: int = 5000, mapping_epochs: int = 3000, seed: int = 0,
-                      progress: bool = True) -> dict:
+def train_env_mapping(
+    out_dir,
+    *,
+    task: str | None = "hetero",
+    config: dict | None = None,
+    num_envs: int = 8,
+    episodes: int = 2,
+    fd_epochs: int = 5000,
+    mapping_epochs: int = 3000,
+    seed: int = 0,
+    progress: bool = True,
+) -> dict:
     """Collect, fit V(rho) and the mapping, save ``mapping.pt`` and ``fd_rho.pt`` in ``out_dir``."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     data = collect_cells(config, task, num_envs=num_envs, episodes=episodes, seed=seed)
     train = split_cells("random", data, ratio=0.6, seed=seed)
-    fd1 = fit_neural_fd(data.density_vpm, data.speed_mps, cfg=NeuralFDConfig(inputs=1, epochs=fd_epochs, seed=seed),
-                        train_mask=train, progress=progress)
+    fd1 = fit_neural_fd(
+        data.density_vpm,
+        data.speed_mps,
+        cfg=NeuralFDConfig(inputs=1, epochs=fd_epochs, seed=seed),
+        train_mask=train,
+        progress=progress,
+    )
     omega, valid = omega_targets(fd1, data)
-    mapping = fit_mapping(data, omega, train & valid, MappingConfig(epochs=mapping_epochs, seed=seed), progress=progress)
+    mapping = fit_mapping(
+        data, omega, train & valid, MappingConfig(epochs=mapping_epochs, seed=seed), progress=progress
+    )
     res = evaluate_mapping(mapping, data, fd1, ~train & valid)
     mapping.report.update({"kinematics": "streaming", "task": task, "cells": len(data), **res})
     mapping.save(out / "mapping.pt")

@@ -45,8 +45,7 @@ def agent_rewards(core: RingCore) -> np.ndarray:
 class RingMultiAgentEnv(ParallelEnv):
     metadata = {"name": "gsom_ring_multiagent_v0", "render_modes": ["rgb_array"]}
 
-    def __init__(self, config: dict | None = None, task: str | None = None, render_mode: str | None = None,
-                 **kwargs):
+    def __init__(self, config: dict | None = None, task: str | None = None, render_mode: str | None = None, **kwargs):
         self.config = _config(config, task, kwargs)
         self.core = RingCore(1, self.config)
         self.render_mode = render_mode
@@ -86,15 +85,17 @@ class RingMultiAgentEnv(ParallelEnv):
     def step(self, actions):
         c = self.core
         if not isinstance(actions, dict):
-            raise GsomError(f"actions must be a dict {{agent: action}} for the agents {self.agents}, got "
-                            f"{type(actions).__name__}")
+            raise GsomError(
+                f"actions must be a dict {{agent: action}} for the agents {self.agents}, got {type(actions).__name__}"
+            )
         if not self.agents:
             raise GsomError("the episode has ended (no live agents): call reset() before step()")
         missing = [a for a in self.agents if a not in actions]
         extra = [a for a in actions if a not in self.agents]
         if missing or extra:
-            raise GsomError(f"actions must have exactly one entry per live agent {self.agents}; missing {missing}, "
-                            f"unknown {extra}")
+            raise GsomError(
+                f"actions must have exactly one entry per live agent {self.agents}; missing {missing}, unknown {extra}"
+            )
         act = np.zeros((1, c.slots))
         for i, a in enumerate(self.possible_agents):
             v = np.asarray(actions[a])
@@ -129,8 +130,9 @@ class SharedPolicyVecEnv(CoreVecEnvMixin, VecEnv):
     the same step; all its AVs' entries are done, with ``terminal_observation`` and
     ``TimeLimit.truncated`` in their infos. One policy drives all AVs of all rings."""
 
-    def __init__(self, num_rings: int = 1, config: dict | None = None, task: str | None = None, seed: int | None = 0,
-                 **kwargs):
+    def __init__(
+        self, num_rings: int = 1, config: dict | None = None, task: str | None = None, seed: int | None = 0, **kwargs
+    ):
         self.config = _config(config, task, kwargs)
         self.core = RingCore(num_rings, self.config)
         self.A = self.core.slots
@@ -172,9 +174,10 @@ class SharedPolicyVecEnv(CoreVecEnvMixin, VecEnv):
             for r in done_rings:
                 for a in range(self.A):
                     i = r * self.A + a
-                    infos[i] = {"terminal_observation": obs[i].copy(),
-                                "TimeLimit.truncated": bool(trunc[r] and not term[r])}
+                    infos[i] = {
+                        "terminal_observation": obs[i].copy(),
+                        "TimeLimit.truncated": bool(trunc[r] and not term[r]),
+                    }
             c.reset(done_rings)
             obs = self._flat_obs()
         return obs, rewards, dones, infos
-

@@ -35,8 +35,9 @@ def slot_size(mode: str, k: int, n_x_max: int, present_flag: bool, mean_speed: b
     return base + int(mean_speed) + int(present_flag)
 
 
-def obs_bounds(mode: str, k: int, n_x_max: int, present_flag: bool, mean_speed: bool = False
-               ) -> tuple[np.ndarray, np.ndarray]:
+def obs_bounds(
+    mode: str, k: int, n_x_max: int, present_flag: bool, mean_speed: bool = False
+) -> tuple[np.ndarray, np.ndarray]:
     """(low, high) of one AV slot."""
     lo, hi = [], []
     if mode in ("local", "local+macro", "global"):

@@ -78,8 +78,7 @@ __all__ = ["RingMixedEnv"]
 class RingMixedEnv(gym.Env):
     metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
 
-    def __init__(self, config: dict | None = None, task: str | None = None, render_mode: str | None = None,
-                 **kwargs):
+    def __init__(self, config: dict | None = None, task: str | None = None, render_mode: str | None = None, **kwargs):
         self.config = make_config(config, task, **kwargs)
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode {render_mode!r} is not supported; use 'rgb_array' or None")

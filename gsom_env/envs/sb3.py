@@ -47,8 +47,10 @@ class CoreVecEnvMixin:
     def set_attr(self, attr_name, value, indices=None) -> None:
         idx = list(self._get_indices(indices))
         if sorted(idx) != list(range(self.num_envs)):
-            raise GsomError(f"set_attr({attr_name!r}) on envs {idx}: these envs share one batched core, so an "
-                            "attribute can only be set for all of them (indices=None)")
+            raise GsomError(
+                f"set_attr({attr_name!r}) on envs {idx}: these envs share one batched core, so an "
+                "attribute can only be set for all of them (indices=None)"
+            )
         setattr(self, attr_name, value)
 
     def env_method(self, method_name, *method_args, indices=None, **method_kwargs):
@@ -60,8 +62,9 @@ class CoreVecEnvMixin:
 
 
 class RingMixedSB3VecEnv(CoreVecEnvMixin, VecEnv):
-    def __init__(self, num_envs: int = 1, config: dict | None = None, task: str | None = None, seed: int | None = 0,
-                 **kwargs):
+    def __init__(
+        self, num_envs: int = 1, config: dict | None = None, task: str | None = None, seed: int | None = 0, **kwargs
+    ):
         self.config = make_config(config, task, **kwargs)
         self.core = RingCore(num_envs, self.config)
         obs_space = spaces.Box(self.core.obs_low, self.core.obs_high, dtype=np.float32)
@@ -97,8 +100,11 @@ class RingMixedSB3VecEnv(CoreVecEnvMixin, VecEnv):
         done = np.flatnonzero(dones)
         if done.size:
             for e in done:
-                infos[e] = {"terminal_observation": obs[e].copy(), "TimeLimit.truncated": bool(trunc[e] and not term[e]),
-                            "episode_metrics": c.episode_summary(e)}
+                infos[e] = {
+                    "terminal_observation": obs[e].copy(),
+                    "TimeLimit.truncated": bool(trunc[e] and not term[e]),
+                    "episode_metrics": c.episode_summary(e),
+                }
             c.reset(done)
             obs[done] = c.obs[done]
         return obs, rewards, dones, infos

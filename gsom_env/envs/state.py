@@ -27,8 +27,20 @@ from numba.experimental import structref
 
 from .config import REWARD_TERMS, EnvConfig
 
-__all__ = ["AVArrays", "EpisodeArrays", "StepOutputs", "StepSpec", "EP_FIELDS", "new_av_arrays",
-           "new_episode_arrays", "new_outputs", "make_spec", "ACTION_MODES", "KernelState", "KERNEL_FIELDS"]
+__all__ = [
+    "AVArrays",
+    "EpisodeArrays",
+    "StepOutputs",
+    "StepSpec",
+    "EP_FIELDS",
+    "new_av_arrays",
+    "new_episode_arrays",
+    "new_outputs",
+    "make_spec",
+    "ACTION_MODES",
+    "KernelState",
+    "KERNEL_FIELDS",
+]
 
 ACTION_MODES = {"accel": 0, "speed": 1, "speed_offset": 2, "pi_residual": 3}
 
@@ -67,8 +79,19 @@ class StepOutputs(NamedTuple):
 
 
 # Running episode sums (per env), in this column order.
-EP_FIELDS = ("steps", "speed_sum", "speed_std_sum", "min_gap", "av_abs_accel_sum", "av_abs_jerk_sum",
-             "nan_actions", "fuel_ml", "av_braking_events", "failsafe_sum", "wave_sum")
+EP_FIELDS = (
+    "steps",
+    "speed_sum",
+    "speed_std_sum",
+    "min_gap",
+    "av_abs_accel_sum",
+    "av_abs_jerk_sum",
+    "nan_actions",
+    "fuel_ml",
+    "av_braking_events",
+    "failsafe_sum",
+    "wave_sum",
+)
 
 
 class StepSpec(NamedTuple):
@@ -104,42 +127,92 @@ class StepSpec(NamedTuple):
 def new_av_arrays(E: int, N: int, slots: int, mem_steps: int) -> AVArrays:
     z = np.zeros
     w = max(mem_steps, 1)
-    return AVArrays(np.full((E, slots), -1, dtype=np.int64), z(E, dtype=np.int64),
-                    z((E, N), dtype=np.bool_, order="F"), z((E, N), order="F"), z((E, slots)), z((E, slots)),
-                    z((E, slots, w)), z((E, slots)), z((E, slots)), z(E, dtype=np.int64), z((E, slots), dtype=np.bool_),
-                    z((E, slots)), z(E, dtype=np.int64))
+    return AVArrays(
+        np.full((E, slots), -1, dtype=np.int64),
+        z(E, dtype=np.int64),
+        z((E, N), dtype=np.bool_, order="F"),
+        z((E, N), order="F"),
+        z((E, slots)),
+        z((E, slots)),
+        z((E, slots, w)),
+        z((E, slots)),
+        z((E, slots)),
+        z(E, dtype=np.int64),
+        z((E, slots), dtype=np.bool_),
+        z((E, slots)),
+        z(E, dtype=np.int64),
+    )
 
 
 def new_episode_arrays(E: int) -> EpisodeArrays:
-    return EpisodeArrays(np.zeros((E, len(EP_FIELDS))), np.zeros(E, dtype=np.int64), np.zeros(E, dtype=np.int64),
-                         np.zeros(E, dtype=np.int64), np.zeros(E), np.zeros(E, dtype=np.bool_))
+    return EpisodeArrays(
+        np.zeros((E, len(EP_FIELDS))),
+        np.zeros(E, dtype=np.int64),
+        np.zeros(E, dtype=np.int64),
+        np.zeros(E, dtype=np.int64),
+        np.zeros(E),
+        np.zeros(E, dtype=np.bool_),
+    )
 
 
 def new_outputs(E: int, obs_dim: int) -> StepOutputs:
-    return StepOutputs(np.zeros((E, obs_dim), dtype=np.float32), np.zeros(E), np.zeros((E, len(REWARD_TERMS))),
-                       np.zeros(E, dtype=np.bool_), np.zeros(E, dtype=np.bool_))
+    return StepOutputs(
+        np.zeros((E, obs_dim), dtype=np.float32),
+        np.zeros(E),
+        np.zeros((E, len(REWARD_TERMS))),
+        np.zeros(E, dtype=np.bool_),
+        np.zeros(E, dtype=np.bool_),
+    )
 
 
 def make_spec(cfg: EnvConfig, obs_mode: int, analytic_err: bool, data_driven: bool) -> StepSpec:
     v = cfg.speed_scale
     return StepSpec(
-        dt=float(cfg.dt_s), amin=float(cfg.accel_bounds_mps2[0]), amax=float(cfg.accel_bounds_mps2[1]),
-        max_accel=float(cfg.max_accel_mps2), max_decel=float(cfg.max_decel_mps2), human_decel=cfg.human_decel_mps2,
-        min_gap=float(cfg.failsafe_min_gap_m), v_scale=float(v), tau_track=float(cfg.speed_tracking_s),
-        offset_mps=float(cfg.speed_offset_mps), action_mode=ACTION_MODES[cfg.action_mode],
-        failsafe=cfg.av_failsafe == "safe_velocity", external=cfg.av_policy == "external",
-        steps_per_row=cfg.steps_per_row, obs_mode=obs_mode, macro_cells=int(cfg.macro_cells),
-        gap_scale=cfg.gap_scale, rho_jam=1.0 / float(cfg.vehicle_length_m),
-        om_scale=2.0 if data_driven else 2.0 * v, present_flag=cfg.variable_avs,
-        use_mean_speed=cfg.mem_steps > 0, mem_steps=cfg.mem_steps, control_steps=int(cfg.control_steps),
+        dt=float(cfg.dt_s),
+        amin=float(cfg.accel_bounds_mps2[0]),
+        amax=float(cfg.accel_bounds_mps2[1]),
+        max_accel=float(cfg.max_accel_mps2),
+        max_decel=float(cfg.max_decel_mps2),
+        human_decel=cfg.human_decel_mps2,
+        min_gap=float(cfg.failsafe_min_gap_m),
+        v_scale=float(v),
+        tau_track=float(cfg.speed_tracking_s),
+        offset_mps=float(cfg.speed_offset_mps),
+        action_mode=ACTION_MODES[cfg.action_mode],
+        failsafe=cfg.av_failsafe == "safe_velocity",
+        external=cfg.av_policy == "external",
+        steps_per_row=cfg.steps_per_row,
+        obs_mode=obs_mode,
+        macro_cells=int(cfg.macro_cells),
+        gap_scale=cfg.gap_scale,
+        rho_jam=1.0 / float(cfg.vehicle_length_m),
+        om_scale=2.0 if data_driven else 2.0 * v,
+        present_flag=cfg.variable_avs,
+        use_mean_speed=cfg.mem_steps > 0,
+        mem_steps=cfg.mem_steps,
+        control_steps=int(cfg.control_steps),
         analytic_err=analytic_err,
         human_min_gap=-1.0 if cfg.human_failsafe_min_gap_m is None else float(cfg.human_failsafe_min_gap_m),
         norm_by_equilibrium=cfg.reward_speed_norm == "equilibrium",
-        weights=np.array(cfg.weights, dtype=np.float64))
+        weights=np.array(cfg.weights, dtype=np.float64),
+    )
 
 
-KERNEL_FIELDS = ("ring", "drivers", "av", "recon", "episode", "out", "pending", "pos_prev", "accel_prev", "spec",
-                 "rspec", "live", "zeros")
+KERNEL_FIELDS = (
+    "ring",
+    "drivers",
+    "av",
+    "recon",
+    "episode",
+    "out",
+    "pending",
+    "pos_prev",
+    "accel_prev",
+    "spec",
+    "rspec",
+    "live",
+    "zeros",
+)
 
 
 @structref.register
@@ -152,8 +225,9 @@ class KernelState(structref.StructRefProxy):
     """One handle on everything the kernel reads and writes (fields :data:`KERNEL_FIELDS`)."""
 
     def __new__(cls, ring, drivers, av, recon, episode, out, pending, pos_prev, accel_prev, spec, rspec, live, zeros):
-        return structref.StructRefProxy.__new__(cls, ring, drivers, av, recon, episode, out, pending, pos_prev,
-                                                accel_prev, spec, rspec, live, zeros)
+        return structref.StructRefProxy.__new__(
+            cls, ring, drivers, av, recon, episode, out, pending, pos_prev, accel_prev, spec, rspec, live, zeros
+        )
 
 
 structref.define_proxy(KernelState, KernelStateType, list(KERNEL_FIELDS))

@@ -27,8 +27,14 @@ __all__ = ["RingMixedVectorEnv"]
 class RingMixedVectorEnv(VectorEnv):
     metadata = {"autoreset_mode": AutoresetMode.SAME_STEP, "render_modes": ["rgb_array"]}
 
-    def __init__(self, num_envs: int = 1, config: dict | None = None, task: str | None = None,
-                 render_mode: str | None = None, **kwargs):
+    def __init__(
+        self,
+        num_envs: int = 1,
+        config: dict | None = None,
+        task: str | None = None,
+        render_mode: str | None = None,
+        **kwargs,
+    ):
         self.config = make_config(config, task, **kwargs)
         self.core = RingCore(num_envs, self.config)
         self.num_envs = self.core.E

@@ -28,8 +28,10 @@ from ..recon.scatter import equilibrium_flow_vps, fd_spread
 
 __all__ = ["AppendixCConfig", "common_unstable_range", "run_appendix_c"]
 
-PAPER_FINDING = ("homogeneous traffic lies on (near) one curve q(rho); heterogeneous traffic spreads, "
-                 "and HV-AV1-HV-AV2 spreads more than HV/AV1")
+PAPER_FINDING = (
+    "homogeneous traffic lies on (near) one curve q(rho); heterogeneous traffic spreads, "
+    "and HV-AV1-HV-AV2 spreads more than HV/AV1"
+)
 
 
 def common_unstable_range() -> list[int]:
@@ -62,12 +64,12 @@ def _mix_cells(name: str, cfg: AppendixCConfig):
     every = int(round(cfg.record_dt_s / cfg.dt_s))
     for n in cfg.vehicles:
         p = sc.params(n)
-        sim = simulate(sc.initial_state(n), p.broadcast((1, n)), sc.ring_length_m, cfg.dt_s, n_steps,
-                       record_every=every)
+        sim = simulate(
+            sc.initial_state(n), p.broadcast((1, n)), sc.ring_length_m, cfg.dt_s, n_steps, record_every=every
+        )
         if sim.collided[0]:
             raise RuntimeError(f"{name} N={n}: collision at step {sim.first_collision_step[0]}")
-        cells = reconstruct(trajectory_from_simulation(sim), dx_m=cfg.cell_dx_m, dt_s=cfg.cell_dt_s,
-                            t0_s=cfg.warmup_s)
+        cells = reconstruct(trajectory_from_simulation(sim), dx_m=cfg.cell_dx_m, dt_s=cfg.cell_dt_s, t0_s=cfg.warmup_s)
         df = cells.to_frame()
         df.insert(0, "num_vehicles", n)
         rows.append(df)
@@ -134,8 +136,7 @@ def run_appendix_c(out_dir, cfg: AppendixCConfig | None = None, *, progress: boo
         f"{cfg.duration_s:.0f} s at dt = {cfg.dt_s} s, cells {cfg.cell_dx_m:.0f} m x {cfg.cell_dt_s:.0f} s after "
         f"{cfg.warmup_s:.0f} s warm-up.",
         "",
-        "Spread = median |q - q_curve(rho)| about the binned-median curve "
-        f"({cfg.bin_width_vpkm} veh/km bins), veh/h.",
+        f"Spread = median |q - q_curve(rho)| about the binned-median curve ({cfg.bin_width_vpkm} veh/km bins), veh/h.",
         "",
         "| mix | spread (veh/h) | cells |",
         "|---|---|---|",

@@ -31,8 +31,13 @@ from ..recon.jerk import jerk_attribute, jerk_attributes
 
 __all__ = ["DriverStudyConfig", "run_driver_attributes"]
 
-PARAMS = [("tau_s", "tau (s)"), ("beta_per_s", "beta (1/s)"), ("s0_m", "s0 (m)"), ("T_s", "T (s)"),
-          ("v_free_mps", "V_f (m/s)")]
+PARAMS = [
+    ("tau_s", "tau (s)"),
+    ("beta_per_s", "beta (1/s)"),
+    ("s0_m", "s0 (m)"),
+    ("T_s", "T (s)"),
+    ("v_free_mps", "V_f (m/s)"),
+]
 
 
 DATASETS = ("openacc", "cats", "cats_1hz", "ngsim_i80", "arizona_ring")
@@ -51,8 +56,9 @@ class DriverStudyConfig:
 
     @classmethod
     def quick(cls) -> DriverStudyConfig:
-        return cls(generations=80, islands=4, cats_tests=("test1118/test3", "test1124/test9"),
-                   ngsim_periods=("0400pm",))
+        return cls(
+            generations=80, islands=4, cats_tests=("test1118/test3", "test1124/test9"), ngsim_periods=("0400pm",)
+        )
 
 
 def _datasets(data_dir, cfg: DriverStudyConfig):
@@ -61,11 +67,15 @@ def _datasets(data_dir, cfg: DriverStudyConfig):
         raise ValueError(f"DriverStudyConfig.datasets: unknown {unknown}; use some of {list(DATASETS)}")
     table = {
         "openacc": (lambda: load_openacc(data_dir), {"resample_dt_s": cfg.calib_dt_s}),
-        "cats": (lambda: load_cats(data_dir, tests=list(cfg.cats_tests)), {"fill_gaps_s": 2.0,
-                                                                           "resample_dt_s": cfg.calib_dt_s}),
+        "cats": (
+            lambda: load_cats(data_dir, tests=list(cfg.cats_tests)),
+            {"fill_gaps_s": 2.0, "resample_dt_s": cfg.calib_dt_s},
+        ),
         "cats_1hz": (lambda: load_cats_1hz(data_dir), {}),
-        "ngsim_i80": (lambda: load_ngsim_pairs(data_dir, periods=None if cfg.ngsim_periods is None else
-                                               list(cfg.ngsim_periods)), {"resample_dt_s": cfg.calib_dt_s}),
+        "ngsim_i80": (
+            lambda: load_ngsim_pairs(data_dir, periods=None if cfg.ngsim_periods is None else list(cfg.ngsim_periods)),
+            {"resample_dt_s": cfg.calib_dt_s},
+        ),
         "arizona_ring": (lambda: load_arizona_ring(data_dir), {"resample_dt_s": cfg.calib_dt_s}),
     }
     for name in cfg.datasets:
@@ -80,27 +90,39 @@ def _stats(d: pd.DataFrame) -> dict:
         return float(np.nanpercentile(s, p)) if len(s) else float("nan")
 
     return {
-        "vehicles": int(len(d)), "calibrated": int(len(ok)), "jerk_ok": int(len(jk)),
-        "E_s_median_pct": q(ok["E_s_pct"], 50), "E_s_p90_pct": q(ok["E_s_pct"], 90),
-        "E_v_median_pct": q(ok["E_v_pct"], 50), "E_v_p90_pct": q(ok["E_v_pct"], 90),
+        "vehicles": int(len(d)),
+        "calibrated": int(len(ok)),
+        "jerk_ok": int(len(jk)),
+        "E_s_median_pct": q(ok["E_s_pct"], 50),
+        "E_s_p90_pct": q(ok["E_s_pct"], 90),
+        "E_v_median_pct": q(ok["E_v_pct"], 50),
+        "E_v_p90_pct": q(ok["E_v_pct"], 90),
         "share_E_s_below_10pct": float((ok["E_s_pct"] < 10).mean()) if len(ok) else float("nan"),
         "share_E_v_below_1pct": float((ok["E_v_pct"] < 1).mean()) if len(ok) else float("nan"),
-        "CE_median_pct": q(jk["CE_pct"], 50), "share_CE_2_to_20pct": float(jk["CE_pct"].between(2, 20).mean())
-        if len(jk) else float("nan"),
-        "omega_L_median": q(jk["omega_L"], 50), "omega_L_p10": q(jk["omega_L"], 10),
-        "omega_L_p90": q(jk["omega_L"], 90), "fit_corr_median": q(jk["fit_corr"], 50),
-        "E_s_var_median_pct": q(ok["E_s_var_pct"], 50), "E_v_var_median_pct": q(ok["E_v_var_pct"], 50),
+        "CE_median_pct": q(jk["CE_pct"], 50),
+        "share_CE_2_to_20pct": float(jk["CE_pct"].between(2, 20).mean()) if len(jk) else float("nan"),
+        "omega_L_median": q(jk["omega_L"], 50),
+        "omega_L_p10": q(jk["omega_L"], 10),
+        "omega_L_p90": q(jk["omega_L"], 90),
+        "fit_corr_median": q(jk["fit_corr"], 50),
+        "E_s_var_median_pct": q(ok["E_s_var_pct"], 50),
+        "E_v_var_median_pct": q(ok["E_v_var_pct"], 50),
         "share_any_param_at_bound": float((ok["n_at_bound"] > 0).mean()) if len(ok) else float("nan"),
         "share_tau_at_upper_bound": float(ok["at_bound"].fillna("").str.contains("tau_s:upper").mean())
-        if len(ok) else float("nan"),
+        if len(ok)
+        else float("nan"),
         "share_converged": float(ok["converged"].astype(bool).mean()) if len(ok) else float("nan"),
     }
 
 
 def _jerk_summary(j: pd.DataFrame) -> dict:
     j = j[j["jerk_status"] == "ok"]
-    return {"omega_L_median": float(j["omega_L"].median()), "CE_median_pct": float(j["CE_pct"].median()),
-            "a_median": float(j["a_k"].median()), "fit_corr_median": float(j["fit_corr"].median())}
+    return {
+        "omega_L_median": float(j["omega_L"].median()),
+        "CE_median_pct": float(j["CE_pct"].median()),
+        "a_median": float(j["a_k"].median()),
+        "fit_corr_median": float(j["fit_corr"].median()),
+    }
 
 
 def _plots(all_drivers: pd.DataFrame, tables: dict, out: Path, cfg: DriverStudyConfig) -> dict:
@@ -142,9 +164,15 @@ def _plots(all_drivers: pd.DataFrame, tables: dict, out: Path, cfg: DriverStudyC
         att = jerk_attribute(g["time_s"].to_numpy(), g["speed_mps"].to_numpy(), segment_s=cfg.segment_s)
         ax.scatter(att.c_absave, att.c_std, s=12, color="tab:red" if kind == "AV" else "tab:blue")
         xs = np.linspace(0, att.c_absave.max() * 1.05, 10)
-        ax.plot(xs, att.a + att.b * xs, "k--", lw=1, label=f"C_std = {att.a:.3f} + {att.b:.3f} C_absave\n"
-                                                         f"r = {att.corr:.3f}, omega^L = {att.omega_L:.2f}, "
-                                                         f"CE = {att.CE_pct:.1f} %")
+        ax.plot(
+            xs,
+            att.a + att.b * xs,
+            "k--",
+            lw=1,
+            label=f"C_std = {att.a:.3f} + {att.b:.3f} C_absave\n"
+            f"r = {att.corr:.3f}, omega^L = {att.omega_L:.2f}, "
+            f"CE = {att.CE_pct:.1f} %",
+        )
         ax.set_title(f"{kind}: {row['vehicle_id']}")
         ax.set_xlabel("C_absave (m/s^3)")
         ax.set_ylabel("C_std (m/s^3)")
@@ -172,8 +200,9 @@ def _plots(all_drivers: pd.DataFrame, tables: dict, out: Path, cfg: DriverStudyC
     return {k: str(v["vehicle_id"]) for k, v in picks.items()}
 
 
-def run_driver_attributes(out_dir, cfg: DriverStudyConfig | None = None, *, data_dir=None,
-                          progress: bool = True) -> dict:
+def run_driver_attributes(
+    out_dir, cfg: DriverStudyConfig | None = None, *, data_dir=None, progress: bool = True
+) -> dict:
     cfg = cfg or DriverStudyConfig()
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -188,8 +217,14 @@ def run_driver_attributes(out_dir, cfg: DriverStudyConfig | None = None, *, data
         loads[name] = data.summary()
         tables[name] = data.table
         # CATS: nominal lengths and GPS antennas mid-car make gaps uncertain by a car length (its loader)
-        d = driver_attributes(data.table, segment_s=cfg.segment_s, calibration=calib, progress=progress,
-                              allow_overlap=name.startswith("cats"), **kw)
+        d = driver_attributes(
+            data.table,
+            segment_s=cfg.segment_s,
+            calibration=calib,
+            progress=progress,
+            allow_overlap=name.startswith("cats"),
+            **kw,
+        )
         d.insert(0, "dataset", name)
         with atomic_path(out / f"drivers_{name}.csv") as tmp:
             d.to_csv(tmp, index=False)
@@ -204,7 +239,8 @@ def run_driver_attributes(out_dir, cfg: DriverStudyConfig | None = None, *, data
             summary["by_type"][f"{name}/{kind}"] = _stats(dk)
     summary["jerk_window_sensitivity"] = {
         name: {str(w): _jerk_summary(jerk_attributes(t, segment_s=cfg.segment_s, window_s=w)) for w in (0.5, 1.0, 2.0)}
-        for name, t in tables.items()}
+        for name, t in tables.items()
+    }
     summary["examples"] = _plots(all_drivers, tables, out, cfg)
     write_json_atomic(out / "summary.json", summary, default=str)
     _markdown(summary, out / "summary.md")
@@ -213,15 +249,19 @@ def run_driver_attributes(out_dir, cfg: DriverStudyConfig | None = None, *, data
 
 def _markdown(summary: dict, path: Path) -> None:
     f = lambda x, d=1: "n/a" if x != x else f"{x:.{d}f}"  # noqa: E731
-    lines = ["# Driver attributes on real car-following data", "",
-             "Calibration: OVM per follower, Appendix B objective, multi-start search "
-             f"({summary['config']['islands']} islands of 30, at most {summary['config']['generations']} generations "
-             "each, CMA-ES polish), at 10 Hz (the CATS 2-car runs at their 1 Hz). "
-             f"Jerk: Savitzky-Golay on speed, {summary['config']['segment_s']:.0f} s segments.", "",
-             "| dataset / type | vehicles (calibrated) | E_s median (p90) % | E_v median (p90) % | E_s<10 % | "
-             "E_v<1 % | E_s/var, E_v/var median % | CE median % | CE in 2-20 % | omega^L median [p10, p90] | fit r | "
-             "at a bound | converged |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    lines = [
+        "# Driver attributes on real car-following data",
+        "",
+        "Calibration: OVM per follower, Appendix B objective, multi-start search "
+        f"({summary['config']['islands']} islands of 30, at most {summary['config']['generations']} generations "
+        "each, CMA-ES polish), at 10 Hz (the CATS 2-car runs at their 1 Hz). "
+        f"Jerk: Savitzky-Golay on speed, {summary['config']['segment_s']:.0f} s segments.",
+        "",
+        "| dataset / type | vehicles (calibrated) | E_s median (p90) % | E_v median (p90) % | E_s<10 % | "
+        "E_v<1 % | E_s/var, E_v/var median % | CE median % | CE in 2-20 % | omega^L median [p10, p90] | fit r | "
+        "at a bound | converged |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
     for key, s in summary["by_type"].items():
         lines.append(
             f"| {key} | {s['vehicles']} ({s['calibrated']}) | {f(s['E_s_median_pct'], 2)} ({f(s['E_s_p90_pct'], 2)}) "
@@ -230,32 +270,43 @@ def _markdown(summary: dict, path: Path) -> None:
             f"{f(s['E_v_var_median_pct'], 2)} | {f(s['CE_median_pct'])} | "
             f"{f(100 * s['share_CE_2_to_20pct'], 0)} % | {f(s['omega_L_median'], 2)} [{f(s['omega_L_p10'], 2)}, "
             f"{f(s['omega_L_p90'], 2)}] | {f(s['fit_corr_median'], 3)} | "
-            f"{f(100 * s['share_any_param_at_bound'], 0)} % | {f(100 * s['share_converged'], 0)} % |")
-    lines += ["", "Paper (Zhao & Yu): AV data E_s < 10 %, E_v < 1 %; human ring data mostly E_s < 10 %, E_v ~ 1 %; "
-              "CE mostly 2-20 % on AV datasets; omega^L about 0.6-1.0 on longitudinal data; fit correlation "
-              "0.95-0.99.", "",
-              "## Where this differs from the paper, and why", "",
-              "- E_s and E_v agree with the paper's ranges on every dataset (AV E_s < 10 %, E_v < 1 %; "
-              "human data E_s < 10 %, E_v about 1 %).",
-              "- Many fits end at a bound of the paper's search box (last column; mostly tau = 20 s, where the "
-              "relative-speed term beta carries the dynamics, or s0 at 1 or 20 m): a short record with little "
-              "variety of equilibria does not pin all five OVM parameters down, although it is fitted well. The "
-              "drivers tables flag these (`at_bound`) and give each parameter's local sensitivity (`sens_*`).",
-              "- omega^L comes out above the paper's 0.6-1.0 and CE below its 2-20 %. For any segment the "
-              "standard deviation of jerk is at least its mean absolute value (Jensen), so "
-              "omega^L(i) = (C_std - a) / C_absave >= 1 - a / C_absave: values below 1 need a clearly positive "
-              "intercept a. With jerk from a Savitzky-Golay second derivative of speed the fitted intercept is "
-              "about 0 (table below), so omega^L is close to the ratio std / mean|jerk| of the jerk distribution "
-              "(1.25 for a Gaussian, 1.41 for a Laplacian), and that ratio is stable from segment to segment, which "
-              "keeps CE small. The paper does not state its differentiation; a noisier estimate (e.g. finite "
-              "differences of recorded acceleration) adds a noise floor to C_std, i.e. a positive intercept, "
-              "which lowers omega^L and raises CE.", "",
-              "Jerk-window sensitivity (median over vehicles):", "",
-              "| dataset | window (s) | omega^L | CE % | intercept a | fit r |", "|---|---|---|---|---|---|"]
+            f"{f(100 * s['share_any_param_at_bound'], 0)} % | {f(100 * s['share_converged'], 0)} % |"
+        )
+    lines += [
+        "",
+        "Paper (Zhao & Yu): AV data E_s < 10 %, E_v < 1 %; human ring data mostly E_s < 10 %, E_v ~ 1 %; "
+        "CE mostly 2-20 % on AV datasets; omega^L about 0.6-1.0 on longitudinal data; fit correlation "
+        "0.95-0.99.",
+        "",
+        "## Where this differs from the paper, and why",
+        "",
+        "- E_s and E_v agree with the paper's ranges on every dataset (AV E_s < 10 %, E_v < 1 %; "
+        "human data E_s < 10 %, E_v about 1 %).",
+        "- Many fits end at a bound of the paper's search box (last column; mostly tau = 20 s, where the "
+        "relative-speed term beta carries the dynamics, or s0 at 1 or 20 m): a short record with little "
+        "variety of equilibria does not pin all five OVM parameters down, although it is fitted well. The "
+        "drivers tables flag these (`at_bound`) and give each parameter's local sensitivity (`sens_*`).",
+        "- omega^L comes out above the paper's 0.6-1.0 and CE below its 2-20 %. For any segment the "
+        "standard deviation of jerk is at least its mean absolute value (Jensen), so "
+        "omega^L(i) = (C_std - a) / C_absave >= 1 - a / C_absave: values below 1 need a clearly positive "
+        "intercept a. With jerk from a Savitzky-Golay second derivative of speed the fitted intercept is "
+        "about 0 (table below), so omega^L is close to the ratio std / mean|jerk| of the jerk distribution "
+        "(1.25 for a Gaussian, 1.41 for a Laplacian), and that ratio is stable from segment to segment, which "
+        "keeps CE small. The paper does not state its differentiation; a noisier estimate (e.g. finite "
+        "differences of recorded acceleration) adds a noise floor to C_std, i.e. a positive intercept, "
+        "which lowers omega^L and raises CE.",
+        "",
+        "Jerk-window sensitivity (median over vehicles):",
+        "",
+        "| dataset | window (s) | omega^L | CE % | intercept a | fit r |",
+        "|---|---|---|---|---|---|",
+    ]
     for name, by_w in summary["jerk_window_sensitivity"].items():
         for w, st in by_w.items():
-            lines.append(f"| {name} | {w} | {f(st['omega_L_median'], 2)} | {f(st['CE_median_pct'], 2)} | "
-                         f"{f(st['a_median'], 3)} | {f(st['fit_corr_median'], 3)} |")
+            lines.append(
+                f"| {name} | {w} | {f(st['omega_L_median'], 2)} | {f(st['CE_median_pct'], 2)} | "
+                f"{f(st['a_median'], 3)} | {f(st['fit_corr_median'], 3)} |"
+            )
     lines += ["", "## Loading", ""]
     lines += [f"- {v}" for v in summary["loading"].values()]
     lines += [f"- skipped {k}: {v}" for k, v in summary.get("skipped", {}).items()]

@@ -68,11 +68,22 @@ from ..recon.mapping import (
 from .hetero_ring import HeteroRingConfig, simulate_hetero_ring
 from .runtime import pin_torch_threads
 
-__all__ = ["DATASETS", "PAPER_TABLE", "SLOW_CELL_MPS", "DatasetSpec", "FDTableConfig", "dataset_cells",
-           "fit_and_score", "mean_speed_baseline", "run_fd_table"]
+__all__ = [
+    "DATASETS",
+    "PAPER_TABLE",
+    "SLOW_CELL_MPS",
+    "DatasetSpec",
+    "FDTableConfig",
+    "dataset_cells",
+    "fit_and_score",
+    "mean_speed_baseline",
+    "run_fd_table",
+]
 
-PAPER_TABLE = {"NGSIM (3 periods)": ("8.50 / 11.16 / 12.19", "1.46 / 1.65 / 1.86"),
-               "TGSIM (3 sets)": ("11.10 / 18.21 / 21.74", "2.45 / 2.11 / 2.02")}
+PAPER_TABLE = {
+    "NGSIM (3 periods)": ("8.50 / 11.16 / 12.19", "1.46 / 1.65 / 1.86"),
+    "TGSIM (3 sets)": ("11.10 / 18.21 / 21.74", "2.45 / 2.11 / 2.02"),
+}
 SLOW_CELL_MPS = 3.0
 NGSIM_FOLDER, NGSIM_FILE = "ngsim_i80_coifman_li_2017", "CoifmanAndLi2017.mat"
 
@@ -109,8 +120,9 @@ def _ngsim_table(data_dir, cfg=None):
 
 def _ngsim_per_lane(data_dir, cfg=None):
     df = _ngsim_table(data_dir, cfg)
-    return build_cell_dataset(df, dx_m=28.0, dt_s=5.0, per_lane=True, x0_m=float(df["position_m"].min()),
-                              x1_m=float(df["position_m"].max()))
+    return build_cell_dataset(
+        df, dx_m=28.0, dt_s=5.0, per_lane=True, x0_m=float(df["position_m"].min()), x1_m=float(df["position_m"].max())
+    )
 
 
 def _ngsim_all_lanes(data_dir, cfg=None):
@@ -167,25 +179,50 @@ def _score(v_hat, v) -> tuple[float, float]:
     return speed_error_pct(v_hat, v), relative_l2_pct(v_hat, v)
 
 
-def fit_and_score(data: CellDataset, cfg: FDTableConfig, *, train_ratio: float = 0.6,
-                  aggregations: tuple[str, ...] = ("sum",), headline: str = "sum", train=None,
-                  features: str = "ALL", hidden_layers: int = 7, width: int = 50, progress: bool = False) -> dict:
+def fit_and_score(
+    data: CellDataset,
+    cfg: FDTableConfig,
+    *,
+    train_ratio: float = 0.6,
+    aggregations: tuple[str, ...] = ("sum",),
+    headline: str = "sum",
+    train=None,
+    features: str = "ALL",
+    hidden_layers: int = 7,
+    width: int = 50,
+    progress: bool = False,
+) -> dict:
     """Fit V(rho) and the mapping (one per aggregation) on the training cells; score on the rest."""
     if headline not in aggregations:
         raise ValueError(f"headline aggregation {headline!r} is not among {aggregations}")
     pin_torch_threads()
     train = split_cells("random", data, ratio=train_ratio, seed=cfg.seed) if train is None else train
-    fd1 = fit_neural_fd(data.density_vpm, data.speed_mps, cfg=NeuralFDConfig(inputs=1, epochs=cfg.fd_epochs,
-                                                                           seed=cfg.seed), train_mask=train,
-                        progress=progress)
+    fd1 = fit_neural_fd(
+        data.density_vpm,
+        data.speed_mps,
+        cfg=NeuralFDConfig(inputs=1, epochs=cfg.fd_epochs, seed=cfg.seed),
+        train_mask=train,
+        progress=progress,
+    )
     omega, valid = omega_targets(fd1, data)
     test = ~train & valid
     v = data.speed_mps
     res: dict = {}
     for agg in aggregations:
-        m = fit_mapping(data, omega, train & valid,
-                        MappingConfig(features=features, hidden_layers=hidden_layers, width=width,
-                                      epochs=cfg.mapping_epochs, seed=cfg.seed, aggregate=agg), progress=progress)
+        m = fit_mapping(
+            data,
+            omega,
+            train & valid,
+            MappingConfig(
+                features=features,
+                hidden_layers=hidden_layers,
+                width=width,
+                epochs=cfg.mapping_epochs,
+                seed=cfg.seed,
+                aggregate=agg,
+            ),
+            progress=progress,
+        )
         ev = evaluate_mapping(m, data, fd1, test)
         res["V_rho_pct"], res["V_rho_rel_l2_pct"] = ev["error_1d_pct"], ev["rel_l2_1d_pct"]
         res[f"V_rho_omega_{agg}_pct"], res[f"V_rho_omega_{agg}_rel_l2_pct"] = ev["error_2d_pct"], ev["rel_l2_2d_pct"]
@@ -197,21 +234,29 @@ def fit_and_score(data: CellDataset, cfg: FDTableConfig, *, train_ratio: float =
     slow = v < SLOW_CELL_MPS
     sq_all, _ = efd_sums(fd1(data.density_vpm)[test], v[test])
     sq_slow, _ = efd_sums(fd1(data.density_vpm)[test & slow], v[test & slow])
-    res.update({
-        "cells": len(data), "train_cells": int((train & valid).sum()), "test_cells": int(test.sum()),
-        "train_ratio": train_ratio, "cells_without_omega": int((~valid).sum()),
-        "slow_cells": int(slow.sum()), "slow_test_cells": int((test & slow).sum()),
-        "slow_share_of_V_rho_sq_error": sq_slow / sq_all if sq_all > 0 else float("nan"),
-        "vehicles_per_cell_median": float(np.median(data.n_vehicles)),
-        "density_range_vpkm": [float(data.density_vpm.min() * 1000), float(data.density_vpm.max() * 1000)],
-        "fd_constraints_ok": bool(fd1.report.ok), "fd_report": fd1.report.message,
-    })
+    res.update(
+        {
+            "cells": len(data),
+            "train_cells": int((train & valid).sum()),
+            "test_cells": int(test.sum()),
+            "train_ratio": train_ratio,
+            "cells_without_omega": int((~valid).sum()),
+            "slow_cells": int(slow.sum()),
+            "slow_test_cells": int((test & slow).sum()),
+            "slow_share_of_V_rho_sq_error": sq_slow / sq_all if sq_all > 0 else float("nan"),
+            "vehicles_per_cell_median": float(np.median(data.n_vehicles)),
+            "density_range_vpkm": [float(data.density_vpm.min() * 1000), float(data.density_vpm.max() * 1000)],
+            "fd_constraints_ok": bool(fd1.report.ok),
+            "fd_report": fd1.report.message,
+        }
+    )
     res["reduction_pct"] = 100 * (1 - res["V_rho_omega_pct"] / res["V_rho_pct"])
     return res
 
 
-def run_fd_table(out_dir, cfg: FDTableConfig | None = None, *, json_out=None, data_dir=None,
-                 progress: bool = True) -> dict:
+def run_fd_table(
+    out_dir, cfg: FDTableConfig | None = None, *, json_out=None, data_dir=None, progress: bool = True
+) -> dict:
     """Run the table; write ``json_out`` (default ``out_dir/errors.json``) and the report files."""
     cfg = cfg or FDTableConfig()
     out = Path(out_dir)
@@ -230,8 +275,14 @@ def run_fd_table(out_dir, cfg: FDTableConfig | None = None, *, json_out=None, da
         except (FileNotFoundError, ImportError) as err:
             skipped[name] = str(err)
             continue
-        res = fit_and_score(data, cfg, train_ratio=spec.train_ratio, aggregations=spec.aggregations,
-                            headline=spec.headline, progress=progress)
+        res = fit_and_score(
+            data,
+            cfg,
+            train_ratio=spec.train_ratio,
+            aggregations=spec.aggregations,
+            headline=spec.headline,
+            progress=progress,
+        )
         res["layout"] = spec.layout
         results[name] = res
         if "is_av" in data.meta:
@@ -239,8 +290,13 @@ def run_fd_table(out_dir, cfg: FDTableConfig | None = None, *, json_out=None, da
         timing[name] = {"wall_s": time.perf_counter() - w, "cpu_s": time.process_time() - c}
     timing["total"] = {"wall_s": time.perf_counter() - wall0, "cpu_s": time.process_time() - cpu0}
     write_json_atomic(json_out, results)
-    meta = {"config": asdict(cfg), "skipped": skipped, "av_vs_hv_cells": av_analysis, "timing": timing,
-            "data_dir": None if data_dir is None else str(data_dir)}
+    meta = {
+        "config": asdict(cfg),
+        "skipped": skipped,
+        "av_vs_hv_cells": av_analysis,
+        "timing": timing,
+        "data_dir": None if data_dir is None else str(data_dir),
+    }
     write_json_atomic(out / "fd_table_config.json", meta)
     _report(results, skipped, out, av_analysis)
     return results
@@ -254,9 +310,12 @@ def _av_vs_hv(data, png) -> dict:
     out = {}
     for label, m in (("with_av", is_av), ("hv_only", ~is_av)):
         r, q, v = data.density_vpm[m] * 1000, data.flow_vps[m] * 3600, data.speed_mps[m]
-        out[label] = {"cells": int(m.sum()), "mean_speed_mps": float(v.mean()) if m.any() else float("nan"),
-                      "mean_density_vpkm": float(r.mean()) if m.any() else float("nan"),
-                      "fd_spread_vph": fd_spread(r, q, 2.0) if m.sum() > 2 else float("nan")}
+        out[label] = {
+            "cells": int(m.sum()),
+            "mean_speed_mps": float(v.mean()) if m.any() else float("nan"),
+            "mean_density_vpkm": float(r.mean()) if m.any() else float("nan"),
+            "fd_spread_vph": fd_spread(r, q, 2.0) if m.sum() > 2 else float("nan"),
+        }
     import matplotlib
 
     matplotlib.use("Agg")
@@ -288,31 +347,48 @@ def _agg_cell(r: dict, agg: str) -> str:
 
 
 def _report(results: dict, skipped: dict, out: Path, av_analysis: dict | None = None) -> None:
-    lines = ["# Calibration error: V(rho) vs V(rho, omega_hat) with the data-driven omega (Sec. 5)", "",
-             ("Test cells; E_FD = sqrt(mean(((v_hat - v) / v)^2)) x 100 on cells with v >= 0.5 m/s, relative L2 = "
-             "||v_hat - v|| / ||v|| x 100 in brackets. omega_hat: the paper's sum over the cell's vehicles, and the "
-             "mean over them (not the paper's); the headline V(rho, omega_hat) is marked *. Baseline: the "
-             "untrained cell speed = mean of the vehicles' own mean speeds in the cell. Slow: cells below "
-             f"{SLOW_CELL_MPS:g} m/s (all / test) and their share of V(rho)'s squared relative error."), "",
-             ("| dataset | cells | split | V(rho) % | V(rho, omega_hat) sum % | V(rho, omega_hat) mean % | "
-             "mean-speed baseline % | slow cells | slow share of V(rho) error |"),
-             "|---|---|---|---|---|---|---|---|---|"]
+    lines = [
+        "# Calibration error: V(rho) vs V(rho, omega_hat) with the data-driven omega (Sec. 5)",
+        "",
+        (
+            "Test cells; E_FD = sqrt(mean(((v_hat - v) / v)^2)) x 100 on cells with v >= 0.5 m/s, relative L2 = "
+            "||v_hat - v|| / ||v|| x 100 in brackets. omega_hat: the paper's sum over the cell's vehicles, and the "
+            "mean over them (not the paper's); the headline V(rho, omega_hat) is marked *. Baseline: the "
+            "untrained cell speed = mean of the vehicles' own mean speeds in the cell. Slow: cells below "
+            f"{SLOW_CELL_MPS:g} m/s (all / test) and their share of V(rho)'s squared relative error."
+        ),
+        "",
+        (
+            "| dataset | cells | split | V(rho) % | V(rho, omega_hat) sum % | V(rho, omega_hat) mean % | "
+            "mean-speed baseline % | slow cells | slow share of V(rho) error |"
+        ),
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
     for name, r in results.items():
-        lines.append(f"| {name} ({r['layout']}) | {r['cells']} | {r['train_ratio']:.0%} / {1 - r['train_ratio']:.0%} | "
-                     f"{_f(r['V_rho_pct'])} ({_f(r['V_rho_rel_l2_pct'])}) | {_agg_cell(r, 'sum')} | "
-                     f"{_agg_cell(r, 'mean')} | {_f(r['mean_speed_baseline_pct'])} "
-                     f"({_f(r['mean_speed_baseline_rel_l2_pct'])}) | {r['slow_cells']} / {r['slow_test_cells']} | "
-                     f"{_f(100 * r['slow_share_of_V_rho_sq_error'])} % |")
+        lines.append(
+            f"| {name} ({r['layout']}) | {r['cells']} | {r['train_ratio']:.0%} / {1 - r['train_ratio']:.0%} | "
+            f"{_f(r['V_rho_pct'])} ({_f(r['V_rho_rel_l2_pct'])}) | {_agg_cell(r, 'sum')} | "
+            f"{_agg_cell(r, 'mean')} | {_f(r['mean_speed_baseline_pct'])} "
+            f"({_f(r['mean_speed_baseline_rel_l2_pct'])}) | {r['slow_cells']} / {r['slow_test_cells']} | "
+            f"{_f(100 * r['slow_share_of_V_rho_sq_error'])} % |"
+        )
     for name, why in skipped.items():
         lines.append(f"| {name} | skipped: {why} | | | | | | | |")
     lines += ["", "Paper:", "", "| data | V(rho) % | V(rho, omega) % |", "|---|---|---|"]
     lines += [f"| {k} | {a} | {b} |" for k, (a, b) in PAPER_TABLE.items()]
     for name, a in (av_analysis or {}).items():
-        lines += ["", f"AV vs HV cells ({name}, paper Sec. 5.3):", "", ("| cells | count | mean speed (m/s) | "
-                  "mean density (veh/km) | FD spread (veh/h) |"), "|---|---|---|---|---|"]
+        lines += [
+            "",
+            f"AV vs HV cells ({name}, paper Sec. 5.3):",
+            "",
+            ("| cells | count | mean speed (m/s) | mean density (veh/km) | FD spread (veh/h) |"),
+            "|---|---|---|---|---|",
+        ]
         for label, st in a.items():
-            lines.append(f"| {label} | {st['cells']} | {st['mean_speed_mps']:.2f} | {st['mean_density_vpkm']:.1f} | "
-                         f"{st['fd_spread_vph']:.1f} |")
+            lines.append(
+                f"| {label} | {st['cells']} | {st['mean_speed_mps']:.2f} | {st['mean_density_vpkm']:.1f} | "
+                f"{st['fd_spread_vph']:.1f} |"
+            )
         lines.append(f"\n![AV vs HV cells](av_vs_hv_{name}.png)")
     lines += ["", "![errors](fd_table.png)"]
     write_text_atomic(out / "fd_table.md", "\n".join(lines) + "\n")
@@ -325,8 +401,11 @@ def _report(results: dict, skipped: dict, out: Path, av_analysis: dict | None = 
         fig, ax = plt.subplots(figsize=(7.5, 3.8))
         names = list(results)
         x = np.arange(len(names))
-        bars = (("V(rho)", "V_rho_pct"), ("V(rho, omega_hat) *", "V_rho_omega_pct"),
-                ("mean-speed baseline", "mean_speed_baseline_pct"))
+        bars = (
+            ("V(rho)", "V_rho_pct"),
+            ("V(rho, omega_hat) *", "V_rho_omega_pct"),
+            ("mean-speed baseline", "mean_speed_baseline_pct"),
+        )
         for k, (label, key) in enumerate(bars):
             ax.bar(x + (k - 1) * 0.27, [results[n][key] for n in names], 0.27, label=label)
         ax.set_xticks(x, names)

@@ -49,16 +49,24 @@ from ..micro.ring import RingState, simulate
 from ..micro.scenarios import VEHICLE_TYPES, params_from_types
 from ..micro.trajectory import trajectory_from_simulation
 
-__all__ = ["HeteroPlatoonConfig", "HeteroPlatoonRing", "heterogeneity_share", "platoon_initial_state",
-           "simulate_hetero_platoon"]
+__all__ = [
+    "HeteroPlatoonConfig",
+    "HeteroPlatoonRing",
+    "heterogeneity_share",
+    "platoon_initial_state",
+    "simulate_hetero_platoon",
+]
 
 
 @dataclass(frozen=True)
 class HeteroPlatoonConfig:
     """The platoon ring. ``platoons``: (repeating type pattern, vehicles) in driving order."""
 
-    platoons: tuple[tuple[tuple[str, ...], int], ...] = ((("HV", "AV2", "AV2", "AV2"), 48), (("AV1", "AV2"), 48),
-                                                         (("AV2",), 48))
+    platoons: tuple[tuple[tuple[str, ...], int], ...] = (
+        (("HV", "AV2", "AV2", "AV2"), 48),
+        (("AV1", "AV2"), 48),
+        (("AV2",), 48),
+    )
     ring_length_m: float = 3000.0
     duration_s: float = 300.0
     dt_s: float = 0.1
@@ -117,8 +125,9 @@ def platoon_initial_state(cfg: HeteroPlatoonConfig) -> tuple[RingState, OVMParam
         m = platoon == j
         v = _platoon_speed(p, m, spacing)
         if v <= 0.0:
-            raise ValueError(f"platoon {j} ({cfg.platoons[j][0]}) is jammed at {1000 / spacing:.1f} veh/km; "
-                             "use a longer ring")
+            raise ValueError(
+                f"platoon {j} ({cfg.platoons[j][0]}) is jammed at {1000 / spacing:.1f} veh/km; use a longer ring"
+            )
         gaps[m] = p.s0_m[m] + p.time_gap_s[m] * v
         speeds[m] = v
         per_platoon.append(v)
@@ -139,27 +148,47 @@ def simulate_hetero_platoon(cfg: HeteroPlatoonConfig | None = None) -> HeteroPla
     v_star, g_eq = ring_equilibrium(cfg.ring_length_m, p)
     platoon = cfg.platoon_index()
     growth = float(ring_low_frequency_growth(g_eq, p))
-    coeff = [float(ring_low_frequency_growth(g_eq[platoon == j], p.take(platoon == j)))
-             for j in range(len(cfg.platoons))]
+    coeff = [
+        float(ring_low_frequency_growth(g_eq[platoon == j], p.take(platoon == j))) for j in range(len(cfg.platoons))
+    ]
     if growth >= 0 or (cfg.stable_platoons and max(coeff) >= 0):
-        raise ValueError(f"the platoon ring is not string-stable (long-wave growth: ring {growth:.3f}, platoons "
-                         f"{[round(c, 3) for c in coeff]}); add AV2s to the platoons")
+        raise ValueError(
+            f"the platoon ring is not string-stable (long-wave growth: ring {growth:.3f}, platoons "
+            f"{[round(c, 3) for c in coeff]}); add AV2s to the platoons"
+        )
     types = cfg.vehicle_types()
     noise = np.array([cfg.noise_hv_mps2 if t == "HV" else cfg.noise_av_mps2 for t in types])
     n_steps = round(cfg.duration_s / cfg.dt_s)
     every = round(cfg.record_dt_s / cfg.dt_s)
-    sim = simulate(state, p.broadcast((1, n)), cfg.ring_length_m, cfg.dt_s, n_steps, record_every=every,
-                   noise_std_mps2=noise[None, :], seed=cfg.seed, accel_min_mps2=-9.0, accel_max_mps2=4.0)
+    sim = simulate(
+        state,
+        p.broadcast((1, n)),
+        cfg.ring_length_m,
+        cfg.dt_s,
+        n_steps,
+        record_every=every,
+        noise_std_mps2=noise[None, :],
+        seed=cfg.seed,
+        accel_min_mps2=-9.0,
+        accel_max_mps2=4.0,
+    )
     if sim.collided[0]:
         raise RuntimeError(f"platoon ring collided at step {sim.first_collision_step[0]}")
     table = trajectory_from_simulation(sim, vehicle_types=types)
     table.attrs["ring_length_m"] = float(cfg.ring_length_m)
-    drivers = pd.DataFrame({
-        "vehicle_id": np.arange(n), "type": types, "platoon": platoon,
-        "v_free_mps": [VEHICLE_TYPES[t].v_free_mps for t in types], "s0_m": [VEHICLE_TYPES[t].s0_m for t in types],
-        "T_s": [VEHICLE_TYPES[t].time_gap_s for t in types], "length_m": [VEHICLE_TYPES[t].length_m for t in types],
-        "tau_s": [VEHICLE_TYPES[t].tau_s for t in types], "beta_per_s": [VEHICLE_TYPES[t].beta_per_s for t in types],
-    })
+    drivers = pd.DataFrame(
+        {
+            "vehicle_id": np.arange(n),
+            "type": types,
+            "platoon": platoon,
+            "v_free_mps": [VEHICLE_TYPES[t].v_free_mps for t in types],
+            "s0_m": [VEHICLE_TYPES[t].s0_m for t in types],
+            "T_s": [VEHICLE_TYPES[t].time_gap_s for t in types],
+            "length_m": [VEHICLE_TYPES[t].length_m for t in types],
+            "tau_s": [VEHICLE_TYPES[t].tau_s for t in types],
+            "beta_per_s": [VEHICLE_TYPES[t].beta_per_s for t in types],
+        }
+    )
     return HeteroPlatoonRing(table, drivers, cfg, p, float(v_star), v0, growth, tuple(coeff))
 
 
@@ -185,5 +214,10 @@ def heterogeneity_share(cells, drivers: pd.DataFrame, v_star_mps: float) -> dict
     rho = cells.density_vpm.ravel()[occ]
     rho_eq = t_sum[occ] / ts_sum[occ]
     var, var_res = float(np.var(rho)), float(np.var(rho - rho_eq))
-    return {"explained_share": 1.0 - var_res / var if var > 0 else float("nan"), "density_var": var,
-            "residual_var": var_res, "density_cv": float(np.std(rho) / np.mean(rho)), "cells": int(occ.sum())}
+    return {
+        "explained_share": 1.0 - var_res / var if var > 0 else float("nan"),
+        "density_var": var,
+        "residual_var": var_res,
+        "density_cv": float(np.std(rho) / np.mean(rho)),
+        "cells": int(occ.sum()),
+    }

@@ -42,8 +42,9 @@ class HeteroRing:
     config: HeteroRingConfig
 
 
-def simulate_hetero_ring(cfg: HeteroRingConfig | None = None,
-                         distribution: DriverDistribution | None = None) -> HeteroRing:
+def simulate_hetero_ring(
+    cfg: HeteroRingConfig | None = None, distribution: DriverDistribution | None = None
+) -> HeteroRing:
     cfg = cfg or HeteroRingConfig()
     rng = np.random.default_rng(cfg.seed)
     n, L = cfg.num_vehicles, cfg.ring_length_m
@@ -54,15 +55,32 @@ def simulate_hetero_ring(cfg: HeteroRingConfig | None = None,
     state = RingState(pos[None, :], v0[None, :], np.zeros((1, n)))
     n_steps = round(cfg.duration_s / cfg.dt_s)
     every = round(cfg.record_dt_s / cfg.dt_s)
-    sim = simulate(state, p, L, cfg.dt_s, n_steps, record_every=every, noise_std_mps2=drv.accel_noise_mps2,
-                   seed=cfg.seed + 1, accel_min_mps2=-9.0, accel_max_mps2=4.0)
+    sim = simulate(
+        state,
+        p,
+        L,
+        cfg.dt_s,
+        n_steps,
+        record_every=every,
+        noise_std_mps2=drv.accel_noise_mps2,
+        seed=cfg.seed + 1,
+        accel_min_mps2=-9.0,
+        accel_max_mps2=4.0,
+    )
     if sim.collided[0]:
         raise RuntimeError(f"hetero ring (seed {cfg.seed}) collided at step {sim.first_collision_step[0]}")
     table = trajectory_from_simulation(sim)
     table["vehicle_type"] = "HV"
-    drivers = pd.DataFrame({
-        "vehicle_id": np.arange(n), "tau_s": p.tau_s[0], "beta_per_s": p.beta_per_s[0], "s0_m": p.s0_m[0],
-        "T_s": p.time_gap_s[0], "v_free_mps": p.v_free_mps[0], "length_m": p.length_m[0],
-        "accel_noise_mps2": drv.accel_noise_mps2[0],
-    })
+    drivers = pd.DataFrame(
+        {
+            "vehicle_id": np.arange(n),
+            "tau_s": p.tau_s[0],
+            "beta_per_s": p.beta_per_s[0],
+            "s0_m": p.s0_m[0],
+            "T_s": p.time_gap_s[0],
+            "v_free_mps": p.v_free_mps[0],
+            "length_m": p.length_m[0],
+            "accel_noise_mps2": drv.accel_noise_mps2[0],
+        }
+    )
     return HeteroRing(table, drivers, cfg)

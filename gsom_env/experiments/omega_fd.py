@@ -72,16 +72,27 @@ def _fit_pair(rho, v, omega, cfg: OmegaFDConfig, progress: bool, seed: int | Non
     out = {}
     fds = {}
     for name, inputs in (("V(rho)", 1), ("V(rho,omega)", 2)):
-        fd = fit_neural_fd(rho, v, omega if inputs == 2 else None,
-                           NeuralFDConfig(inputs=inputs, epochs=cfg.epochs, seed=seed), train_mask=train,
-                           progress=progress)
+        fd = fit_neural_fd(
+            rho,
+            v,
+            omega if inputs == 2 else None,
+            NeuralFDConfig(inputs=inputs, epochs=cfg.epochs, seed=seed),
+            train_mask=train,
+            progress=progress,
+        )
         om = omega if inputs == 2 else None
         err, n = fd_error_pct(fd, rho[~train], v[~train], None if om is None else om[~train])
         err_all, n_all = fd_error_pct(fd, rho, v, om)
-        out[name] = {"E_FD_test_pct": err, "E_FD_all_cells_pct": err_all, "E_FD_train_pct": fd.report.train_error_pct,
-                     "test_cells": n, "all_cells": n_all,
-                     "constraints_ok": fd.report.ok, "neg_speed_fraction": fd.report.neg_speed_fraction,
-                     "nonconcave_fraction": fd.report.nonconcave_fraction}
+        out[name] = {
+            "E_FD_test_pct": err,
+            "E_FD_all_cells_pct": err_all,
+            "E_FD_train_pct": fd.report.train_error_pct,
+            "test_cells": n,
+            "all_cells": n_all,
+            "constraints_ok": fd.report.ok,
+            "neg_speed_fraction": fd.report.neg_speed_fraction,
+            "nonconcave_fraction": fd.report.nonconcave_fraction,
+        }
         fds[name] = fd
     return out, fds, (rho, v, omega)
 
@@ -95,8 +106,15 @@ def _dataset(name: str, cfg: OmegaFDConfig, data_dir):
         L = float(ring.config.ring_length_m)
         t0 = float(table["time_s"].min())
         t1 = whole_rows_end(t0, float(table["time_s"].max()), cfg.sim_cell_dt_s)
-        return (table, ring_cell_width(L, cfg.sim_cell_dx_m), cfg.sim_cell_dt_s, t0, t1,
-                {"window_reason": f"after the {cfg.warmup_s:g} s warm-up"}, ring)
+        return (
+            table,
+            ring_cell_width(L, cfg.sim_cell_dx_m),
+            cfg.sim_cell_dt_s,
+            t0,
+            t1,
+            {"window_reason": f"after the {cfg.warmup_s:g} s warm-up"},
+            ring,
+        )
     if name != "arizona_ring":
         raise ValueError(f"unknown dataset {name!r}; known: ['sim_ring', 'arizona_ring']")
     table, L, _ = load_ring("arizona_ring", data_dir)
@@ -104,8 +122,15 @@ def _dataset(name: str, cfg: OmegaFDConfig, data_dir):
     t1 = whole_rows_end(start, stop, cfg.arizona_cell_dt_s)
     table = table[(table["time_s"] >= start) & (table["time_s"] <= t1)].reset_index(drop=True)
     table.attrs["ring_length_m"] = L
-    return (table, L / cfg.arizona_cells, cfg.arizona_cell_dt_s, start, t1,
-            {"window_reason": f"steady part [{start:g}, {stop:g}] s: start-up and final stop excluded"}, None)
+    return (
+        table,
+        L / cfg.arizona_cells,
+        cfg.arizona_cell_dt_s,
+        start,
+        t1,
+        {"window_reason": f"steady part [{start:g}, {stop:g}] s: start-up and final stop excluded"},
+        None,
+    )
 
 
 def run_omega_fd(out_dir, cfg: OmegaFDConfig | None = None, *, data_dir=None, progress: bool = True) -> dict:
@@ -131,13 +156,19 @@ def run_omega_fd(out_dir, cfg: OmegaFDConfig | None = None, *, data_dir=None, pr
         if ring is not None:
             variants["oracle"] = ring.drivers.merge(drivers[["vehicle_id", "omega_L"]], on="vehicle_id")
         widths = np.diff(cells.grid.x_edges_m)
-        res = {"cells": int((cells.total_time_s > 0).sum()), "grid": list(cells.grid.shape), "cell_dx_m": dx,
-               "cell_width_range_m": [float(widths.min()), float(widths.max())], "cell_dt_s": dt,
-               "window_s": [t0, t1], **facts,
-               "drivers_calibrated": int((drivers["calib_status"] == "ok").sum()),
-               "calib_status": {str(k): int(v) for k, v in drivers["calib_status"].value_counts().items()},
-               "drivers_median_E_s_pct": float(drivers["E_s_pct"].median()),
-               "omega_L_median": float(drivers["omega_L"].median())}
+        res = {
+            "cells": int((cells.total_time_s > 0).sum()),
+            "grid": list(cells.grid.shape),
+            "cell_dx_m": dx,
+            "cell_width_range_m": [float(widths.min()), float(widths.max())],
+            "cell_dt_s": dt,
+            "window_s": [t0, t1],
+            **facts,
+            "drivers_calibrated": int((drivers["calib_status"] == "ok").sum()),
+            "calib_status": {str(k): int(v) for k, v in drivers["calib_status"].value_counts().items()},
+            "drivers_median_E_s_pct": float(drivers["E_s_pct"].median()),
+            "omega_L_median": float(drivers["omega_L"].median()),
+        }
         occ = cells.total_time_s.ravel() > 0
         rho_c, v_c = cells.density_vpm.ravel()[occ], cells.speed_mps.ravel()[occ]
         for label, dtab in variants.items():
@@ -185,8 +216,13 @@ def _plot(scatter: dict, path: Path) -> None:
         row[1].plot(grid * 1000, fds["V(rho)"](grid) * 3.6, "k-", lw=2, label="V(rho)")
         for q in (10, 50, 90):
             w = np.percentile(omega, q)
-            row[1].plot(grid * 1000, fds["V(rho,omega)"](grid, np.full_like(grid, w)) * 3.6, "--", lw=1.3,
-                        label=f"V(rho, omega={w:.1f})")
+            row[1].plot(
+                grid * 1000,
+                fds["V(rho,omega)"](grid, np.full_like(grid, w)) * 3.6,
+                "--",
+                lw=1.3,
+                label=f"V(rho, omega={w:.1f})",
+            )
         row[0].set_title(f"{name}: flow-density, coloured by omega")
         row[1].set_title(f"{name}: speed-density and fitted FDs")
         row[0].set_xlabel("density (veh/km)")
@@ -204,11 +240,20 @@ def _plot(scatter: dict, path: Path) -> None:
 
 
 def _table(results: dict, path: Path) -> None:
-    lines = ["# Cell attribute omega and neural FDs (abundant-data pipeline)", "",
-             ("E_FD (%) of the same fits on the 40 % test cells and on all cells (the paper's figure); same training "
-             "cells for both FDs. Cells divide the ring; start-up excluded."), "",
-             ("| dataset | attributes | cells | V(rho) test / all | V(rho, omega) test / all | reduction (test) | "
-             "constraints ok |"), "|---|---|---|---|---|---|---|"]
+    lines = [
+        "# Cell attribute omega and neural FDs (abundant-data pipeline)",
+        "",
+        (
+            "E_FD (%) of the same fits on the 40 % test cells and on all cells (the paper's figure); same training "
+            "cells for both FDs. Cells divide the ring; start-up excluded."
+        ),
+        "",
+        (
+            "| dataset | attributes | cells | V(rho) test / all | V(rho, omega) test / all | reduction (test) | "
+            "constraints ok |"
+        ),
+        "|---|---|---|---|---|---|---|",
+    ]
     for name, res in results.items():
         if "skipped" in res:
             lines.append(f"| {name} | skipped: {res['skipped']} | | | | | |")
@@ -218,28 +263,44 @@ def _table(results: dict, path: Path) -> None:
                 continue
             r = res[label]
             a, b = r["V(rho)"], r["V(rho,omega)"]
-            lines.append(f"| {name} | {label} | {res['cells']} | {a['E_FD_test_pct']:.2f} / "
-                         f"{a['E_FD_all_cells_pct']:.2f} | {b['E_FD_test_pct']:.2f} / {b['E_FD_all_cells_pct']:.2f} | "
-                         f"{r['reduction_pct']:.0f} % | "
-                         f"{a['constraints_ok'] and b['constraints_ok']} |")
+            lines.append(
+                f"| {name} | {label} | {res['cells']} | {a['E_FD_test_pct']:.2f} / "
+                f"{a['E_FD_all_cells_pct']:.2f} | {b['E_FD_test_pct']:.2f} / {b['E_FD_all_cells_pct']:.2f} | "
+                f"{r['reduction_pct']:.0f} % | "
+                f"{a['constraints_ok'] and b['constraints_ok']} |"
+            )
     for name, res in results.items():
         spread = res.get("calibrated", {}).get("split_seeds") if isinstance(res, dict) else None
         if spread:
-            lines += ["", (f"{name}: E_FD over {len(next(iter(spread.values()))['per_seed'])} random 60/40 splits "
-                      "(min - max):"), "", "| FD | test | all cells |", "|---|---|---|"]
+            lines += [
+                "",
+                (f"{name}: E_FD over {len(next(iter(spread.values()))['per_seed'])} random 60/40 splits (min - max):"),
+                "",
+                "| FD | test | all cells |",
+                "|---|---|---|",
+            ]
             for fd in ("V(rho)", "V(rho,omega)"):
                 t, a = spread[f"{fd} E_FD_test_pct"], spread[f"{fd} E_FD_all_cells_pct"]
                 lines.append(f"| {fd} | {t['min']:.2f} - {t['max']:.2f} | {a['min']:.2f} - {a['max']:.2f} |")
     for name, res in results.items():
         if isinstance(res, dict) and "grid" in res:
-            lines.append(f"\n{name}: grid {res['grid'][0]} x {res['grid'][1]} cells of {res['cell_dx_m']:.3f} m "
-                         f"(widths {res['cell_width_range_m'][0]:.3f}-{res['cell_width_range_m'][1]:.3f} m) x "
-                         f"{res['cell_dt_s']:g} s over {res['window_s'][0]:g}-{res['window_s'][1]:g} s "
-                         f"({res['window_reason']}).")
-    lines += ["", f"Paper (Ring data): V(rho, omega) E_FD = {PAPER_E_FD_PCT} %.", "",
-              ("Notes: on the Arizona ring no vehicle exceeds 6 m/s, so the calibrated V_f of most drivers sits at "
-              "their top speed and a few are unidentifiable (up to the 50 m/s bound); the cell omega of DESIGN 2.5 "
-              "starts from the mean V_f of the cell's drivers and inherits that noise. On the simulated ring the "
-              "'oracle' rows use the true V_f, s0, T (omega^L from jerk) as a reference."), "",
-              "![FD scatter coloured by omega](fd_scatter_omega.png)"]
+            lines.append(
+                f"\n{name}: grid {res['grid'][0]} x {res['grid'][1]} cells of {res['cell_dx_m']:.3f} m "
+                f"(widths {res['cell_width_range_m'][0]:.3f}-{res['cell_width_range_m'][1]:.3f} m) x "
+                f"{res['cell_dt_s']:g} s over {res['window_s'][0]:g}-{res['window_s'][1]:g} s "
+                f"({res['window_reason']})."
+            )
+    lines += [
+        "",
+        f"Paper (Ring data): V(rho, omega) E_FD = {PAPER_E_FD_PCT} %.",
+        "",
+        (
+            "Notes: on the Arizona ring no vehicle exceeds 6 m/s, so the calibrated V_f of most drivers sits at "
+            "their top speed and a few are unidentifiable (up to the 50 m/s bound); the cell omega of DESIGN 2.5 "
+            "starts from the mean V_f of the cell's drivers and inherits that noise. On the simulated ring the "
+            "'oracle' rows use the true V_f, s0, T (omega^L from jerk) as a reference."
+        ),
+        "",
+        "![FD scatter coloured by omega](fd_scatter_omega.png)",
+    ]
     write_text_atomic(path, "\n".join(lines) + "\n")

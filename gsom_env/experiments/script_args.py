@@ -25,15 +25,20 @@ def default_data_dir(script: str | Path) -> Path:
 
 def add_common_args(ap: argparse.ArgumentParser, default_json: str = "errors.json") -> None:
     ap.add_argument("--out", type=Path, default=None, help="output folder (default: the folder of --json)")
-    ap.add_argument("--json", type=Path, default=None, dest="json_out",
-                    help=f"JSON results path (default: OUT/{default_json})")
-    ap.add_argument("--data-dir", type=Path, default=None,
-                    help="folder holding the shared datasets (default: $GSOM_ENV_DATA, else ../shared/data next to "
-                         "the repository)")
+    ap.add_argument(
+        "--json", type=Path, default=None, dest="json_out", help=f"JSON results path (default: OUT/{default_json})"
+    )
+    ap.add_argument(
+        "--data-dir",
+        type=Path,
+        default=None,
+        help="folder holding the shared datasets (default: $GSOM_ENV_DATA, else ../shared/data next to the repository)",
+    )
 
 
-def resolve_common_args(ap: argparse.ArgumentParser, a: argparse.Namespace, script: str | Path,
-                        default_json: str = "errors.json") -> tuple[Path, Path, Path]:
+def resolve_common_args(
+    ap: argparse.ArgumentParser, a: argparse.Namespace, script: str | Path, default_json: str = "errors.json"
+) -> tuple[Path, Path, Path]:
     """(output folder, JSON path, data folder)."""
     if a.out is None and a.json_out is None:
         ap.error("give --out DIR or --json OUT (or both)")

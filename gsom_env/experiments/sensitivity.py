@@ -42,9 +42,21 @@ from .runtime import pin_torch_threads
 __all__ = ["PAPER", "SensitivityConfig", "run_sensitivity"]
 
 PAPER: dict[str, Any] = {
-    "features": {"MACRO": 13.59, "MICRO-v": 14.52, "MICRO-j": 14.99, "MICRO-a": 15.09, "MICRO": 10.79,
-                 "MACRO-v": 1.93, "MACRO-j": 9.96, "MACRO-a": 11.17, "ALL": 2.02},
-    "density_split": 2.65, "omega_split": 2.84, "small_nn_2x5": 4.0}
+    "features": {
+        "MACRO": 13.59,
+        "MICRO-v": 14.52,
+        "MICRO-j": 14.99,
+        "MICRO-a": 15.09,
+        "MICRO": 10.79,
+        "MACRO-v": 1.93,
+        "MACRO-j": 9.96,
+        "MACRO-a": 11.17,
+        "ALL": 2.02,
+    },
+    "density_split": 2.65,
+    "omega_split": 2.84,
+    "small_nn_2x5": 4.0,
+}
 
 
 @dataclass
@@ -77,12 +89,22 @@ def run_sensitivity(out_dir, cfg: SensitivityConfig | None = None, *, data_dir=N
         fallback = None
     pin_torch_threads()
     base_train = split_cells("random", data, ratio=0.6, seed=cfg.seed)
-    fd1 = fit_neural_fd(data.density_vpm, data.speed_mps, cfg=NeuralFDConfig(inputs=1, epochs=cfg.fd_epochs,
-                                                                           seed=cfg.seed), train_mask=base_train,
-                        progress=progress)
+    fd1 = fit_neural_fd(
+        data.density_vpm,
+        data.speed_mps,
+        cfg=NeuralFDConfig(inputs=1, epochs=cfg.fd_epochs, seed=cfg.seed),
+        train_mask=base_train,
+        progress=progress,
+    )
     omega, valid = omega_targets(fd1, data)
-    res: dict[str, Any] = {"dataset": name, "cells": len(data), "fd_constraints_ok": bool(fd1.report.ok),
-                           "config": asdict(cfg), "cells_without_omega": int((~valid).sum()), "fallback_from": fallback}
+    res: dict[str, Any] = {
+        "dataset": name,
+        "cells": len(data),
+        "fd_constraints_ok": bool(fd1.report.ok),
+        "config": asdict(cfg),
+        "cells_without_omega": int((~valid).sum()),
+        "fallback_from": fallback,
+    }
     jobs: list[tuple[str, float | str, np.ndarray, str, tuple[int, int]]] = []
     for ratio in cfg.ratios:
         jobs.append(("ratio", ratio, split_cells("random", data, ratio=ratio, seed=cfg.seed), "ALL", (7, 50)))
@@ -105,8 +127,12 @@ def run_sensitivity(out_dir, cfg: SensitivityConfig | None = None, *, data_dir=N
         if train.sum() < 2 or test.sum() < 2:
             res.setdefault(kind, {})[str(key)] = {"skipped": "fewer than 2 training or test cells"}
             continue
-        m = fit_mapping(data, omega, train, MappingConfig(features=fs, hidden_layers=depth, width=width,
-                                                          epochs=cfg.mapping_epochs, seed=cfg.seed))
+        m = fit_mapping(
+            data,
+            omega,
+            train,
+            MappingConfig(features=fs, hidden_layers=depth, width=width, epochs=cfg.mapping_epochs, seed=cfg.seed),
+        )
         r = evaluate_mapping(m, data, fd1, test)
         r["train_cells"] = int(train.sum())
         res.setdefault(kind, {})[str(key)] = r
@@ -125,29 +151,48 @@ def _g(d):
 
 def _report(res: dict, out: Path) -> None:
     f, g = _f, _g
-    lines = [f"# Sensitivity of the data-driven omega ({res['dataset']}, {res['cells']} cells)", "",
-             "Test calibration error of V(rho, omega_hat) (%); V(rho) alone in brackets; relative L2 last.", "",
-             "## Train ratio", "", "| train share | cells | E % | V(rho) % | rel. L2 % |", "|---|---|---|---|---|"]
+    lines = [
+        f"# Sensitivity of the data-driven omega ({res['dataset']}, {res['cells']} cells)",
+        "",
+        "Test calibration error of V(rho, omega_hat) (%); V(rho) alone in brackets; relative L2 last.",
+        "",
+        "## Train ratio",
+        "",
+        "| train share | cells | E % | V(rho) % | rel. L2 % |",
+        "|---|---|---|---|---|",
+    ]
     for k, r in res.get("ratio", {}).items():
-        lines.append(f"| {float(k):.0%} | {r.get('train_cells', '')} | {f(g(r))} | {f(r.get('error_1d_pct'))} | "
-                     f"{f(r.get('rel_l2_2d_pct'))} |")
+        lines.append(
+            f"| {float(k):.0%} | {r.get('train_cells', '')} | {f(g(r))} | {f(r.get('error_1d_pct'))} | "
+            f"{f(r.get('rel_l2_2d_pct'))} |"
+        )
     band = res["density_band_vpkm"]
     lines += ["", "## Splits", "", "| split | E % | V(rho) % | paper E % |", "|---|---|---|---|"]
     sp = res.get("split", {})
-    lines.append(f"| density: train {band[0]:.0f}-{band[1]:.0f} veh/km, test outside | {f(g(sp.get('density', {})))} | "
-                 f"{f(sp.get('density', {}).get('error_1d_pct'))} | {PAPER['density_split']} (100-150 veh/km) |")
-    lines.append(f"| omega: train < 1, test >= 1 | {f(g(sp.get('omega', {})))} | "
-                 f"{f(sp.get('omega', {}).get('error_1d_pct'))} | {PAPER['omega_split']} |")
-    lines.append(f"| time: first 60 % / last 40 % | {f(g(sp.get('time', {})))} | "
-                 f"{f(sp.get('time', {}).get('error_1d_pct'))} | - |")
+    lines.append(
+        f"| density: train {band[0]:.0f}-{band[1]:.0f} veh/km, test outside | {f(g(sp.get('density', {})))} | "
+        f"{f(sp.get('density', {}).get('error_1d_pct'))} | {PAPER['density_split']} (100-150 veh/km) |"
+    )
+    lines.append(
+        f"| omega: train < 1, test >= 1 | {f(g(sp.get('omega', {})))} | "
+        f"{f(sp.get('omega', {}).get('error_1d_pct'))} | {PAPER['omega_split']} |"
+    )
+    lines.append(
+        f"| time: first 60 % / last 40 % | {f(g(sp.get('time', {})))} | "
+        f"{f(sp.get('time', {}).get('error_1d_pct'))} | - |"
+    )
     lines += ["", "## Feature ablation (random 60 %)", "", "| features | E % | paper % |", "|---|---|---|"]
     for k, r in res.get("features", {}).items():
         lines.append(f"| {k} | {f(g(r))} | {PAPER['features'].get(k, '-')} |")
     lines += ["", "## Network size (ALL features)", "", "| depth x width | E % |", "|---|---|"]
     for k, r in res.get("size", {}).items():
         lines.append(f"| {k} | {f(g(r))} |")
-    lines += ["", f"Paper: a 2 x 5 network still gives about {PAPER['small_nn_2x5']} %.", "",
-              "![sensitivity](sensitivity.png)"]
+    lines += [
+        "",
+        f"Paper: a 2 x 5 network still gives about {PAPER['small_nn_2x5']} %.",
+        "",
+        "![sensitivity](sensitivity.png)",
+    ]
     write_text_atomic(out / "sensitivity.md", "\n".join(lines) + "\n")
     import matplotlib
 

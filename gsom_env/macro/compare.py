@@ -79,8 +79,10 @@ def fields_from_cells_table(df: pd.DataFrame, ring_length_m: float | None = None
     L = float(ring_length_m or df.attrs.get("ring_length_m") or x_edges[-1])
     widths = np.diff(x_edges)
     if abs(x_edges[0]) > 1e-9 or abs(x_edges[-1] - L) > 1e-6 * L or np.ptp(widths) > 1e-6 * widths.mean():
-        raise ValueError("the macro comparison needs a ring grid of equal cells covering [0, L): reconstruct with "
-                         "dx = L / n (e.g. --dx-m for a whole number of cells on the ring)")
+        raise ValueError(
+            "the macro comparison needs a ring grid of equal cells covering [0, L): reconstruct with "
+            "dx = L / n (e.g. --dx-m for a whole number of cells on the ring)"
+        )
     n_t, n_x = t_edges.size - 1, x_edges.size - 1
     j = np.searchsorted(t_edges, df["t0_s"].to_numpy(), side="right") - 1
     i = np.searchsorted(x_edges, df["x0_m"].to_numpy() + 1e-9, side="right") - 1
@@ -128,8 +130,9 @@ def invert_omega(model: MacroModel, rho, v, n_grid: int = 801) -> np.ndarray:
     return np.where(np.isfinite(v) & np.isfinite(refined), refined, np.nan)
 
 
-def initial_attribute(model: MacroModel, fields: CellFields, row: int = 0, *, omega_init: str = "inverted"
-                      ) -> np.ndarray:
+def initial_attribute(
+    model: MacroModel, fields: CellFields, row: int = 0, *, omega_init: str = "inverted"
+) -> np.ndarray:
     """The model's attribute in every cell of ``row``.
 
     ARZ: w = v + p(rho). GSOM: ``omega_init="inverted"`` inverts the model's FD so that
@@ -153,8 +156,15 @@ def initial_attribute(model: MacroModel, fields: CellFields, row: int = 0, *, om
     return _fill_nearest(fields.omega[row])
 
 
-def predict_fields(model: MacroModel, fields: CellFields, *, sub: int = 4, flux: str = "godunov",
-                   cfl: float = 0.9, omega_init: str = "inverted") -> CellFields:
+def predict_fields(
+    model: MacroModel,
+    fields: CellFields,
+    *,
+    sub: int = 4,
+    flux: str = "godunov",
+    cfl: float = 0.9,
+    omega_init: str = "inverted",
+) -> CellFields:
     """Predicted Edie fields (rows 0..n_t-1) from row 0 of ``fields``.
 
     Row 0's Edie fields are averages over [t_0, t_1], i.e. the state at its mid-time t_0 + dt_0 / 2
@@ -192,10 +202,16 @@ def persistence_prediction(fields: CellFields, row: int = 0) -> CellFields:
     n_t = fields.shape[0]
 
     def hold(a):
-        return None if a is None else np.repeat(a[row:row + 1], n_t, axis=0)
+        return None if a is None else np.repeat(a[row : row + 1], n_t, axis=0)
 
-    return CellFields(hold(fields.density_vpm), hold(fields.speed_mps), hold(fields.flow_vps), fields.t_edges_s,
-                      fields.ring_length_m, hold(fields.omega))
+    return CellFields(
+        hold(fields.density_vpm),
+        hold(fields.speed_mps),
+        hold(fields.flow_vps),
+        fields.t_edges_s,
+        fields.ring_length_m,
+        hold(fields.omega),
+    )
 
 
 def macro_errors(observed: CellFields, predicted: CellFields, rows=slice(1, None)) -> dict:
@@ -219,8 +235,11 @@ def plot_space_time(observed: CellFields, predicted: CellFields, path, title: st
 
     fig, axes = plt.subplots(3, 2, figsize=(11, 10), sharex=True, sharey=True)
     extent = [0, observed.ring_length_m, observed.t_edges_s[0], observed.t_edges_s[-1]]
-    specs = [("density_vpm", 1000, "density (veh/km)", "viridis"), ("speed_mps", 3.6, "speed (km/h)", "RdYlGn"),
-             ("flow_vps", 3600, "flow (veh/h)", "magma")]
+    specs = [
+        ("density_vpm", 1000, "density (veh/km)", "viridis"),
+        ("speed_mps", 3.6, "speed (km/h)", "RdYlGn"),
+        ("flow_vps", 3600, "flow (veh/h)", "magma"),
+    ]
     for row, (name, scale, label, cmap) in zip(axes, specs):
         o, p = getattr(observed, name) * scale, getattr(predicted, name) * scale
         lo, hi = np.nanpercentile(o, [2, 98])

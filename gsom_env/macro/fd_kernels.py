@@ -32,12 +32,39 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-__all__ = ["GREENSHIELDS", "TRIANGULAR", "ARZ", "SCALED_GREENSHIELDS", "TABLE", "KIND_NAMES", "pack_params",
-           "a_speed", "a_rho_c", "a_vinv", "a_dq", "t_speed", "t_rho_c", "t_vinv", "t_dq", "fd_speed", "fd_flow", "fd_rho_c", "fd_vinv", "fd_dq", "fd_max_char_speed", "fd_speed_array"]
+__all__ = [
+    "GREENSHIELDS",
+    "TRIANGULAR",
+    "ARZ",
+    "SCALED_GREENSHIELDS",
+    "TABLE",
+    "KIND_NAMES",
+    "pack_params",
+    "a_speed",
+    "a_rho_c",
+    "a_vinv",
+    "a_dq",
+    "t_speed",
+    "t_rho_c",
+    "t_vinv",
+    "t_dq",
+    "fd_speed",
+    "fd_flow",
+    "fd_rho_c",
+    "fd_vinv",
+    "fd_dq",
+    "fd_max_char_speed",
+    "fd_speed_array",
+]
 
 GREENSHIELDS, TRIANGULAR, ARZ, SCALED_GREENSHIELDS, TABLE = 0, 1, 2, 3, 9
-KIND_NAMES = {GREENSHIELDS: "greenshields", TRIANGULAR: "triangular", ARZ: "arz",
-              SCALED_GREENSHIELDS: "scaled_greenshields", TABLE: "table"}
+KIND_NAMES = {
+    GREENSHIELDS: "greenshields",
+    TRIANGULAR: "triangular",
+    ARZ: "arz",
+    SCALED_GREENSHIELDS: "scaled_greenshields",
+    TABLE: "table",
+}
 _HEADER = 16
 
 

@@ -77,5 +77,7 @@ def interface_flux(flux_kind, kind, p, rho_l, w_l, rho_r, w_r):  # pragma: no co
     if s_r <= 0.0:
         return fr, yr * v_r
     inv = 1.0 / (s_r - s_l)
-    return ((s_r * fl - s_l * fr + s_l * s_r * (rho_r - rho_l)) * inv,
-            (s_r * yl * v_l - s_l * yr * v_r + s_l * s_r * (yr - yl)) * inv)
+    return (
+        (s_r * fl - s_l * fr + s_l * s_r * (rho_r - rho_l)) * inv,
+        (s_r * yl * v_l - s_l * yr * v_r + s_l * s_r * (yr - yl)) * inv,
+    )

@@ -57,8 +57,7 @@ def scored_cells(observed, rows=slice(1, None), *, min_speed_mps: float = MIN_SP
     return fast, int(occ.sum() - fast.sum())
 
 
-def field_errors(observed, predicted, rows=slice(1, None), *,
-                 min_speed_mps: float = MIN_SPEED_FOR_ERROR_MPS) -> dict:
+def field_errors(observed, predicted, rows=slice(1, None), *, min_speed_mps: float = MIN_SPEED_FOR_ERROR_MPS) -> dict:
     """Both metrics for density, speed and flow on the scored cells of ``rows``.
 
     Returns ``{"density": {"E_Y_pct", "rel_l2_pct"}, "speed": ..., "flow": ..., "cells",

@@ -24,8 +24,18 @@ import numpy as np
 
 from . import fd_kernels as K
 
-__all__ = ["ARZPressure", "ARZPressureBounds", "MacroModel", "arz_model", "calibrate_arz_pressure", "fit_arz_pressure",
-           "gsom_model", "lwr_model", "tabulate"]
+__all__ = [
+    "ARZPressure",
+    "ARZPressureBounds",
+    "MacroModel",
+    "arz_model",
+    "calibrate_arz_pressure",
+    "fit_arz_pressure",
+    "gsom_model",
+    "lwr_model",
+    "tabulate",
+]
+
 
 @dataclass(frozen=True)
 class MacroModel:
@@ -41,8 +51,14 @@ class MacroModel:
 
     @classmethod
     def make(cls, name, kind, family, rho_max_vpm, w_range, table=None, info=None) -> MacroModel:
-        return cls(name, kind, K.pack_params(kind, family, rho_max_vpm, table), float(rho_max_vpm),
-                   (float(w_range[0]), float(w_range[1])), info or {})
+        return cls(
+            name,
+            kind,
+            K.pack_params(kind, family, rho_max_vpm, table),
+            float(rho_max_vpm),
+            (float(w_range[0]), float(w_range[1])),
+            info or {},
+        )
 
     def speed(self, rho, w=0.0) -> np.ndarray:
         rho = np.asarray(rho, dtype=np.float64)
@@ -90,9 +106,14 @@ def tabulate(fd, rho_max_vpm: float, w_range, n_rho: int = 401, n_w: int = 101, 
     approx = K.fd_speed_array(K.TABLE, K.pack_params(K.TABLE, (), rho_max_vpm, (tr, tw, tv, trc)), pr, pw)
     err = np.abs(approx - exact)
     scale = max(float(np.max(tv)), 1e-12)
-    report = {"n_rho": n_rho, "n_w": int(tw.size), "max_abs_error_mps": float(err.max()),
-              "max_monotonicity_fix_mps": monotone_fix,
-              "rms_error_mps": float(np.sqrt(np.mean(err**2))), "max_rel_error": float(err.max() / scale)}
+    report = {
+        "n_rho": n_rho,
+        "n_w": int(tw.size),
+        "max_abs_error_mps": float(err.max()),
+        "max_monotonicity_fix_mps": monotone_fix,
+        "rms_error_mps": float(np.sqrt(np.mean(err**2))),
+        "max_rel_error": float(err.max() / scale),
+    }
     return (tr, tw, np.ascontiguousarray(tv), trc), report
 
 
@@ -118,8 +139,9 @@ def lwr_model(fd, *, rho_max_vpm: float | None = None, n_rho: int = 2001) -> Mac
     return MacroModel.make("lwr", K.TABLE, (), rho_max, (0.0, 0.0), table, {"tabulation": rep})
 
 
-def gsom_model(fd, *, rho_max_vpm: float | None = None, w_range=None, n_rho: int = 401, n_w: int = 101,
-               tabulate_fd: bool = True) -> MacroModel:
+def gsom_model(
+    fd, *, rho_max_vpm: float | None = None, w_range=None, n_rho: int = 401, n_w: int = 101, tabulate_fd: bool = True
+) -> MacroModel:
     """GSOM from a two-input V(rho, w). Neural FDs are tabulated (the only route for them in the
     compiled solver); ``w_range`` defaults to the FD's omega range (what it was fitted on)."""
     if getattr(fd, "inputs", 1) != 2:
@@ -139,8 +161,14 @@ def arz_model(pressure: ARZPressure, w_range, *, rho_max_vpm: float | None = Non
     """ARZ as GSOM with V = (w - p(rho))+; rho_max defaults to the jam density of the largest w."""
     lo, hi = (float(x) for x in w_range)
     rho_max = float(rho_max_vpm or pressure.rho_m_vpm * (max(hi, 1e-9) / pressure.v_ref_mps) ** (1 / pressure.gamma))
-    return MacroModel.make("arz", K.ARZ, (pressure.v_ref_mps, pressure.rho_m_vpm, pressure.gamma), rho_max,
-                           (lo, hi), info={"pressure": dict(pressure.__dict__)})
+    return MacroModel.make(
+        "arz",
+        K.ARZ,
+        (pressure.v_ref_mps, pressure.rho_m_vpm, pressure.gamma),
+        rho_max,
+        (lo, hi),
+        info={"pressure": dict(pressure.__dict__)},
+    )
 
 
 @dataclass(frozen=True)
@@ -191,14 +219,20 @@ def fit_arz_pressure(rho_vpm, speed_mps, bounds: ARZPressureBounds | None = None
     z, rmse = solve(lb, ub)
     wide, wide_rmse = solve([0.5 * v_top, rho_top * 1.001, 0.05], [10.0 * v_top, rho_top * 50.0, 10.0])
     names = ("v_ref_mps", "rho_m_vpm", "gamma")
-    active = [f"{n} {'lower' if abs(x - lo) <= 1e-6 * max(abs(lo), 1e-9) else 'upper'}"
-              for n, x, lo, hi in zip(names, z, lb, ub)
-              if abs(x - lo) <= 1e-6 * max(abs(lo), 1e-9) or abs(x - hi) <= 1e-6 * max(abs(hi), 1e-9)]
+    active = [
+        f"{n} {'lower' if abs(x - lo) <= 1e-6 * max(abs(lo), 1e-9) else 'upper'}"
+        for n, x, lo, hi in zip(names, z, lb, ub)
+        if abs(x - lo) <= 1e-6 * max(abs(lo), 1e-9) or abs(x - hi) <= 1e-6 * max(abs(hi), 1e-9)
+    ]
     pres = ARZPressure(float(z[0]), float(z[1]), float(z[2]))
-    report = {**dict(zip(names, map(float, z))), "rms_residual_mps": rmse, "cells": int(rho.size),
-              "bounds": {"lower": dict(zip(names, map(float, lb))), "upper": dict(zip(names, map(float, ub)))},
-              "active_bounds": active,
-              "unbounded": {**dict(zip(names, map(float, wide))), "rms_residual_mps": wide_rmse}}
+    report = {
+        **dict(zip(names, map(float, z))),
+        "rms_residual_mps": rmse,
+        "cells": int(rho.size),
+        "bounds": {"lower": dict(zip(names, map(float, lb))), "upper": dict(zip(names, map(float, ub)))},
+        "active_bounds": active,
+        "unbounded": {**dict(zip(names, map(float, wide))), "rms_residual_mps": wide_rmse},
+    }
     return pres, report
 
 

@@ -39,8 +39,9 @@ class CFLViolation(ValueError):
 
 
 @njit(cache=True, error_model="numpy")
-def _run(rho, y, w, dx, t0, stops, cfl, dt_fixed, flux_kind, kind, p, vacuum, acc_rho, acc_q, snap_rho, snap_y,
-         max_steps):  # pragma: no cover - compiled
+def _run(
+    rho, y, w, dx, t0, stops, cfl, dt_fixed, flux_kind, kind, p, vacuum, acc_rho, acc_q, snap_rho, snap_y, max_steps
+):  # pragma: no cover - compiled
     n = rho.size
     F = np.empty(n)
     G = np.empty(n)
@@ -130,8 +131,11 @@ class MacroRun:
     @property
     def mean_speed_mps(self) -> np.ndarray:
         with np.errstate(invalid="ignore", divide="ignore"):
-            return np.where(self.mean_rho_vpm > 0, self.mean_flow_vps / np.where(self.mean_rho_vpm > 0,
-                                                                                 self.mean_rho_vpm, 1.0), np.nan)
+            return np.where(
+                self.mean_rho_vpm > 0,
+                self.mean_flow_vps / np.where(self.mean_rho_vpm > 0, self.mean_rho_vpm, 1.0),
+                np.nan,
+            )
 
 
 class GSOMSolver:
@@ -145,8 +149,9 @@ class GSOMSolver:
         vacuum_vpm: below this density a cell keeps its previous w.
     """
 
-    def __init__(self, model: MacroModel, dx_m: float, *, flux: str = "godunov", cfl: float = 0.9,
-                 vacuum_vpm: float = 1e-9):
+    def __init__(
+        self, model: MacroModel, dx_m: float, *, flux: str = "godunov", cfl: float = 0.9, vacuum_vpm: float = 1e-9
+    ):
         if flux not in FLUXES:
             raise ValueError(f"unknown flux {flux!r}; use one of {list(FLUXES)}")
         if not 0 < cfl <= 1:
@@ -155,8 +160,9 @@ class GSOMSolver:
             raise ValueError(f"dx_m must be > 0, got {dx_m}")
         self.model, self.dx_m, self.flux, self.cfl, self.vacuum_vpm = model, float(dx_m), flux, float(cfl), vacuum_vpm
 
-    def run(self, rho0_vpm, omega0, times_s, *, t0_s: float = 0.0, dt_s: float | None = None,
-            max_steps: int = 100_000_000) -> MacroRun:
+    def run(
+        self, rho0_vpm, omega0, times_s, *, t0_s: float = 0.0, dt_s: float | None = None, max_steps: int = 100_000_000
+    ) -> MacroRun:
         """Integrate from ``t0_s`` through the increasing output ``times_s``.
 
         ``omega0`` is clipped to the model's omega range (the range its FD was fitted on).
@@ -178,14 +184,32 @@ class GSOMSolver:
         S, N = stops.size, rho.size
         acc_rho, acc_q = np.zeros((S, N)), np.zeros((S, N))
         snap_rho, snap_y = np.empty((S, N)), np.empty((S, N))
-        steps, dt_info = _run(rho, y, w, self.dx_m, float(t0_s), stops, self.cfl, float(dt_s or 0.0),
-                              FLUXES[self.flux], m.kind, m.params, self.vacuum_vpm, acc_rho, acc_q, snap_rho, snap_y,
-                              int(max_steps))
+        steps, dt_info = _run(
+            rho,
+            y,
+            w,
+            self.dx_m,
+            float(t0_s),
+            stops,
+            self.cfl,
+            float(dt_s or 0.0),
+            FLUXES[self.flux],
+            m.kind,
+            m.params,
+            self.vacuum_vpm,
+            acc_rho,
+            acc_q,
+            snap_rho,
+            snap_y,
+            int(max_steps),
+        )
         if steps < 0:
             raise CFLViolation(
                 f"dt_s={dt_s} s breaks the CFL condition at step {-steps}: the largest characteristic speed allows "
                 f"at most dt = dx / max speed = {dt_info:.6g} s on dx = {self.dx_m} m; use a smaller dt_s or let the "
-                "solver choose (dt_s=None)")
+                "solver choose (dt_s=None)"
+            )
         spans = np.diff(np.concatenate([[t0_s], stops]))
-        return MacroRun(stops, snap_rho, snap_y, acc_rho / spans[:, None], acc_q / spans[:, None], int(steps),
-                        self.dx_m)
+        return MacroRun(
+            stops, snap_rho, snap_y, acc_rho / spans[:, None], acc_q / spans[:, None], int(steps), self.dx_m
+        )

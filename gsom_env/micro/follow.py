@@ -25,9 +25,26 @@ def _follow_kernel(params, x0, v0, xl, vl, ll, n, dt, x_out, v_out):  # pragma: 
         v_out[m, 0] = v
         for j in range(1, x_out.shape[1]):
             if j < n[m]:
-                x, v, a = advance_vehicle(x, v, xl[m, j - 1], vl[m, j - 1], ll[m], params[m, 2], 1.0 / params[m, 3],
-                                          params[m, 4], 1.0 / params[m, 0], params[m, 1], 0.0, 0.0, False, -np.inf,
-                                          np.inf, dt[m], False, False)
+                x, v, a = advance_vehicle(
+                    x,
+                    v,
+                    xl[m, j - 1],
+                    vl[m, j - 1],
+                    ll[m],
+                    params[m, 2],
+                    1.0 / params[m, 3],
+                    params[m, 4],
+                    1.0 / params[m, 0],
+                    params[m, 1],
+                    0.0,
+                    0.0,
+                    False,
+                    -np.inf,
+                    np.inf,
+                    dt[m],
+                    False,
+                    False,
+                )
             x_out[m, j] = x
             v_out[m, j] = v
 

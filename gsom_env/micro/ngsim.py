@@ -24,8 +24,23 @@ __all__ = ["NGSIM_COLUMNS", "FT_TO_M", "import_ngsim", "ngsim_frame_to_table"]
 
 FT_TO_M = 0.3048
 NGSIM_COLUMNS = (
-    "Vehicle_ID", "Frame_ID", "Total_Frames", "Global_Time", "Local_X", "Local_Y", "Global_X", "Global_Y",
-    "v_Length", "v_Width", "v_Class", "v_Vel", "v_Acc", "Lane_ID", "Preceding", "Following", "Space_Headway",
+    "Vehicle_ID",
+    "Frame_ID",
+    "Total_Frames",
+    "Global_Time",
+    "Local_X",
+    "Local_Y",
+    "Global_X",
+    "Global_Y",
+    "v_Length",
+    "v_Width",
+    "v_Class",
+    "v_Vel",
+    "v_Acc",
+    "Lane_ID",
+    "Preceding",
+    "Following",
+    "Space_Headway",
     "Time_Headway",
 )
 
@@ -37,12 +52,14 @@ def ngsim_frame_to_table(raw: pd.DataFrame, frame_s: float = 0.1) -> tuple[pd.Da
     if missing:
         raise ValueError(f"NGSIM data lacks column(s) {missing}; expected the NGSIM layout {list(NGSIM_COLUMNS)}")
     notes = []
-    out = pd.DataFrame({
-        "vehicle_id": raw["Vehicle_ID"].astype(np.int64),
-        "time_s": raw["Frame_ID"].to_numpy(np.float64) * frame_s,
-        "position_m": raw["Local_Y"].to_numpy(np.float64) * FT_TO_M,
-        "speed_mps": raw["v_Vel"].to_numpy(np.float64) * FT_TO_M,
-    })
+    out = pd.DataFrame(
+        {
+            "vehicle_id": raw["Vehicle_ID"].astype(np.int64),
+            "time_s": raw["Frame_ID"].to_numpy(np.float64) * frame_s,
+            "position_m": raw["Local_Y"].to_numpy(np.float64) * FT_TO_M,
+            "speed_mps": raw["v_Vel"].to_numpy(np.float64) * FT_TO_M,
+        }
+    )
     if "v_Acc" in raw:
         out["accel_mps2"] = raw["v_Acc"].to_numpy(np.float64) * FT_TO_M
     if "Lane_ID" in raw:
@@ -59,8 +76,9 @@ def ngsim_frame_to_table(raw: pd.DataFrame, frame_s: float = 0.1) -> tuple[pd.Da
     return out, notes
 
 
-def import_ngsim(path, *, frame_s: float = 0.1, drop_bad: bool = False, allow_overlap: bool | None = None,
-                 check_units: bool = True) -> tuple[pd.DataFrame, ValidationReport]:
+def import_ngsim(
+    path, *, frame_s: float = 0.1, drop_bad: bool = False, allow_overlap: bool | None = None, check_units: bool = True
+) -> tuple[pd.DataFrame, ValidationReport]:
     """Read an NGSIM file (``.mat`` with a ``data`` array, or CSV/TXT with NGSIM headers).
 
     Returns the validated SI trajectory table and the validation report (with conversion notes).

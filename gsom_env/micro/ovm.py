@@ -116,11 +116,13 @@ def v_opt_scalar(gap_m, s0_m, inv_time_gap, v_free_mps):  # pragma: no cover - c
 
 
 @njit(cache=True, inline="always")
-def ovm_accel_scalar(gap_m, speed_mps, leader_speed_mps, s0_m, inv_time_gap, v_free_mps, inv_tau,
-                     beta_per_s):  # pragma: no cover - compiled
+def ovm_accel_scalar(
+    gap_m, speed_mps, leader_speed_mps, s0_m, inv_time_gap, v_free_mps, inv_tau, beta_per_s
+):  # pragma: no cover - compiled
     """dv/dt = (V_opt(s) - v) / tau + beta (v_leader - v) (m/s^2) for one vehicle."""
-    return ((v_opt_scalar(gap_m, s0_m, inv_time_gap, v_free_mps) - speed_mps) * inv_tau
-            + beta_per_s * (leader_speed_mps - speed_mps))
+    return (v_opt_scalar(gap_m, s0_m, inv_time_gap, v_free_mps) - speed_mps) * inv_tau + beta_per_s * (
+        leader_speed_mps - speed_mps
+    )
 
 
 @njit(cache=True, inline="always")

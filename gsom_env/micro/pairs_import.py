@@ -71,13 +71,16 @@ class ColumnMap:
     leader_length: str | None = None
     run: str | None = None
 
-    DEFAULTS = {"time": ("t", "time", "time_s", "Time"), "x_follower": ("x_follower", "x_f", "follower_x"),
-                "v_follower": ("v_follower", "v_f", "follower_speed", "speed_follower"),
-                "x_leader": ("x_leader", "x_l", "leader_x"),
-                "v_leader": ("v_leader", "v_l", "leader_speed", "speed_leader"),
-                "spacing": ("spacing", "gap", "space_gap", "space_headway"),
-                "leader_length": ("leader_length", "l_leader", "leader_length_m"),
-                "run": ("run", "run_id", "episode", "pair_id")}
+    DEFAULTS = {
+        "time": ("t", "time", "time_s", "Time"),
+        "x_follower": ("x_follower", "x_f", "follower_x"),
+        "v_follower": ("v_follower", "v_f", "follower_speed", "speed_follower"),
+        "x_leader": ("x_leader", "x_l", "leader_x"),
+        "v_leader": ("v_leader", "v_l", "leader_speed", "speed_leader"),
+        "spacing": ("spacing", "gap", "space_gap", "space_headway"),
+        "leader_length": ("leader_length", "l_leader", "leader_length_m"),
+        "run": ("run", "run_id", "episode", "pair_id"),
+    }
 
     def resolve(self, available) -> dict[str, str | None]:
         """Signal -> column for the names in ``available``; a name given explicitly must exist."""
@@ -87,8 +90,7 @@ class ColumnMap:
             given = getattr(self, f.name)
             if given is not None:
                 if given not in avail:
-                    raise FileFormatError(f"column {given!r} (given for {f.name}) is not in the file; columns: "
-                                          f"{avail}")
+                    raise FileFormatError(f"column {given!r} (given for {f.name}) is not in the file; columns: {avail}")
                 out[f.name] = given
             else:
                 out[f.name] = next((c for c in self.DEFAULTS[f.name] if c in avail), None)
@@ -112,8 +114,11 @@ def read_pairs_file(path) -> pd.DataFrame:
 def _wide_to_long(raw: pd.DataFrame, cols: ColumnMap, sep: str) -> tuple[pd.DataFrame, ColumnMap]:
     """Columns ``<signal><sep><run>`` -> long rows with a ``run`` column."""
     time_col = cols.resolve(raw.columns)["time"]
-    known = {s: (getattr(cols, s),) if getattr(cols, s) else ColumnMap.DEFAULTS[s]
-             for s in SIGNALS if s not in ("time", "run")}
+    known = {
+        s: (getattr(cols, s),) if getattr(cols, s) else ColumnMap.DEFAULTS[s]
+        for s in SIGNALS
+        if s not in ("time", "run")
+    }
     per_run: dict[str, dict[str, str]] = {}
     for c in raw.columns:
         if c == time_col or sep not in str(c):
@@ -123,8 +128,9 @@ def _wide_to_long(raw: pd.DataFrame, cols: ColumnMap, sep: str) -> tuple[pd.Data
             if sig in names:
                 per_run.setdefault(run, {})[s] = c
     if not per_run:
-        raise FileFormatError(f"wide layout: no column named <signal>{sep}<run> (e.g. 'v_follower{sep}1'); columns: "
-                              f"{list(raw.columns)}")
+        raise FileFormatError(
+            f"wide layout: no column named <signal>{sep}<run> (e.g. 'v_follower{sep}1'); columns: {list(raw.columns)}"
+        )
     frames = []
     for run, m in per_run.items():
         part = pd.DataFrame({s: pd.to_numeric(raw[c], errors="coerce") for s, c in m.items()})
@@ -134,8 +140,9 @@ def _wide_to_long(raw: pd.DataFrame, cols: ColumnMap, sep: str) -> tuple[pd.Data
         part["run"] = run
         frames.append(part)
     long = pd.concat(frames, ignore_index=True)
-    return long, ColumnMap(time="time" if time_col is not None else None, run="run",
-                           **{s: s for s in known if s in long})
+    return long, ColumnMap(
+        time="time" if time_col is not None else None, run="run", **{s: s for s in known if s in long}
+    )
 
 
 def _positions(g: pd.DataFrame, c: dict, spacing: str, l_lead: np.ndarray, t: np.ndarray, notes: set):
@@ -144,8 +151,10 @@ def _positions(g: pd.DataFrame, c: dict, spacing: str, l_lead: np.ndarray, t: np
         notes.add("positions as given")
         return g[c["x_follower"]].to_numpy(float), g[c["x_leader"]].to_numpy(float), vf, vl
     if not c["spacing"]:
-        raise GsomError("the file has neither both positions (x_follower, x_leader) nor a gap column (spacing); "
-                        "give --spacing-col or --follower-x-col and --leader-x-col")
+        raise GsomError(
+            "the file has neither both positions (x_follower, x_leader) nor a gap column (spacing); "
+            "give --spacing-col or --follower-x-col and --leader-x-col"
+        )
     if c["x_follower"]:
         xf = g[c["x_follower"]].to_numpy(float)
     else:
@@ -159,11 +168,21 @@ def _positions(g: pd.DataFrame, c: dict, spacing: str, l_lead: np.ndarray, t: np
     return xf, xf + gap, vf, vl
 
 
-def pairs_to_table(raw: pd.DataFrame, *, layout: str = "long", columns: ColumnMap | None = None,
-                   units: str = "m", spacing: str = "net", dt_s: float | None = None,
-                   leader_length_m: float = DEFAULT_LENGTH_M, follower_length_m: float = DEFAULT_LENGTH_M,
-                   follower_type: str | None = None, leader_type: str | None = None, default_run: str = "pair",
-                   sep: str = "_") -> tuple[pd.DataFrame, list[str]]:
+def pairs_to_table(
+    raw: pd.DataFrame,
+    *,
+    layout: str = "long",
+    columns: ColumnMap | None = None,
+    units: str = "m",
+    spacing: str = "net",
+    dt_s: float | None = None,
+    leader_length_m: float = DEFAULT_LENGTH_M,
+    follower_length_m: float = DEFAULT_LENGTH_M,
+    follower_type: str | None = None,
+    leader_type: str | None = None,
+    default_run: str = "pair",
+    sep: str = "_",
+) -> tuple[pd.DataFrame, list[str]]:
     """The (unvalidated) trajectory table of leader-follower data, and notes on what was assumed."""
     from ..validate import number
 
@@ -172,8 +191,10 @@ def pairs_to_table(raw: pd.DataFrame, *, layout: str = "long", columns: ColumnMa
     if units not in ("m", "ft"):
         raise GsomError(f"units {units!r}: use 'm' (SI) or 'ft' (feet, ft/s)")
     if spacing not in ("front", "net"):
-        raise GsomError(f"spacing {spacing!r}: use 'net' (leader rear bumper to follower front bumper) or 'front' "
-                        "(front bumper to front bumper)")
+        raise GsomError(
+            f"spacing {spacing!r}: use 'net' (leader rear bumper to follower front bumper) or 'front' "
+            "(front bumper to front bumper)"
+        )
     number(leader_length_m, "leader_length_m", lo=0, hi=50)
     number(follower_length_m, "follower_length_m", lo=0, hi=50)
     if dt_s is not None:
@@ -184,11 +205,15 @@ def pairs_to_table(raw: pd.DataFrame, *, layout: str = "long", columns: ColumnMa
     c = cols.resolve(raw.columns)
     missing = [s for s in ("v_follower", "v_leader") if c[s] is None]
     if missing:
-        raise FileFormatError(f"no column for {missing}; name them with --{missing[0].replace('_', '-')}-col (tried "
-                              f"{[n for s in missing for n in ColumnMap.DEFAULTS[s]]}); columns: {list(raw.columns)}")
+        raise FileFormatError(
+            f"no column for {missing}; name them with --{missing[0].replace('_', '-')}-col (tried "
+            f"{[n for s in missing for n in ColumnMap.DEFAULTS[s]]}); columns: {list(raw.columns)}"
+        )
     if c["time"] is None and dt_s is None:
-        raise GsomError("the file has no time column (tried t, time, time_s): give the sampling interval with "
-                        "--dt-s, or name the column with --time-col")
+        raise GsomError(
+            "the file has no time column (tried t, time, time_s): give the sampling interval with "
+            "--dt-s, or name the column with --time-col"
+        )
     for s in ("time", "x_follower", "v_follower", "x_leader", "v_leader", "spacing", "leader_length"):
         col = c[s]
         if col is not None:
@@ -210,41 +235,92 @@ def pairs_to_table(raw: pd.DataFrame, *, layout: str = "long", columns: ColumnMa
             if dt_s is not None and t.size > 1:
                 med = float(np.median(np.diff(t)))
                 if abs(med - dt_s) > 0.01 * dt_s:
-                    raise GsomError(f"run {run!r}: --dt-s {dt_s} disagrees with the time column {c['time']!r} (median "
-                                    f"interval {med:.6g} s); drop --dt-s or fix it")
+                    raise GsomError(
+                        f"run {run!r}: --dt-s {dt_s} disagrees with the time column {c['time']!r} (median "
+                        f"interval {med:.6g} s); drop --dt-s or fix it"
+                    )
         else:
             assert dt_s is not None  # no time column: dt_s was required above
             t = np.arange(len(g)) * float(dt_s)
             notes.add(f"time = row number x {dt_s} s")
-        l_lead = (g[c["leader_length"]].to_numpy(float) * scale if c["leader_length"]
-                  else np.full(len(g), float(leader_length_m)))
+        l_lead = (
+            g[c["leader_length"]].to_numpy(float) * scale
+            if c["leader_length"]
+            else np.full(len(g), float(leader_length_m))
+        )
         xf, xl, vf, vl = _positions(g, c, spacing, l_lead / scale, t, notes)
         xf, xl, vf, vl = xf * scale, xl * scale, vf * scale, vl * scale
         if spacing == "front" and not (c["x_follower"] and c["x_leader"]):
             notes.add(f"OVM gap = front-to-front gap - leader length ({leader_length_m:g} m unless a column gives it)")
-        frames.append(pd.DataFrame({"vehicle_id": f"{run}/follower", "time_s": t, "position_m": xf, "speed_mps": vf,
-                                    "length_m": float(follower_length_m), "leader_id": f"{run}/leader",
-                                    "vehicle_type": follower_type, "run_id": run}))
-        frames.append(pd.DataFrame({"vehicle_id": f"{run}/leader", "time_s": t, "position_m": xl, "speed_mps": vl,
-                                    "length_m": l_lead, "leader_id": None, "vehicle_type": leader_type,
-                                    "run_id": run}))
+        frames.append(
+            pd.DataFrame(
+                {
+                    "vehicle_id": f"{run}/follower",
+                    "time_s": t,
+                    "position_m": xf,
+                    "speed_mps": vf,
+                    "length_m": float(follower_length_m),
+                    "leader_id": f"{run}/leader",
+                    "vehicle_type": follower_type,
+                    "run_id": run,
+                }
+            )
+        )
+        frames.append(
+            pd.DataFrame(
+                {
+                    "vehicle_id": f"{run}/leader",
+                    "time_s": t,
+                    "position_m": xl,
+                    "speed_mps": vl,
+                    "length_m": l_lead,
+                    "leader_id": None,
+                    "vehicle_type": leader_type,
+                    "run_id": run,
+                }
+            )
+        )
     table = pd.concat(frames, ignore_index=True)
     return table, sorted(notes)
 
 
-def import_pairs(path, *, layout: str = "long", columns: ColumnMap | None = None, units: str = "m",
-                 spacing: str = "net", dt_s: float | None = None, leader_length_m: float = DEFAULT_LENGTH_M,
-                 follower_length_m: float = DEFAULT_LENGTH_M, follower_type: str | None = None,
-                 leader_type: str | None = None, sep: str = "_", drop_bad: bool = False, check_units: bool = True,
-                 allow_overlap: bool = False, allow_jumps: bool = False) -> tuple[pd.DataFrame, ValidationReport]:
+def import_pairs(
+    path,
+    *,
+    layout: str = "long",
+    columns: ColumnMap | None = None,
+    units: str = "m",
+    spacing: str = "net",
+    dt_s: float | None = None,
+    leader_length_m: float = DEFAULT_LENGTH_M,
+    follower_length_m: float = DEFAULT_LENGTH_M,
+    follower_type: str | None = None,
+    leader_type: str | None = None,
+    sep: str = "_",
+    drop_bad: bool = False,
+    check_units: bool = True,
+    allow_overlap: bool = False,
+    allow_jumps: bool = False,
+) -> tuple[pd.DataFrame, ValidationReport]:
     """Read a leader-follower file (module doc) and return the validated trajectory table and report."""
     raw = read_pairs_file(path)
-    table, notes = pairs_to_table(raw, layout=layout, columns=columns, units=units, spacing=spacing, dt_s=dt_s,
-                                  leader_length_m=leader_length_m, follower_length_m=follower_length_m,
-                                  follower_type=follower_type, leader_type=leader_type,
-                                  default_run=Path(path).name.split(".")[0], sep=sep)
-    table, report = validate_trajectory(table, drop_bad=drop_bad, check_units=check_units,
-                                        allow_overlap=allow_overlap, allow_jumps=allow_jumps)
+    table, notes = pairs_to_table(
+        raw,
+        layout=layout,
+        columns=columns,
+        units=units,
+        spacing=spacing,
+        dt_s=dt_s,
+        leader_length_m=leader_length_m,
+        follower_length_m=follower_length_m,
+        follower_type=follower_type,
+        leader_type=leader_type,
+        default_run=Path(path).name.split(".")[0],
+        sep=sep,
+    )
+    table, report = validate_trajectory(
+        table, drop_bad=drop_bad, check_units=check_units, allow_overlap=allow_overlap, allow_jumps=allow_jumps
+    )
     report.notes.extend(notes)
     report.notes.append(f"{table['run_id'].nunique()} runs (pairs)")
     return table, report

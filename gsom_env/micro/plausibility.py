@@ -31,8 +31,15 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
-__all__ = ["MAX_LENGTH_M", "MAX_SPEED_MPS", "MIN_INTERVALS", "OVERLAP_TOL_M", "UNIT_RATIOS", "check_plausibility",
-           "id_keys"]
+__all__ = [
+    "MAX_LENGTH_M",
+    "MAX_SPEED_MPS",
+    "MIN_INTERVALS",
+    "OVERLAP_TOL_M",
+    "UNIT_RATIOS",
+    "check_plausibility",
+    "id_keys",
+]
 
 MAX_SPEED_MPS = 90.0
 MAX_LENGTH_M = 30.0
@@ -45,10 +52,15 @@ UNIT_RATIOS = (
     (3.6, "speed_mps looks like km/h: divide it by 3.6"),
     (1 / 0.3048, "speed_mps looks like ft/s while position_m is in metres: multiply speed_mps by 0.3048"),
     (1 / 0.44704, "speed_mps looks like mph: multiply it by 0.44704"),
-    (0.3048, "position_m looks like feet: multiply position_m (and length_m) by 0.3048, or import the file with "
-             "`gsom-env import-pairs --units ft` / `gsom-env import-ngsim`"),
-    (0.3048 / 0.44704, "speed_mps looks like mph with position_m in feet: multiply "
-                                                       "speed_mps by 0.44704 and position_m by 0.3048"),
+    (
+        0.3048,
+        "position_m looks like feet: multiply position_m (and length_m) by 0.3048, or import the file with "
+        "`gsom-env import-pairs --units ft` / `gsom-env import-ngsim`",
+    ),
+    (
+        0.3048 / 0.44704,
+        "speed_mps looks like mph with position_m in feet: multiply speed_mps by 0.44704 and position_m by 0.3048",
+    ),
     (10.0, "time_s looks like 0.1-s frames (NGSIM Frame_ID): multiply it by 0.1"),
     (1000.0, "time_s looks like milliseconds (divide it by 1000), or position_m like km (multiply it by 1000)"),
     (1 / 60.0, "time_s looks like minutes: multiply it by 60"),
@@ -64,8 +76,10 @@ def _row(df: pd.DataFrame, pos: int) -> str:
 
 def _guess(ratio: float) -> str:
     if not ratio > 0:
-        return ("speed_mps is zero or of the opposite sign while position_m changes: give the measured speeds (m/s, "
-                "positive in the direction positions increase)")
+        return (
+            "speed_mps is zero or of the opposite sign while position_m changes: give the measured speeds (m/s, "
+            "positive in the direction positions increase)"
+        )
     best = min(UNIT_RATIOS, key=lambda c: abs(np.log(ratio / c[0])))
     if abs(np.log(ratio / best[0])) < np.log(1.1):
         return best[1]
@@ -74,7 +88,7 @@ def _guess(ratio: float) -> str:
 
 def _intervals(df: pd.DataFrame, ring_length_m):
     """Consecutive-sample differences within each vehicle (and run)."""
-    same = (df["vehicle_id"].to_numpy()[1:] == df["vehicle_id"].to_numpy()[:-1])
+    same = df["vehicle_id"].to_numpy()[1:] == df["vehicle_id"].to_numpy()[:-1]
     if "run_id" in df:
         same &= df["run_id"].to_numpy()[1:] == df["run_id"].to_numpy()[:-1]
     x = df["position_m"].to_numpy()
@@ -116,7 +130,8 @@ def _check_magnitudes(df: pd.DataFrame, TrajectoryError, report) -> None:
         raise TrajectoryError(
             f"{_row(df, pos)}: speed_mps = {df['speed_mps'].iloc[pos]:.4g} m/s is faster than any road vehicle "
             f"(> {MAX_SPEED_MPS:.0f} m/s = {3.6 * MAX_SPEED_MPS:.0f} km/h); convert it to m/s (km/h: divide by 3.6, "
-            "ft/s: multiply by 0.3048), or pass check_units=False (--no-check-units)")
+            "ft/s: multiply by 0.3048), or pass check_units=False (--no-check-units)"
+        )
     if "length_m" in df:
         ln = df["length_m"].to_numpy()
         if ln.size and np.nanmax(ln) > MAX_LENGTH_M:
@@ -124,7 +139,8 @@ def _check_magnitudes(df: pd.DataFrame, TrajectoryError, report) -> None:
             raise TrajectoryError(
                 f"{_row(df, pos)}: length_m = {ln[pos]:.4g} m is longer than any road vehicle "
                 f"(> {MAX_LENGTH_M:.0f} m); "
-                "convert it to metres (feet: multiply by 0.3048), or pass check_units=False (--no-check-units)")
+                "convert it to metres (feet: multiply by 0.3048), or pass check_units=False (--no-check-units)"
+            )
     if "accel_mps2" in df:
         a = np.abs(df["accel_mps2"].to_numpy())
         n_big = int(np.sum(a > MAX_ACCEL_NOTE_MPS2))
@@ -143,7 +159,8 @@ def _check_jumps(df: pd.DataFrame, same, dx, dt, vm, TrajectoryError) -> None:
         f"{vm[i]:.3g} m/s ({int(jump.sum())} such jumps in {len(set(n_veh.tolist()))} vehicles): positions look "
         "wrapped "
         f"around a ring of about {-dx[i] + vm[i] * dt[i]:.0f} m; give the ring length (ring_length_m=, "
-        "--ring-length-m), or unwrap the positions; pass allow_jumps=True (--allow-jumps) if the jumps are real")
+        "--ring-length-m), or unwrap the positions; pass allow_jumps=True (--allow-jumps) if the jumps are real"
+    )
 
 
 def id_keys(s: pd.Series) -> np.ndarray:
@@ -221,11 +238,13 @@ def _check_overlap(df: pd.DataFrame, ring_length_m, TrajectoryError, allow: bool
         f"(leader from {how}): gap = x_leader - x - length_leader = {gap[k]:.2f} m ({int(bad.sum())} overlapping "
         f"samples, {n_f} vehicles). Check that position_m is the front bumper in the driving direction and length_m "
         "the vehicle length (0 for net-gap data), add lane_id or leader_id if the vehicles are in different lanes, "
-        "add run_id if they are from different runs, or pass allow_overlap=True (--allow-overlap) to keep them")
+        "add run_id if they are from different runs, or pass allow_overlap=True (--allow-overlap) to keep them"
+    )
 
 
-def check_plausibility(df: pd.DataFrame, *, ring_length_m, check_units: bool, allow_overlap: bool,
-                       allow_jumps: bool, report, error) -> None:
+def check_plausibility(
+    df: pd.DataFrame, *, ring_length_m, check_units: bool, allow_overlap: bool, allow_jumps: bool, report, error
+) -> None:
     """Run the checks of the module doc on ``df`` (validated, sorted by vehicle and time)."""
     same, dx, dt, vm = _intervals(df, ring_length_m)
     if check_units:  # the ratio first: it names the unit, where a magnitude only says "too fast"

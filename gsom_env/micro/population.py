@@ -55,8 +55,9 @@ class DriverDistribution:
     table: pd.DataFrame | None = None
 
     @classmethod
-    def from_drivers_table(cls, drivers: pd.DataFrame, *, accel_noise_mps2=(0.05, 0.3),
-                           vehicle_type: str | None = "HV") -> DriverDistribution:
+    def from_drivers_table(
+        cls, drivers: pd.DataFrame, *, accel_noise_mps2=(0.05, 0.3), vehicle_type: str | None = "HV"
+    ) -> DriverDistribution:
         """Resample calibrated drivers (``gsom-env attributes`` output, rows with status ok)."""
         d = drivers
         if "status" in d:
@@ -79,15 +80,25 @@ class DriverDistribution:
         if self.table is not None:
             rows = self.table.iloc[rng.integers(0, len(self.table), size=int(np.prod(shape)))]
             get = lambda c: rows[c].to_numpy(float).reshape(shape)  # noqa: E731
-            p = OVMParams.of(tau_s=np.maximum(get("tau_s"), 0.1), beta_per_s=get("beta_per_s"), s0_m=get("s0_m"),
-                             time_gap_s=np.maximum(get("T_s"), 0.05), v_free_mps=get("v_free_mps"),
-                             length_m=np.full(shape, 5.0))
+            p = OVMParams.of(
+                tau_s=np.maximum(get("tau_s"), 0.1),
+                beta_per_s=get("beta_per_s"),
+                s0_m=get("s0_m"),
+                time_gap_s=np.maximum(get("T_s"), 0.05),
+                v_free_mps=get("v_free_mps"),
+                length_m=np.full(shape, 5.0),
+            )
             return DriverSample(p, noise)
 
         def draw(r: tuple[float, float]) -> np.ndarray:
             return rng.uniform(*r, size=shape)
 
-        p = OVMParams.of(tau_s=draw(self.tau_s), beta_per_s=draw(self.beta_per_s), s0_m=draw(self.s0_m),
-                         time_gap_s=draw(self.time_gap_s), v_free_mps=draw(self.v_free_mps),
-                         length_m=draw(self.length_m))
+        p = OVMParams.of(
+            tau_s=draw(self.tau_s),
+            beta_per_s=draw(self.beta_per_s),
+            s0_m=draw(self.s0_m),
+            time_gap_s=draw(self.time_gap_s),
+            v_free_mps=draw(self.v_free_mps),
+            length_m=draw(self.length_m),
+        )
         return DriverSample(p, noise)

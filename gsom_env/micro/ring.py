@@ -34,8 +34,19 @@ from .noise import normal_draw
 from .ovm import OVMParams, ovm_accel_scalar
 from .safety import safe_speed_scalar
 
-__all__ = ["RingState", "StepReport", "ring_gaps", "ring_step", "simulate", "RingBuffers", "advance_vehicle",
-           "RingArrays", "DriverArrays", "step_ring_block", "driver_arrays"]
+__all__ = [
+    "RingState",
+    "StepReport",
+    "ring_gaps",
+    "ring_step",
+    "simulate",
+    "RingBuffers",
+    "advance_vehicle",
+    "RingArrays",
+    "DriverArrays",
+    "step_ring_block",
+    "driver_arrays",
+]
 
 
 @dataclass(frozen=True)
@@ -73,8 +84,9 @@ _FASTMATH = {"contract", "arcp", "reassoc", "nsz", "afn"}
 
 
 @njit(inline="always", fastmath=_FASTMATH, error_model="numpy")
-def advance_vehicle(x, v, xl, vl, leader_len, s0, inv_tg, vf, inv_tau, beta, noise, ext, ctrl, amin, amax, dt,
-             use_noise, use_ctrl):  # pragma: no cover - compiled
+def advance_vehicle(
+    x, v, xl, vl, leader_len, s0, inv_tg, vf, inv_tau, beta, noise, ext, ctrl, amin, amax, dt, use_noise, use_ctrl
+):  # pragma: no cover - compiled
     """One vehicle's step; returns (x', v', a_effective). Branch-free so the env loop vectorises."""
     a = ovm_accel_scalar(xl - x - leader_len, v, vl, s0, inv_tg, vf, inv_tau, beta)
     if use_noise:
@@ -126,13 +138,39 @@ def driver_arrays(params: OVMParams, noise_std_mps2=0.0, noise_key=None) -> Driv
     shape = params.shape
     c = lambda a: np.asfortranarray(np.broadcast_to(np.asarray(a, dtype=np.float64), shape)).copy(order="F")  # noqa: E731
     key = np.zeros(shape[0], dtype=np.uint64) if noise_key is None else np.asarray(noise_key, dtype=np.uint64)
-    return DriverArrays(c(1.0 / params.tau_s), c(params.beta_per_s), c(params.s0_m), c(1.0 / params.time_gap_s),
-                        c(params.v_free_mps), c(params.length_m), c(noise_std_mps2), key.copy())
+    return DriverArrays(
+        c(1.0 / params.tau_s),
+        c(params.beta_per_s),
+        c(params.s0_m),
+        c(1.0 / params.time_gap_s),
+        c(params.v_free_mps),
+        c(params.length_m),
+        c(noise_std_mps2),
+        key.copy(),
+    )
 
 
 @njit(fastmath=_FASTMATH, error_model="numpy", cache=True)
-def step_ring_block(ids, lo, hi, use_ids, r, d, ext, controlled, use_ctrl, noise_mode, noise, episode, clock, amin,
-                    amax, dt, human_min_gap, live):  # pragma: no cover - compiled
+def step_ring_block(
+    ids,
+    lo,
+    hi,
+    use_ids,
+    r,
+    d,
+    ext,
+    controlled,
+    use_ctrl,
+    noise_mode,
+    noise,
+    episode,
+    clock,
+    amin,
+    amax,
+    dt,
+    human_min_gap,
+    live,
+):  # pragma: no cover - compiled
     """One step of envs ``ids[lo:hi]`` (or of envs lo..hi-1 when not ``use_ids``): the ring step of
     the module doc, column by column (vehicle k of every env, then k + 1), so the inner loop runs
     over envs on contiguous memory with (E, N) arrays in Fortran order. Vehicle k reads its
@@ -189,10 +227,26 @@ def step_ring_block(ids, lo, hi, use_ids, r, d, ext, controlled, use_ctrl, noise
             for e in range(lo, hi):
                 x = pos[e, k]
                 v = speed[e, k]
-                xn, vn, an = advance_vehicle(x, v, pos[e, k + 1], speed[e, k + 1], length[e, k + 1], s0[e, k],
-                                             inv_tg[e, k], vf[e, k], inv_tau[e, k], beta[e, k],
-                                             src[e, k], ext[e, k], controlled[e, k], amin,
-                                             cap[e, k], dt, True, use_ctrl)
+                xn, vn, an = advance_vehicle(
+                    x,
+                    v,
+                    pos[e, k + 1],
+                    speed[e, k + 1],
+                    length[e, k + 1],
+                    s0[e, k],
+                    inv_tg[e, k],
+                    vf[e, k],
+                    inv_tau[e, k],
+                    beta[e, k],
+                    src[e, k],
+                    ext[e, k],
+                    controlled[e, k],
+                    amin,
+                    cap[e, k],
+                    dt,
+                    True,
+                    use_ctrl,
+                )
                 keep = not live[e]
                 pos[e, k] = x if keep else xn
                 speed[e, k] = v if keep else vn
@@ -201,10 +255,26 @@ def step_ring_block(ids, lo, hi, use_ids, r, d, ext, controlled, use_ctrl, noise
         for e in range(lo, hi):
             x = pos[e, k]
             v = speed[e, k]
-            xn, vn, an = advance_vehicle(x, v, lead_x[e], lead_v[e], length[e, 0], s0[e, k], inv_tg[e, k], vf[e, k],
-                                         inv_tau[e, k], beta[e, k], src[e, k], ext[e, k],
-                                         controlled[e, k], amin, cap[e, k], dt, True,
-                                         use_ctrl)
+            xn, vn, an = advance_vehicle(
+                x,
+                v,
+                lead_x[e],
+                lead_v[e],
+                length[e, 0],
+                s0[e, k],
+                inv_tg[e, k],
+                vf[e, k],
+                inv_tau[e, k],
+                beta[e, k],
+                src[e, k],
+                ext[e, k],
+                controlled[e, k],
+                amin,
+                cap[e, k],
+                dt,
+                True,
+                use_ctrl,
+            )
             keep = not live[e]
             pos[e, k] = x if keep else xn
             speed[e, k] = v if keep else vn
@@ -233,9 +303,26 @@ def step_ring_block(ids, lo, hi, use_ids, r, d, ext, controlled, use_ctrl, noise
                 xl = pos[e, k + 1]
                 vl = speed[e, k + 1]
                 ll = length[e, k + 1]
-            xn, vn, an = advance_vehicle(x, v, xl, vl, ll, s0[e, k], inv_tg[e, k], vf[e, k], inv_tau[e, k], beta[e, k],
-                                         src[e, k], ext[e, k], controlled[e, k], amin,
-                                         cap[e, k], dt, True, use_ctrl)
+            xn, vn, an = advance_vehicle(
+                x,
+                v,
+                xl,
+                vl,
+                ll,
+                s0[e, k],
+                inv_tg[e, k],
+                vf[e, k],
+                inv_tau[e, k],
+                beta[e, k],
+                src[e, k],
+                ext[e, k],
+                controlled[e, k],
+                amin,
+                cap[e, k],
+                dt,
+                True,
+                use_ctrl,
+            )
             keep = not live[e]  # selects, not branches: the loop stays vectorisable
             pos[e, k] = x if keep else xn
             speed[e, k] = v if keep else vn
@@ -254,25 +341,78 @@ def step_ring_block(ids, lo, hi, use_ids, r, d, ext, controlled, use_ctrl, noise
 
 
 @njit(fastmath=_FASTMATH, error_model="numpy", cache=True)
-def _step_kernel(pos, speed, accel, gap, inv_tau, beta, s0, inv_tg, vf, length, ring, controlled, ext, noise,
-                 amin, amax, dt, collided, min_gap, lead_x, lead_v, use_noise, use_ctrl, live, key, dummy,
-                 cap):  # pragma: no cover
+def _step_kernel(
+    pos,
+    speed,
+    accel,
+    gap,
+    inv_tau,
+    beta,
+    s0,
+    inv_tg,
+    vf,
+    length,
+    ring,
+    controlled,
+    ext,
+    noise,
+    amin,
+    amax,
+    dt,
+    collided,
+    min_gap,
+    lead_x,
+    lead_v,
+    use_noise,
+    use_ctrl,
+    live,
+    key,
+    dummy,
+    cap,
+):  # pragma: no cover
     """All envs of the simulator's buffers, one step: :func:`step_ring_block` over every env
     (``live`` all True, ``key`` (1,) uint64, ``dummy`` (1,) int64 and ``cap`` (E, N) scratch from
     the caller)."""
     n_env = pos.shape[0]
     r = RingArrays(pos, speed, accel, gap, ring, min_gap, lead_x, lead_v, cap, noise)
     d = DriverArrays(inv_tau, beta, s0, inv_tg, vf, length, noise, key)
-    step_ring_block(dummy, 0, n_env, False, r, d, ext, controlled, use_ctrl, 1, noise, dummy, dummy, amin, amax, dt,
-                    -1.0, live)
+    step_ring_block(
+        dummy, 0, n_env, False, r, d, ext, controlled, use_ctrl, 1, noise, dummy, dummy, amin, amax, dt, -1.0, live
+    )
     for e in range(n_env):
         collided[e] = min_gap[e] < 0.0
 
 
 @njit(cache=True)
-def _simulate_kernel(pos, speed, accel, gap, inv_tau, beta, s0, inv_tg, vf, length, ring, controlled, ext, noise,
-                     amin, amax, dt, n_steps, record_every, rec_pos, rec_speed, rec_accel, collided, min_gap,
-                     first_collision_step, use_noise, use_ctrl):  # pragma: no cover - compiled
+def _simulate_kernel(
+    pos,
+    speed,
+    accel,
+    gap,
+    inv_tau,
+    beta,
+    s0,
+    inv_tg,
+    vf,
+    length,
+    ring,
+    controlled,
+    ext,
+    noise,
+    amin,
+    amax,
+    dt,
+    n_steps,
+    record_every,
+    rec_pos,
+    rec_speed,
+    rec_accel,
+    collided,
+    min_gap,
+    first_collision_step,
+    use_noise,
+    use_ctrl,
+):  # pragma: no cover - compiled
     n_env = pos.shape[0]
     step_collided = np.zeros(n_env, dtype=np.bool_)
     step_min_gap = np.empty(n_env)
@@ -287,9 +427,35 @@ def _simulate_kernel(pos, speed, accel, gap, inv_tau, beta, s0, inv_tg, vf, leng
     rec_speed[0] = speed
     rec_accel[0] = accel
     for step in range(n_steps):
-        _step_kernel(pos, speed, accel, gap, inv_tau, beta, s0, inv_tg, vf, length, ring, controlled, ext,
-                     noise[step if noise.shape[0] > 1 else 0], amin, amax, dt, step_collided, step_min_gap, lead_x,
-                     lead_v, use_noise, use_ctrl, live, key, dummy, cap)
+        _step_kernel(
+            pos,
+            speed,
+            accel,
+            gap,
+            inv_tau,
+            beta,
+            s0,
+            inv_tg,
+            vf,
+            length,
+            ring,
+            controlled,
+            ext,
+            noise[step if noise.shape[0] > 1 else 0],
+            amin,
+            amax,
+            dt,
+            step_collided,
+            step_min_gap,
+            lead_x,
+            lead_v,
+            use_noise,
+            use_ctrl,
+            live,
+            key,
+            dummy,
+            cap,
+        )
         for e in range(n_env):
             if step_min_gap[e] < min_gap[e]:
                 min_gap[e] = step_min_gap[e]
@@ -318,8 +484,9 @@ class RingBuffers:
     functions; environments set them once).
     """
 
-    def __init__(self, params: OVMParams, ring_length_m, accel_min_mps2: float = -np.inf,
-                 accel_max_mps2: float = np.inf):
+    def __init__(
+        self, params: OVMParams, ring_length_m, accel_min_mps2: float = -np.inf, accel_max_mps2: float = np.inf
+    ):
         if params.tau_s.ndim != 2:
             raise ValueError(f"RingBuffers needs (E, N) parameters, got shape {params.shape}")
         if accel_min_mps2 > 0 or accel_max_mps2 < 0 or accel_min_mps2 >= accel_max_mps2:
@@ -374,11 +541,35 @@ class RingBuffers:
 
     def step(self, position_m: np.ndarray, speed_mps: np.ndarray, accel_mps2: np.ndarray, dt_s: float) -> None:
         """Advance the given (E, N) state arrays in place by ``dt_s``; fills gap/collision buffers."""
-        _step_kernel(position_m, speed_mps, accel_mps2, self.gap_m, self.inv_tau, self.beta, self.s0, self.inv_tg,
-                     self.vf, self.length, self.ring_length_m, self.controlled, self.external_accel_mps2,
-                     self.noise_mps2, self.accel_min_mps2, self.accel_max_mps2, float(dt_s), self.collided,
-                     self.min_gap_m, self._lead_x, self._lead_v, self.use_noise, self.use_control, self._live,
-                     self._key, self._dummy, self._cap)
+        _step_kernel(
+            position_m,
+            speed_mps,
+            accel_mps2,
+            self.gap_m,
+            self.inv_tau,
+            self.beta,
+            self.s0,
+            self.inv_tg,
+            self.vf,
+            self.length,
+            self.ring_length_m,
+            self.controlled,
+            self.external_accel_mps2,
+            self.noise_mps2,
+            self.accel_min_mps2,
+            self.accel_max_mps2,
+            float(dt_s),
+            self.collided,
+            self.min_gap_m,
+            self._lead_x,
+            self._lead_v,
+            self.use_noise,
+            self.use_control,
+            self._live,
+            self._key,
+            self._dummy,
+            self._cap,
+        )
 
 
 def _as_batch(a, shape, name, dtype=np.float64):
@@ -408,9 +599,18 @@ def _check_state(state: RingState, params: OVMParams, ring_length_m):
     return p, ring
 
 
-def ring_step(state: RingState, params: OVMParams, ring_length_m, dt_s: float, *, external_accel_mps2=None,
-              controlled=None, noise_mps2=None, accel_min_mps2: float = -np.inf,
-              accel_max_mps2: float = np.inf) -> tuple[RingState, StepReport]:
+def ring_step(
+    state: RingState,
+    params: OVMParams,
+    ring_length_m,
+    dt_s: float,
+    *,
+    external_accel_mps2=None,
+    controlled=None,
+    noise_mps2=None,
+    accel_min_mps2: float = -np.inf,
+    accel_max_mps2: float = np.inf,
+) -> tuple[RingState, StepReport]:
     """Pure step: return the next state and the per-env collision report; inputs are not modified.
 
     Args:
@@ -469,10 +669,22 @@ class Simulation:
         return RingState(self.position_m[-1].copy(), self.speed_mps[-1].copy(), self.accel_mps2[-1].copy())
 
 
-def simulate(state: RingState, params: OVMParams, ring_length_m, dt_s: float, n_steps: int, *,
-             record_every: int = 1, controlled=None, external_accel_mps2=None, noise_std_mps2=None,
-             seed: int | None = None, accel_min_mps2: float = -np.inf, accel_max_mps2: float = np.inf,
-             t0_s: float = 0.0) -> Simulation:
+def simulate(
+    state: RingState,
+    params: OVMParams,
+    ring_length_m,
+    dt_s: float,
+    n_steps: int,
+    *,
+    record_every: int = 1,
+    controlled=None,
+    external_accel_mps2=None,
+    noise_std_mps2=None,
+    seed: int | None = None,
+    accel_min_mps2: float = -np.inf,
+    accel_max_mps2: float = np.inf,
+    t0_s: float = 0.0,
+) -> Simulation:
     """Run ``n_steps`` in one compiled loop, recording every ``record_every`` steps.
 
     Controlled vehicles hold the constant ``external_accel_mps2``; human drivers get Gaussian
@@ -499,9 +711,34 @@ def simulate(state: RingState, params: OVMParams, ring_length_m, dt_s: float, n_
     collided = np.zeros(n_env, dtype=np.bool_)
     min_gap = np.full(n_env, np.inf)
     first = np.full(n_env, -1, dtype=np.int64)
-    _simulate_kernel(pos, speed, accel, buf.gap_m, buf.inv_tau, buf.beta, buf.s0, buf.inv_tg, buf.vf, buf.length,
-                     buf.ring_length_m, buf.controlled, buf.external_accel_mps2, noise, buf.accel_min_mps2,
-                     buf.accel_max_mps2, float(dt_s), int(n_steps), int(record_every), rec[0], rec[1], rec[2],
-                     collided, min_gap, first, buf.use_noise, buf.use_control)
+    _simulate_kernel(
+        pos,
+        speed,
+        accel,
+        buf.gap_m,
+        buf.inv_tau,
+        buf.beta,
+        buf.s0,
+        buf.inv_tg,
+        buf.vf,
+        buf.length,
+        buf.ring_length_m,
+        buf.controlled,
+        buf.external_accel_mps2,
+        noise,
+        buf.accel_min_mps2,
+        buf.accel_max_mps2,
+        float(dt_s),
+        int(n_steps),
+        int(record_every),
+        rec[0],
+        rec[1],
+        rec[2],
+        collided,
+        min_gap,
+        first,
+        buf.use_noise,
+        buf.use_control,
+    )
     time_s = t0_s + np.arange(n_rec) * record_every * dt_s
     return Simulation(time_s, rec[0], rec[1], rec[2], buf.ring_length_m, buf.params, collided, min_gap, first)

@@ -32,30 +32,34 @@ __all__ = ["safe_speed_scalar", "safe_speed", "safe_accel"]
 
 
 @njit(cache=True, inline="always")
-def safe_speed_scalar(gap_m, speed_mps, leader_speed_mps, decel_mps2, leader_decel_mps2, min_gap_m, dt_s,
-                      v_cap_mps):  # pragma: no cover - compiled
+def safe_speed_scalar(
+    gap_m, speed_mps, leader_speed_mps, decel_mps2, leader_decel_mps2, min_gap_m, dt_s, v_cap_mps
+):  # pragma: no cover - compiled
     """u_safe (m/s) of the module doc for one vehicle."""
     b = min(decel_mps2, leader_decel_mps2)
-    room = gap_m + leader_speed_mps * leader_speed_mps / (2.0 * leader_decel_mps2) - min_gap_m \
-        - 0.5 * speed_mps * dt_s
+    room = gap_m + leader_speed_mps * leader_speed_mps / (2.0 * leader_decel_mps2) - min_gap_m - 0.5 * speed_mps * dt_s
     disc = 0.25 * dt_s * dt_s + 2.0 * room / b
     u = b * (math.sqrt(disc) - 0.5 * dt_s) if disc > 0.0 else 0.0
     return min(max(u, 0.0), v_cap_mps)
 
 
-def safe_speed(gap_m, speed_mps, leader_speed_mps, decel_mps2, leader_decel_mps2, min_gap_m, dt_s,
-               v_cap_mps=np.inf):
+def safe_speed(gap_m, speed_mps, leader_speed_mps, decel_mps2, leader_decel_mps2, min_gap_m, dt_s, v_cap_mps=np.inf):
     """Numpy form of :func:`safe_speed_scalar` (broadcasting arrays)."""
     b = np.minimum(decel_mps2, leader_decel_mps2)
-    room = np.asarray(gap_m) + np.asarray(leader_speed_mps) ** 2 / (2.0 * leader_decel_mps2) - min_gap_m \
+    room = (
+        np.asarray(gap_m)
+        + np.asarray(leader_speed_mps) ** 2 / (2.0 * leader_decel_mps2)
+        - min_gap_m
         - 0.5 * np.asarray(speed_mps) * dt_s
+    )
     disc = 0.25 * dt_s * dt_s + 2.0 * room / b
     u = np.where(disc > 0, b * (np.sqrt(np.maximum(disc, 0.0)) - 0.5 * dt_s), 0.0)
     return np.clip(u, 0.0, v_cap_mps)
 
 
-def safe_accel(accel_mps2, gap_m, speed_mps, leader_speed_mps, decel_mps2, leader_decel_mps2, min_gap_m, dt_s,
-               v_cap_mps=np.inf):
+def safe_accel(
+    accel_mps2, gap_m, speed_mps, leader_speed_mps, decel_mps2, leader_decel_mps2, min_gap_m, dt_s, v_cap_mps=np.inf
+):
     """``accel_mps2`` capped so that the next speed is at most the safe speed: min(a, (u_safe - v) / dt)."""
     u = safe_speed(gap_m, speed_mps, leader_speed_mps, decel_mps2, leader_decel_mps2, min_gap_m, dt_s, v_cap_mps)
     return np.minimum(accel_mps2, (u - np.asarray(speed_mps)) / dt_s)

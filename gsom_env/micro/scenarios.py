@@ -54,8 +54,12 @@ def params_from_types(type_names) -> OVMParams:
         types = [VEHICLE_TYPES[t] for t in type_names]
     except KeyError as err:
         raise ValueError(f"unknown vehicle type {err.args[0]!r}; known: {sorted(VEHICLE_TYPES)}") from None
-    return OVMParams.of(**{f: np.array([getattr(t, f) for t in types]) for f in
-                           ("tau_s", "beta_per_s", "s0_m", "time_gap_s", "v_free_mps", "length_m")})
+    return OVMParams.of(
+        **{
+            f: np.array([getattr(t, f) for t in types])
+            for f in ("tau_s", "beta_per_s", "s0_m", "time_gap_s", "v_free_mps", "length_m")
+        }
+    )
 
 
 @dataclass(frozen=True)

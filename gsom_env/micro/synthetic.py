@@ -30,8 +30,16 @@ def leader_profile(duration_s: float = 300.0, dt_s: float = 0.1) -> tuple[np.nda
     return t, np.clip(v, 0.0, None)
 
 
-def synthetic_pairs_table(params, *, duration_s: float = 300.0, dt_s: float = 0.1, position_noise_m: float = 0.0,
-                          speed_noise_mps: float = 0.0, seed: int = 0, length_m: float = 5.0) -> pd.DataFrame:
+def synthetic_pairs_table(
+    params,
+    *,
+    duration_s: float = 300.0,
+    dt_s: float = 0.1,
+    position_noise_m: float = 0.0,
+    speed_noise_mps: float = 0.0,
+    seed: int = 0,
+    length_m: float = 5.0,
+) -> pd.DataFrame:
     """Trajectory table with one (leader ``l{m}``, follower ``f{m}``) pair per parameter row.
 
     ``params`` is (M, 5): tau_s, beta_per_s, s0_m, time_gap_s, v_free_mps.
@@ -46,11 +54,30 @@ def synthetic_pairs_table(params, *, duration_s: float = 300.0, dt_s: float = 0.
     xf, vf = follow_leader(params, x0, v0, np.tile(xl, (M, 1)), np.tile(vl, (M, 1)), length_m, dt_s=dt_s)
     frames = []
     for m in range(M):
-        frames.append(pd.DataFrame({
-            "vehicle_id": f"f{m}", "time_s": t, "position_m": xf[m] + rng.normal(0, position_noise_m, t.size),
-            "speed_mps": vf[m] + rng.normal(0, speed_noise_mps, t.size), "length_m": length_m,
-            "leader_id": f"l{m}", "vehicle_type": "HV"}))
-        frames.append(pd.DataFrame({
-            "vehicle_id": f"l{m}", "time_s": t, "position_m": xl, "speed_mps": vl, "length_m": length_m,
-            "leader_id": None, "vehicle_type": "HV"}))
+        frames.append(
+            pd.DataFrame(
+                {
+                    "vehicle_id": f"f{m}",
+                    "time_s": t,
+                    "position_m": xf[m] + rng.normal(0, position_noise_m, t.size),
+                    "speed_mps": vf[m] + rng.normal(0, speed_noise_mps, t.size),
+                    "length_m": length_m,
+                    "leader_id": f"l{m}",
+                    "vehicle_type": "HV",
+                }
+            )
+        )
+        frames.append(
+            pd.DataFrame(
+                {
+                    "vehicle_id": f"l{m}",
+                    "time_s": t,
+                    "position_m": xl,
+                    "speed_mps": vl,
+                    "length_m": length_m,
+                    "leader_id": None,
+                    "vehicle_type": "HV",
+                }
+            )
+        )
     return pd.concat(frames, ignore_index=True)

@@ -60,10 +60,17 @@ DEFAULT_LENGTH_M = 5.0
 VEHICLE_TYPES = ("HV", "AV")
 _UNIT_COLUMN = re.compile(r"^(time|position|speed|accel|acceleration|length|x|v|a)_([a-z0-9]+)$", re.IGNORECASE)
 _SI_HINT = {
-    "ft": "feet: multiply by 0.3048", "feet": "feet: multiply by 0.3048", "fps": "ft/s: multiply by 0.3048",
-    "ftps": "ft/s: multiply by 0.3048", "mph": "mph: multiply by 0.44704", "kmh": "km/h: divide by 3.6",
-    "kph": "km/h: divide by 3.6", "km": "km: multiply by 1000", "ms": "milliseconds: divide by 1000",
-    "frame": "frames: multiply by the frame period (NGSIM: 0.1 s)", "mi": "miles: multiply by 1609.344",
+    "ft": "feet: multiply by 0.3048",
+    "feet": "feet: multiply by 0.3048",
+    "fps": "ft/s: multiply by 0.3048",
+    "ftps": "ft/s: multiply by 0.3048",
+    "mph": "mph: multiply by 0.44704",
+    "kmh": "km/h: divide by 3.6",
+    "kph": "km/h: divide by 3.6",
+    "km": "km: multiply by 1000",
+    "ms": "milliseconds: divide by 1000",
+    "frame": "frames: multiply by the frame period (NGSIM: 0.1 s)",
+    "mi": "miles: multiply by 1609.344",
 }
 
 
@@ -129,9 +136,15 @@ def _numeric(df: pd.DataFrame, col: str, drop_bad: bool) -> pd.Series:
     return s.astype(np.float64)
 
 
-def validate_trajectory(df: pd.DataFrame, *, drop_bad: bool = False, ring_length_m: float | None = None,
-                        check_units: bool = True, allow_overlap: bool = False,
-                        allow_jumps: bool = False) -> tuple[pd.DataFrame, ValidationReport]:
+def validate_trajectory(
+    df: pd.DataFrame,
+    *,
+    drop_bad: bool = False,
+    ring_length_m: float | None = None,
+    check_units: bool = True,
+    allow_overlap: bool = False,
+    allow_jumps: bool = False,
+) -> tuple[pd.DataFrame, ValidationReport]:
     """Check a trajectory table and return it cleaned (sorted by vehicle, time) with a report.
 
     Errors (or, with ``drop_bad``, dropped rows): NaN/inf or non-numeric values in a numeric
@@ -185,8 +198,10 @@ def validate_trajectory(df: pd.DataFrame, *, drop_bad: bool = False, ring_length
         if nonpos.any():
             pos = int(np.flatnonzero(nonpos)[0])
             if not drop_bad:
-                raise TrajectoryError(f"{_row_desc(df, pos)}: length_m must be >= 0 m, got {_fmt(lengths[pos])} (0 is "
-                                      "a point vehicle: the gap behind it is x_leader - x, as in net-gap data)")
+                raise TrajectoryError(
+                    f"{_row_desc(df, pos)}: length_m must be >= 0 m, got {_fmt(lengths[pos])} (0 is "
+                    "a point vehicle: the gap behind it is x_leader - x, as in net-gap data)"
+                )
             report.dropped["length_m < 0"] = int(nonpos.sum())
             bad |= nonpos
         df["length_m"] = df["length_m"].fillna(DEFAULT_LENGTH_M)
@@ -213,8 +228,10 @@ def validate_trajectory(df: pd.DataFrame, *, drop_bad: bool = False, ring_length
         if miss.any():
             pos = int(np.flatnonzero(miss)[0])
             if not drop_bad:
-                raise TrajectoryError(f"{_row_desc(df, pos)}: column 'run_id' is missing; give every row its run "
-                                      "(experiment / episode) or drop the column")
+                raise TrajectoryError(
+                    f"{_row_desc(df, pos)}: column 'run_id' is missing; give every row its run "
+                    "(experiment / episode) or drop the column"
+                )
             report.dropped["missing run_id"] = int(miss.sum())
             bad |= miss
 
@@ -226,7 +243,8 @@ def validate_trajectory(df: pd.DataFrame, *, drop_bad: bool = False, ring_length
             names = sorted(map(str, df.loc[df["vehicle_id"] == vid, "run_id"].unique()))[:3]
             raise TrajectoryError(
                 f"vehicle_id {_fmt(vid)} appears in runs {names}: vehicle ids must be unique across runs; prefix them "
-                f"with the run (e.g. '{names[0]}/{vid}')")
+                f"with the run (e.g. '{names[0]}/{vid}')"
+            )
     # time must increase within each vehicle in file order
     prev_max = df.groupby("vehicle_id", sort=False)["time_s"].cummax()
     prev_max = prev_max.groupby(df["vehicle_id"], sort=False).shift(1)
@@ -269,8 +287,15 @@ def validate_trajectory(df: pd.DataFrame, *, drop_bad: bool = False, ring_length
         L = float(L)
     from .plausibility import check_plausibility
 
-    check_plausibility(df, ring_length_m=L, check_units=check_units, allow_overlap=allow_overlap,
-                       allow_jumps=allow_jumps, report=report, error=TrajectoryError)
+    check_plausibility(
+        df,
+        ring_length_m=L,
+        check_units=check_units,
+        allow_overlap=allow_overlap,
+        allow_jumps=allow_jumps,
+        report=report,
+        error=TrajectoryError,
+    )
     df = df.drop(columns="_row")
     df.attrs = attrs
     return df, report
@@ -290,8 +315,9 @@ def _read_csv_attrs(path: Path) -> dict:
     return attrs
 
 
-def read_trajectory(path, *, drop_bad: bool = False, ring_length_m: float | None = None, **checks
-                    ) -> tuple[pd.DataFrame, ValidationReport]:
+def read_trajectory(
+    path, *, drop_bad: bool = False, ring_length_m: float | None = None, **checks
+) -> tuple[pd.DataFrame, ValidationReport]:
     """Read a CSV (optionally ``.csv.gz``) or parquet trajectory table and validate it (``checks``:
     ``check_units``, ``allow_overlap``, ``allow_jumps`` of :func:`validate_trajectory`)."""
     return validate_trajectory(read_table(path), drop_bad=drop_bad, ring_length_m=ring_length_m, **checks)
@@ -348,8 +374,9 @@ def write_trajectory(df: pd.DataFrame, path, *, ring_length_m: float | None = No
     return path
 
 
-def trajectory_from_simulation(sim, *, env: int = 0, sample_dt_s: float | None = None,
-                               vehicle_types=None, wrap: bool = False) -> pd.DataFrame:
+def trajectory_from_simulation(
+    sim, *, env: int = 0, sample_dt_s: float | None = None, vehicle_types=None, wrap: bool = False
+) -> pd.DataFrame:
     """Trajectory table of one env of a :class:`~gsom_env.micro.ring.Simulation`.
 
     ``sample_dt_s`` must be a multiple of the recording interval (default: every record).
@@ -371,15 +398,17 @@ def trajectory_from_simulation(sim, *, env: int = 0, sample_dt_s: float | None =
     if wrap:
         pos = np.mod(pos, L)
     vid = np.tile(np.arange(n_v), n_t)
-    df = pd.DataFrame({
-        "vehicle_id": vid,
-        "time_s": np.repeat(t[idx], n_v),
-        "position_m": pos.reshape(-1),
-        "speed_mps": sim.speed_mps[idx, env].reshape(-1),
-        "accel_mps2": sim.accel_mps2[idx, env].reshape(-1),
-        "length_m": np.tile(sim.params.length_m[env], n_t),
-        "leader_id": np.tile((np.arange(n_v) + 1) % n_v, n_t),
-    })
+    df = pd.DataFrame(
+        {
+            "vehicle_id": vid,
+            "time_s": np.repeat(t[idx], n_v),
+            "position_m": pos.reshape(-1),
+            "speed_mps": sim.speed_mps[idx, env].reshape(-1),
+            "accel_mps2": sim.accel_mps2[idx, env].reshape(-1),
+            "length_m": np.tile(sim.params.length_m[env], n_t),
+            "leader_id": np.tile((np.arange(n_v) + 1) % n_v, n_t),
+        }
+    )
     if vehicle_types is not None:
         kinds = np.array(["AV" if str(v).upper().startswith("AV") else "HV" for v in vehicle_types])
         df["vehicle_type"] = np.tile(kinds, n_t)

@@ -48,8 +48,13 @@ class DriverTable:
         """From a drivers table (``gsom-env attributes`` columns) in the order of ``vehicle_ids``."""
         d = drivers.set_index("vehicle_id").reindex(list(vehicle_ids))
         length = d["length_m"].to_numpy(float) if "length_m" in d else np.full(len(d), 5.0)
-        return cls(d["v_free_mps"].to_numpy(float), d["omega_L"].to_numpy(float), d["s0_m"].to_numpy(float),
-                   d["T_s"].to_numpy(float), np.where(np.isfinite(length), length, 5.0))
+        return cls(
+            d["v_free_mps"].to_numpy(float),
+            d["omega_L"].to_numpy(float),
+            d["s0_m"].to_numpy(float),
+            d["T_s"].to_numpy(float),
+            np.where(np.isfinite(length), length, 5.0),
+        )
 
 
 @dataclass(frozen=True)

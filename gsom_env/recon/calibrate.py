@@ -65,14 +65,30 @@ from .ovm_cost import population_costs
 from .pairing import PairSet
 from .search import LINEAR, LOG, PWL, SQUARE, island_search, vehicle_seeds
 
-__all__ = ["BOUNDS", "PARAM_NAMES", "CalibrationConfig", "CalibrationResult", "calibrate_pairs", "errors_pct",
-           "objectives", "pair_alpha", "param_bounds", "rollout", "row_sum"]
+__all__ = [
+    "BOUNDS",
+    "PARAM_NAMES",
+    "CalibrationConfig",
+    "CalibrationResult",
+    "calibrate_pairs",
+    "errors_pct",
+    "objectives",
+    "pair_alpha",
+    "param_bounds",
+    "rollout",
+    "row_sum",
+]
 
 GENE_KINDS = {"linear": LINEAR, "log": LOG, "square": SQUARE, "pwl": PWL}
 
 PARAM_NAMES = ("tau_s", "beta_per_s", "s0_m", "time_gap_s", "v_free_mps")
-BOUNDS = {"tau_s": (0.0, 20.0), "beta_per_s": (0.0, 5.0), "s0_m": (1.0, 20.0), "time_gap_s": (0.0, 5.0),
-          "v_free_mps": (0.0, 50.0)}
+BOUNDS = {
+    "tau_s": (0.0, 20.0),
+    "beta_per_s": (0.0, 5.0),
+    "s0_m": (1.0, 20.0),
+    "time_gap_s": (0.0, 5.0),
+    "v_free_mps": (0.0, 50.0),
+}
 MIN_TIME_GAP_S = 0.05
 MIN_MEAN_SPEED_MPS = 0.1
 ATOL_REL = 1e-12
@@ -129,19 +145,28 @@ class CalibrationConfig:
         integer(self.stall_generations, "calibration stall_generations", lo=1)
         integer(self.oversample, "calibration oversample", lo=1, hi=1000)
         if len(self.gene_maps) != 5 or any(k not in GENE_KINDS for k in self.gene_maps):
-            raise GsomError(f"calibration gene_maps {list(self.gene_maps)}: give 5 of {list(GENE_KINDS)} (tau, beta, "
-                            "s0, T, V_f)")
+            raise GsomError(
+                f"calibration gene_maps {list(self.gene_maps)}: give 5 of {list(GENE_KINDS)} (tau, beta, s0, T, V_f)"
+            )
         bad = [s for s in self.strategies if s not in STRATEGIES or s == "ga"]
         if self.method == "de" and (bad or not self.strategies):
-            raise GsomError(f"calibration strategies {list(self.strategies)}: each must be one of "
-                            f"{[s for s in STRATEGIES if s != 'ga']}")
+            raise GsomError(
+                f"calibration strategies {list(self.strategies)}: each must be one of "
+                f"{[s for s in STRATEGIES if s != 'ga']}"
+            )
         lo, hi = self.de_mutation
         number(lo, "calibration de_mutation[0]", lo=0, hi=2)
         number(hi, "calibration de_mutation[1]", lo=lo, hi=2)
-        ranges = (("de_crossover", self.de_crossover, 0, 1), ("crossover_prob", self.crossover_prob, 0, 1),
-                  ("mutation_prob", self.mutation_prob, 0, 1), ("eta_crossover", self.eta_crossover, 0, 1e6),
-                  ("eta_mutation", self.eta_mutation, 0, 1e6), ("tol", self.tol, 0, 1),
-                  ("stall_rtol", self.stall_rtol, 0, 1), ("agree_rtol", self.agree_rtol, 0, 1))
+        ranges = (
+            ("de_crossover", self.de_crossover, 0, 1),
+            ("crossover_prob", self.crossover_prob, 0, 1),
+            ("mutation_prob", self.mutation_prob, 0, 1),
+            ("eta_crossover", self.eta_crossover, 0, 1e6),
+            ("eta_mutation", self.eta_mutation, 0, 1e6),
+            ("tol", self.tol, 0, 1),
+            ("stall_rtol", self.stall_rtol, 0, 1),
+            ("agree_rtol", self.agree_rtol, 0, 1),
+        )
         for name, v, a, b in ranges:
             number(v, f"calibration {name}", lo=a, hi=b)
         return self
@@ -195,16 +220,33 @@ def gene_knots(pairs: PairSet, lo, span) -> np.ndarray:
 
 
 # the pair arrays of the objective kernels: x0, v0, xl, vl, ll, s_meas, v_meas, n, dt, alpha
-_CostArrays = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray,
-                    np.ndarray, np.ndarray]
+_CostArrays = tuple[
+    np.ndarray,
+    np.ndarray,
+    np.ndarray,
+    np.ndarray,
+    np.ndarray,
+    np.ndarray,
+    np.ndarray,
+    np.ndarray,
+    np.ndarray,
+    np.ndarray,
+]
 
 
 def _cost_arrays(pairs: PairSet) -> _CostArrays:
-    return (np.ascontiguousarray(pairs.follower_x_m[:, 0]), np.ascontiguousarray(pairs.follower_v_mps[:, 0]),
-            np.ascontiguousarray(pairs.leader_x_m), np.ascontiguousarray(pairs.leader_v_mps),
-            np.ascontiguousarray(pairs.leader_length_m, dtype=np.float64), np.ascontiguousarray(pairs.gap_m),
-            np.ascontiguousarray(pairs.follower_v_mps), np.ascontiguousarray(pairs.n, dtype=np.int64),
-            np.ascontiguousarray(pairs.dt_s, dtype=np.float64), pair_alpha(pairs))
+    return (
+        np.ascontiguousarray(pairs.follower_x_m[:, 0]),
+        np.ascontiguousarray(pairs.follower_v_mps[:, 0]),
+        np.ascontiguousarray(pairs.leader_x_m),
+        np.ascontiguousarray(pairs.leader_v_mps),
+        np.ascontiguousarray(pairs.leader_length_m, dtype=np.float64),
+        np.ascontiguousarray(pairs.gap_m),
+        np.ascontiguousarray(pairs.follower_v_mps),
+        np.ascontiguousarray(pairs.n, dtype=np.int64),
+        np.ascontiguousarray(pairs.dt_s, dtype=np.float64),
+        pair_alpha(pairs),
+    )
 
 
 def objectives(pairs: PairSet, params: np.ndarray) -> np.ndarray:
@@ -219,8 +261,16 @@ def objectives(pairs: PairSet, params: np.ndarray) -> np.ndarray:
 
 def rollout(pairs: PairSet, params: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Simulated follower (position, speed), each (M, K), for one parameter vector per pair (M, 5)."""
-    return follow_leader(params, pairs.follower_x_m[:, 0], pairs.follower_v_mps[:, 0], pairs.leader_x_m,
-                         pairs.leader_v_mps, pairs.leader_length_m, pairs.n, pairs.dt_s)
+    return follow_leader(
+        params,
+        pairs.follower_x_m[:, 0],
+        pairs.follower_v_mps[:, 0],
+        pairs.leader_x_m,
+        pairs.leader_v_mps,
+        pairs.leader_length_m,
+        pairs.n,
+        pairs.dt_s,
+    )
 
 
 def errors_pct(pairs: PairSet, params: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -260,19 +310,34 @@ class CalibrationResult:
 
     def to_frame(self) -> pd.DataFrame:
         p = self.params
-        return pd.DataFrame({
-            "vehicle_id": self.pairs.follower_id, "leader_id": self.pairs.leader_id,
-            "vehicle_type": self.pairs.vehicle_type, "tau_s": p[:, 0], "beta_per_s": p[:, 1], "s0_m": p[:, 2],
-            "T_s": p[:, 3], "v_free_mps": p[:, 4], "E_s_pct": self.E_s_pct, "E_v_pct": self.E_v_pct,
-            "objective": self.objective, "n_samples": self.pairs.n,
-            "duration_s": (self.pairs.n - 1) * self.pairs.dt_s, "dt_s": self.pairs.dt_s,
-            "converged": self.converged, "islands_agreeing": self.n_agree, "restarts": self.n_restarts,
-            "generations_run": self.n_generations, "evaluations": self.n_evaluations,
-        })
+        return pd.DataFrame(
+            {
+                "vehicle_id": self.pairs.follower_id,
+                "leader_id": self.pairs.leader_id,
+                "vehicle_type": self.pairs.vehicle_type,
+                "tau_s": p[:, 0],
+                "beta_per_s": p[:, 1],
+                "s0_m": p[:, 2],
+                "T_s": p[:, 3],
+                "v_free_mps": p[:, 4],
+                "E_s_pct": self.E_s_pct,
+                "E_v_pct": self.E_v_pct,
+                "objective": self.objective,
+                "n_samples": self.pairs.n,
+                "duration_s": (self.pairs.n - 1) * self.pairs.dt_s,
+                "dt_s": self.pairs.dt_s,
+                "converged": self.converged,
+                "islands_agreeing": self.n_agree,
+                "restarts": self.n_restarts,
+                "generations_run": self.n_generations,
+                "evaluations": self.n_evaluations,
+            }
+        )
 
 
-def calibrate_pairs(pairs: PairSet, cfg: CalibrationConfig | None = None, *,
-                    progress: bool = True) -> CalibrationResult:
+def calibrate_pairs(
+    pairs: PairSet, cfg: CalibrationConfig | None = None, *, progress: bool = True
+) -> CalibrationResult:
     """Run the search on every pair; return the best parameters per pair."""
     cfg = (cfg or CalibrationConfig()).validate()
     if len(pairs) == 0:
@@ -294,8 +359,13 @@ def calibrate_pairs(pairs: PairSet, cfg: CalibrationConfig | None = None, *,
     f_lo, f_hi = (float(v) for v in cfg.de_mutation)
     from tqdm.auto import tqdm
 
-    bar = tqdm(total=M, desc=f"OVM calibration ({cfg.method}, {cfg.islands} islands)", disable=not progress,
-               leave=False, unit="veh")
+    bar = tqdm(
+        total=M,
+        desc=f"OVM calibration ({cfg.method}, {cfg.islands} islands)",
+        disable=not progress,
+        leave=False,
+        unit="veh",
+    )
     for a in range(0, M, _CHUNK):
         b = min(M, a + _CHUNK)
         sl = slice(a, b)
@@ -305,12 +375,32 @@ def calibrate_pairs(pairs: PairSet, cfg: CalibrationConfig | None = None, *,
         bp = np.empty((b - a, 5))
         bo = np.empty(b - a)
         pair_and_out = [*sub, bp, bo, h, *outs]  # the chunk's pair arrays, then the kernel's outputs
-        island_search(lo[sl], span[sl], cfg.gene_kinds(), knots[sl], seeds[sl], strategies, int(cfg.oversample), P,
-                      G, f_lo, f_hi, float(cfg.de_crossover),
-                      int(cfg.tournament), float(cfg.crossover_prob), float(cfg.eta_crossover),
-                      float(cfg.eta_mutation), float(cfg.mutation_prob), float(cfg.tol), atols[sl],
-                      float(cfg.stall_rtol),
-                      int(cfg.stall_generations), float(cfg.agree_rtol), min_agree, *pair_and_out)
+        island_search(
+            lo[sl],
+            span[sl],
+            cfg.gene_kinds(),
+            knots[sl],
+            seeds[sl],
+            strategies,
+            int(cfg.oversample),
+            P,
+            G,
+            f_lo,
+            f_hi,
+            float(cfg.de_crossover),
+            int(cfg.tournament),
+            float(cfg.crossover_prob),
+            float(cfg.eta_crossover),
+            float(cfg.eta_mutation),
+            float(cfg.mutation_prob),
+            float(cfg.tol),
+            atols[sl],
+            float(cfg.stall_rtol),
+            int(cfg.stall_generations),
+            float(cfg.agree_rtol),
+            min_agree,
+            *pair_and_out,
+        )
         best_params[sl], best_obj[sl], history[:, sl] = bp, bo, h
         for c, o in zip(counts, outs):
             c[sl] = o
@@ -322,4 +412,3 @@ def calibrate_pairs(pairs: PairSet, cfg: CalibrationConfig | None = None, *,
 
 def config_dict(cfg: CalibrationConfig) -> dict:
     return asdict(cfg)
-

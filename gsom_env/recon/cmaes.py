@@ -139,8 +139,11 @@ def cma_update(obj, x, y, mean, C, B, dvec, pc, ps, scal):  # pragma: no cover -
             rank_mu = 0.0
             for i in range(mu):
                 rank_mu += w[i] * y[order[i], a] * y[order[i], b]
-            C[a, b] = ((1.0 - c1 - cmu) * C[a, b] + c1 * (pc[a] * pc[b] + (1.0 - hs) * cc * (2.0 - cc) * C[a, b])
-                       + cmu * rank_mu)
+            C[a, b] = (
+                (1.0 - c1 - cmu) * C[a, b]
+                + c1 * (pc[a] * pc[b] + (1.0 - hs) * cc * (2.0 - cc) * C[a, b])
+                + cmu * rank_mu
+            )
     _decompose(C, B, dvec)
     scal[0] = min(sigma * np.exp(cs / ds * (norm_ps / chin - 1.0)), 0.5)
     scal[1] = it

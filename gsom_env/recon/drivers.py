@@ -49,8 +49,20 @@ from .pairing import extract_pairs
 
 __all__ = ["DRIVER_COLUMNS", "PARAM_COLUMNS", "STAGES", "driver_attributes", "pairs_of", "read_drivers"]
 
-DRIVER_COLUMNS = ["vehicle_id", "vehicle_type", "tau_s", "beta_per_s", "s0_m", "T_s", "v_free_mps", "E_s_pct",
-                  "E_v_pct", "omega_L", "CE_pct", "fit_corr"]
+DRIVER_COLUMNS = [
+    "vehicle_id",
+    "vehicle_type",
+    "tau_s",
+    "beta_per_s",
+    "s0_m",
+    "T_s",
+    "v_free_mps",
+    "E_s_pct",
+    "E_v_pct",
+    "omega_L",
+    "CE_pct",
+    "fit_corr",
+]
 STAGES = ("pair_status", "calib_status", "jerk_status", "status")
 
 
@@ -74,25 +86,49 @@ def _window_report(df: pd.DataFrame, window_s: float) -> dict:
     dt = float(np.median(dts))
     w, used = jerk_window(dt, window_s)
     # odd samples may add one interval; more than that is a widening (5 samples at 1 Hz = 5 s for 1 s asked)
-    rep: dict[str, object] = {"requested_s": window_s, "used_s": used, "samples": w, "dt_s": dt,
-                              "widened": bool(used > window_s + 1.01 * dt)}
+    rep: dict[str, object] = {
+        "requested_s": window_s,
+        "used_s": used,
+        "samples": w,
+        "dt_s": dt,
+        "widened": bool(used > window_s + 1.01 * dt),
+    }
     if rep["widened"]:
-        rep["note"] = (f"jerk window {window_s:g} s widened to {used:g} s ({w} samples at dt = {dt:g} s: a cubic "
-                       "Savitzky-Golay fit needs >= 5 samples)")
+        rep["note"] = (
+            f"jerk window {window_s:g} s widened to {used:g} s ({w} samples at dt = {dt:g} s: a cubic "
+            "Savitzky-Golay fit needs >= 5 samples)"
+        )
     return rep
 
 
-def driver_attributes(df: pd.DataFrame, *, segment_s: float = 10.0, calibration: CalibrationConfig | None = None,
-                      min_pair_s: float = 20.0, resample_dt_s: float | None = None,
-                      ring_length_m: float | None = None, fill_gaps_s: float = 0.0, jerk_window_s: float = 1.0,
-                      jerk_floor_rel: float = JERK_FLOOR_REL, check_units: bool = True, allow_overlap: bool = False,
-                      allow_jumps: bool = False, progress: bool = True) -> pd.DataFrame:
+def driver_attributes(
+    df: pd.DataFrame,
+    *,
+    segment_s: float = 10.0,
+    calibration: CalibrationConfig | None = None,
+    min_pair_s: float = 20.0,
+    resample_dt_s: float | None = None,
+    ring_length_m: float | None = None,
+    fill_gaps_s: float = 0.0,
+    jerk_window_s: float = 1.0,
+    jerk_floor_rel: float = JERK_FLOOR_REL,
+    check_units: bool = True,
+    allow_overlap: bool = False,
+    allow_jumps: bool = False,
+    progress: bool = True,
+) -> pd.DataFrame:
     """Per-vehicle attributes of a trajectory table (raw or validated); see the module doc."""
     df, bad_vehicles = _drop_nan_vehicles(df.copy())
     notes: list[str] = []
     if len(df):
-        df, rep = validate_trajectory(df, drop_bad=True, ring_length_m=ring_length_m, check_units=check_units,
-                                      allow_overlap=allow_overlap, allow_jumps=allow_jumps)
+        df, rep = validate_trajectory(
+            df,
+            drop_bad=True,
+            ring_length_m=ring_length_m,
+            check_units=check_units,
+            allow_overlap=allow_overlap,
+            allow_jumps=allow_jumps,
+        )
         notes = list(rep.notes) + [f"dropped {n} rows ({k})" for k, n in rep.dropped.items() if n]
     vehicles = list(dict.fromkeys(df["vehicle_id"])) if len(df) else []
     types = df.groupby("vehicle_id")["vehicle_type"].first() if "vehicle_type" in df else pd.Series(dtype=object)
@@ -103,11 +139,16 @@ def driver_attributes(df: pd.DataFrame, *, segment_s: float = 10.0, calibration:
     if vehicles:
         pairs = extract_pairs(df, min_duration_s=min_pair_s, resample_dt_s=resample_dt_s, fill_gaps_s=fill_gaps_s)
         pair_status = dict(pairs.status)
-        report["leaders"] = {"source": pairs.leader_source, "pairs": len(pairs),
-                             "inferred_pairs": 0 if pairs.leader_source == "leader_id" else len(pairs)}
+        report["leaders"] = {
+            "source": pairs.leader_source,
+            "pairs": len(pairs),
+            "inferred_pairs": 0 if pairs.leader_source == "leader_id" else len(pairs),
+        }
         if pairs.leader_source != "leader_id" and "run_id" not in df and len(pairs):
-            report["leaders"]["warning"] = ("leaders were inferred without run_id: vehicles of different experiments "
-                                            "recorded at the same time stamps can be taken as leaders; add run_id")
+            report["leaders"]["warning"] = (
+                "leaders were inferred without run_id: vehicles of different experiments "
+                "recorded at the same time stamps can be taken as leaders; add run_id"
+            )
         if len(pairs):
             res = calibrate_pairs(pairs, calibration, progress=progress)
             calib = res.to_frame().drop(columns=["vehicle_type"])
@@ -116,8 +157,11 @@ def driver_attributes(df: pd.DataFrame, *, segment_s: float = 10.0, calibration:
             finite = np.isfinite(res.objective)
             calib["calib_status"] = np.where(~finite, "failed", np.where(res.converged, "ok", "not_converged"))
             pair_status.update({v: "ok" for v in calib["vehicle_id"]})
-    jerk = (jerk_attributes(df, segment_s=segment_s, window_s=jerk_window_s, jerk_floor_rel=jerk_floor_rel)
-            if vehicles else pd.DataFrame(columns=["vehicle_id", "jerk_status"]))
+    jerk = (
+        jerk_attributes(df, segment_s=segment_s, window_s=jerk_window_s, jerk_floor_rel=jerk_floor_rel)
+        if vehicles
+        else pd.DataFrame(columns=["vehicle_id", "jerk_status"])
+    )
     report["jerk_window"] = _window_report(df, jerk_window_s) if vehicles else {"requested_s": jerk_window_s}
     out = pd.DataFrame({"vehicle_id": vehicles + sorted(bad_vehicles, key=str)})
     out["vehicle_type"] = out["vehicle_id"].map(types) if len(types) else None
@@ -125,8 +169,9 @@ def driver_attributes(df: pd.DataFrame, *, segment_s: float = 10.0, calibration:
         out["run_id"] = out["vehicle_id"].map(runs)
     out = out.merge(calib, on="vehicle_id", how="left").merge(jerk, on="vehicle_id", how="left")
     nan_v = out["vehicle_id"].isin(bad_vehicles)
-    out["pair_status"] = np.where(nan_v, "nan_samples", out["vehicle_id"].map(
-        lambda v: pair_status.get(v, "no_leader")))
+    out["pair_status"] = np.where(
+        nan_v, "nan_samples", out["vehicle_id"].map(lambda v: pair_status.get(v, "no_leader"))
+    )
     cs = out["calib_status"] if "calib_status" in out else pd.Series(np.nan, index=out.index)
     out["calib_status"] = np.where(out["pair_status"] == "ok", cs.fillna("failed"), "skipped")
     out["jerk_status"] = np.where(nan_v, "nan_samples", out["jerk_status"].fillna("too_short"))
@@ -142,8 +187,16 @@ def driver_attributes(df: pd.DataFrame, *, segment_s: float = 10.0, calibration:
     return out
 
 
-def pairs_of(df: pd.DataFrame, vehicle_ids, *, min_pair_s: float = 20.0, resample_dt_s: float | None = None,
-             ring_length_m: float | None = None, fill_gaps_s: float = 0.0, **checks):
+def pairs_of(
+    df: pd.DataFrame,
+    vehicle_ids,
+    *,
+    min_pair_s: float = 20.0,
+    resample_dt_s: float | None = None,
+    ring_length_m: float | None = None,
+    fill_gaps_s: float = 0.0,
+    **checks,
+):
     """The car-following pairs :func:`driver_attributes` calibrated for ``vehicle_ids`` (same
     options), e.g. to plot their fits."""
     df, _ = _drop_nan_vehicles(df.copy())
@@ -165,8 +218,10 @@ def read_drivers(path) -> pd.DataFrame:
     try:
         d = pd.read_csv(p)
     except Exception as err:  # noqa: BLE001 - any parser failure is a bad file
-        raise GsomError(f"drivers table {p} could not be read as CSV ({type(err).__name__}: {err}); give the "
-                        "drivers.csv written by `gsom-env attributes`") from None
+        raise GsomError(
+            f"drivers table {p} could not be read as CSV ({type(err).__name__}: {err}); give the "
+            "drivers.csv written by `gsom-env attributes`"
+        ) from None
     missing = [c for c in ("vehicle_id",) + PARAM_COLUMNS if c not in d]
     if missing:
         raise GsomError(f"drivers table {p} lacks column(s) {missing}; it must be the output of `gsom-env attributes`")

@@ -18,12 +18,20 @@ import pandas as pd
 
 from .fit_quality import PARAM_COLUMNS
 
-__all__ = ["summarize_drivers", "summary_markdown", "summary_lines", "plot_fits", "plot_histograms",
-           "example_vehicles"]
+__all__ = ["summarize_drivers", "summary_markdown", "summary_lines", "plot_fits", "plot_histograms", "example_vehicles"]
 
 ERRORS = ("E_s_pct", "E_v_pct", "E_s_var_pct", "E_v_var_pct")
-LABELS = {"tau_s": "tau (s)", "beta_per_s": "beta (1/s)", "s0_m": "s0 (m)", "T_s": "T (s)", "v_free_mps": "V_f (m/s)",
-          "E_s_pct": "E_s (%)", "E_v_pct": "E_v (%)", "E_s_var_pct": "E_s / var (%)", "E_v_var_pct": "E_v / var (%)"}
+LABELS = {
+    "tau_s": "tau (s)",
+    "beta_per_s": "beta (1/s)",
+    "s0_m": "s0 (m)",
+    "T_s": "T (s)",
+    "v_free_mps": "V_f (m/s)",
+    "E_s_pct": "E_s (%)",
+    "E_v_pct": "E_v (%)",
+    "E_s_var_pct": "E_s / var (%)",
+    "E_v_var_pct": "E_v / var (%)",
+}
 
 
 def _q(s: pd.Series, p: float) -> float:
@@ -38,8 +46,11 @@ def example_vehicles(drivers: pd.DataFrame) -> dict[str, object]:
     if not len(ok):
         return {}
     ok = ok.sort_values("E_s_pct", kind="stable")
-    return {"best": ok["vehicle_id"].iloc[0], "median": ok["vehicle_id"].iloc[(len(ok) - 1) // 2],
-            "worst": ok["vehicle_id"].iloc[-1]}
+    return {
+        "best": ok["vehicle_id"].iloc[0],
+        "median": ok["vehicle_id"].iloc[(len(ok) - 1) // 2],
+        "worst": ok["vehicle_id"].iloc[-1],
+    }
 
 
 def summarize_drivers(drivers: pd.DataFrame) -> dict:
@@ -62,8 +73,11 @@ def summarize_drivers(drivers: pd.DataFrame) -> dict:
         by_type[str(kind)] = {"n": int(len(g)), **{p: _q(g[p], 50) for p in PARAM_COLUMNS}}
     out["parameter_medians_by_type"] = by_type
     jk = drivers[drivers.get("jerk_status", pd.Series(dtype=object)) == "ok"] if "jerk_status" in drivers else ok
-    out["jerk"] = {"omega_L_median": _q(jk["omega_L"], 50), "CE_median_pct": _q(jk["CE_pct"], 50),
-                   "fit_corr_median": _q(jk["fit_corr"], 50)}
+    out["jerk"] = {
+        "omega_L_median": _q(jk["omega_L"], 50),
+        "CE_median_pct": _q(jk["CE_pct"], 50),
+        "fit_corr_median": _q(jk["fit_corr"], 50),
+    }
     out["report"] = drivers.attrs.get("report", {})
     out["examples"] = {k: str(v) for k, v in example_vehicles(drivers).items()}
     return out
@@ -88,8 +102,10 @@ def summary_lines(s: dict) -> list[str]:
             lines.append(f"  warning      {ld['warning']}")
     jw = rep.get("jerk_window", {})
     if "used_s" in jw:
-        lines.append(f"  jerk window  {jw['used_s']:g} s ({jw['samples']} samples at dt = {jw['dt_s']:g} s)"
-                     + (f"; WIDENED from {jw['requested_s']:g} s" if jw.get("widened") else ""))
+        lines.append(
+            f"  jerk window  {jw['used_s']:g} s ({jw['samples']} samples at dt = {jw['dt_s']:g} s)"
+            + (f"; WIDENED from {jw['requested_s']:g} s" if jw.get("widened") else "")
+        )
     if s.get("errors"):
         lines.append(f"  {'error':<13}{'median':>9}{'p90':>9}")
         for e, v in s["errors"].items():
@@ -105,17 +121,27 @@ def summary_lines(s: dict) -> list[str]:
             label = f"{kind} ({v['n']})"
             lines.append(f"  {label:<13}" + " ".join(f"{_f(v[p]):>10}" for p in PARAM_COLUMNS))
     j = s["jerk"]
-    lines.append(f"  omega^L      median {_f(j['omega_L_median'])}, CE median {_f(j['CE_median_pct'])} %, fit r "
-                 f"{_f(j['fit_corr_median'])}")
+    lines.append(
+        f"  omega^L      median {_f(j['omega_L_median'])}, CE median {_f(j['CE_median_pct'])} %, fit r "
+        f"{_f(j['fit_corr_median'])}"
+    )
     return lines
 
 
 def summary_markdown(s: dict, figures: list[str]) -> str:
-    lines = ["# Driver attributes", "", "```"] + summary_lines(s) + ["```", "",
-             "Statuses per stage and the columns: `gsom_env.recon.drivers` (module docstring). E_s and E_v are the "
-             "paper's errors (divided by sum s^2, sum v^2); E_s/var and E_v/var divide by the signal's variance "
-             "(1 - R^2), so they do not look small just because the signal is far from zero. A parameter within 1 % "
-             "of a bound, or with a small sensitivity `sens_*`, is not identified by the data.", ""]
+    lines = (
+        ["# Driver attributes", "", "```"]
+        + summary_lines(s)
+        + [
+            "```",
+            "",
+            "Statuses per stage and the columns: `gsom_env.recon.drivers` (module docstring). E_s and E_v are the "
+            "paper's errors (divided by sum s^2, sum v^2); E_s/var and E_v/var divide by the signal's variance "
+            "(1 - R^2), so they do not look small just because the signal is far from zero. A parameter within 1 % "
+            "of a bound, or with a small sensitivity `sens_*`, is not identified by the data.",
+            "",
+        ]
+    )
     for k, v in s.get("examples", {}).items():
         lines.append(f"- {k} fit (by E_s): `{v}`")
     for note in s.get("report", {}).get("notes", []):

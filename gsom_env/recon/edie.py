@@ -32,8 +32,15 @@ import numpy as np
 import pandas as pd
 from numba import njit
 
-__all__ = ["EdieGrid", "PerVehicleCells", "EdieCells", "edie_cells", "reconstruct", "unwrap_ring_positions",
-           "CELL_COLUMNS"]
+__all__ = [
+    "EdieGrid",
+    "PerVehicleCells",
+    "EdieCells",
+    "edie_cells",
+    "reconstruct",
+    "unwrap_ring_positions",
+    "CELL_COLUMNS",
+]
 
 CELL_COLUMNS = ("t0_s", "t1_s", "x0_m", "x1_m", "density_vpm", "flow_vps", "speed_mps", "n_vehicles")
 
@@ -64,8 +71,17 @@ class EdieGrid:
             object.__setattr__(self, "ring_length_m", L)
 
     @classmethod
-    def regular(cls, *, dx_m: float, dt_s: float, t0_s: float, t1_s: float, x0_m: float = 0.0,
-                x1_m: float | None = None, ring_length_m: float | None = None) -> EdieGrid:
+    def regular(
+        cls,
+        *,
+        dx_m: float,
+        dt_s: float,
+        t0_s: float,
+        t1_s: float,
+        x0_m: float = 0.0,
+        x1_m: float | None = None,
+        ring_length_m: float | None = None,
+    ) -> EdieGrid:
         """Cells of dx x dt from (t0, x0); the last row/column is shorter if the span is not a multiple."""
         from ..limits import require_memory
         from ..validate import number
@@ -81,8 +97,11 @@ class EdieGrid:
         n_t = max((t1_s - t0_s) / dt_s, 1.0) + 1
         n_x = max((x1_m - x0_m) / dx_m, 1.0) + 1
         # four (n_t, n_x) accumulators, the cells table and its per-cell outputs: ~12 doubles per cell
-        require_memory(n_t * n_x * 12 * 8, f"an Edie grid of {n_t:.3g} x {n_x:.3g} cells (dx {dx_m} m, dt {dt_s} s)",
-                       "use larger cells (--dx-m, --dt-s)")
+        require_memory(
+            n_t * n_x * 12 * 8,
+            f"an Edie grid of {n_t:.3g} x {n_x:.3g} cells (dx {dx_m} m, dt {dt_s} s)",
+            "use larger cells (--dx-m, --dt-s)",
+        )
         return cls(_edges(t0_s, t1_s, dt_s), _edges(x0_m, x1_m, dx_m), ring_length_m)
 
     @property
@@ -145,19 +164,29 @@ class EdieCells:
     def speed_mps(self) -> np.ndarray:
         """Space-mean speed sum X / sum T; NaN in cells no vehicle visited."""
         with np.errstate(invalid="ignore", divide="ignore"):
-            return np.where(self.total_time_s > 0, self.total_distance_m / np.where(self.total_time_s > 0,
-                                                                                     self.total_time_s, 1.0), np.nan)
+            return np.where(
+                self.total_time_s > 0,
+                self.total_distance_m / np.where(self.total_time_s > 0, self.total_time_s, 1.0),
+                np.nan,
+            )
 
     def to_frame(self, *, occupied_only: bool = True, extra: dict | None = None) -> pd.DataFrame:
         """The cells table of DESIGN 4 (SI units), one row per cell, time-major."""
         n_t, n_x = self.grid.shape
         te, xe = self.grid.t_edges_s, self.grid.x_edges_m
         jj, ii = np.meshgrid(np.arange(n_t), np.arange(n_x), indexing="ij")
-        df = pd.DataFrame({
-            "t0_s": te[jj].ravel(), "t1_s": te[jj + 1].ravel(), "x0_m": xe[ii].ravel(), "x1_m": xe[ii + 1].ravel(),
-            "density_vpm": self.density_vpm.ravel(), "flow_vps": self.flow_vps.ravel(),
-            "speed_mps": self.speed_mps.ravel(), "n_vehicles": self.n_vehicles.ravel(),
-        })
+        df = pd.DataFrame(
+            {
+                "t0_s": te[jj].ravel(),
+                "t1_s": te[jj + 1].ravel(),
+                "x0_m": xe[ii].ravel(),
+                "x1_m": xe[ii + 1].ravel(),
+                "density_vpm": self.density_vpm.ravel(),
+                "flow_vps": self.flow_vps.ravel(),
+                "speed_mps": self.speed_mps.ravel(),
+                "n_vehicles": self.n_vehicles.ravel(),
+            }
+        )
         for name, values in (extra or {}).items():
             df[name] = np.asarray(values).ravel()
         if occupied_only:
@@ -168,8 +197,9 @@ class EdieCells:
 
 
 @njit(cache=True)
-def _edie_kernel(veh, t, x, t_edges, x_edges, ring_length, max_gap, tot_t, tot_x, n_veh, last_veh,
-                 run_j, run_i, run_k, run_t, run_x):  # pragma: no cover - compiled
+def _edie_kernel(
+    veh, t, x, t_edges, x_edges, ring_length, max_gap, tot_t, tot_x, n_veh, last_veh, run_j, run_i, run_k, run_t, run_x
+):  # pragma: no cover - compiled
     n_t = t_edges.size - 1
     n_x = x_edges.size - 1
     ring = ring_length > 0.0
@@ -290,9 +320,16 @@ def _edie_kernel(veh, t, x, t_edges, x_edges, ring_length, max_gap, tot_t, tot_x
     return nr
 
 
-def edie_cells(vehicle: np.ndarray, time_s: np.ndarray, position_m: np.ndarray, grid: EdieGrid, *,
-               max_gap_s: float | None = None, per_vehicle: bool = False,
-               vehicle_ids: np.ndarray | None = None) -> EdieCells:
+def edie_cells(
+    vehicle: np.ndarray,
+    time_s: np.ndarray,
+    position_m: np.ndarray,
+    grid: EdieGrid,
+    *,
+    max_gap_s: float | None = None,
+    per_vehicle: bool = False,
+    vehicle_ids: np.ndarray | None = None,
+) -> EdieCells:
     """Exact Edie totals from sample arrays sorted by (vehicle, time).
 
     Args:
@@ -309,8 +346,9 @@ def edie_cells(vehicle: np.ndarray, time_s: np.ndarray, position_m: np.ndarray, 
     t = np.ascontiguousarray(time_s, dtype=np.float64)
     x = np.ascontiguousarray(position_m, dtype=np.float64)
     if not (veh.shape == t.shape == x.shape) or veh.ndim != 1:
-        raise ValueError(f"vehicle, time_s and position_m must be 1-D of equal length, got {veh.shape}, {t.shape}, "
-                         f"{x.shape}")
+        raise ValueError(
+            f"vehicle, time_s and position_m must be 1-D of equal length, got {veh.shape}, {t.shape}, {x.shape}"
+        )
     if not (np.all(np.isfinite(t)) and np.all(np.isfinite(x))):
         raise ValueError("time_s and position_m must be finite; validate the trajectory table first")
     n_t, n_x = grid.shape
@@ -354,8 +392,7 @@ def unwrap_ring_positions(vehicle: np.ndarray, position_m: np.ndarray, ring_leng
     veh = np.asarray(vehicle)
     d = np.diff(pos)
     same = veh[1:] == veh[:-1]
-    laps = np.where(same & (d < -0.5 * ring_length_m), 1.0, 0.0) - np.where(same & (d > 0.5 * ring_length_m), 1.0,
-                                                                             0.0)
+    laps = np.where(same & (d < -0.5 * ring_length_m), 1.0, 0.0) - np.where(same & (d > 0.5 * ring_length_m), 1.0, 0.0)
     csum = np.concatenate([[0.0], np.cumsum(laps)])
     # restart the lap count at each vehicle's first sample
     starts = np.concatenate([[True], ~same])
@@ -363,10 +400,20 @@ def unwrap_ring_positions(vehicle: np.ndarray, position_m: np.ndarray, ring_leng
     return pos + ring_length_m * (csum - csum[start_val])
 
 
-def reconstruct(df: pd.DataFrame, *, dx_m: float, dt_s: float, ring_length_m: float | None = None,
-                t0_s: float | None = None, t1_s: float | None = None, x0_m: float | None = None,
-                x1_m: float | None = None, lane: int | None = None, max_gap_s: float | str | None = "auto",
-                per_vehicle: bool = False) -> EdieCells:
+def reconstruct(
+    df: pd.DataFrame,
+    *,
+    dx_m: float,
+    dt_s: float,
+    ring_length_m: float | None = None,
+    t0_s: float | None = None,
+    t1_s: float | None = None,
+    x0_m: float | None = None,
+    x1_m: float | None = None,
+    lane: int | None = None,
+    max_gap_s: float | str | None = "auto",
+    per_vehicle: bool = False,
+) -> EdieCells:
     """Edie cells of a (validated) trajectory table.
 
     The grid starts at the first sample time (or ``t0_s``) and ends at the last (or ``t1_s``).
@@ -396,9 +443,12 @@ def reconstruct(df: pd.DataFrame, *, dx_m: float, dt_s: float, ring_length_m: fl
     else:
         gap = None if max_gap_s is None else float(max_gap_s)
     grid = EdieGrid.regular(
-        dx_m=dx_m, dt_s=dt_s, t0_s=float(t.min()) if t0_s is None else t0_s,
+        dx_m=dx_m,
+        dt_s=dt_s,
+        t0_s=float(t.min()) if t0_s is None else t0_s,
         t1_s=float(t.max()) if t1_s is None else t1_s,
-        x0_m=float(np.min(x)) if x0_m is None else x0_m, x1_m=float(np.max(x)) if x1_m is None else x1_m,
+        x0_m=float(np.min(x)) if x0_m is None else x0_m,
+        x1_m=float(np.max(x)) if x1_m is None else x1_m,
         ring_length_m=None if L is None else float(L),
     )
     return edie_cells(codes, t, x, grid, max_gap_s=gap, per_vehicle=per_vehicle, vehicle_ids=np.asarray(ids))

@@ -26,12 +26,31 @@ from numba import njit, uint64
 
 from ..micro.noise import _splitmix
 
-__all__ = ["BEST1BIN", "RAND1BIN", "CURRENT_TO_BEST1BIN", "CURRENT_TO_PBEST1BIN", "GA", "STRATEGIES", "uniform",
-           "normal", "below", "latin_hypercube", "de_trials", "ga_children", "survive"]
+__all__ = [
+    "BEST1BIN",
+    "RAND1BIN",
+    "CURRENT_TO_BEST1BIN",
+    "CURRENT_TO_PBEST1BIN",
+    "GA",
+    "STRATEGIES",
+    "uniform",
+    "normal",
+    "below",
+    "latin_hypercube",
+    "de_trials",
+    "ga_children",
+    "survive",
+]
 
 BEST1BIN, RAND1BIN, CURRENT_TO_BEST1BIN, CURRENT_TO_PBEST1BIN, GA, CMAES = 0, 1, 2, 3, 4, 5
-STRATEGIES = {"best1bin": BEST1BIN, "rand1bin": RAND1BIN, "currenttobest1bin": CURRENT_TO_BEST1BIN,
-              "currenttopbest1bin": CURRENT_TO_PBEST1BIN, "ga": GA, "cmaes": CMAES}
+STRATEGIES = {
+    "best1bin": BEST1BIN,
+    "rand1bin": RAND1BIN,
+    "currenttobest1bin": CURRENT_TO_BEST1BIN,
+    "currenttopbest1bin": CURRENT_TO_PBEST1BIN,
+    "ga": GA,
+    "cmaes": CMAES,
+}
 PBEST_FRACTION = 0.2
 _GOLDEN = 0x9E3779B97F4A7C15
 _INV53 = 1.0 / 9007199254740992.0  # 2^-53

@@ -83,8 +83,12 @@ def _errors(pairs: PairSet, params: np.ndarray) -> dict[str, np.ndarray]:
         var = row_sum((b - mean[:, None]) ** 2, mask)
         out[f"E_{name}_var_pct"] = np.where(var > 0, err / np.where(var > 0, var, 1) * 100, np.inf)
         out[f"rmse_{name}"] = np.sqrt(err / np.maximum(cnt, 1))
-    return {"E_s_var_pct": out["E_s_var_pct"], "E_v_var_pct": out["E_v_var_pct"], "rmse_s_m": out["rmse_s"],
-            "rmse_v_mps": out["rmse_v"]}
+    return {
+        "E_s_var_pct": out["E_s_var_pct"],
+        "E_v_var_pct": out["E_v_var_pct"],
+        "rmse_s_m": out["rmse_s"],
+        "rmse_v_mps": out["rmse_v"],
+    }
 
 
 def fit_quality(pairs: PairSet, params: np.ndarray, objective: np.ndarray) -> pd.DataFrame:

@@ -44,8 +44,17 @@ import numpy as np
 import pandas as pd
 from scipy.signal import savgol_filter
 
-__all__ = ["jerk_from_speed", "JerkAttribute", "jerk_attribute", "jerk_attributes", "segment_stats",
-           "attribute_from_segments", "JERK_FLOOR_REL", "JERK_FLOOR_ABS_MPS3", "jerk_window"]
+__all__ = [
+    "jerk_from_speed",
+    "JerkAttribute",
+    "jerk_attribute",
+    "jerk_attributes",
+    "segment_stats",
+    "attribute_from_segments",
+    "JERK_FLOOR_REL",
+    "JERK_FLOOR_ABS_MPS3",
+    "jerk_window",
+]
 
 MIN_SEGMENTS = 3
 JERK_FLOOR_REL = 0.05
@@ -105,8 +114,9 @@ def _nan_attribute(status: str, c_absave=None, c_std=None, n_quiet: int = 0) -> 
     return JerkAttribute(c_absave, c_std, nan, nan, nan, np.full(c_absave.size, nan), nan, nan, status, n_quiet)
 
 
-def attribute_from_segments(c_absave: np.ndarray, c_std: np.ndarray,
-                            jerk_floor_rel: float = JERK_FLOOR_REL) -> JerkAttribute:
+def attribute_from_segments(
+    c_absave: np.ndarray, c_std: np.ndarray, jerk_floor_rel: float = JERK_FLOOR_REL
+) -> JerkAttribute:
     """The regression, omega^L and CE from per-segment statistics (quiet segments left out)."""
     if c_absave.size < MIN_SEGMENTS:
         return _nan_attribute("too_short", c_absave, c_std)
@@ -124,8 +134,15 @@ def attribute_from_segments(c_absave: np.ndarray, c_std: np.ndarray,
     return JerkAttribute(c_absave, c_std, float(a), float(b), corr, omega_i, omega, ce, "ok", n_quiet)
 
 
-def jerk_attribute(time_s, speed_mps, *, segment_s: float = 10.0, window_s: float = 1.0,
-                   max_gap_factor: float = 1.5, jerk_floor_rel: float = JERK_FLOOR_REL) -> JerkAttribute:
+def jerk_attribute(
+    time_s,
+    speed_mps,
+    *,
+    segment_s: float = 10.0,
+    window_s: float = 1.0,
+    max_gap_factor: float = 1.5,
+    jerk_floor_rel: float = JERK_FLOOR_REL,
+) -> JerkAttribute:
     """omega^L of one vehicle from its (time, speed) samples."""
     t = np.asarray(time_s, dtype=np.float64)
     v = np.asarray(speed_mps, dtype=np.float64)
@@ -154,20 +171,45 @@ def jerk_attribute(time_s, speed_mps, *, segment_s: float = 10.0, window_s: floa
     return attribute_from_segments(np.concatenate(cab), np.concatenate(cst), jerk_floor_rel)
 
 
-def jerk_attributes(df: pd.DataFrame, *, segment_s: float = 10.0, window_s: float = 1.0,
-                    jerk_floor_rel: float = JERK_FLOOR_REL) -> pd.DataFrame:
+def jerk_attributes(
+    df: pd.DataFrame, *, segment_s: float = 10.0, window_s: float = 1.0, jerk_floor_rel: float = JERK_FLOOR_REL
+) -> pd.DataFrame:
     """omega^L per vehicle of a trajectory table: vehicle_id, omega_L, CE_pct, fit_corr, a_k, b_k,
     n_segments (used), n_quiet, jerk_window_s (the Savitzky-Golay window actually used), jerk_status."""
     rows = []
     for vid, g in df.groupby("vehicle_id", sort=False):
         t = g["time_s"].to_numpy()
-        att = jerk_attribute(t, g["speed_mps"].to_numpy(), segment_s=segment_s, window_s=window_s,
-                             jerk_floor_rel=jerk_floor_rel)
+        att = jerk_attribute(
+            t, g["speed_mps"].to_numpy(), segment_s=segment_s, window_s=window_s, jerk_floor_rel=jerk_floor_rel
+        )
         dts = np.diff(t)
         dt = float(np.median(dts[dts > 0])) if np.any(dts > 0) else float("nan")
-        rows.append({"vehicle_id": vid, "omega_L": att.omega_L, "CE_pct": att.CE_pct, "fit_corr": att.corr,
-                     "a_k": att.a, "b_k": att.b, "n_segments": int(att.c_absave.size), "n_quiet": att.n_quiet,
-                     "jerk_window_s": jerk_window(dt, window_s)[1] if np.isfinite(dt) else float("nan"),
-                     "jerk_status": att.status})
-    return pd.DataFrame(rows, columns=["vehicle_id", "omega_L", "CE_pct", "fit_corr", "a_k", "b_k", "n_segments",
-                                       "n_quiet", "jerk_window_s", "jerk_status"])
+        rows.append(
+            {
+                "vehicle_id": vid,
+                "omega_L": att.omega_L,
+                "CE_pct": att.CE_pct,
+                "fit_corr": att.corr,
+                "a_k": att.a,
+                "b_k": att.b,
+                "n_segments": int(att.c_absave.size),
+                "n_quiet": att.n_quiet,
+                "jerk_window_s": jerk_window(dt, window_s)[1] if np.isfinite(dt) else float("nan"),
+                "jerk_status": att.status,
+            }
+        )
+    return pd.DataFrame(
+        rows,
+        columns=[
+            "vehicle_id",
+            "omega_L",
+            "CE_pct",
+            "fit_corr",
+            "a_k",
+            "b_k",
+            "n_segments",
+            "n_quiet",
+            "jerk_window_s",
+            "jerk_status",
+        ],
+    )

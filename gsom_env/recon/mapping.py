@@ -41,19 +41,43 @@ from .edie import EdieGrid, edie_cells, unwrap_ring_positions
 from .fd import MIN_SPEED_FOR_ERROR_MPS, NeuralFD, relative_l2_pct, speed_error_pct
 from .jerk import _window
 
-__all__ = ["FEATURE_NAMES", "FEATURE_SETS", "CellDataset", "build_cell_dataset", "split_cells", "MappingConfig",
-           "OmegaMapping", "fit_mapping", "evaluate_mapping", "speed_error_pct", "omega_targets", "MAPPING_FORMAT"]
+__all__ = [
+    "FEATURE_NAMES",
+    "FEATURE_SETS",
+    "CellDataset",
+    "build_cell_dataset",
+    "split_cells",
+    "MappingConfig",
+    "OmegaMapping",
+    "fit_mapping",
+    "evaluate_mapping",
+    "speed_error_pct",
+    "omega_targets",
+    "MAPPING_FORMAT",
+]
 
 MAPPING_FORMAT = "gsom_env.omega_mapping/2"
 
-FEATURE_NAMES = ("density", "speed_mean", "speed_std", "accel_mean", "accel_std", "jerk_mean", "jerk_absmean",
-                 "jerk_std")
+FEATURE_NAMES = (
+    "density",
+    "speed_mean",
+    "speed_std",
+    "accel_mean",
+    "accel_std",
+    "jerk_mean",
+    "jerk_absmean",
+    "jerk_std",
+)
 _V, _A, _J = ["speed_mean", "speed_std"], ["accel_mean", "accel_std"], ["jerk_mean", "jerk_absmean", "jerk_std"]
 FEATURE_SETS = {
     "MACRO": ["density"],
-    "MICRO-v": _V, "MICRO-a": _A, "MICRO-j": _J,
+    "MICRO-v": _V,
+    "MICRO-a": _A,
+    "MICRO-j": _J,
     "MICRO": _V + _A + _J,
-    "MACRO-v": ["density"] + _V, "MACRO-a": ["density"] + _A, "MACRO-j": ["density"] + _J,
+    "MACRO-v": ["density"] + _V,
+    "MACRO-a": ["density"] + _A,
+    "MACRO-j": ["density"] + _J,
     "ALL": list(FEATURE_NAMES),
 }
 
@@ -78,8 +102,17 @@ class CellDataset:
         return self.density_vpm.size
 
     def frame(self) -> pd.DataFrame:
-        return pd.DataFrame({"t0_s": self.t0_s, "x0_m": self.x0_m, "lane": self.lane, "density_vpm": self.density_vpm,
-                             "flow_vps": self.flow_vps, "speed_mps": self.speed_mps, "n_vehicles": self.n_vehicles})
+        return pd.DataFrame(
+            {
+                "t0_s": self.t0_s,
+                "x0_m": self.x0_m,
+                "lane": self.lane,
+                "density_vpm": self.density_vpm,
+                "flow_vps": self.flow_vps,
+                "speed_mps": self.speed_mps,
+                "n_vehicles": self.n_vehicles,
+            }
+        )
 
 
 def _kinematics(g: pd.DataFrame, window_s: float):
@@ -93,21 +126,35 @@ def _kinematics(g: pd.DataFrame, window_s: float):
     w = _window(dt, window_s, 3)
     if v.size < w:
         return np.gradient(v, t), np.zeros_like(v)
-    return (savgol_filter(v, w, 3, deriv=1, delta=dt, mode="interp"),
-            savgol_filter(v, w, 3, deriv=2, delta=dt, mode="interp"))
+    return (
+        savgol_filter(v, w, 3, deriv=1, delta=dt, mode="interp"),
+        savgol_filter(v, w, 3, deriv=2, delta=dt, mode="interp"),
+    )
 
 
-def build_cell_dataset(df: pd.DataFrame, *, dx_m: float, dt_s: float, ring_length_m: float | None = None,
-                       per_lane: bool = False, t0_s: float | None = None, t1_s: float | None = None,
-                       x0_m: float | None = None, x1_m: float | None = None, window_s: float = 1.0,
-                       max_gap_s: float | None = None) -> CellDataset:
+def build_cell_dataset(
+    df: pd.DataFrame,
+    *,
+    dx_m: float,
+    dt_s: float,
+    ring_length_m: float | None = None,
+    per_lane: bool = False,
+    t0_s: float | None = None,
+    t1_s: float | None = None,
+    x0_m: float | None = None,
+    x1_m: float | None = None,
+    window_s: float = 1.0,
+    max_gap_s: float | None = None,
+) -> CellDataset:
     """Edie cells (per lane if ``per_lane``) and the 8 features of every vehicle in every cell."""
     L = ring_length_m if ring_length_m is not None else df.attrs.get("ring_length_m")
     lanes = sorted(df["lane_id"].dropna().unique()) if per_lane else [None]
     t_lo = float(df["time_s"].min()) if t0_s is None else t0_s
     t_hi = float(df["time_s"].max()) if t1_s is None else t1_s
-    out: dict[str, list[np.ndarray]] = {k: [] for k in ("density_vpm", "speed_mps", "flow_vps", "t0_s", "x0_m", "lane",
-                                                         "n_vehicles", "cell", "features")}
+    out: dict[str, list[np.ndarray]] = {
+        k: []
+        for k in ("density_vpm", "speed_mps", "flow_vps", "t0_s", "x0_m", "lane", "n_vehicles", "cell", "features")
+    }
     offset = 0
     for lane in lanes:
         d = df if lane is None else df[df["lane_id"] == lane]
@@ -124,7 +171,9 @@ def build_cell_dataset(df: pd.DataFrame, *, dx_m: float, dt_s: float, ring_lengt
             grid = EdieGrid.regular(dx_m=dx_m, dt_s=dt_s, t0_s=t_lo, t1_s=t_hi, x0_m=lo, x1_m=hi)
         same = codes[1:] == codes[:-1]
         dts = np.diff(t)[same]
-        gap = max_gap_s if max_gap_s is not None else (2.5 * float(np.median(dts[dts > 0])) if np.any(dts > 0) else None)
+        gap = (
+            max_gap_s if max_gap_s is not None else (2.5 * float(np.median(dts[dts > 0])) if np.any(dts > 0) else None)
+        )
         cells = edie_cells(codes, t, x, grid, max_gap_s=gap)
         n_t, n_x = grid.shape
         # sample kinematics per vehicle, then cut by cell
@@ -141,18 +190,37 @@ def build_cell_dataset(df: pd.DataFrame, *, dx_m: float, dt_s: float, ring_lengt
         flat = j * n_x + i
         occupied = cells.total_time_s.ravel() > 0
         inside &= np.where(inside, occupied[np.clip(flat, 0, n_t * n_x - 1)], False)
-        s = pd.DataFrame({"cell": flat[inside], "veh": codes[inside], "v": d["speed_mps"].to_numpy(float)[inside],
-                          "a": acc[inside], "j": jerk[inside]})
+        s = pd.DataFrame(
+            {
+                "cell": flat[inside],
+                "veh": codes[inside],
+                "v": d["speed_mps"].to_numpy(float)[inside],
+                "a": acc[inside],
+                "j": jerk[inside],
+            }
+        )
         s["absj"] = np.abs(s["j"])
-        agg = s.groupby(["cell", "veh"], sort=True).agg(speed_mean=("v", "mean"), speed_std=("v", "std"),
-                                                      accel_mean=("a", "mean"), accel_std=("a", "std"),
-                                                      jerk_mean=("j", "mean"), jerk_absmean=("absj", "mean"),
-                                                      jerk_std=("j", "std")).fillna(0.0).reset_index()
+        agg = (
+            s.groupby(["cell", "veh"], sort=True)
+            .agg(
+                speed_mean=("v", "mean"),
+                speed_std=("v", "std"),
+                accel_mean=("a", "mean"),
+                accel_std=("a", "std"),
+                jerk_mean=("j", "mean"),
+                jerk_absmean=("absj", "mean"),
+                jerk_std=("j", "std"),
+            )
+            .fillna(0.0)
+            .reset_index()
+        )
         occ_idx = np.flatnonzero(occupied)
         row_of = np.full(n_t * n_x, -1)
         row_of[occ_idx] = np.arange(occ_idx.size) + offset
         agg = agg[row_of[agg["cell"]] >= 0]
-        feat = np.column_stack([cells.density_vpm.ravel()[agg["cell"]]] + [agg[c].to_numpy() for c in FEATURE_NAMES[1:]])
+        feat = np.column_stack(
+            [cells.density_vpm.ravel()[agg["cell"]]] + [agg[c].to_numpy() for c in FEATURE_NAMES[1:]]
+        )
         out["features"].append(feat)
         out["cell"].append(row_of[agg["cell"].to_numpy()])
         jj, ii = np.divmod(occ_idx, n_x)
@@ -174,12 +242,27 @@ def build_cell_dataset(df: pd.DataFrame, *, dx_m: float, dt_s: float, ring_lengt
     for k in ("density_vpm", "speed_mps", "flow_vps", "t0_s", "x0_m", "lane", "n_vehicles"):
         arrays[k] = arrays[k][keep]
     arrays["cell"] = remap[arrays["cell"]]
-    return CellDataset(**arrays, meta={"dx_m": dx_m, "dt_s": dt_s, "per_lane": per_lane,
-                                       "dropped_cells_without_samples": int(offset - keep.size)})
+    return CellDataset(
+        **arrays,
+        meta={
+            "dx_m": dx_m,
+            "dt_s": dt_s,
+            "per_lane": per_lane,
+            "dropped_cells_without_samples": int(offset - keep.size),
+        },
+    )
 
 
-def split_cells(kind: str, data: CellDataset, omega: np.ndarray | None = None, *, ratio: float = 0.6,
-                seed: int = 0, density_range_vpkm=(100.0, 150.0), time_fraction: float = 0.6) -> np.ndarray:
+def split_cells(
+    kind: str,
+    data: CellDataset,
+    omega: np.ndarray | None = None,
+    *,
+    ratio: float = 0.6,
+    seed: int = 0,
+    density_range_vpkm=(100.0, 150.0),
+    time_fraction: float = 0.6,
+) -> np.ndarray:
     """Boolean train mask over the cells; the test set is the complement.
 
     ``random``: a random ``ratio`` of cells; ``density``: train on cells with density inside
@@ -228,8 +311,15 @@ class MappingConfig:
 class OmegaMapping:
     """A trained per-vehicle mapping: ``predict(features, cell, n_cells)`` -> omega_hat per cell."""
 
-    def __init__(self, model, cfg: MappingConfig, mean: np.ndarray, std: np.ndarray, columns: list[int],
-                 report: dict | None = None):
+    def __init__(
+        self,
+        model,
+        cfg: MappingConfig,
+        mean: np.ndarray,
+        std: np.ndarray,
+        columns: list[int],
+        report: dict | None = None,
+    ):
         self.model, self.config, self.mean, self.std, self.columns = model, cfg, mean, std, columns
         self.report = report or {}
 
@@ -252,8 +342,12 @@ class OmegaMapping:
 
         tensors = {f"model.{k}": v for k, v in self.model.state_dict().items()}
         tensors.update({"feature_mean": np.asarray(self.mean, float), "feature_std": np.asarray(self.std, float)})
-        meta = {"format": MAPPING_FORMAT, "config": asdict(self.config), "columns": [int(c) for c in self.columns],
-                "report": self.report}
+        meta = {
+            "format": MAPPING_FORMAT,
+            "config": asdict(self.config),
+            "columns": [int(c) for c in self.columns],
+            "report": self.report,
+        }
         return save_tensors(path, tensors, meta)
 
     @classmethod
@@ -275,7 +369,7 @@ class OmegaMapping:
             meta, mean, std = blob, np.asarray(blob["mean"], float), np.asarray(blob["std"], float)
         else:
             arrays, meta = load_tensors(path, formats=(MAPPING_FORMAT,), what="omega-mapping file")
-            state = {k[len("model."):]: torch.as_tensor(v) for k, v in arrays.items() if k.startswith("model.")}
+            state = {k[len("model.") :]: torch.as_tensor(v) for k, v in arrays.items() if k.startswith("model.")}
             if "feature_mean" not in arrays or "feature_std" not in arrays:
                 raise FileFormatError(f"{where} lacks the feature normalisation (feature_mean, feature_std)")
             mean, std = arrays["feature_mean"].astype(float), arrays["feature_std"].astype(float)
@@ -284,29 +378,44 @@ class OmegaMapping:
             raise FileFormatError(f"{where}: config must be an object")
         cfg = MappingConfig(**{k: v for k, v in raw.items() if k in MappingConfig.__dataclass_fields__})
         cols = meta.get("columns")
-        if (not isinstance(cols, list) or not cols or len(set(cols)) != len(cols)
-                or any(not isinstance(c, int) or not 0 <= c < len(FEATURE_NAMES) for c in cols)):
+        if (
+            not isinstance(cols, list)
+            or not cols
+            or len(set(cols)) != len(cols)
+            or any(not isinstance(c, int) or not 0 <= c < len(FEATURE_NAMES) for c in cols)
+        ):
             raise FileFormatError(f"{where}: columns must be distinct feature indices in [0, {len(FEATURE_NAMES)})")
         integer(cfg.hidden_layers, f"{where} config.hidden_layers", lo=1, hi=64, error=FileFormatError)
         integer(cfg.width, f"{where} config.width", lo=1, hi=4096, error=FileFormatError)
         if cfg.aggregate not in ("sum", "mean"):
             raise FileFormatError(f"{where}: config.aggregate must be 'sum' or 'mean', got {cfg.aggregate!r}")
-        if mean.shape != (len(cols),) or std.shape != (len(cols),) or not np.all(np.isfinite(mean)) \
-                or not np.all(std > 0):
+        if (
+            mean.shape != (len(cols),)
+            or std.shape != (len(cols),)
+            or not np.all(np.isfinite(mean))
+            or not np.all(std > 0)
+        ):
             raise FileFormatError(f"{where}: feature normalisation must be {len(cols)} finite means and positive stds")
         model = mlp(len(cols), cfg.hidden_layers, cfg.width)
         try:
             model.load_state_dict(state)
         except (RuntimeError, TypeError, ValueError) as err:
-            raise FileFormatError(f"{where}: network weights do not match its config ({str(err).splitlines()[0]})") \
-                from None
+            raise FileFormatError(
+                f"{where}: network weights do not match its config ({str(err).splitlines()[0]})"
+            ) from None
         model.eval()
         report = meta.get("report") if isinstance(meta.get("report"), dict) else {}
         return cls(model, cfg, mean, std, list(cols), report)
 
 
-def fit_mapping(data: CellDataset, omega: np.ndarray, train_mask: np.ndarray, cfg: MappingConfig | None = None,
-                *, progress: bool = False) -> OmegaMapping:
+def fit_mapping(
+    data: CellDataset,
+    omega: np.ndarray,
+    train_mask: np.ndarray,
+    cfg: MappingConfig | None = None,
+    *,
+    progress: bool = False,
+) -> OmegaMapping:
     """Train g on the cells of ``train_mask`` so that sum_k g(f_jik) matches omega_ji."""
     import torch
     from tqdm.auto import tqdm
@@ -335,8 +444,10 @@ def fit_mapping(data: CellDataset, omega: np.ndarray, train_mask: np.ndarray, cf
     idx = torch.as_tensor(remap[data.cell[entry_train]], dtype=torch.long)
     target = torch.as_tensor(omega[train_cells], dtype=torch.float32)
     counts = np.bincount(remap[data.cell[entry_train]], minlength=train_cells.size)
-    weight = torch.as_tensor(1.0 / counts[remap[data.cell[entry_train]]] if cfg.aggregate == "mean"
-                             else np.ones(int(entry_train.sum())), dtype=torch.float32)
+    weight = torch.as_tensor(
+        1.0 / counts[remap[data.cell[entry_train]]] if cfg.aggregate == "mean" else np.ones(int(entry_train.sum())),
+        dtype=torch.float32,
+    )
     model = mlp(len(cols), cfg.hidden_layers, cfg.width)
     opt = torch.optim.Adam(model.parameters(), lr=cfg.learning_rate)
     sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda e: 0.05 ** (e / max(1, cfg.epochs)))
@@ -348,8 +459,9 @@ def fit_mapping(data: CellDataset, omega: np.ndarray, train_mask: np.ndarray, cf
         loss.backward()
         opt.step()
         sched.step()
-    return OmegaMapping(model, cfg, mean, std, cols, {"final_loss": float(loss.detach()),
-                                                      "n_train_cells": int(train_cells.size)})
+    return OmegaMapping(
+        model, cfg, mean, std, cols, {"final_loss": float(loss.detach()), "n_train_cells": int(train_cells.size)}
+    )
 
 
 def evaluate_mapping(mapping: OmegaMapping, data: CellDataset, fd1: NeuralFD, mask: np.ndarray) -> dict:
@@ -357,9 +469,11 @@ def evaluate_mapping(mapping: OmegaMapping, data: CellDataset, fd1: NeuralFD, ma
     omega_hat = mapping.predict(data.features, data.cell, len(data))
     base = fd1(data.density_vpm)
     v = data.speed_mps
-    return {"error_1d_pct": speed_error_pct(base[mask], v[mask]),
-            "error_2d_pct": speed_error_pct((omega_hat * base)[mask], v[mask]),
-            "rel_l2_1d_pct": relative_l2_pct(base[mask], v[mask]),
-            "rel_l2_2d_pct": relative_l2_pct((omega_hat * base)[mask], v[mask]),
-            "omega_error_pct": speed_error_pct(omega_hat[mask], (v / base)[mask], min_speed_mps=0.0),
-            "n_cells": int(mask.sum())}
+    return {
+        "error_1d_pct": speed_error_pct(base[mask], v[mask]),
+        "error_2d_pct": speed_error_pct((omega_hat * base)[mask], v[mask]),
+        "rel_l2_1d_pct": relative_l2_pct(base[mask], v[mask]),
+        "rel_l2_2d_pct": relative_l2_pct((omega_hat * base)[mask], v[mask]),
+        "omega_error_pct": speed_error_pct(omega_hat[mask], (v / base)[mask], min_speed_mps=0.0),
+        "n_cells": int(mask.sum()),
+    }

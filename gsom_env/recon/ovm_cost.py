@@ -55,8 +55,26 @@ def pair_cost(m, params, out, x0, v0, xl, vl, ll, s_meas, v_meas, n, dt, alpha):
         x_next = xl[m, j] - lm - s_meas[m, j]
         vm = v_meas[m, j]
         for p in range(P):
-            xn, vn, an = advance_vehicle(x[p], v[p], xlj, vlj, lm, s0[p], inv_tg[p], vf[p], inv_tau[p], beta[p],
-                                         0.0, 0.0, False, -np.inf, np.inf, dtm, False, False)
+            xn, vn, an = advance_vehicle(
+                x[p],
+                v[p],
+                xlj,
+                vlj,
+                lm,
+                s0[p],
+                inv_tg[p],
+                vf[p],
+                inv_tau[p],
+                beta[p],
+                0.0,
+                0.0,
+                False,
+                -np.inf,
+                np.inf,
+                dtm,
+                False,
+                False,
+            )
             x[p] = xn
             v[p] = vn
             ds = x_next - xn
@@ -89,9 +107,26 @@ def pair_cost_reset(m, params, out, x0, v0, xl, vl, ll, s_meas, v_meas, n, dt, a
         x_next = xl[m, j] - lm - s_meas[m, j]
         vm = v_meas[m, j]
         for p in range(P):
-            xn, vn, an = advance_vehicle(x[p], v[p], xlj, vlj, lm, params[p, 2], 1.0 / params[p, 3], params[p, 4],
-                                         1.0 / params[p, 0], params[p, 1], 0.0, 0.0, False, -np.inf, np.inf, dtm,
-                                         False, False)
+            xn, vn, an = advance_vehicle(
+                x[p],
+                v[p],
+                xlj,
+                vlj,
+                lm,
+                params[p, 2],
+                1.0 / params[p, 3],
+                params[p, 4],
+                1.0 / params[p, 0],
+                params[p, 1],
+                0.0,
+                0.0,
+                False,
+                -np.inf,
+                np.inf,
+                dtm,
+                False,
+                False,
+            )
             x[p] = xn
             v[p] = vn
             ds = x_next - xn

@@ -107,9 +107,22 @@ class PairSet:
 
     def select(self, index) -> PairSet:
         idx = np.asarray(index)
-        arrays = {f: getattr(self, f)[idx] for f in ("follower_id", "leader_id", "vehicle_type", "n", "dt_s",
-                                                      "leader_length_m", "time_s", "follower_x_m", "follower_v_mps",
-                                                      "leader_x_m", "leader_v_mps")}
+        arrays = {
+            f: getattr(self, f)[idx]
+            for f in (
+                "follower_id",
+                "leader_id",
+                "vehicle_type",
+                "n",
+                "dt_s",
+                "leader_length_m",
+                "time_s",
+                "follower_x_m",
+                "follower_v_mps",
+                "leader_x_m",
+                "leader_v_mps",
+            )
+        }
         k = int(arrays["n"].max()) if arrays["n"].size else 1
         for f in ("time_s", "follower_x_m", "follower_v_mps", "leader_x_m", "leader_v_mps"):
             arrays[f] = np.ascontiguousarray(arrays[f][:, :k])
@@ -134,9 +147,16 @@ def _runs(follower_codes, leader_codes, t, max_gap_factor, fill_gaps_s=0.0):
     return starts, stops, med
 
 
-def extract_pairs(df: pd.DataFrame, *, min_duration_s: float = 20.0, max_gap_factor: float = 1.5,
-                  ring_length_m: float | None = None, resample_dt_s: float | None = None,
-                  longest_per_follower: bool = True, fill_gaps_s: float = 0.0) -> PairSet:
+def extract_pairs(
+    df: pd.DataFrame,
+    *,
+    min_duration_s: float = 20.0,
+    max_gap_factor: float = 1.5,
+    ring_length_m: float | None = None,
+    resample_dt_s: float | None = None,
+    longest_per_follower: bool = True,
+    fill_gaps_s: float = 0.0,
+) -> PairSet:
     """Car-following pairs of a (validated) trajectory table.
 
     ``resample_dt_s`` keeps every n-th sample (n = resample_dt_s / median dt) inside each pair.
@@ -162,8 +182,9 @@ def extract_pairs(df: pd.DataFrame, *, min_duration_s: float = 20.0, max_gap_fac
     lead = df[["vehicle_id", "time_s", "position_m", "speed_mps", "length_m"] + runcol].copy()
     lead["tkey"] = lead["time_s"].round(6)
     lead["lkey"] = id_keys(lead["vehicle_id"])
-    lead = lead.rename(columns={"vehicle_id": "leader_vid", "position_m": "x_l", "speed_mps": "v_l",
-                                "length_m": "l_l"}).drop(columns="time_s")
+    lead = lead.rename(
+        columns={"vehicle_id": "leader_vid", "position_m": "x_l", "speed_mps": "v_l", "length_m": "l_l"}
+    ).drop(columns="time_s")
     f = f[has_leader].copy()
     f["lkey"] = id_keys(f["leader_id"]) if len(f) else np.zeros(0, dtype=object)
     j = f.merge(lead, on=["lkey", "tkey"] + runcol, how="inner", sort=False)
@@ -192,18 +213,27 @@ def extract_pairs(df: pd.DataFrame, *, min_duration_s: float = 20.0, max_gap_fac
         runs = sorted(runs, key=lambda r: t[r[1] - 1] - t[r[0]], reverse=True)
         chosen.extend(runs[:1] if longest_per_follower else runs)
     chosen.sort()
-    arrays: dict[str, list[np.ndarray]] = {k: [] for k in ("time_s", "follower_x_m", "follower_v_mps", "leader_x_m",
-                                                          "leader_v_mps")}
-    meta: dict[str, list[Any]] = {k: [] for k in ("follower_id", "leader_id", "vehicle_type", "n", "dt_s", "leader_length_m")}
-    src = {"time_s": t, "follower_x_m": j["position_m"].to_numpy(), "follower_v_mps": j["speed_mps"].to_numpy(),
-           "leader_x_m": j["x_l"].to_numpy(), "leader_v_mps": j["v_l"].to_numpy()}
+    arrays: dict[str, list[np.ndarray]] = {
+        k: [] for k in ("time_s", "follower_x_m", "follower_v_mps", "leader_x_m", "leader_v_mps")
+    }
+    meta: dict[str, list[Any]] = {
+        k: [] for k in ("follower_id", "leader_id", "vehicle_type", "n", "dt_s", "leader_length_m")
+    }
+    src = {
+        "time_s": t,
+        "follower_x_m": j["position_m"].to_numpy(),
+        "follower_v_mps": j["speed_mps"].to_numpy(),
+        "leader_x_m": j["x_l"].to_numpy(),
+        "leader_v_mps": j["v_l"].to_numpy(),
+    }
     good = []
     for a, b in chosen:
         vals = {k: v[a:b] for k, v in src.items()}
         dt_f = float(med_dt[a])
         if fill_gaps_s > 0:  # uniform grid over the run, interpolating across short gaps
-            grid = vals["time_s"][0] + dt_f * np.arange(int(np.floor((vals["time_s"][-1] - vals["time_s"][0])
-                                                                      / dt_f + 1e-9)) + 1)
+            grid = vals["time_s"][0] + dt_f * np.arange(
+                int(np.floor((vals["time_s"][-1] - vals["time_s"][0]) / dt_f + 1e-9)) + 1
+            )
             vals = {k: (grid if k == "time_s" else np.interp(grid, vals["time_s"], v)) for k, v in vals.items()}
         stride = 1
         if resample_dt_s is not None and np.isfinite(dt_f) and dt_f > 0:
@@ -218,8 +248,9 @@ def extract_pairs(df: pd.DataFrame, *, min_duration_s: float = 20.0, max_gap_fac
             arrays[k].append(v)
         meta["follower_id"].append(vid)
         meta["leader_id"].append(j["leader_id"].iat[a])
-        meta["vehicle_type"].append(str(j["vehicle_type"].iat[a]) if "vehicle_type" in j and
-                                    pd.notna(j["vehicle_type"].iat[a]) else "")
+        meta["vehicle_type"].append(
+            str(j["vehicle_type"].iat[a]) if "vehicle_type" in j and pd.notna(j["vehicle_type"].iat[a]) else ""
+        )
         meta["n"].append(vals["time_s"].size)
         meta["dt_s"].append(float(np.median(np.diff(vals["time_s"]))))
         meta["leader_length_m"].append(float(j["l_l"].iat[a]))
@@ -230,12 +261,17 @@ def extract_pairs(df: pd.DataFrame, *, min_duration_s: float = 20.0, max_gap_fac
         out = np.empty((m, n_max))
         for i, v in enumerate(lst):
             out[i, : v.size] = v
-            out[i, v.size:] = v[-1]
+            out[i, v.size :] = v[-1]
         padded[name] = out
     return PairSet(
-        follower_id=np.array(meta["follower_id"], dtype=object), leader_id=np.array(meta["leader_id"], dtype=object),
-        vehicle_type=np.array(meta["vehicle_type"], dtype=object), n=np.array(meta["n"], dtype=np.int64),
-        dt_s=np.array(meta["dt_s"]), leader_length_m=np.array(meta["leader_length_m"]), status=status, **padded,
+        follower_id=np.array(meta["follower_id"], dtype=object),
+        leader_id=np.array(meta["leader_id"], dtype=object),
+        vehicle_type=np.array(meta["vehicle_type"], dtype=object),
+        n=np.array(meta["n"], dtype=np.int64),
+        dt_s=np.array(meta["dt_s"]),
+        leader_length_m=np.array(meta["leader_length_m"]),
+        status=status,
+        **padded,
         leader_source=source,
     )
 

@@ -105,8 +105,9 @@ def _snap(st, genes):  # pragma: no cover - compiled
 
 
 @njit(cache=True)
-def _fresh(st, genes, obj, oversample, m, lo, span, kind, knots, x0, v0, xl, vl, ll, s_meas, v_meas, n, dt,
-           alpha):  # pragma: no cover - compiled
+def _fresh(
+    st, genes, obj, oversample, m, lo, span, kind, knots, x0, v0, xl, vl, ll, s_meas, v_meas, n, dt, alpha
+):  # pragma: no cover - compiled
     """A fresh island: the best P of ``oversample`` x P Latin-hypercube samples (half of them with
     genes snapped to bounds). Returns the number of evaluations."""
     P, D = genes.shape
@@ -136,10 +137,48 @@ def _argmin(a):  # pragma: no cover - compiled
 
 
 @njit(cache=True, parallel=True)
-def island_search(lo, span, kind, knots, seeds, strategies, oversample, P, generations, f_lo, f_hi, cr, tournament,
-                  p_cross, eta_c, eta_m, p_mut, tol, atols, stall_rtol, stall, agree_rtol, min_agree, x0, v0, xl, vl,
-                  ll, s_meas, v_meas, n, dt, alpha, best_params, best_obj, history, n_eval, n_gen, n_restart,
-                  n_agree):  # pragma: no cover
+def island_search(
+    lo,
+    span,
+    kind,
+    knots,
+    seeds,
+    strategies,
+    oversample,
+    P,
+    generations,
+    f_lo,
+    f_hi,
+    cr,
+    tournament,
+    p_cross,
+    eta_c,
+    eta_m,
+    p_mut,
+    tol,
+    atols,
+    stall_rtol,
+    stall,
+    agree_rtol,
+    min_agree,
+    x0,
+    v0,
+    xl,
+    vl,
+    ll,
+    s_meas,
+    v_meas,
+    n,
+    dt,
+    alpha,
+    best_params,
+    best_obj,
+    history,
+    n_eval,
+    n_gen,
+    n_restart,
+    n_agree,
+):  # pragma: no cover
     """Search every vehicle m = 0..M-1 (module doc) on the OVM pair objective
     (:func:`gsom_env.recon.ovm_cost.pair_cost` with the pair arrays ``x0 .. alpha``).
 
@@ -173,14 +212,42 @@ def island_search(lo, span, kind, knots, seeds, strategies, oversample, P, gener
         restarts = 0
         best = np.inf
         for r in range(R):
-            evals += _fresh(st, genes[r], obj[r], oversample, m, lo[m], span[m], kind, knots[m], x0, v0, xl, vl, ll,
-                            s_meas, v_meas, n, dt, alpha)
+            evals += _fresh(
+                st,
+                genes[r],
+                obj[r],
+                oversample,
+                m,
+                lo[m],
+                span[m],
+                kind,
+                knots[m],
+                x0,
+                v0,
+                xl,
+                vl,
+                ll,
+                s_meas,
+                v_meas,
+                n,
+                dt,
+                alpha,
+            )
             ref[r] = obj[r].min()
             best = min(best, ref[r])
             if strategies[r] == CMAES:
                 stage[r] = _LOCAL
-                cma_init(genes[r], genes[r, _argmin(obj[r])], c_mean[r], c_cov[r], c_b[r], c_d[r], c_pc[r], c_ps[r],
-                         c_scal[r])
+                cma_init(
+                    genes[r],
+                    genes[r, _argmin(obj[r])],
+                    c_mean[r],
+                    c_cov[r],
+                    c_b[r],
+                    c_d[r],
+                    c_pc[r],
+                    c_ps[r],
+                    c_scal[r],
+                )
         history[0, m] = best
         g = 0
         agree = 0
@@ -217,8 +284,7 @@ def island_search(lo, span, kind, knots, seeds, strategies, oversample, P, gener
                         obj[r, b] = trial_obj[k]
                         for d in range(D):
                             genes[r, b, d] = trial[k, d]
-                    cma_update(trial_obj, trial, step, c_mean[r], c_cov[r], c_b[r], c_d[r], c_pc[r], c_ps[r],
-                               c_scal[r])
+                    cma_update(trial_obj, trial, step, c_mean[r], c_cov[r], c_b[r], c_d[r], c_pc[r], c_ps[r], c_scal[r])
                 jmin = obj[r].min()
                 if jmin < ref[r] * (1.0 - stall_rtol) - atol:
                     ref[r] = jmin
@@ -229,13 +295,23 @@ def island_search(lo, span, kind, knots, seeds, strategies, oversample, P, gener
                 if stage[r] == _DE:
                     if obj[r].max() - jmin <= atol + tol * abs(jmin) or since[r] >= stall:
                         stage[r] = _LOCAL
-                        cma_init(genes[r], genes[r, _argmin(obj[r])], c_mean[r], c_cov[r], c_b[r], c_d[r], c_pc[r],
-                                 c_ps[r], c_scal[r])
+                        cma_init(
+                            genes[r],
+                            genes[r, _argmin(obj[r])],
+                            c_mean[r],
+                            c_cov[r],
+                            c_b[r],
+                            c_d[r],
+                            c_pc[r],
+                            c_ps[r],
+                            c_scal[r],
+                        )
                         since[r] = 0
                 else:
                     spread = trial_obj.max() - trial_obj.min()
-                    finished[r] = (cma_step_size(c_d[r], c_scal[r]) < XTOL or spread <= atol + tol * abs(jmin)
-                                   or since[r] >= stall)
+                    finished[r] = (
+                        cma_step_size(c_d[r], c_scal[r]) < XTOL or spread <= atol + tol * abs(jmin) or since[r] >= stall
+                    )
             agree = 0
             active = 0
             for r in range(R):
@@ -247,15 +323,43 @@ def island_search(lo, span, kind, knots, seeds, strategies, oversample, P, gener
                         agree += 1
                         continue
                     if used[r] < generations:  # a worse local optimum: start this island afresh
-                        evals += _fresh(st, genes[r], obj[r], oversample, m, lo[m], span[m], kind, knots[m], x0, v0,
-                                        xl, vl, ll, s_meas, v_meas, n, dt, alpha)
+                        evals += _fresh(
+                            st,
+                            genes[r],
+                            obj[r],
+                            oversample,
+                            m,
+                            lo[m],
+                            span[m],
+                            kind,
+                            knots[m],
+                            x0,
+                            v0,
+                            xl,
+                            vl,
+                            ll,
+                            s_meas,
+                            v_meas,
+                            n,
+                            dt,
+                            alpha,
+                        )
                         ref[r] = obj[r].min()
                         since[r] = 0
                         stage[r] = _DE
                         if strategies[r] == CMAES:
                             stage[r] = _LOCAL
-                            cma_init(genes[r], genes[r, _argmin(obj[r])], c_mean[r], c_cov[r], c_b[r], c_d[r],
-                                     c_pc[r], c_ps[r], c_scal[r])
+                            cma_init(
+                                genes[r],
+                                genes[r, _argmin(obj[r])],
+                                c_mean[r],
+                                c_cov[r],
+                                c_b[r],
+                                c_d[r],
+                                c_pc[r],
+                                c_ps[r],
+                                c_scal[r],
+                            )
                         restarts += 1
                         best = min(best, ref[r])
                         active += 1
@@ -277,7 +381,7 @@ def island_search(lo, span, kind, knots, seeds, strategies, oversample, P, gener
                 if obj[r, i] < obj[rb, ib]:
                     rb = r
                     ib = i
-        _scale(genes[rb, ib:ib + 1], lo[m], span[m], kind, knots[m], best_params[m:m + 1])
+        _scale(genes[rb, ib : ib + 1], lo[m], span[m], kind, knots[m], best_params[m : m + 1])
         best_obj[m] = obj[rb, ib]
         n_eval[m] = evals
         n_gen[m] = g

@@ -38,8 +38,18 @@ from numba import njit
 from ..micro.ovm import density_speed_scalar, v_opt_scalar
 from .fd.error import efd_accumulate
 
-__all__ = ["N_FEATURE_SUMS", "ReconArrays", "ReconSpec", "new_recon_arrays", "stream_block", "complete_row_env",
-           "finish_row_env", "clear_row_env", "row_features", "StreamingRecon"]
+__all__ = [
+    "N_FEATURE_SUMS",
+    "ReconArrays",
+    "ReconSpec",
+    "new_recon_arrays",
+    "stream_block",
+    "complete_row_env",
+    "finish_row_env",
+    "clear_row_env",
+    "row_features",
+    "StreamingRecon",
+]
 
 N_FEATURE_SUMS = 8
 
@@ -83,17 +93,34 @@ class ReconSpec(NamedTuple):
 def new_recon_arrays(n_env: int, n_veh: int, n_x: int, rows_max: int, use_feat: bool) -> ReconArrays:
     z = np.zeros
     return ReconArrays(
-        z((n_env, n_x)), z((n_env, n_x)), z((n_env, n_veh, n_x)), z((n_env, n_veh, n_x)),
+        z((n_env, n_x)),
+        z((n_env, n_x)),
+        z((n_env, n_veh, n_x)),
+        z((n_env, n_veh, n_x)),
         z((n_env, n_veh, n_x, N_FEATURE_SUMS) if use_feat else (1, 1, 1, N_FEATURE_SUMS)),
-        z(n_env, dtype=np.int64), z(n_env, dtype=np.int64),
-        z((n_env, n_x)), z((n_env, n_x)), z((n_env, n_x)), z((n_env, n_x)), z((n_env, n_x), dtype=np.bool_),
-        z((n_env, rows_max, n_x, 4)), z((n_env, rows_max, n_x), dtype=np.bool_), z(n_env, dtype=np.int64),
-        z((n_env, 4)), z((n_env, 4)), z((n_env, 2)), np.ones((n_env, n_veh)), z((n_env, 4)), z(n_env))
+        z(n_env, dtype=np.int64),
+        z(n_env, dtype=np.int64),
+        z((n_env, n_x)),
+        z((n_env, n_x)),
+        z((n_env, n_x)),
+        z((n_env, n_x)),
+        z((n_env, n_x), dtype=np.bool_),
+        z((n_env, rows_max, n_x, 4)),
+        z((n_env, rows_max, n_x), dtype=np.bool_),
+        z(n_env, dtype=np.int64),
+        z((n_env, 4)),
+        z((n_env, 4)),
+        z((n_env, 2)),
+        np.ones((n_env, n_veh)),
+        z((n_env, 4)),
+        z(n_env),
+    )
 
 
 @njit(cache=True, error_model="numpy")
-def stream_block(ids, lo, hi, live, pos_prev, pos, speed, accel, accel_prev, ring_length, rec,
-                 sp):  # pragma: no cover - compiled
+def stream_block(
+    ids, lo, hi, live, pos_prev, pos, speed, accel, accel_prev, ring_length, rec, sp
+):  # pragma: no cover - compiled
     """Add one step of every vehicle of the envs ``ids[lo:hi]`` with ``live[e]`` to their current
     rows (module doc), and count the step in ``rec.step_in_row``."""
     # arrays taken out of the tuple once per block: LLVM does not hoist loads through a tuple, and
@@ -316,8 +343,9 @@ def row_features(rec: ReconArrays, ids, rho=None):
 
 
 @njit(cache=True)
-def _stream_all(pos_prev, pos, speed, accel, accel_prev, ring_length, rec, sp, s0, inv_tg, vf, length,
-                steps_per_row):  # pragma: no cover - compiled
+def _stream_all(
+    pos_prev, pos, speed, accel, accel_prev, ring_length, rec, sp, s0, inv_tg, vf, length, steps_per_row
+):  # pragma: no cover - compiled
     ids = np.arange(pos.shape[0])
     live = np.ones(pos.shape[0], dtype=np.bool_)
     stream_block(ids, 0, ids.size, live, pos_prev, pos, speed, accel, accel_prev, ring_length, rec, sp)
@@ -336,8 +364,18 @@ class StreamingRecon:
     :attr:`rec` (``hist``, ``row_*``). Oracle omega from ``params`` (an (E, N) OVMParams) and
     ``omega_L`` (E, N)."""
 
-    def __init__(self, ring_length_m, params, *, dx_m: float, cell_dt_s: float, dt_s: float, rows_max: int,
-                 omega_L=1.0, features: bool = False):
+    def __init__(
+        self,
+        ring_length_m,
+        params,
+        *,
+        dx_m: float,
+        cell_dt_s: float,
+        dt_s: float,
+        rows_max: int,
+        omega_L=1.0,
+        features: bool = False,
+    ):
         ring = np.asarray(ring_length_m, dtype=np.float64).reshape(-1)
         E, N = params.shape
         self.ring = ring
@@ -346,13 +384,24 @@ class StreamingRecon:
         self.rec = new_recon_arrays(E, N, n_x, rows_max, features)
         self.rec.n_cells[:] = np.ceil(ring / dx_m - 1e-9).astype(np.int64)
         self.rec.w_l[:] = np.exp(-np.broadcast_to(omega_L, (E, N)))
-        self.rec.pop[:] = np.column_stack([params.s0_m.mean(1), params.time_gap_s.mean(1),
-                                           params.v_free_mps.mean(1), params.length_m.mean(1)])
+        self.rec.pop[:] = np.column_stack(
+            [params.s0_m.mean(1), params.time_gap_s.mean(1), params.v_free_mps.mean(1), params.length_m.mean(1)]
+        )
         self.sp = ReconSpec(float(dx_m), float(cell_dt_s), float(dt_s), bool(features), True, False, 0.5)
         c = np.ascontiguousarray
         self._p = (c(params.s0_m), c(1.0 / params.time_gap_s), c(params.v_free_mps), c(params.length_m))
 
     def push(self, pos_prev, pos, speed, accel, accel_prev) -> None:
         c = lambda a: np.ascontiguousarray(a, dtype=np.float64)  # noqa: E731
-        _stream_all(c(pos_prev), c(pos), c(speed), c(accel), c(accel_prev), self.ring, self.rec, self.sp, *self._p,
-                    self.steps_per_row)
+        _stream_all(
+            c(pos_prev),
+            c(pos),
+            c(speed),
+            c(accel),
+            c(accel_prev),
+            self.ring,
+            self.rec,
+            self.sp,
+            *self._p,
+            self.steps_per_row,
+        )

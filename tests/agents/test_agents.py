@@ -36,8 +36,10 @@ def test_followerstopper_command_regions_follow_stern_2018():
 
 def test_followerstopper_and_pi_reduce_waves_against_human():
     lengths = {"in_range": (260.0,), "out_of_range": ()}
-    res = {p: evaluate("sugiyama22", p, episodes=2, lengths=lengths, progress=False)["aggregate"]
-           for p in ("human", "followerstopper", "pi_saturation")}
+    res = {
+        p: evaluate("sugiyama22", p, episodes=2, lengths=lengths, progress=False)["aggregate"]
+        for p in ("human", "followerstopper", "pi_saturation")
+    }
     for p in ("followerstopper", "pi_saturation"):
         assert res[p]["speed_std_mps"]["mean"] < 0.5 * res["human"]["speed_std_mps"]["mean"]
         assert res[p]["collision"]["mean"] == 0.0
@@ -52,8 +54,9 @@ def test_evaluation_json_contract_and_intervals(tmp_path):
     res = json.loads(out.read_text())
     assert len(res["episodes"]) == 2 * 5 and res["seeds"] == [1000, 1001]
     assert res["protocol_version"] == "gsom_env-protocol-v1" and res["safe"] is True
-    assert res["primary_score"] == pytest.approx(np.mean([e["score"] for e in res["episodes"]
-                                                          if e["range"] == "in_range"]))
+    assert res["primary_score"] == pytest.approx(
+        np.mean([e["score"] for e in res["episodes"] if e["range"] == "in_range"])
+    )
     for m in ("mean_speed_mps", "speed_std_mps"):
         assert set(res["aggregate"][m]) == {"mean", "ci95"}
     assert {200.0, 300.0} <= {e["ring_length_m"] for e in res["episodes"]}
@@ -71,9 +74,18 @@ def test_fuel_model_idles_and_grows_with_power():
 def _tiny_ppo(tmp_path, obs="local", steps=2048):
     from agents.train import TrainConfig, train
 
-    cfg = TrainConfig(task="sugiyama22", timesteps=steps, num_envs=4, eval_envs=2, eval_freq_steps=10**9,
-                      checkpoint_freq_steps=1024, n_steps=128, batch_size=256, n_epochs=2,
-                      env_config={"obs": obs, "control_steps": 200, "warmup_s": 10.0})
+    cfg = TrainConfig(
+        task="sugiyama22",
+        timesteps=steps,
+        num_envs=4,
+        eval_envs=2,
+        eval_freq_steps=10**9,
+        checkpoint_freq_steps=1024,
+        n_steps=128,
+        batch_size=256,
+        n_epochs=2,
+        env_config={"obs": obs, "control_steps": 200, "warmup_s": 10.0},
+    )
     return train(cfg, tmp_path / "run", progress=False)
 
 
@@ -90,10 +102,23 @@ def test_training_saves_everything_and_resumes(tmp_path):
     assert meta["task"] == "sugiyama22" and meta["env_config"]["obs"] == "local"
     from agents.train import TrainConfig, train
 
-    more = train(TrainConfig(task="sugiyama22", timesteps=4096, num_envs=4, eval_envs=2, eval_freq_steps=10**9,
-                             checkpoint_freq_steps=1024, n_steps=128, batch_size=256, n_epochs=2,
-                             env_config={"obs": "local", "control_steps": 200, "warmup_s": 10.0}),
-                 run, resume=True, progress=False)
+    more = train(
+        TrainConfig(
+            task="sugiyama22",
+            timesteps=4096,
+            num_envs=4,
+            eval_envs=2,
+            eval_freq_steps=10**9,
+            checkpoint_freq_steps=1024,
+            n_steps=128,
+            batch_size=256,
+            n_epochs=2,
+            env_config={"obs": "local", "control_steps": 200, "warmup_s": 10.0},
+        ),
+        run,
+        resume=True,
+        progress=False,
+    )
     assert more["timesteps"] >= 4096 > s["timesteps"]
     assert "step_" in json.loads((run / "config.json").read_text())["resumed_from"]
 
@@ -128,8 +153,15 @@ def test_learning_sanity_tiny_ppo_improves_return():
 
     from gsom_env.envs.sb3 import RingMixedSB3VecEnv
 
-    env_cfg = {"control_steps": 150, "warmup_s": 20.0, "obs": "local", "ring_length_m": 82.0, "num_vehicles": 6,
-               "action_mode": "speed", "reward_weights": {"speed": 1.0, "wave": 0.0, "accel": 0.0, "collision": 10.0}}
+    env_cfg = {
+        "control_steps": 150,
+        "warmup_s": 20.0,
+        "obs": "local",
+        "ring_length_m": 82.0,
+        "num_vehicles": 6,
+        "action_mode": "speed",
+        "reward_weights": {"speed": 1.0, "wave": 0.0, "accel": 0.0, "collision": 10.0},
+    }
 
     def mean_return(model):
         venv = RingMixedSB3VecEnv(8, config=env_cfg, seed=123)
@@ -142,8 +174,17 @@ def test_learning_sanity_tiny_ppo_improves_return():
         return total.mean()
 
     venv = RingMixedSB3VecEnv(8, config=env_cfg, seed=0)
-    model = PPO("MlpPolicy", venv, n_steps=150, batch_size=300, n_epochs=5, learning_rate=1e-3, seed=0,
-                device="cpu", policy_kwargs={"net_arch": [32, 32]})
+    model = PPO(
+        "MlpPolicy",
+        venv,
+        n_steps=150,
+        batch_size=300,
+        n_epochs=5,
+        learning_rate=1e-3,
+        seed=0,
+        device="cpu",
+        policy_kwargs={"net_arch": [32, 32]},
+    )
     before = mean_return(model)
     model.learn(total_timesteps=8 * 150 * 20)
     after = mean_return(model)
@@ -174,13 +215,29 @@ def test_residual_on_pi_zero_residual_is_pi_and_trained_residual_evaluates(tmp_p
     v_up, v_zero = up.step(np.ones((3, 1), np.float32))[0][:, 0], zero.step(np.zeros((3, 1), np.float32))[0][:, 0]
     assert (v_up >= v_zero).all() and (v_up > v_zero).any()
 
-    tc = TrainConfig(task="sugiyama22", timesteps=1024, num_envs=4, eval_envs=2, eval_freq_steps=10**9,
-                     checkpoint_freq_steps=10**9, n_steps=128, batch_size=256, n_epochs=1,
-                     residual_on="pi_saturation", residual_mps=1.0,
-                     env_config={"control_steps": 120, "warmup_s": 10.0})
+    tc = TrainConfig(
+        task="sugiyama22",
+        timesteps=1024,
+        num_envs=4,
+        eval_envs=2,
+        eval_freq_steps=10**9,
+        checkpoint_freq_steps=10**9,
+        n_steps=128,
+        batch_size=256,
+        n_epochs=1,
+        residual_on="pi_saturation",
+        residual_mps=1.0,
+        env_config={"control_steps": 120, "warmup_s": 10.0},
+    )
     train(tc, tmp_path / "res", progress=False)
-    res = evaluate("sugiyama22", str(tmp_path / "res"), episodes=1, progress=False,
-                   lengths={"in_range": (240.0,), "out_of_range": ()}, config={"control_steps": 120})
+    res = evaluate(
+        "sugiyama22",
+        str(tmp_path / "res"),
+        episodes=1,
+        progress=False,
+        lengths={"in_range": (240.0,), "out_of_range": ()},
+        config={"control_steps": 120},
+    )
     assert res["aggregate"]["collision"]["mean"] == 0.0
     from agents.residual import ResidualPolicy
 
@@ -195,14 +252,38 @@ def test_leaderboard_json_and_markdown_contract(tmp_path):
 
     _tiny_ppo(tmp_path, obs="local", steps=512)
     registry = tmp_path / "policies.json"
-    registry.write_text(json.dumps([{"name": "tiny_ppo", "path": str(tmp_path / "run"), "task": "sugiyama22",
-                                     "command": "gsom-env train ... (test)", "seed": 0}]))
+    registry.write_text(
+        json.dumps(
+            [
+                {
+                    "name": "tiny_ppo",
+                    "path": str(tmp_path / "run"),
+                    "task": "sugiyama22",
+                    "command": "gsom-env train ... (test)",
+                    "seed": 0,
+                }
+            ]
+        )
+    )
     entries = run_leaderboard(tmp_path / "lb", registry=registry, episodes=1, tasks=["sugiyama22"], progress=False)
     assert {e["name"] for e in entries} == set(CONTROLLERS) | {"tiny_ppo"}
     saved = json.loads((tmp_path / "lb" / "leaderboard.json").read_text())
     for e in saved:
-        assert {"name", "policy", "task", "metrics", "seeds", "code_version", "command", "by_length", "protocol_version",
-                "budget", "safe", "primary_score", "rank"} <= set(e)
+        assert {
+            "name",
+            "policy",
+            "task",
+            "metrics",
+            "seeds",
+            "code_version",
+            "command",
+            "by_length",
+            "protocol_version",
+            "budget",
+            "safe",
+            "primary_score",
+            "rank",
+        } <= set(e)
         assert set(e["metrics"]["mean_speed_mps"]) == {"mean", "ci95"} and e["seeds"]["test"] == [1000]
         assert e["protocol_version"] == "gsom_env-protocol-v1"
     ranks = sorted(saved, key=lambda e: e["rank"])
@@ -230,8 +311,14 @@ def test_committed_policies_load_and_drive_through_the_protocol():
     registry = json.loads((root / "results" / "policies.json").read_text())
     assert {"ppo_sugiyama22", "ppo_sugiyama22_2av"} <= {e["name"] for e in registry}
     for e in registry:
-        res = evaluate(e["task"], str(root / e["path"]), episodes=1, progress=False, config={"control_steps": 100},
-                       lengths={"in_range": (245.0,), "out_of_range": ()})
+        res = evaluate(
+            e["task"],
+            str(root / e["path"]),
+            episodes=1,
+            progress=False,
+            config={"control_steps": 100},
+            lengths={"in_range": (245.0,), "out_of_range": ()},
+        )
         assert res["aggregate"]["collision"]["mean"] == 0.0, e["name"]
         assert res["aggregate"]["mean_speed_mps"]["mean"] > 0.0
         assert e["command"].startswith("gsom-env train --task")

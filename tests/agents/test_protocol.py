@@ -30,8 +30,9 @@ def test_human_is_the_all_human_ring_and_never_collides(task):
         core.step(np.zeros((2, core.slots)))
     for e, ep in enumerate(res["episodes"]):
         assert ep["mean_speed_mps"] == pytest.approx(core.episode_summary(e)["mean_speed_mps"], rel=1e-12)
-        assert ep["score"] == pytest.approx(episode_score(ep["mean_speed_mps"], ep["speed_std_mps"],
-                                                          ep["equilibrium_speed_mps"]))
+        assert ep["score"] == pytest.approx(
+            episode_score(ep["mean_speed_mps"], ep["speed_std_mps"], ep["equilibrium_speed_mps"])
+        )
 
 
 def test_zero_and_random_baselines_are_safe_and_seeded():
@@ -66,9 +67,28 @@ def test_a_python_controller_is_submitted_with_one_command_and_ranked(tmp_path, 
     (tmp_path / "mycontrol.py").write_text(CONTROLLER)
     monkeypatch.syspath_prepend(str(tmp_path))
     out = tmp_path / "board"
-    for spec, name in (("mycontrol:slow_down", "slow_down"), (str(tmp_path / "mycontrol.py") + ":Follower", "follower")):
-        assert main(["submit", "--task", "sugiyama22", "--policy", spec, "--name", name, "--out", str(out),
-                     "--episodes", "1"]) == 0, capsys.readouterr().err
+    for spec, name in (
+        ("mycontrol:slow_down", "slow_down"),
+        (str(tmp_path / "mycontrol.py") + ":Follower", "follower"),
+    ):
+        assert (
+            main(
+                [
+                    "submit",
+                    "--task",
+                    "sugiyama22",
+                    "--policy",
+                    spec,
+                    "--name",
+                    name,
+                    "--out",
+                    str(out),
+                    "--episodes",
+                    "1",
+                ]
+            )
+            == 0
+        ), capsys.readouterr().err
     board = json.loads((out / "leaderboard.json").read_text())
     names = {e["name"]: e for e in board if e["task"] == "sugiyama22"}
     assert {"slow_down", "follower", "human", "pi_saturation", "zero", "random"} <= set(names)
@@ -84,15 +104,25 @@ def test_checkpoints_evaluate_with_their_normalisation_or_are_refused(tmp_path):
     from agents.policies import load_policy
     from agents.train import TrainConfig, train
 
-    cfg = TrainConfig(task="sugiyama22", timesteps=1024, num_envs=4, eval_envs=2, eval_freq_steps=512,
-                      checkpoint_freq_steps=512, n_steps=128, batch_size=256, n_epochs=1,
-                      env_config={"obs": "local", "control_steps": 100, "warmup_s": 5.0})
+    cfg = TrainConfig(
+        task="sugiyama22",
+        timesteps=1024,
+        num_envs=4,
+        eval_envs=2,
+        eval_freq_steps=512,
+        checkpoint_freq_steps=512,
+        n_steps=128,
+        batch_size=256,
+        n_epochs=1,
+        env_config={"obs": "local", "control_steps": 100, "warmup_s": 5.0},
+    )
     train(cfg, tmp_path / "run", progress=False)
     ckpt = sorted((tmp_path / "run" / "checkpoints").glob("step_*"))[-1]
     env_cfg = make_config({"obs": "local"})
     pol = load_policy(str(ckpt), env_cfg, obs_dim=3, slots=1)
-    assert pol.norm is not None and np.allclose(pol.norm.mean, json.loads((ckpt / "normalization.json").read_text())
-                                                ["obs_mean"])
+    assert pol.norm is not None and np.allclose(
+        pol.norm.mean, json.loads((ckpt / "normalization.json").read_text())["obs_mean"]
+    )
     for folder in (ckpt, tmp_path / "run" / "best"):
         (folder / "normalization.json").unlink()
         with pytest.raises(ValueError, match="normalization.json is missing"):

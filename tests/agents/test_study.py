@@ -40,15 +40,42 @@ SHORT = {"control_steps": 300, "warmup_s": 20.0}  # 30 s of control after a 20 s
 def drivers_table(n_hv=12, n_av=6, seed=0):
     """A small calibrated-looking table: HV rows (OVM humans), AV rows (ACC-like: longer T, stronger beta)."""
     r = np.random.default_rng(seed)
-    hv = pd.DataFrame({"vehicle_id": np.arange(n_hv), "vehicle_type": "HV", "tau_s": r.uniform(0.8, 1.6, n_hv),
-                       "beta_per_s": r.uniform(0.6, 1.0, n_hv), "s0_m": r.uniform(3, 7, n_hv),
-                       "T_s": r.uniform(0.5, 1.0, n_hv), "v_free_mps": r.uniform(15, 25, n_hv), "status": "ok"})
-    av = pd.DataFrame({"vehicle_id": np.arange(n_hv, n_hv + n_av), "vehicle_type": "AV",
-                       "tau_s": r.uniform(0.9, 1.1, n_av), "beta_per_s": r.uniform(1.2, 1.5, n_av),
-                       "s0_m": r.uniform(3, 4, n_av), "T_s": r.uniform(1.4, 1.8, n_av),
-                       "v_free_mps": r.uniform(20, 24, n_av), "status": "ok"})
-    bad = pd.DataFrame({"vehicle_id": [99], "vehicle_type": ["HV"], "tau_s": [np.nan], "beta_per_s": [np.nan],
-                        "s0_m": [np.nan], "T_s": [np.nan], "v_free_mps": [np.nan], "status": ["no_leader"]})
+    hv = pd.DataFrame(
+        {
+            "vehicle_id": np.arange(n_hv),
+            "vehicle_type": "HV",
+            "tau_s": r.uniform(0.8, 1.6, n_hv),
+            "beta_per_s": r.uniform(0.6, 1.0, n_hv),
+            "s0_m": r.uniform(3, 7, n_hv),
+            "T_s": r.uniform(0.5, 1.0, n_hv),
+            "v_free_mps": r.uniform(15, 25, n_hv),
+            "status": "ok",
+        }
+    )
+    av = pd.DataFrame(
+        {
+            "vehicle_id": np.arange(n_hv, n_hv + n_av),
+            "vehicle_type": "AV",
+            "tau_s": r.uniform(0.9, 1.1, n_av),
+            "beta_per_s": r.uniform(1.2, 1.5, n_av),
+            "s0_m": r.uniform(3, 4, n_av),
+            "T_s": r.uniform(1.4, 1.8, n_av),
+            "v_free_mps": r.uniform(20, 24, n_av),
+            "status": "ok",
+        }
+    )
+    bad = pd.DataFrame(
+        {
+            "vehicle_id": [99],
+            "vehicle_type": ["HV"],
+            "tau_s": [np.nan],
+            "beta_per_s": [np.nan],
+            "s0_m": [np.nan],
+            "T_s": [np.nan],
+            "v_free_mps": [np.nan],
+            "status": ["no_leader"],
+        }
+    )
     return pd.concat([hv, av, bad], ignore_index=True)
 
 
@@ -131,8 +158,9 @@ def test_interval_is_the_protocol_t_interval():
 @pytest.fixture(scope="module")
 def small_study(tmp_path_factory):
     out = tmp_path_factory.mktemp("study")
-    spec = make_spec("hetero", [0, 0.2], ["human", "pi_saturation"], 3, human_spreads=[0, 1], lengths=[400, 480],
-                     config=SHORT)
+    spec = make_spec(
+        "hetero", [0, 0.2], ["human", "pi_saturation"], 3, human_spreads=[0, 1], lengths=[400, 480], config=SHORT
+    )
     return spec, run_study(spec, out, progress=False), out
 
 
@@ -145,19 +173,27 @@ def test_grid_shape_seeds_and_intervals(small_study):
     for p in pts:
         assert [e["seed"] for e in p["episodes"]] == list(DEV_SEEDS[:3])
         assert {e["ring_length_m"] for e in p["episodes"]} == {p["ring_length_m"]}
-        assert p["num_avs"] == (0 if p["av_share"] == 0 else 6) and all(e["num_avs"] == p["num_avs"]
-                                                                          for e in p["episodes"])
+        assert p["num_avs"] == (0 if p["av_share"] == 0 else 6) and all(
+            e["num_avs"] == p["num_avs"] for e in p["episodes"]
+        )
         for m, agg in p["metrics"].items():
             vals = [e[m] for e in p["episodes"] if e[m] is not None]
             assert agg["n"] == len(vals)
             if vals:
                 assert agg["mean"] == pytest.approx(np.mean(vals))
-                assert agg["ci95"] == pytest.approx(student_t.ppf(0.975, len(vals) - 1) * np.std(vals, ddof=1)
-                                                    / np.sqrt(len(vals)))
+                assert agg["ci95"] == pytest.approx(
+                    student_t.ppf(0.975, len(vals) - 1) * np.std(vals, ddof=1) / np.sqrt(len(vals))
+                )
     assert res["run"]["jobs"] == 2 * 2 - 0  # (human, h) with both shares and (pi_saturation, h) with share 0.2
     assert (out / "study.md").read_text().count("| pi_saturation |") == 8
-    for f in ("study.json", "study.md", "impact_spread_0.png", "impact_spread_1.png", "fd_0_human.png",
-              "fd_1_pi_saturation.png"):
+    for f in (
+        "study.json",
+        "study.md",
+        "impact_spread_0.png",
+        "impact_spread_1.png",
+        "fd_0_human.png",
+        "fd_1_pi_saturation.png",
+    ):
         assert (out / f).stat().st_size > 1000, f
     assert json.loads((out / "study.json").read_text())["points"] == json.loads(json.dumps(pts))
 
@@ -166,8 +202,11 @@ def test_share_zero_is_one_uncontrolled_run_and_human_is_uncontrolled_at_every_s
     _, res, _ = small_study
 
     def point(pol, h, s, L):
-        return next(p for p in res["points"] if (p["policy"], p["human_spread"], p["av_share"], p["ring_length_m"])
-                    == (pol, h, s, L))
+        return next(
+            p
+            for p in res["points"]
+            if (p["policy"], p["human_spread"], p["av_share"], p["ring_length_m"]) == (pol, h, s, L)
+        )
 
     traffic = ("mean_speed_mps", "speed_std_mps", "fd_spread_vph", "omega_spread", "wave_growth_per_s")
     for h in (0, 1):
@@ -195,8 +234,11 @@ def test_homogeneous_humans_give_a_tighter_fd_than_a_wide_spread(tmp_path, small
     # on hetero (the small study) the cell attribute spreads with the drivers too
     _, res, _ = small_study
     for L in (400.0, 480.0):
-        om = {p["human_spread"]: p["metrics"]["omega_spread"]["mean"] for p in res["points"]
-              if p["policy"] == "human" and p["av_share"] == 0 and p["ring_length_m"] == L}
+        om = {
+            p["human_spread"]: p["metrics"]["omega_spread"]["mean"]
+            for p in res["points"]
+            if p["policy"] == "human" and p["av_share"] == 0 and p["ring_length_m"] == L
+        }
         assert om[0] < om[1]
 
 
@@ -218,14 +260,14 @@ def test_drivers_tables_feed_humans_and_avs(tmp_path):
     d = drivers_table()
     path = tmp_path / "drivers.csv"
     d.to_csv(path, index=False)
-    spec = make_spec("hetero", [0.5], ["human"], 1, human_spreads=[0, 1], drivers=path, av_drivers=path,
-                     config=SHORT)
+    spec = make_spec("hetero", [0.5], ["human"], 1, human_spreads=[0, 1], drivers=path, av_drivers=path, config=SHORT)
     jobs = plan_jobs(spec)
     assert [j.spread for j in jobs] == [0, 1] and all(j.humans.rows == 12 and j.avs.rows == 6 for j in jobs)
     hv, av = select_population(d, "HV"), select_population(d, "AV")
     for job in jobs:
-        cfg = make_env_config({**job.config, "drivers_csv": materialise(job.humans),
-                               "av_drivers_csv": materialise(job.avs)}, "hetero")
+        cfg = make_env_config(
+            {**job.config, "drivers_csv": materialise(job.humans), "av_drivers_csv": materialise(job.avs)}, "hetero"
+        )
         core = RingCore(1, cfg)
         core.seed_each([100])
         core.reset([0], {"num_avs": 15})
@@ -249,8 +291,9 @@ def test_calibrated_avs_change_uncontrolled_traffic_at_their_share(tmp_path):
     path = tmp_path / "drivers.csv"
     d.to_csv(path, index=False)
     out = tmp_path / "s"
-    res = run_study(make_spec("hetero", [0, 0.5], ["human"], 2, drivers=path, av_drivers=path, config=SHORT), out,
-                    progress=False)
+    res = run_study(
+        make_spec("hetero", [0, 0.5], ["human"], 2, drivers=path, av_drivers=path, config=SHORT), out, progress=False
+    )
     zero, half = res["points"]
     assert zero["num_avs"] == 0 and half["num_avs"] == 15
     # ACC-like AVs (T 1.4-1.8 s) driving as themselves on half the ring: a lower uniform-flow speed
@@ -263,8 +306,22 @@ def test_calibrated_avs_change_uncontrolled_traffic_at_their_share(tmp_path):
 # ------------------------------------------------------------------------------------------ CLI
 def test_cli_writes_the_study_and_refuses_bad_grids(tmp_path, capsys):
     out = tmp_path / "A"
-    args = ["study", "--task", "sugiyama22", "--av-share", "0,0.1", "--policy", "followerstopper", "--episodes", "2",
-            "--out", str(out), "--config", json.dumps(SHORT), "--no-progress"]
+    args = [
+        "study",
+        "--task",
+        "sugiyama22",
+        "--av-share",
+        "0,0.1",
+        "--policy",
+        "followerstopper",
+        "--episodes",
+        "2",
+        "--out",
+        str(out),
+        "--config",
+        json.dumps(SHORT),
+        "--no-progress",
+    ]
     assert main(args) == 0
     summary = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert summary["points"] == 2 and summary["episodes"] == 4
@@ -272,15 +329,17 @@ def test_cli_writes_the_study_and_refuses_bad_grids(tmp_path, capsys):
     assert res["grid"]["lengths"] == "drawn" and res["grid"]["human_spread"] == [None]
     assert all(220.0 <= e["ring_length_m"] <= 270.0 for p in res["points"] for e in p["episodes"])
     assert main(args) == 2 and "refusing to overwrite a study" in capsys.readouterr().err
-    bad = [(["--av-share", "0,0.01"], "gives no AV among 22 vehicles"),
-           (["--av-share", "0,1.5"], "--av-share value"),
-           (["--av-share", "0.1,0.1"], "lists a value twice"),
-           (["--policy", "pi_saturation,nope"], "unknown policy 'nope'"),
-           (["--human-spread", "9"], "outside the model's domain"),
-           (["--drivers", str(tmp_path / "missing.csv")], "not found"),
-           (["--address", "127.0.0.1:1"], "--address is for --backend ray"),
-           (["--config", '{"num_avs": 3}'], "set by the study's own flags"),
-           (["--episodes", "101"], "--episodes")]
+    bad = [
+        (["--av-share", "0,0.01"], "gives no AV among 22 vehicles"),
+        (["--av-share", "0,1.5"], "--av-share value"),
+        (["--av-share", "0.1,0.1"], "lists a value twice"),
+        (["--policy", "pi_saturation,nope"], "unknown policy 'nope'"),
+        (["--human-spread", "9"], "outside the model's domain"),
+        (["--drivers", str(tmp_path / "missing.csv")], "not found"),
+        (["--address", "127.0.0.1:1"], "--address is for --backend ray"),
+        (["--config", '{"num_avs": 3}'], "set by the study's own flags"),
+        (["--episodes", "101"], "--episodes"),
+    ]
     for extra, msg in bad:
         base = {"--av-share": "0,0.1", "--policy": "followerstopper"}
         argv = ["study", "--task", "sugiyama22", "--episodes", "1", "--out", str(tmp_path / "B"), "--no-progress"]

@@ -74,11 +74,30 @@ def test_loaders_read_a_dataset_found_through_gsom_env_data(tmp_path, monkeypatc
     t = np.round(np.arange(10.0, 80.0, 0.1), 1)
     v = 30 + 5 * np.sin(t / 9)
     x = np.concatenate([[100.0], 100 + np.cumsum(0.5 * (v[1:] + v[:-1]) * 0.1)])
-    pd.DataFrame({"t": t, "x_follower": x, "v_follower": v, "a_follower": 0.0, "x_leader": x + 60, "v_leader": v,
-                  "a_leader": 0.0, "leader_length": 15.0, "spacing": 45.0, "dv": 0.0}).to_csv(folder / "p.csv",
-                                                                                                 index=False)
-    pd.DataFrame({"src": ["final_I80_trajectories-0400pm-0415pm"], "follower": [7], "leader": [5], "lane": [2],
-                  "split": ["train"], "path": ["train/p.csv"]}).to_csv(folder.parent / "manifest.csv", index=False)
+    pd.DataFrame(
+        {
+            "t": t,
+            "x_follower": x,
+            "v_follower": v,
+            "a_follower": 0.0,
+            "x_leader": x + 60,
+            "v_leader": v,
+            "a_leader": 0.0,
+            "leader_length": 15.0,
+            "spacing": 45.0,
+            "dv": 0.0,
+        }
+    ).to_csv(folder / "p.csv", index=False)
+    pd.DataFrame(
+        {
+            "src": ["final_I80_trajectories-0400pm-0415pm"],
+            "follower": [7],
+            "leader": [5],
+            "lane": [2],
+            "split": ["train"],
+            "path": ["train/p.csv"],
+        }
+    ).to_csv(folder.parent / "manifest.csv", index=False)
     monkeypatch.setenv("GSOM_ENV_DATA", str(tmp_path))
     from gsom_env.datasets import load_ngsim_pairs
 

@@ -21,9 +21,19 @@ def reward_terms_reference(core):
         target = np.full(n, core.episode.v_eq[e])
         uni = max(np.linalg.norm(target) - np.linalg.norm(r.speed_mps[e] - target), 0) / np.linalg.norm(target)
         vn = core.episode.v_eq[e] if sp.norm_by_equilibrium and core.episode.v_eq[e] > 0 else sp.v_scale
-        out[e] = [mean_speed[e] / vn, -rec.row_stats[e, 0] / vn, -rec.row_stats[e, 1] / sp.om_scale,
-                  -pen, -float(core.terminated[e]), uni, -fs, -rec.row_stats[e, 2] / 100.0,
-                  -rec.row_stats[e, 3] / vn, -r.speed_mps[e].std() / vn, -act2]
+        out[e] = [
+            mean_speed[e] / vn,
+            -rec.row_stats[e, 0] / vn,
+            -rec.row_stats[e, 1] / sp.om_scale,
+            -pen,
+            -float(core.terminated[e]),
+            uni,
+            -fs,
+            -rec.row_stats[e, 2] / 100.0,
+            -rec.row_stats[e, 3] / vn,
+            -r.speed_mps[e].std() / vn,
+            -act2,
+        ]
     return out * sp.weights
 
 
@@ -44,8 +54,11 @@ def observe_reference(core):
             if sp.obs_mode != 1:  # local
                 v = r.speed_mps[e, j]
                 vl = r.speed_mps[e, (j + 1) % core.N]
-                vals += [np.clip(v / sp.v_scale, 0, 1), np.clip((vl - v) / sp.v_scale, -1, 1),
-                         np.clip(r.gap_m[e, j] / sp.gap_scale, 0, 1)]
+                vals += [
+                    np.clip(v / sp.v_scale, 0, 1),
+                    np.clip((vl - v) / sp.v_scale, -1, 1),
+                    np.clip(r.gap_m[e, j] / sp.gap_scale, 0, 1),
+                ]
             if sp.obs_mode != 0:
                 c = min(int((r.position_m[e, j] % L) / core.dx), nc - 1)
                 if sp.obs_mode == 3:
@@ -54,14 +67,16 @@ def observe_reference(core):
                     cells = [(c + m) % nc for m in range(K)] + [(c - m - 1) % nc for m in range(K)]
                 for cell in cells:
                     if cell is not None and rec.row_ok[e, cell]:
-                        vals += [np.clip(rec.row_rho[e, cell] / sp.rho_jam, 0, 1),
-                                 np.clip(rec.row_v[e, cell] / sp.v_scale, 0, 1),
-                                 np.clip(rec.row_om[e, cell] / sp.om_scale, -1, 1)]
+                        vals += [
+                            np.clip(rec.row_rho[e, cell] / sp.rho_jam, 0, 1),
+                            np.clip(rec.row_v[e, cell] / sp.v_scale, 0, 1),
+                            np.clip(rec.row_om[e, cell] / sp.om_scale, -1, 1),
+                        ]
                     else:
                         vals += [0.0, 1.0, 0.0]
             if sp.use_mean_speed:
                 vals.append(np.clip(av.mem_mean[e, s] / sp.v_scale, 0, 1))
             if sp.present_flag:
                 vals.append(1.0)
-            out[e, s * per: (s + 1) * per] = vals
+            out[e, s * per : (s + 1) * per] = vals
     return out

@@ -66,8 +66,11 @@ def test_vector_seeds_share_no_stream_and_results_do_not_depend_on_the_batch():
     np.testing.assert_array_equal(alone.ring.position_m[0], batch.ring.position_m[1])
 
 
-PROTOCOL_LENGTHS = {"sugiyama22": [200.0, 220.0, 245.0, 270.0, 300.0], "paper600": [540.0, 600.0, 660.0],
-                    "hetero": [360.0, 400.0, 440.0, 480.0, 520.0]}
+PROTOCOL_LENGTHS = {
+    "sugiyama22": [200.0, 220.0, 245.0, 270.0, 300.0],
+    "paper600": [540.0, 600.0, 660.0],
+    "hetero": [360.0, 400.0, 440.0, 480.0, 520.0],
+}
 
 
 def _pattern(name, t, rng, shape):
@@ -128,9 +131,13 @@ def test_a_ring_too_short_for_its_drivers_is_refused_with_the_minimum_length(len
 
 
 def test_a_warmup_collision_is_refused_at_reset():
-    cfg = {**SHORT, "human_failsafe_min_gap_m": None, "initial_perturbation_m": 3.0,
-           "human": {"tau_s": 3.0, "beta_per_s": 0.0, "s0_m": 2.0, "time_gap_s": 0.3, "v_free_mps": 30.0},
-           "ring_length_m": 200.0}
+    cfg = {
+        **SHORT,
+        "human_failsafe_min_gap_m": None,
+        "initial_perturbation_m": 3.0,
+        "human": {"tau_s": 3.0, "beta_per_s": 0.0, "s0_m": 2.0, "time_gap_s": 0.3, "v_free_mps": 30.0},
+        "ring_length_m": 200.0,
+    }
     core = RingCore(1, cfg)
     core.seed(0)
     with pytest.raises(ValueError, match="warm-up.*collision"):
@@ -150,8 +157,13 @@ def test_infos_never_hold_nan_and_flag_the_reconstruction_error():
 
 
 def test_numpy_scalars_are_accepted_and_memory_hungry_batches_refused():
-    cfg = {"ring_length_m": np.float32(240.0), "num_vehicles": np.int64(22), "control_steps": np.int32(50),
-           "dt_s": np.float64(0.1), "human": {"tau_s": np.float64(1.0)}}
+    cfg = {
+        "ring_length_m": np.float32(240.0),
+        "num_vehicles": np.int64(22),
+        "control_steps": np.int32(50),
+        "dt_s": np.float64(0.1),
+        "human": {"tau_s": np.float64(1.0)},
+    }
     core = RingCore(np.int64(2), cfg)
     core.seed(np.int64(1))
     core.reset()
@@ -175,12 +187,22 @@ def test_calibrated_populations_drive_humans_and_avs(tmp_path):
     rows = [(f"h{i}", "HV", 1.0 + 0.05 * i, 1.0, 3.0 + 0.1 * i, 0.5, 14.0 + i, "ok") for i in range(6)]
     rows += [(f"a{i}", "AV", 1.5, 0.6, 5.0, 1.2, 20.0, "ok") for i in range(3)]
     rows += [("bad", "HV", np.nan, 1.0, 3.0, 0.5, 15.0, "too_short")]
-    table = pd.DataFrame(rows, columns=["vehicle_id", "vehicle_type", "tau_s", "beta_per_s", "s0_m", "T_s",
-                                        "v_free_mps", "status"])
+    table = pd.DataFrame(
+        rows, columns=["vehicle_id", "vehicle_type", "tau_s", "beta_per_s", "s0_m", "T_s", "v_free_mps", "status"]
+    )
     path = tmp_path / "drivers.csv"
     table.to_csv(path, index=False)
-    core = RingCore(2, {**SHORT, "drivers_csv": str(path), "av_drivers_csv": str(path), "num_avs": 3,
-                        "av_policy": "human", "ring_length_m": 260.0})
+    core = RingCore(
+        2,
+        {
+            **SHORT,
+            "drivers_csv": str(path),
+            "av_drivers_csv": str(path),
+            "num_avs": 3,
+            "av_policy": "human",
+            "ring_length_m": 260.0,
+        },
+    )
     core.seed(0)
     core.reset()
     p = core.driver_params(0)

@@ -10,13 +10,19 @@ from gsom_env.envs.highway import MacroViewWrapper, OVMVehicle
 from gsom_env.micro.trajectory import validate_trajectory
 from gsom_env.recon.edie import reconstruct
 
-CFG = {"other_vehicles_type": "gsom_env.envs.highway.OVMVehicle", "vehicles_count": 15, "duration": 12,
-       "lanes_count": 3, "policy_frequency": 2}
+CFG = {
+    "other_vehicles_type": "gsom_env.envs.highway.OVMVehicle",
+    "vehicles_count": 15,
+    "duration": 12,
+    "lanes_count": 3,
+    "policy_frequency": 2,
+}
 
 
 def _env():
-    return MacroViewWrapper(gym.make("highway-v0", config=CFG), cell_dx_m=50.0, cell_dt_s=2.0, x0_m=0.0,
-                            x1_m=2000.0, max_steps=40)
+    return MacroViewWrapper(
+        gym.make("highway-v0", config=CFG), cell_dx_m=50.0, cell_dt_s=2.0, x0_m=0.0, x1_m=2000.0, max_steps=40
+    )
 
 
 def test_highway_env_with_ovm_traffic_passes_check_env_through_the_wrapper():
@@ -40,8 +46,9 @@ def test_ovm_acceleration_follows_the_model():
     if front is None:
         pytest.skip("no leader in this draw")
     gap = car.lane_distance_to(front) - 0.5 * (car.LENGTH + front.LENGTH)
-    expected = (np.clip((gap - p["s0_m"]) / p["time_gap_s"], 0, p["v_free_mps"]) - car.speed) / p["tau_s"] + \
-        p["beta_per_s"] * (front.speed - car.speed)
+    expected = (np.clip((gap - p["s0_m"]) / p["time_gap_s"], 0, p["v_free_mps"]) - car.speed) / p["tau_s"] + p[
+        "beta_per_s"
+    ] * (front.speed - car.speed)
     assert car.acceleration(car, front) == pytest.approx(np.clip(expected, -6.0, 3.0))
 
 
@@ -59,8 +66,9 @@ def test_wrapper_cells_equal_offline_reconstruction_of_the_recording():
     for lane in range(env.n_lanes):
         if (df["lane_id"] == lane).sum() < 2:
             continue
-        cells = reconstruct(df, dx_m=50.0, dt_s=2.0, lane=lane, t0_s=0.0, t1_s=k * 2.0, x0_m=0.0, x1_m=2000.0,
-                            max_gap_s=0.75)  # one policy step is 0.5 s: never interpolate across a lane visit
+        cells = reconstruct(
+            df, dx_m=50.0, dt_s=2.0, lane=lane, t0_s=0.0, t1_s=k * 2.0, x0_m=0.0, x1_m=2000.0, max_gap_s=0.75
+        )  # one policy step is 0.5 s: never interpolate across a lane visit
         np.testing.assert_allclose(rho[lane], cells.density_vpm[:k], rtol=0, atol=1e-12)
         np.testing.assert_allclose(q[lane], cells.flow_vps[:k], rtol=0, atol=1e-12)
     m = info["macro"]

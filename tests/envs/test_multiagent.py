@@ -50,7 +50,7 @@ def test_shared_policy_vec_env_flattens_agents_into_the_batch():
     venv = SharedPolicyVecEnv(3, config=CFG)
     obs = venv.reset()
     assert venv.num_envs == 6 and obs.shape == (6, venv.core.slot_dim)
-    np.testing.assert_array_equal(obs[1], venv.core.obs[0, venv.core.slot_dim:])
+    np.testing.assert_array_equal(obs[1], venv.core.obs[0, venv.core.slot_dim :])
     rng = np.random.default_rng(0)
     for t in range(60):
         obs, r, dones, infos = venv.step(rng.uniform(-0.5, 0.5, (6, 1)).astype(np.float32))
@@ -73,8 +73,9 @@ def test_rllib_example_trains_and_its_policy_drives_the_ring():
     assert gymnasium.__version__.startswith("1.4")
     env_cfg = {"control_steps": 100, "warmup_s": 10.0}
     with ray_session(num_cpus=2):
-        algo = build_config(num_avs=2, env_config=env_cfg, train_batch_size=200, minibatch_size=100, num_epochs=2,
-                            hidden=(16, 16)).build_algo()
+        algo = build_config(
+            num_avs=2, env_config=env_cfg, train_batch_size=200, minibatch_size=100, num_epochs=2, hidden=(16, 16)
+        ).build_algo()
         try:
             results = [algo.train() for _ in range(2)]
             assert [r["training_iteration"] for r in results] == [1, 2]

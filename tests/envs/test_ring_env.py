@@ -91,9 +91,14 @@ def test_streaming_edie_equals_offline_edie_and_oracle_omega():
     t = np.arange(len(rows)) * core.dt
     import pandas as pd
 
-    df = pd.DataFrame({"vehicle_id": np.repeat(np.arange(n)[None, :], len(rows), 0).T.ravel(),
-                       "time_s": np.tile(t, n), "position_m": np.array(rows).T.ravel(),
-                       "speed_mps": np.array([s["speed_mps"] for s in states]).T.ravel()})
+    df = pd.DataFrame(
+        {
+            "vehicle_id": np.repeat(np.arange(n)[None, :], len(rows), 0).T.ravel(),
+            "time_s": np.tile(t, n),
+            "position_m": np.array(rows).T.ravel(),
+            "speed_mps": np.array([s["speed_mps"] for s in states]).T.ravel(),
+        }
+    )
     df, _ = validate_trajectory(df, ring_length_m=243.0)
     cells = reconstruct(df, dx_m=17.0, dt_s=3.0, t0_s=0.0, t1_s=float(t[-1]), per_vehicle=True, max_gap_s=None)
     rec = core.recon
@@ -112,8 +117,9 @@ def test_streaming_edie_equals_offline_edie_and_oracle_omega():
 @pytest.mark.parametrize("norm", ["speed_scale", "equilibrium"])
 def test_reward_terms_and_observation_match_the_references_and_info_is_complete(norm):
     weights = {t: 0.3 + 0.1 * i for i, t in enumerate(REWARD_TERMS)}
-    venv = RingMixedSB3VecEnv(6, config={**SHORT, "control_steps": 200, "reward_weights": weights,
-                                         "reward_speed_norm": norm})
+    venv = RingMixedSB3VecEnv(
+        6, config={**SHORT, "control_steps": 200, "reward_weights": weights, "reward_speed_norm": norm}
+    )
     venv.reset()
     rng = np.random.default_rng(0)
     for _ in range(80):
@@ -122,8 +128,20 @@ def test_reward_terms_and_observation_match_the_references_and_info_is_complete(
         np.testing.assert_allclose(venv.core.obs, observe_reference(venv.core), rtol=1e-6, atol=1e-7)
     assert np.abs(venv.core.terms).min(axis=0)[[0, 5]].min() > 0  # the terms are live, not zeros
     info = venv.core.info(0)
-    for key in ("omega", "density_vpm", "flow_vps", "speed_mps", "fd_scatter", "recon_error", "recon_error_1d",
-                "rewards", "collision", "min_gap_m", "mean_speed_mps", "speed_std_mps"):
+    for key in (
+        "omega",
+        "density_vpm",
+        "flow_vps",
+        "speed_mps",
+        "fd_scatter",
+        "recon_error",
+        "recon_error_1d",
+        "rewards",
+        "collision",
+        "min_gap_m",
+        "mean_speed_mps",
+        "speed_std_mps",
+    ):
         assert key in info
     k = info["fd_scatter_count"]
     assert k > 0 and (info["fd_scatter"][:k, 0] > 0).all() and (info["fd_scatter"][k:] == 0).all()
@@ -154,8 +172,9 @@ def test_speed_action_modes_track_their_target_speed(mode):
     from gsom_env.envs.config import make_config
     from gsom_env.envs.core import RingCore
 
-    cfg = make_config({**SHORT, "action_mode": mode, "obs_mean_speed_s": 2.0, "av_failsafe": None,
-                       "speed_tracking_s": 0.5})
+    cfg = make_config(
+        {**SHORT, "action_mode": mode, "obs_mean_speed_s": 2.0, "av_failsafe": None, "speed_tracking_s": 0.5}
+    )
     core = RingCore(3, cfg)
     core.seed(0)
     core.reset()
@@ -189,8 +208,9 @@ def test_pi_residual_is_pi_with_saturation_plus_the_offset():
     from gsom_env.envs.config import make_config
     from gsom_env.envs.core import RingCore
 
-    cfg = make_config({**SHORT, "action_mode": "pi_residual", "obs_mean_speed_s": 2.0, "av_failsafe": None,
-                       "speed_offset_mps": 1.5})
+    cfg = make_config(
+        {**SHORT, "action_mode": "pi_residual", "obs_mean_speed_s": 2.0, "av_failsafe": None, "speed_offset_mps": 1.5}
+    )
     core = RingCore(3, cfg)
     core.seed(0)
     core.reset()
@@ -204,8 +224,9 @@ def test_pi_residual_is_pi_with_saturation_plus_the_offset():
         v, gap = r.speed_mps[rows, av].copy(), r.gap_m[rows, av].copy()
         v_lead = r.speed_mps[rows, (av + 1) % core.N].copy()
         pi.offset_mps = a * cfg["speed_offset_mps"]
-        want = np.clip(pi.accel(v[:, None], v_lead[:, None], gap[:, None])[:, 0],
-                       -cfg["max_decel_mps2"], cfg["max_accel_mps2"])
+        want = np.clip(
+            pi.accel(v[:, None], v_lead[:, None], gap[:, None])[:, 0], -cfg["max_decel_mps2"], cfg["max_accel_mps2"]
+        )
         core.step(a)
         np.testing.assert_allclose(r.accel_mps2[rows, av], want, rtol=1e-10, atol=1e-10)
     np.testing.assert_allclose(core.av.pi_cmd[:, 0], pi.v_cmd[:, 0], rtol=1e-12)
@@ -224,23 +245,26 @@ def test_sb3_vec_env_same_step_reset_and_truncation_flags():
     assert len({id(i) for i in infos}) == 3  # every env its own info dict
 
 
-@pytest.mark.parametrize("cfg, kwargs, match", [
-    ({"ring_length_m": 100.0}, {}, "too short for 22 vehicles"),
-    ({"num_avs": 30}, {}, "more than num_vehicles"),
-    ({"speed_limit": 3}, {}, "unknown config key 'speed_limit'; valid keys"),
-    ({}, {"task": "nope"}, "unknown task 'nope'; valid tasks"),
-    ({"obs": "pixels"}, {}, "valid values"),
-    ({"cell_dt_s": 0.25}, {}, "whole number of time steps"),
-    ({"reward_weights": {"sped": 1.0}}, {}, "unknown config\\['reward_weights'\\] key 'sped'"),
-    ({"ring_length_m": 150.0}, {}, "minimum feasible ring length 176.0 m"),
-    ({"ring_length_m": float("nan")}, {}, "ring_length_m.*finite"),
-    ({"max_speed_mps": float("inf")}, {}, "max_speed_mps.*finite"),
-    ({"failsafe_min_gap_m": float("nan")}, {}, "failsafe_min_gap_m.*finite"),
-    ({"speed_offset_mps": float("inf")}, {}, "speed_offset_mps.*finite"),
-    ({"dt_s": -0.1}, {}, "dt_s"),
-    ({"human": {"tau_s": 0.0}}, {}, "tau_s"),
-    ({"num_vehicles": 2.5}, {}, "num_vehicles.*integer"),
-])
+@pytest.mark.parametrize(
+    "cfg, kwargs, match",
+    [
+        ({"ring_length_m": 100.0}, {}, "too short for 22 vehicles"),
+        ({"num_avs": 30}, {}, "more than num_vehicles"),
+        ({"speed_limit": 3}, {}, "unknown config key 'speed_limit'; valid keys"),
+        ({}, {"task": "nope"}, "unknown task 'nope'; valid tasks"),
+        ({"obs": "pixels"}, {}, "valid values"),
+        ({"cell_dt_s": 0.25}, {}, "whole number of time steps"),
+        ({"reward_weights": {"sped": 1.0}}, {}, "unknown config\\['reward_weights'\\] key 'sped'"),
+        ({"ring_length_m": 150.0}, {}, "minimum feasible ring length 176.0 m"),
+        ({"ring_length_m": float("nan")}, {}, "ring_length_m.*finite"),
+        ({"max_speed_mps": float("inf")}, {}, "max_speed_mps.*finite"),
+        ({"failsafe_min_gap_m": float("nan")}, {}, "failsafe_min_gap_m.*finite"),
+        ({"speed_offset_mps": float("inf")}, {}, "speed_offset_mps.*finite"),
+        ({"dt_s": -0.1}, {}, "dt_s"),
+        ({"human": {"tau_s": 0.0}}, {}, "tau_s"),
+        ({"num_vehicles": 2.5}, {}, "num_vehicles.*integer"),
+    ],
+)
 def test_bad_configs_give_clear_errors(cfg, kwargs, match):
     with pytest.raises(ConfigError, match=match):
         RingMixedEnv(config=cfg, **kwargs)
@@ -286,8 +310,24 @@ def test_rgb_array_render_is_headless_and_shows_the_ring(tmp_path):
     from gsom_env.cli import main
 
     out = tmp_path / "ring.gif"
-    assert main(["simulate", "--scenario", "hv", "--vehicles", "20", "--duration-s", "20", "--out",
-                 str(tmp_path / "t.parquet"), "--render", str(out)]) == 0
+    assert (
+        main(
+            [
+                "simulate",
+                "--scenario",
+                "hv",
+                "--vehicles",
+                "20",
+                "--duration-s",
+                "20",
+                "--out",
+                str(tmp_path / "t.parquet"),
+                "--render",
+                str(out),
+            ]
+        )
+        == 0
+    )
     assert out.stat().st_size > 10_000
 
 
@@ -301,8 +341,16 @@ def test_data_driven_attributes_from_a_mapping_trained_on_streamed_features(tmp_
     from gsom_env.recon import fd as fdm
     from gsom_env.recon.mapping import OmegaMapping as _OM
 
-    res = train_env_mapping(tmp_path, task="hetero", config={"control_steps": 300}, num_envs=2, episodes=1,
-                            fd_epochs=800, mapping_epochs=300, progress=False)
+    res = train_env_mapping(
+        tmp_path,
+        task="hetero",
+        config={"control_steps": 300},
+        num_envs=2,
+        episodes=1,
+        fd_epochs=800,
+        mapping_epochs=300,
+        progress=False,
+    )
     # on its training data the mapping beats the constant omega = 1 (the 1-variable FD); a tiny
     # budget like this one does not generalise (scripts/train_env_mapping.py is the real run)
     data = collect_cells({"control_steps": 300}, "hetero", num_envs=2, episodes=1)
@@ -310,8 +358,13 @@ def test_data_driven_attributes_from_a_mapping_trained_on_streamed_features(tmp_
     omega = data.speed_mps / fd1(data.density_vpm)
     pred = mapping.predict(data.features, data.cell, len(data))
     assert np.mean((pred - omega) ** 2) < np.mean((1.0 - omega) ** 2)
-    cfg = {**SHORT, "control_steps": 200, "attributes": "data-driven", "mapping_path": res["mapping"],
-           "fd1_path": res["fd_rho"]}
+    cfg = {
+        **SHORT,
+        "control_steps": 200,
+        "attributes": "data-driven",
+        "mapping_path": res["mapping"],
+        "fd1_path": res["fd_rho"],
+    }
     env = RingMixedEnv(task="hetero", config=cfg)
     gym_check_env(env, skip_render_check=True)
     env.reset(seed=0)

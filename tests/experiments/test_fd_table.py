@@ -17,7 +17,9 @@ def _dataset(speeds_per_cell):
     feats[:, FEATURE_NAMES.index("speed_mean")] = np.concatenate(speeds_per_cell)
     n = len(speeds_per_cell)
     z = np.zeros(n)
-    return CellDataset(z + 0.05, z + 5.0, z + 0.25, z, z, z - 1, np.array([len(s) for s in speeds_per_cell]), cell, feats)
+    return CellDataset(
+        z + 0.05, z + 5.0, z + 0.25, z, z, z - 1, np.array([len(s) for s in speeds_per_cell]), cell, feats
+    )
 
 
 def test_mean_speed_baseline_is_the_plain_mean_of_the_vehicles_own_speeds():
@@ -33,8 +35,17 @@ def test_run_fd_table_writes_the_contract_keys_and_reports(tmp_path, tiny_cells,
     saved = json.loads((tmp_path / "out.json").read_text())
     assert saved.keys() == res.keys() == {"tiny"}
     r = saved["tiny"]
-    for k in ("V_rho_pct", "V_rho_omega_pct", "mean_speed_baseline_pct", "cells", "slow_cells",
-              "V_rho_omega_sum_pct", "V_rho_omega_mean_pct", "V_rho_rel_l2_pct", "mean_speed_baseline_rel_l2_pct"):
+    for k in (
+        "V_rho_pct",
+        "V_rho_omega_pct",
+        "mean_speed_baseline_pct",
+        "cells",
+        "slow_cells",
+        "V_rho_omega_sum_pct",
+        "V_rho_omega_mean_pct",
+        "V_rho_rel_l2_pct",
+        "mean_speed_baseline_rel_l2_pct",
+    ):
         assert k in r
     assert r["V_rho_omega_pct"] == r["V_rho_omega_mean_pct"] and r["aggregation"] == "mean"
     assert r["cells"] == len(tiny_cells) and r["test_cells"] + r["train_cells"] + r["cells_without_omega"] >= r["cells"]
@@ -51,9 +62,9 @@ def test_run_fd_table_writes_the_contract_keys_and_reports(tmp_path, tiny_cells,
 def test_ngsim_all_lanes_cells_are_the_papers_layout():
     root = data_path("ngsim_i80_coifman_li_2017").parent
     data = fd_table.dataset_cells("ngsim_all_lanes", root)
-    assert len(data) == 201                        # 1003 s in 5 s rows, one 84 m cell per row
+    assert len(data) == 201  # 1003 s in 5 s rows, one 84 m cell per row
     assert np.ptp(data.x0_m) == 0.0
-    assert data.density_vpm.min() * 1000 > 150     # summed over 6 lanes
+    assert data.density_vpm.min() * 1000 > 150  # summed over 6 lanes
     assert np.median(data.n_vehicles) >= 25
     assert int((data.speed_mps < 3.0).sum()) == 0
     with pytest.raises(FileNotFoundError):

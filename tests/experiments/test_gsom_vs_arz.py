@@ -9,8 +9,15 @@ from gsom_env.experiments.gsom_vs_arz import MODELS, GsomArzConfig, prepare_case
 from ..conftest import data_path
 from .test_hetero_platoon import SMALL
 
-TINY = GsomArzConfig(fd_epochs=30, platoon_fd_epochs=30, generations=3, platoon=SMALL, platoon_cell_dx_m=50.0,
-                     horizons=(1,), datasets=("hetero_platoon_ring",))
+TINY = GsomArzConfig(
+    fd_epochs=30,
+    platoon_fd_epochs=30,
+    generations=3,
+    platoon=SMALL,
+    platoon_cell_dx_m=50.0,
+    horizons=(1,),
+    datasets=("hetero_platoon_ring",),
+)
 
 
 def test_contract_keys_files_and_baselines_on_a_small_platoon_ring(tmp_path):

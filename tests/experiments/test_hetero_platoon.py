@@ -12,8 +12,11 @@ from gsom_env.micro.ring import RingState, simulate
 from gsom_env.micro.trajectory import trajectory_from_simulation
 from gsom_env.recon.edie import reconstruct
 
-SMALL = HeteroPlatoonConfig(platoons=((("HV", "AV2", "AV2", "AV2"), 8), (("AV1", "AV2"), 8), (("AV2",), 8)),
-                            ring_length_m=500.0, duration_s=40.0)
+SMALL = HeteroPlatoonConfig(
+    platoons=((("HV", "AV2", "AV2", "AV2"), 8), (("AV1", "AV2"), 8), (("AV2",), 8)),
+    ring_length_m=500.0,
+    duration_s=40.0,
+)
 
 
 def test_every_platoon_starts_at_the_mean_density_in_its_own_equilibrium():
@@ -49,13 +52,18 @@ def test_heterogeneity_share_is_one_for_a_ring_in_its_equilibrium():
     n = p.shape[0]
     x = np.zeros(n)
     x[1:] = np.cumsum(gaps[:-1] + p.length_m[1:])
-    sim = simulate(RingState(x[None], np.full((1, n), v_star), np.zeros((1, n))), p.broadcast((1, n)),
-                   SMALL.ring_length_m, 0.1, 300)
+    sim = simulate(
+        RingState(x[None], np.full((1, n), v_star), np.zeros((1, n))),
+        p.broadcast((1, n)),
+        SMALL.ring_length_m,
+        0.1,
+        300,
+    )
     table = trajectory_from_simulation(sim)
     cells = reconstruct(table, dx_m=50.0, dt_s=10.0, per_vehicle=True)
     ring = simulate_hetero_platoon(SMALL)
     share = heterogeneity_share(cells, ring.drivers, v_star)
-    assert share["density_cv"] > 0.03       # the platoons' densities differ ...
+    assert share["density_cv"] > 0.03  # the platoons' densities differ ...
     # ... as their equilibrium spacings say, up to cells that straddle two kinds of spacing
     assert share["explained_share"] > 0.94
     uniform = heterogeneity_share(cells, ring.drivers.assign(s0_m=10.0, T_s=1.0), v_star)

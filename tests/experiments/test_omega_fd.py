@@ -13,7 +13,7 @@ def test_arizona_cells_divide_the_ring_after_the_start_up_with_all_cell_errors(t
     cfg = OmegaFDConfig(epochs=20, generations=2, split_seeds=(0, 1), datasets=("arizona_ring",))
     res = run_omega_fd(tmp_path, cfg, data_dir=root, progress=False)["arizona_ring"]
     lo, hi = res["cell_width_range_m"]
-    assert lo == pytest.approx(hi, rel=1e-9) and res["grid"] == [12, 5]   # no sliver column
+    assert lo == pytest.approx(hi, rel=1e-9) and res["grid"] == [12, 5]  # no sliver column
     assert res["window_s"] == [30.0, 390.0] and res["cells"] == 60
     cal = res["calibrated"]
     for fd in ("V(rho)", "V(rho,omega)"):

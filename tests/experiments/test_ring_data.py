@@ -17,8 +17,8 @@ def test_cell_width_divides_the_ring():
 
 def test_steady_window_drops_the_start_up_and_the_final_stop():
     t = np.arange(0, 420, 0.5)
-    v = np.where(t < 20, 0.1 * t, 3.0) + 0.05 * np.sin(t)   # crawls up to 2 m/s in the first 20 s
-    v = np.where(t >= 410, 0.5, v)                          # and stops in the last 10 s
+    v = np.where(t < 20, 0.1 * t, 3.0) + 0.05 * np.sin(t)  # crawls up to 2 m/s in the first 20 s
+    v = np.where(t >= 410, 0.5, v)  # and stops in the last 10 s
     df = pd.DataFrame({"time_s": np.tile(t, 2), "speed_mps": np.tile(v, 2)})
     assert steady_window(df) == (20.0, 410.0)
     assert whole_rows_end(20.0, 410.0, 30.0) == 410.0

@@ -75,7 +75,9 @@ def test_prediction_starts_at_row_0_mid_time_and_conserves_vehicles():
     # the ring holds the same vehicles in every predicted row (the solver conserves N exactly)
     np.testing.assert_allclose(pred.density_vpm[1:].mean(axis=1), rho0.mean(), rtol=1e-12)
     # rows 1.. are the solver's averages over [t_j, t_j+1] of a run started at t = 5 s (row 0's mid-time)
-    run = GSOMSolver(model, 400.0 / n_x / sub).run(np.repeat(rho0, sub), np.repeat(om0, sub),
-                                                   obs.t_edges_s[1:], t0_s=5.0)
-    np.testing.assert_allclose(pred.density_vpm[1:], run.mean_rho_vpm[1:].reshape(n_t - 1, n_x, sub).mean(axis=2),
-                               rtol=1e-12)
+    run = GSOMSolver(model, 400.0 / n_x / sub).run(
+        np.repeat(rho0, sub), np.repeat(om0, sub), obs.t_edges_s[1:], t0_s=5.0
+    )
+    np.testing.assert_allclose(
+        pred.density_vpm[1:], run.mean_rho_vpm[1:].reshape(n_t - 1, n_x, sub).mean(axis=2), rtol=1e-12
+    )

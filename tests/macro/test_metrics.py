@@ -60,8 +60,13 @@ def test_constant_and_persistence_predictors_are_what_they_claim():
     for a, b in ((p.density_vpm, rho), (p.speed_mps, v), (p.omega, obs.omega)):
         np.testing.assert_array_equal(a, np.repeat(b[:1], 2, axis=0))
     # persistence is exact on a field that does not move, the constant on a uniform one
-    still = CellFields(np.repeat(rho[:1], 3, axis=0), np.repeat(v[:1], 3, axis=0), np.repeat((rho * v)[:1], 3, axis=0),
-                       np.arange(4) * 20.0, 400.0)
+    still = CellFields(
+        np.repeat(rho[:1], 3, axis=0),
+        np.repeat(v[:1], 3, axis=0),
+        np.repeat((rho * v)[:1], 3, axis=0),
+        np.arange(4) * 20.0,
+        400.0,
+    )
     assert macro_errors(still, persistence_prediction(still))["speed_EY_pct"] == 0.0
     flat = _fields(np.full((3, 4), 0.05), np.full((3, 4), 9.0), L=400.0)
     e = macro_errors(flat, constant_prediction(flat))

@@ -49,11 +49,14 @@ def test_totals_conserved_and_bounds_kept_over_10000_steps(tabulated):
     assert om.min() >= w0.min() - 1e-12 and om.max() <= w0.max() + 1e-12
 
 
-@pytest.mark.parametrize("model", [
-    gsom_model(ScaledFD(GreenshieldsFD(25.0, 0.15), 0.5, 1.5)),
-    lwr_model(TriangularFD(30.0, 5.0, 0.15)),
-    arz_model(ARZPressure(20.0, 0.15, 1.5), (10.0, 30.0)),
-])
+@pytest.mark.parametrize(
+    "model",
+    [
+        gsom_model(ScaledFD(GreenshieldsFD(25.0, 0.15), 0.5, 1.5)),
+        lwr_model(TriangularFD(30.0, 5.0, 0.15)),
+        arz_model(ARZPressure(20.0, 0.15, 1.5), (10.0, 30.0)),
+    ],
+)
 def test_uniform_state_is_a_fixed_point(model):
     n = 200
     w = 1.2 if model.name == "gsom" else 25.0
@@ -82,12 +85,15 @@ def _tri_exact():
 # Expected L1 convergence of a first-order monotone scheme: ~1 for shocks and smooth fans; 1/2
 # where the solution has contact discontinuities (the triangular FD's linear branches: its
 # "rarefaction" is two contacts, at x/t = -c and x/t = v_f, around the critical state).
-@pytest.mark.parametrize("fd, exact, rho_l, rho_r, kind, rate", [
-    (GREEN, _green_exact, 0.02, 0.12, "shock", 1.0),
-    (GREEN, _green_exact, 0.14, 0.02, "rarefaction", 0.8),  # fan corners: O(dx log dx), ~0.75-0.8 here
-    (TRI, _tri_exact, 0.02, 0.10, "shock", 1.0),
-    (TRI, _tri_exact, 0.12, 0.01, "contacts", 0.5),
-])
+@pytest.mark.parametrize(
+    "fd, exact, rho_l, rho_r, kind, rate",
+    [
+        (GREEN, _green_exact, 0.02, 0.12, "shock", 1.0),
+        (GREEN, _green_exact, 0.14, 0.02, "rarefaction", 0.8),  # fan corners: O(dx log dx), ~0.75-0.8 here
+        (TRI, _tri_exact, 0.02, 0.10, "shock", 1.0),
+        (TRI, _tri_exact, 0.12, 0.01, "contacts", 0.5),
+    ],
+)
 def test_lwr_riemann_problems_converge_to_the_exact_solution(fd, exact, rho_l, rho_r, kind, rate):
     flux, dflux, dflux_inv = exact()
     t_end, length = 30.0, 4000.0

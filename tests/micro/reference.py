@@ -3,8 +3,9 @@
 import math
 
 
-def ring_step_reference(pos, speed, accel, params, ring_length, dt, controlled=None, ext=None, noise=None,
-                        amin=-math.inf, amax=math.inf):
+def ring_step_reference(
+    pos, speed, accel, params, ring_length, dt, controlled=None, ext=None, noise=None, amin=-math.inf, amax=math.inf
+):
     """Step one env (lists of floats) exactly as DESIGN 2.1 and gsom_env.micro.ring document.
 
     Returns (new_pos, new_speed, new_accel, gaps_after, collided)."""

@@ -68,8 +68,12 @@ def test_safe_speed_numpy_equals_compiled_and_keeps_the_follower_safe(rng):
         return out
 
     g, v, vl = rng.uniform(-1, 60, 400), rng.uniform(0, 30, 400), rng.uniform(0, 30, 400)
-    np.testing.assert_allclose(scalar(g, v, vl, 6.0, 9.0, 2.0, 0.1, 25.0),
-                               safe_speed(g, v, vl, 6.0, 9.0, 2.0, 0.1, 25.0), rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(
+        scalar(g, v, vl, 6.0, 9.0, 2.0, 0.1, 25.0),
+        safe_speed(g, v, vl, 6.0, 9.0, 2.0, 0.1, 25.0),
+        rtol=1e-12,
+        atol=1e-12,
+    )
     # a follower that always takes min(wanted, safe) never hits a leader braking at up to 9 m/s^2
     dt, b = 0.1, 9.0
     for trial in range(200):

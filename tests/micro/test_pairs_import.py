@@ -23,9 +23,16 @@ def _signals(duration_s=120.0):
     for m in range(len(TRUE)):
         f = df[df.vehicle_id == f"f{m}"].reset_index(drop=True)
         ld = df[df.vehicle_id == f"l{m}"].reset_index(drop=True)
-        runs[f"r{m}"] = pd.DataFrame({"t": f.time_s, "x_follower": f.position_m, "v_follower": f.speed_mps,
-                                      "x_leader": ld.position_m, "v_leader": ld.speed_mps,
-                                      "spacing": ld.position_m - f.position_m - 5.0})
+        runs[f"r{m}"] = pd.DataFrame(
+            {
+                "t": f.time_s,
+                "x_follower": f.position_m,
+                "v_follower": f.speed_mps,
+                "x_leader": ld.position_m,
+                "v_leader": ld.speed_mps,
+                "spacing": ld.position_m - f.position_m - 5.0,
+            }
+        )
     return runs
 
 
@@ -44,8 +51,26 @@ def _wide(runs, signals=("v_follower", "v_leader", "spacing")):
 
 def _calibrated(tmp_path, traj):
     out = tmp_path / "drivers.csv"
-    assert main(["attributes", str(traj), "--out", str(out), "--generations", "200", "--islands", "3",
-                 "--population", "20", "--min-agree", "2", "--no-plots"]) == 0
+    assert (
+        main(
+            [
+                "attributes",
+                str(traj),
+                "--out",
+                str(out),
+                "--generations",
+                "200",
+                "--islands",
+                "3",
+                "--population",
+                "20",
+                "--min-agree",
+                "2",
+                "--no-plots",
+            ]
+        )
+        == 0
+    )
     d = pd.read_csv(out).set_index("vehicle_id")
     return d
 
@@ -102,17 +127,25 @@ def test_net_gap_with_zero_length_points(tmp_path):
     df, _ = pairs_to_table(r, leader_length_m=0.0)
     lead = df[df.vehicle_id.str.endswith("leader")]
     assert (lead.length_m == 0).all()
-    np.testing.assert_allclose(lead.position_m.to_numpy() - df[df.vehicle_id.str.endswith("follower")].position_m,
-                               r.spacing, atol=1e-9)
+    np.testing.assert_allclose(
+        lead.position_m.to_numpy() - df[df.vehicle_id.str.endswith("follower")].position_m, r.spacing, atol=1e-9
+    )
 
 
-@pytest.mark.parametrize("mutate, kw, match", [
-    (lambda d: d.drop(columns="v_leader"), {}, r"no column for \['v_leader'\].*--v-leader-col"),
-    (lambda d: d.drop(columns=["spacing", "x_leader"]), {}, "neither both positions"),
-    (lambda d: d.assign(spacing=["a"] + list(d.spacing[1:])), {}, r"row 0: column 'spacing' \(spacing\) is not a num"),
-    (lambda d: d, {"dt_s": 0.5}, r"--dt-s 0.5 disagrees with the time column 't'"),
-    (lambda d: d, {"units": "km"}, "units 'km'"),
-])
+@pytest.mark.parametrize(
+    "mutate, kw, match",
+    [
+        (lambda d: d.drop(columns="v_leader"), {}, r"no column for \['v_leader'\].*--v-leader-col"),
+        (lambda d: d.drop(columns=["spacing", "x_leader"]), {}, "neither both positions"),
+        (
+            lambda d: d.assign(spacing=["a"] + list(d.spacing[1:])),
+            {},
+            r"row 0: column 'spacing' \(spacing\) is not a num",
+        ),
+        (lambda d: d, {"dt_s": 0.5}, r"--dt-s 0.5 disagrees with the time column 't'"),
+        (lambda d: d, {"units": "km"}, "units 'km'"),
+    ],
+)
 def test_bad_files_name_the_column_and_the_fix(mutate, kw, match):
     with pytest.raises(GsomError, match=match):
         pairs_to_table(mutate(_signals(30.0)["r0"]), **kw)

@@ -10,9 +10,13 @@ from .reference import ring_step_reference
 
 def random_batch(rng, n_env=5, n_veh=9, ring=200.0):
     p = OVMParams.of(
-        tau_s=rng.uniform(0.5, 2.0, (n_env, n_veh)), beta_per_s=rng.uniform(0.0, 1.0, (n_env, n_veh)),
-        s0_m=rng.uniform(1.0, 8.0, (n_env, n_veh)), time_gap_s=rng.uniform(0.4, 1.6, (n_env, n_veh)),
-        v_free_mps=rng.uniform(10, 30, (n_env, n_veh)), length_m=rng.uniform(4, 6, (n_env, n_veh)))
+        tau_s=rng.uniform(0.5, 2.0, (n_env, n_veh)),
+        beta_per_s=rng.uniform(0.0, 1.0, (n_env, n_veh)),
+        s0_m=rng.uniform(1.0, 8.0, (n_env, n_veh)),
+        time_gap_s=rng.uniform(0.4, 1.6, (n_env, n_veh)),
+        v_free_mps=rng.uniform(10, 30, (n_env, n_veh)),
+        length_m=rng.uniform(4, 6, (n_env, n_veh)),
+    )
     ring_len = ring + rng.uniform(-20, 20, n_env)
     pos = np.zeros((n_env, n_veh))
     for e in range(n_env):
@@ -32,14 +36,35 @@ def test_fast_step_matches_reference_loop(rng):
     noise = rng.normal(0, 0.3, state.position_m.shape)
     amin, amax = -6.0, 3.0
     for _ in range(200):
-        new, rep = ring_step(state, p, ring_len, 0.1, external_accel_mps2=ext, controlled=controlled, noise_mps2=noise,
-                             accel_min_mps2=amin, accel_max_mps2=amax)
+        new, rep = ring_step(
+            state,
+            p,
+            ring_len,
+            0.1,
+            external_accel_mps2=ext,
+            controlled=controlled,
+            noise_mps2=noise,
+            accel_min_mps2=amin,
+            accel_max_mps2=amax,
+        )
         for e in range(state.position_m.shape[0]):
-            params = [getattr(p, f)[e].tolist() for f in ("tau_s", "beta_per_s", "s0_m", "time_gap_s", "v_free_mps",
-                                                          "length_m")]
-            rp, rv, ra, rg, rc = ring_step_reference(state.position_m[e].tolist(), state.speed_mps[e].tolist(),
-                                                     state.accel_mps2[e].tolist(), params, ring_len[e], 0.1,
-                                                     controlled[e], ext[e], noise[e], amin, amax)
+            params = [
+                getattr(p, f)[e].tolist()
+                for f in ("tau_s", "beta_per_s", "s0_m", "time_gap_s", "v_free_mps", "length_m")
+            ]
+            rp, rv, ra, rg, rc = ring_step_reference(
+                state.position_m[e].tolist(),
+                state.speed_mps[e].tolist(),
+                state.accel_mps2[e].tolist(),
+                params,
+                ring_len[e],
+                0.1,
+                controlled[e],
+                ext[e],
+                noise[e],
+                amin,
+                amax,
+            )
             np.testing.assert_allclose(new.position_m[e], rp, rtol=0, atol=1e-12)
             np.testing.assert_allclose(new.speed_mps[e], rv, rtol=0, atol=1e-12)
             np.testing.assert_allclose(new.accel_mps2[e], ra, rtol=0, atol=1e-12)
@@ -94,8 +119,9 @@ def test_vehicle_behind_stopped_leader_stops_at_s0(time_gap_s, overdamped):
     p = OVMParams.of(tau_s=tau, beta_per_s=beta, s0_m=[5.0, 2.0], time_gap_s=time_gap_s, v_free_mps=30.0)
     L = 10_000.0
     state = RingState(np.array([[0.0, 155.0]]), np.zeros((1, 2)), np.zeros((1, 2)))
-    sim = simulate(state, p.broadcast((1, 2)), L, 0.05, 20_000, controlled=np.array([[False, True]]),
-                   external_accel_mps2=0.0)
+    sim = simulate(
+        state, p.broadcast((1, 2)), L, 0.05, 20_000, controlled=np.array([[False, True]]), external_accel_mps2=0.0
+    )
     gaps = sim.position_m[:, 0, 1] - sim.position_m[:, 0, 0] - 5.0
     assert sim.speed_mps[-1, 0, 0] == pytest.approx(0.0, abs=1e-6)
     assert sim.speed_mps[:, 0, 0].max() > 5  # it really drove up to the leader

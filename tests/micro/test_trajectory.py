@@ -17,12 +17,14 @@ from ..conftest import data_path
 
 
 def small_table():
-    return pd.DataFrame({
-        "vehicle_id": [1, 1, 1, 2, 2, 2],
-        "time_s": [0.0, 0.1, 0.2, 0.0, 0.1, 0.2],
-        "position_m": [0.0, 1.0, 2.0, 10.0, 11.0, 12.0],
-        "speed_mps": [10.0] * 6,
-    })
+    return pd.DataFrame(
+        {
+            "vehicle_id": [1, 1, 1, 2, 2, 2],
+            "time_s": [0.0, 0.1, 0.2, 0.0, 0.1, 0.2],
+            "position_m": [0.0, 1.0, 2.0, 10.0, 11.0, 12.0],
+            "speed_mps": [10.0] * 6,
+        }
+    )
 
 
 def test_valid_table_passes_and_gets_default_length():
@@ -31,17 +33,26 @@ def test_valid_table_passes_and_gets_default_length():
     assert (df["length_m"] == 5.0).all()
 
 
-@pytest.mark.parametrize("mutate, match", [
-    (lambda d: d.drop(columns="speed_mps"), r"missing required column\(s\) \['speed_mps'\]"),
-    (lambda d: d.rename(columns={"position_m": "position_ft"}), r"'position_ft' has unknown units 'ft'.*0\.3048"),
-    (lambda d: d.assign(speed_mps=[10, 10, np.nan, 10, 10, 10]), r"row 2 \(vehicle_id=1, time_s=0\.2\): column "
-                                                                  r"'speed_mps' is nan"),
-    (lambda d: d.assign(time_s=[0.0, 0.2, 0.1, 0.0, 0.1, 0.2]), r"row 2 \(vehicle_id=1\): time_s=0\.1 goes backwards"),
-    (lambda d: d.assign(time_s=[0.0, 0.1, 0.1, 0.0, 0.1, 0.2]), r"row 2 .*duplicate sample"),
-    (lambda d: d.assign(position_m=["0", "1", "x", "10", "11", "12"]), r"row 2 .*'position_m' is not a number"),
-    (lambda d: d.assign(vehicle_type=["HV", "HV", "HV", "AV", "AV", "robot"]), r"row 5 .*vehicle_type 'robot'"),
-    (lambda d: d.iloc[:0], r"no rows"),
-])
+@pytest.mark.parametrize(
+    "mutate, match",
+    [
+        (lambda d: d.drop(columns="speed_mps"), r"missing required column\(s\) \['speed_mps'\]"),
+        (lambda d: d.rename(columns={"position_m": "position_ft"}), r"'position_ft' has unknown units 'ft'.*0\.3048"),
+        (
+            lambda d: d.assign(speed_mps=[10, 10, np.nan, 10, 10, 10]),
+            r"row 2 \(vehicle_id=1, time_s=0\.2\): column "
+            r"'speed_mps' is nan",
+        ),
+        (
+            lambda d: d.assign(time_s=[0.0, 0.2, 0.1, 0.0, 0.1, 0.2]),
+            r"row 2 \(vehicle_id=1\): time_s=0\.1 goes backwards",
+        ),
+        (lambda d: d.assign(time_s=[0.0, 0.1, 0.1, 0.0, 0.1, 0.2]), r"row 2 .*duplicate sample"),
+        (lambda d: d.assign(position_m=["0", "1", "x", "10", "11", "12"]), r"row 2 .*'position_m' is not a number"),
+        (lambda d: d.assign(vehicle_type=["HV", "HV", "HV", "AV", "AV", "robot"]), r"row 5 .*vehicle_type 'robot'"),
+        (lambda d: d.iloc[:0], r"no rows"),
+    ],
+)
 def test_bad_tables_give_documented_errors(mutate, match):
     with pytest.raises(TrajectoryError, match=match):
         validate_trajectory(mutate(small_table()))
@@ -65,8 +76,9 @@ def test_round_trip_keeps_columns_and_ring_length(tmp_path, suffix):
     path = write_trajectory(df, tmp_path / f"traj{suffix}")
     back, rep = read_trajectory(path)
     assert back.attrs["ring_length_m"] == 600.0
-    pd.testing.assert_frame_equal(back[df.columns].reset_index(drop=True), df, check_dtype=False, check_exact=False,
-                                  rtol=1e-15)
+    pd.testing.assert_frame_equal(
+        back[df.columns].reset_index(drop=True), df, check_dtype=False, check_exact=False, rtol=1e-15
+    )
     assert set(back["vehicle_type"]) == {"HV", "AV"}
 
 
@@ -102,8 +114,18 @@ def platoon(n_veh=3, duration_s=60.0, dt=0.1, gap_m=20.0, length_m=5.0):
     for k in range(n_veh):
         v = 12 + 3 * np.sin(2 * np.pi * t / 20) - 0.01 * k  # followers slightly slower: gaps open slowly
         x = (n_veh - k) * (gap_m + length_m) + np.concatenate([[0.0], np.cumsum(0.5 * (v[1:] + v[:-1]) * dt)])
-        rows.append(pd.DataFrame({"vehicle_id": k, "time_s": t, "position_m": x, "speed_mps": v,
-                                  "length_m": length_m, "leader_id": k - 1 if k else None}))
+        rows.append(
+            pd.DataFrame(
+                {
+                    "vehicle_id": k,
+                    "time_s": t,
+                    "position_m": x,
+                    "speed_mps": v,
+                    "length_m": length_m,
+                    "leader_id": k - 1 if k else None,
+                }
+            )
+        )
     return pd.concat(rows, ignore_index=True)
 
 
@@ -112,13 +134,16 @@ def test_consistent_table_passes_the_plausibility_checks():
     assert rep.n_rows_out == len(df)
 
 
-@pytest.mark.parametrize("mutate, match", [
-    (lambda d: d.assign(speed_mps=d.speed_mps * 3.6), r"speed_mps .* 3\.6 .*km/h: divide it by 3\.6"),
-    (lambda d: d.assign(speed_mps=d.speed_mps / 0.3048), r"ft/s while position_m is in metres"),
-    (lambda d: d.assign(position_m=d.position_m / 0.3048, length_m=5.0), r"position_m looks like feet"),
-    (lambda d: d.assign(time_s=d.time_s * 10), r"0\.1-s frames"),
-    (lambda d: d.assign(speed_mps=0.0), r"zero or of the opposite sign"),
-])
+@pytest.mark.parametrize(
+    "mutate, match",
+    [
+        (lambda d: d.assign(speed_mps=d.speed_mps * 3.6), r"speed_mps .* 3\.6 .*km/h: divide it by 3\.6"),
+        (lambda d: d.assign(speed_mps=d.speed_mps / 0.3048), r"ft/s while position_m is in metres"),
+        (lambda d: d.assign(position_m=d.position_m / 0.3048, length_m=5.0), r"position_m looks like feet"),
+        (lambda d: d.assign(time_s=d.time_s * 10), r"0\.1-s frames"),
+        (lambda d: d.assign(speed_mps=0.0), r"zero or of the opposite sign"),
+    ],
+)
 def test_wrong_units_are_caught_naming_the_column_and_the_likely_unit(mutate, match):
     with pytest.raises(TrajectoryError, match=match):
         validate_trajectory(mutate(platoon()))
@@ -138,8 +163,11 @@ def test_overlapping_vehicles_are_errors_naming_both():
     d = platoon(gap_m=2.0)
     lead = d.vehicle_id == 0
     d.loc[lead, "position_m"] -= 4.0  # the leader's rear now 2 m behind the follower's front
-    with pytest.raises(TrajectoryError, match=r"vehicle 1 overlaps its leader 0 \(leader from leader_id\): gap = .*"
-                                              r"-2\.00 m"):
+    with pytest.raises(
+        TrajectoryError,
+        match=r"vehicle 1 overlaps its leader 0 \(leader from leader_id\): gap = .*"
+        r"-2\.00 m",
+    ):
         validate_trajectory(d)
     _, rep = validate_trajectory(d, allow_overlap=True)
     assert any("overlap their leader" in n for n in rep.notes)
@@ -209,8 +237,12 @@ from hypothesis import strategies as st  # noqa: E402
 
 
 @settings(max_examples=25, deadline=None)
-@given(v0=st.floats(1.0, 35.0), amp=st.floats(0.0, 5.0), dt=st.sampled_from([0.033, 0.1, 0.5, 1.0]),
-       factor=st.sampled_from([3.6, 1 / 0.3048, 1 / 0.44704]))
+@given(
+    v0=st.floats(1.0, 35.0),
+    amp=st.floats(0.0, 5.0),
+    dt=st.sampled_from([0.033, 0.1, 0.5, 1.0]),
+    factor=st.sampled_from([3.6, 1 / 0.3048, 1 / 0.44704]),
+)
 def test_property_consistent_tables_pass_and_mislabelled_speeds_fail(v0, amp, dt, factor):
     t = np.arange(0.0, 60.0, dt)
     v = np.maximum(v0 + amp * np.sin(t / 5), 0.5)

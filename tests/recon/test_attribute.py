@@ -18,8 +18,9 @@ def _ring(params, L=400.0, steps=600):
 
 def test_identical_vehicles_in_equilibrium_give_omega_equal_vf():
     n = 16
-    p = OVMParams.of(tau_s=1.2, beta_per_s=0.6, s0_m=3.0, time_gap_s=1.1, v_free_mps=24.0,
-                     length_m=np.full((1, n), 5.0))
+    p = OVMParams.of(
+        tau_s=1.2, beta_per_s=0.6, s0_m=3.0, time_gap_s=1.1, v_free_mps=24.0, length_m=np.full((1, n), 5.0)
+    )
     df, v = _ring(p)
     cells = reconstruct(df, dx_m=400.0, dt_s=30.0, per_vehicle=True)  # whole-ring cells: rho = N / L exactly
     drivers = DriverTable(np.full(n, 24.0), np.full(n, 0.8), np.full(n, 3.0), np.full(n, 1.1), np.full(n, 5.0))
@@ -31,8 +32,9 @@ def test_identical_vehicles_in_equilibrium_give_omega_equal_vf():
 def test_omega_weights_low_stochasticity_drivers_and_handles_edge_cells():
     n = 12
     vf = np.where(np.arange(n) % 2 == 0, 20.0, 30.0)
-    p = OVMParams.of(tau_s=1.0, beta_per_s=0.6, s0_m=3.0, time_gap_s=1.0, v_free_mps=vf[None, :],
-                     length_m=np.full((1, n), 5.0))
+    p = OVMParams.of(
+        tau_s=1.0, beta_per_s=0.6, s0_m=3.0, time_gap_s=1.0, v_free_mps=vf[None, :], length_m=np.full((1, n), 5.0)
+    )
     df, v = _ring(p, L=300.0)
     cells = reconstruct(df, dx_m=300.0, dt_s=30.0, per_vehicle=True)
     wl = np.full(n, 1.0)
@@ -53,8 +55,9 @@ def test_omega_weights_low_stochasticity_drivers_and_handles_edge_cells():
 
 def test_cell_omega_needs_per_vehicle_cells():
     n = 6
-    p = OVMParams.of(tau_s=1.0, beta_per_s=0.6, s0_m=3.0, time_gap_s=1.0, v_free_mps=20.0,
-                     length_m=np.full((1, n), 5.0))
+    p = OVMParams.of(
+        tau_s=1.0, beta_per_s=0.6, s0_m=3.0, time_gap_s=1.0, v_free_mps=20.0, length_m=np.full((1, n), 5.0)
+    )
     df, _ = _ring(p, L=200.0, steps=100)
     with pytest.raises(ValueError, match="per_vehicle"):
         cell_omega(reconstruct(df, dx_m=50.0, dt_s=5.0), DriverTable(*(np.ones(n),) * 5))

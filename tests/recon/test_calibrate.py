@@ -14,8 +14,9 @@ from gsom_env.recon.pairing import extract_pairs
 from gsom_env.recon.search import stable_key_hash, vehicle_seeds
 
 # identifiable parameters: V_f below the leader's 26 m/s cruise, so every follower reaches free flow
-TRUE = np.array([(1.2, 0.4, 3.0, 1.2, 20.0), (0.8, 0.8, 5.0, 0.9, 24.0), (2.0, 0.2, 2.0, 1.5, 15.0),
-                 (0.6, 0.5, 4.0, 1.0, 22.0)])
+TRUE = np.array(
+    [(1.2, 0.4, 3.0, 1.2, 20.0), (0.8, 0.8, 5.0, 0.9, 24.0), (2.0, 0.2, 2.0, 1.5, 15.0), (0.6, 0.5, 4.0, 1.0, 22.0)]
+)
 FAST = dict(islands=3, population=20, generations=120, min_agree=2)
 
 
@@ -107,11 +108,20 @@ def test_the_papers_ga_runs_on_islands_and_finds_the_optimum_of_exact_data():
 
 def test_several_islands_beat_one_population_on_a_noisy_short_record():
     # short, noisy records have several basins; the best of 8 islands is never worse than one island's
-    df = synthetic_pairs_table(np.array([(8.0, 0.3, 5.0, 0.3, 18.0), (15.0, 0.05, 10.0, 0.2, 22.0)]),
-                               duration_s=40.0, position_noise_m=0.5, speed_noise_mps=0.3, seed=9)
+    df = synthetic_pairs_table(
+        np.array([(8.0, 0.3, 5.0, 0.3, 18.0), (15.0, 0.05, 10.0, 0.2, 22.0)]),
+        duration_s=40.0,
+        position_noise_m=0.5,
+        speed_noise_mps=0.3,
+        seed=9,
+    )
     pairs = extract_pairs(df)
-    one = np.array([calibrate_pairs(pairs, CalibrationConfig(seed=s, islands=1, min_agree=1), progress=False).objective
-                    for s in range(4)])
+    one = np.array(
+        [
+            calibrate_pairs(pairs, CalibrationConfig(seed=s, islands=1, min_agree=1), progress=False).objective
+            for s in range(4)
+        ]
+    )
     many = calibrate_pairs(pairs, CalibrationConfig(seed=0), progress=False).objective
     assert np.all(many <= one.min(axis=0) * (1 + 1e-6))
 
@@ -121,11 +131,18 @@ def test_bounds_follow_the_design_and_keep_the_integration_stable():
     assert b.tolist() == [[0.1, 20.0], [0.0, 5.0], [1.0, 20.0], [0.05, 5.0], [0.0, 50.0]]
 
 
-@pytest.mark.parametrize("field, value, match", [
-    ("population", 7, "even"), ("islands", 0, "islands"), ("method", "pso", "method"),
-    ("strategies", ("best1bin", "nope"), "strategies"), ("seed", -1, "seed"), ("de_crossover", 1.5, "de_crossover"),
-    ("gene_maps", ("log",), "gene_maps"),
-])
+@pytest.mark.parametrize(
+    "field, value, match",
+    [
+        ("population", 7, "even"),
+        ("islands", 0, "islands"),
+        ("method", "pso", "method"),
+        ("strategies", ("best1bin", "nope"), "strategies"),
+        ("seed", -1, "seed"),
+        ("de_crossover", 1.5, "de_crossover"),
+        ("gene_maps", ("log",), "gene_maps"),
+    ],
+)
 def test_bad_settings_name_the_field(field, value, match):
     pairs = extract_pairs(synthetic_pairs_table(TRUE[:1], duration_s=30.0))
     with pytest.raises(GsomError, match=match):
@@ -137,15 +154,24 @@ def test_per_vehicle_statuses_never_crash_the_run():
     l0 = df[df.vehicle_id == "l0"].iloc[:50]
     short = l0.assign(vehicle_id="short", position_m=l0.position_m - 40.0, leader_id="l0", vehicle_type="AV")
     t, _ = leader_profile(60.0)
-    cruise = pd.DataFrame({"vehicle_id": "cruise", "time_s": t, "position_m": 5e4 + 20.0 * t, "speed_mps": 20.0,
-                           "leader_id": None, "length_m": 5.0, "vehicle_type": "AV"})
+    cruise = pd.DataFrame(
+        {
+            "vehicle_id": "cruise",
+            "time_s": t,
+            "position_m": 5e4 + 20.0 * t,
+            "speed_mps": 20.0,
+            "leader_id": None,
+            "length_m": 5.0,
+            "vehicle_type": "AV",
+        }
+    )
     # calibrates (a 25 s pair) but holds too few 10 s segments for omega^L
     l0 = df[(df.vehicle_id == "l0") & (df.time_s <= 25.0)]
     brief = l0.assign(vehicle_id="brief", position_m=l0.position_m - 30.0, leader_id="l0", vehicle_type="HV")
     df = pd.concat([df, short, cruise, brief], ignore_index=True)
     df.loc[df.index[df.vehicle_id == "f1"][10], "position_m"] = np.nan
     out = driver_attributes(df, calibration=CalibrationConfig(**FAST), progress=False)
-    assert list(out.columns[:len(DRIVER_COLUMNS)]) == DRIVER_COLUMNS
+    assert list(out.columns[: len(DRIVER_COLUMNS)]) == DRIVER_COLUMNS
     assert out.columns[len(DRIVER_COLUMNS)] == "objective"
     st = out.set_index("vehicle_id")
     assert st.loc["f0", "status"] == "ok" and st.loc["f0", "pair_status"] == "ok"

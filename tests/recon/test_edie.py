@@ -40,15 +40,17 @@ def compare_with_reference(veh, t, x, grid, max_gap=math.inf):
     np.testing.assert_allclose(cells.total_time_s, ref_t, rtol=0, atol=1e-9)
     np.testing.assert_allclose(cells.total_distance_m, ref_x, rtol=0, atol=1e-9)
     pv = cells.per_vehicle
-    got = {(int(j), int(i), int(k)): (a, b) for j, i, k, a, b in zip(pv.t_index, pv.x_index, pv.vehicle, pv.time_s,
-                                                                       pv.distance_m)}
+    got = {
+        (int(j), int(i), int(k)): (a, b)
+        for j, i, k, a, b in zip(pv.t_index, pv.x_index, pv.vehicle, pv.time_s, pv.distance_m)
+    }
     ref = {key: val for key, val in PV.items() if val[0] > 0}
     assert set(got) == set(ref)
     for key in ref:
         assert got[key][0] == pytest.approx(ref[key][0], abs=1e-9)
         assert got[key][1] == pytest.approx(ref[key][1], abs=1e-9)
     n_ref = np.zeros(grid.shape, dtype=int)
-    for (j, i, _k) in ref:
+    for j, i, _k in ref:
         n_ref[j, i] += 1
     np.testing.assert_array_equal(cells.n_vehicles, n_ref)
     return cells
@@ -81,8 +83,9 @@ def test_constant_speed_platoon_is_exact():
     np.testing.assert_allclose(whole.speed_mps, v, rtol=1e-12)
     np.testing.assert_allclose(whole.flow_vps, N * v / L, rtol=1e-12)
     headway_s = (L / N) / v  # 5 s
-    cells = edie_cells(veh, tt, x, EdieGrid.regular(dx_m=25.0, dt_s=2 * headway_s, t0_s=0.0, t1_s=80.0,
-                                                    ring_length_m=L))
+    cells = edie_cells(
+        veh, tt, x, EdieGrid.regular(dx_m=25.0, dt_s=2 * headway_s, t0_s=0.0, t1_s=80.0, ring_length_m=L)
+    )
     assert cells.grid.shape == (8, 10)
     np.testing.assert_allclose(cells.density_vpm, N / L, rtol=1e-12)
     np.testing.assert_allclose(cells.speed_mps, v, rtol=1e-12)
@@ -125,8 +128,16 @@ def test_reconstruct_simulation_table_wrapped_equals_unwrapped():
     np.add.at(tot, (pv.t_index, pv.x_index), pv.time_s)
     np.testing.assert_allclose(tot, a.total_time_s, atol=1e-9)
     df = a.to_frame()
-    assert list(df.columns[:8]) == ["t0_s", "t1_s", "x0_m", "x1_m", "density_vpm", "flow_vps", "speed_mps",
-                                    "n_vehicles"]
+    assert list(df.columns[:8]) == [
+        "t0_s",
+        "t1_s",
+        "x0_m",
+        "x1_m",
+        "density_vpm",
+        "flow_vps",
+        "speed_mps",
+        "n_vehicles",
+    ]
     assert np.all(df["density_vpm"] > 0)
 
 
@@ -147,8 +158,9 @@ def test_grid_rejects_bad_cells():
 
 
 def test_cells_frame_units(rng):
-    df = pd.DataFrame({"vehicle_id": [1, 1], "time_s": [0.0, 10.0], "position_m": [0.0, 100.0],
-                       "speed_mps": [10.0, 10.0]})
+    df = pd.DataFrame(
+        {"vehicle_id": [1, 1], "time_s": [0.0, 10.0], "position_m": [0.0, 100.0], "speed_mps": [10.0, 10.0]}
+    )
     cells = reconstruct(df, dx_m=100.0, dt_s=10.0, x0_m=0.0, x1_m=100.0)
     row = cells.to_frame().iloc[0]
     assert row["density_vpm"] == pytest.approx(10.0 / 1000.0)

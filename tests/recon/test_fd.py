@@ -40,7 +40,7 @@ def test_two_input_fd_uses_omega():
 def test_penalties_zero_for_concave_flow_positive_for_convex():
     x = torch.linspace(0.01, 1.0, 50, dtype=torch.float64)[:, None]
     concave = lambda z: 1.0 - z  # Greenshields: q = rho (1 - rho) is concave  # noqa: E731
-    convex = lambda z: 1.0 + z ** 2  # q = rho + rho^3: convex  # noqa: E731
+    convex = lambda z: 1.0 + z**2  # q = rho + rho^3: convex  # noqa: E731
     negative = lambda z: z - 2.0  # noqa: E731
     assert fdm.constraint_penalties(concave, x) == (0.0, 0.0)
     neg, cc = fdm.constraint_penalties(convex, x)
@@ -67,13 +67,16 @@ def test_analytic_fd_file_round_trip(tmp_path):
     assert back == tri
 
 
-@pytest.mark.parametrize("rho, v, omega, inputs, match", [
-    ([], [], None, 1, "empty cells table"),
-    ([0.01, np.nan], [10.0, 9.0], None, 1, "NaN"),
-    ([0.02, 0.02, 0.02], [10.0, 9.0, 8.0], None, 1, "single density value"),
-    ([0.01, 0.02], [10.0, 9.0], [1.0, 1.0], 2, "range of zero width"),
-    ([0.01, 0.02], [10.0, 9.0], None, 2, "needs omega"),
-])
+@pytest.mark.parametrize(
+    "rho, v, omega, inputs, match",
+    [
+        ([], [], None, 1, "empty cells table"),
+        ([0.01, np.nan], [10.0, 9.0], None, 1, "NaN"),
+        ([0.02, 0.02, 0.02], [10.0, 9.0, 8.0], None, 1, "single density value"),
+        ([0.01, 0.02], [10.0, 9.0], [1.0, 1.0], 2, "range of zero width"),
+        ([0.01, 0.02], [10.0, 9.0], None, 2, "needs omega"),
+    ],
+)
 def test_bad_fd_data_gives_clear_errors(rho, v, omega, inputs, match):
     with pytest.raises(ValueError, match=match):
         fdm.validate_fd_data(rho, v, omega, inputs=inputs)

@@ -20,8 +20,16 @@ def _small_ring():
     n, L = 20, 400.0
     drv = DriverDistribution().sample((1, n), rng)
     pos = np.arange(n) * L / n
-    sim = simulate(RingState(pos[None], np.full((1, n), 8.0), np.zeros((1, n))), drv.params, L, 0.1, 3000,
-                   record_every=1, noise_std_mps2=drv.accel_noise_mps2, seed=3)
+    sim = simulate(
+        RingState(pos[None], np.full((1, n), 8.0), np.zeros((1, n))),
+        drv.params,
+        L,
+        0.1,
+        3000,
+        record_every=1,
+        noise_std_mps2=drv.accel_noise_mps2,
+        seed=3,
+    )
     return trajectory_from_simulation(sim)
 
 
@@ -36,8 +44,17 @@ def test_features_come_from_each_vehicles_own_samples_in_the_cell():
     e = data.cell == c
     assert data.features[e, 1].min() - 1e-9 <= data.speed_mps[c] <= data.features[e, 1].max() + 1e-9
     assert np.all(data.features[:, 2] >= 0) and np.all(data.features[:, 6] >= np.abs(data.features[:, 5]) - 1e-12)
-    assert set(FEATURE_SETS) == {"MACRO", "MICRO-v", "MICRO-a", "MICRO-j", "MICRO", "MACRO-v", "MACRO-a",
-                                 "MACRO-j", "ALL"}
+    assert set(FEATURE_SETS) == {
+        "MACRO",
+        "MICRO-v",
+        "MICRO-a",
+        "MICRO-j",
+        "MICRO",
+        "MACRO-v",
+        "MACRO-a",
+        "MACRO-j",
+        "ALL",
+    }
 
 
 def test_mapping_learns_a_sum_over_vehicles(tmp_path):
@@ -79,8 +96,9 @@ def test_mean_aggregation_learns_a_cell_mean_that_a_sum_cannot(tmp_path):
     train = split_cells("random", data, ratio=0.7, seed=0)
     err = {}
     for agg in ("mean", "sum"):
-        m = fit_mapping(data, target, train, MappingConfig(features="MICRO-v", hidden_layers=2, width=20, epochs=600,
-                                                           aggregate=agg))
+        m = fit_mapping(
+            data, target, train, MappingConfig(features="MICRO-v", hidden_layers=2, width=20, epochs=600, aggregate=agg)
+        )
         pred = m.predict(data.features, data.cell, len(data))
         err[agg] = np.median(np.abs(pred[~train] - target[~train]) / target[~train])
     assert err["mean"] < 0.04 and err["sum"] > 0.1, err  # measured: 0.021 and 0.180

@@ -25,8 +25,11 @@ def test_open_road_nearest_ahead_in_same_lane():
     t = np.arange(0, 30, 0.5)
     rows = []
     for vid, x0, lane in (("a", 0.0, 1), ("b", 30.0, 1), ("c", 15.0, 2), ("d", 60.0, 1)):
-        rows.append(pd.DataFrame({"vehicle_id": vid, "time_s": t, "position_m": x0 + 10 * t, "speed_mps": 10.0,
-                                  "lane_id": lane}))
+        rows.append(
+            pd.DataFrame(
+                {"vehicle_id": vid, "time_s": t, "position_m": x0 + 10 * t, "speed_mps": 10.0, "lane_id": lane}
+            )
+        )
     df = assign_leaders(pd.concat(rows, ignore_index=True))
     lead = df.groupby("vehicle_id")["leader_id"].first()
     assert lead["a"] == "b" and lead["b"] == "d" and pd.isna(lead["d"]) and pd.isna(lead["c"])
@@ -34,16 +37,24 @@ def test_open_road_nearest_ahead_in_same_lane():
 
 def test_pairs_split_at_leader_change_and_gaps():
     t = np.arange(0, 100, 0.1)
-    f = pd.DataFrame({"vehicle_id": "f", "time_s": t, "position_m": 10 * t, "speed_mps": 10.0,
-                      "leader_id": np.where(t < 60, "l1", "l2")})
-    l1 = pd.DataFrame({"vehicle_id": "l1", "time_s": t, "position_m": 10 * t + 30, "speed_mps": 10.0,
-                       "leader_id": None})
+    f = pd.DataFrame(
+        {
+            "vehicle_id": "f",
+            "time_s": t,
+            "position_m": 10 * t,
+            "speed_mps": 10.0,
+            "leader_id": np.where(t < 60, "l1", "l2"),
+        }
+    )
+    l1 = pd.DataFrame(
+        {"vehicle_id": "l1", "time_s": t, "position_m": 10 * t + 30, "speed_mps": 10.0, "leader_id": None}
+    )
     l2 = l1.assign(vehicle_id="l2", position_m=10 * t + 40)
-    pairs = extract_pairs(pd.concat([f, l1, l2], ignore_index=True), min_duration_s=20,
-                          longest_per_follower=False)
+    pairs = extract_pairs(pd.concat([f, l1, l2], ignore_index=True), min_duration_s=20, longest_per_follower=False)
     assert sorted(pairs.leader_id.tolist()) == ["l1", "l2"]
     assert sorted((pairs.n - 1) * pairs.dt_s) == [np.round(39.9, 6), np.round(59.9, 6)] or np.allclose(
-        sorted((pairs.n - 1) * pairs.dt_s), [39.9, 59.9])
+        sorted((pairs.n - 1) * pairs.dt_s), [39.9, 59.9]
+    )
     assert pairs.status.get("l1") == "no_leader"
 
 
@@ -80,10 +91,12 @@ def test_a_leader_id_into_another_run_is_no_leader():
 def test_a_followers_pair_does_not_depend_on_other_vehicles_sampling():
     t = np.arange(0, 60, 0.1)
     base = _pair_table("A", t, ids=("f", "l")).drop(columns="run_id")
-    coarse = pd.DataFrame({"vehicle_id": "slow", "time_s": np.arange(0, 60, 1.0), "position_m": 1e4 + np.arange(60.0),
-                           "speed_mps": 1.0})
-    alone = extract_pairs(base.assign(leader_id=np.where(base.vehicle_id == "f", "l", None)), min_duration_s=20,
-                          resample_dt_s=0.2)
+    coarse = pd.DataFrame(
+        {"vehicle_id": "slow", "time_s": np.arange(0, 60, 1.0), "position_m": 1e4 + np.arange(60.0), "speed_mps": 1.0}
+    )
+    alone = extract_pairs(
+        base.assign(leader_id=np.where(base.vehicle_id == "f", "l", None)), min_duration_s=20, resample_dt_s=0.2
+    )
     mixed_df = pd.concat([base, coarse], ignore_index=True)
     mixed_df["leader_id"] = np.where(mixed_df.vehicle_id == "f", "l", None)
     mixed = extract_pairs(mixed_df, min_duration_s=20, resample_dt_s=0.2)

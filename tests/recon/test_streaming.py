@@ -14,22 +14,31 @@ from gsom_env.recon.streaming import StreamingRecon
 
 def test_streaming_rows_equal_offline_edie_and_the_cell_attribute(rng):
     E, N, L, dt = 2, 12, np.array([203.0, 251.0]), 0.1  # 203 / 17 and 251 / 17 leave a shorter last cell
-    p = OVMParams.of(tau_s=rng.uniform(0.8, 1.5, (E, N)), beta_per_s=rng.uniform(0.8, 1.2, (E, N)),
-                     s0_m=rng.uniform(2, 4, (E, N)), time_gap_s=rng.uniform(0.4, 0.8, (E, N)),
-                     v_free_mps=rng.uniform(12, 20, (E, N)), length_m=np.full((E, N), 5.0))
+    p = OVMParams.of(
+        tau_s=rng.uniform(0.8, 1.5, (E, N)),
+        beta_per_s=rng.uniform(0.8, 1.2, (E, N)),
+        s0_m=rng.uniform(2, 4, (E, N)),
+        time_gap_s=rng.uniform(0.4, 0.8, (E, N)),
+        v_free_mps=rng.uniform(12, 20, (E, N)),
+        length_m=np.full((E, N), 5.0),
+    )
     x0 = np.stack([np.arange(N) * L[e] / N + rng.uniform(-0.5, 0.5, N) for e in range(E)])
     state = RingState(x0, np.full((E, N), 4.0), np.zeros((E, N)))
     sim = simulate(state, p, L, dt, 600)
     omega_L = rng.uniform(0.5, 1.5, (E, N))
     s = StreamingRecon(L, p, dx_m=17.0, cell_dt_s=3.0, dt_s=dt, rows_max=30, omega_L=omega_L)
     for t in range(600):
-        s.push(sim.position_m[t], sim.position_m[t + 1], sim.speed_mps[t + 1], sim.accel_mps2[t + 1],
-               sim.accel_mps2[t])
+        s.push(sim.position_m[t], sim.position_m[t + 1], sim.speed_mps[t + 1], sim.accel_mps2[t + 1], sim.accel_mps2[t])
     rec = s.rec
     for e in range(E):
-        df = pd.DataFrame({"vehicle_id": np.repeat(np.arange(N)[None], 601, 0).T.ravel(),
-                           "time_s": np.tile(sim.time_s, N), "position_m": sim.position_m[:, e].T.ravel(),
-                           "speed_mps": sim.speed_mps[:, e].T.ravel()})
+        df = pd.DataFrame(
+            {
+                "vehicle_id": np.repeat(np.arange(N)[None], 601, 0).T.ravel(),
+                "time_s": np.tile(sim.time_s, N),
+                "position_m": sim.position_m[:, e].T.ravel(),
+                "speed_mps": sim.speed_mps[:, e].T.ravel(),
+            }
+        )
         df, _ = validate_trajectory(df, ring_length_m=float(L[e]))
         cells = reconstruct(df, dx_m=17.0, dt_s=3.0, t0_s=0.0, t1_s=60.0, per_vehicle=True, max_gap_s=None)
         k = rec.hist_rows[e]

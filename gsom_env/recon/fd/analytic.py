@@ -123,12 +123,18 @@ class ScaledFD(_Analytic):
         return np.asarray(omega, dtype=np.float64) * self.base(rho)
 
     def spec(self) -> dict:
-        return {"kind": "scaled", "params": {"omega_min": self.omega_min, "omega_max": self.omega_max},
-                "base": self.base.spec()}
+        return {
+            "kind": "scaled",
+            "params": {"omega_min": self.omega_min, "omega_max": self.omega_max},
+            "base": self.base.spec(),
+        }
 
 
 ANALYTIC_KINDS: dict[str, type[GreenshieldsFD] | type[TriangularFD] | type[OVMEquilibriumFD]] = {
-    "greenshields": GreenshieldsFD, "triangular": TriangularFD, "ovm": OVMEquilibriumFD}
+    "greenshields": GreenshieldsFD,
+    "triangular": TriangularFD,
+    "ovm": OVMEquilibriumFD,
+}
 
 
 def analytic_from_spec(spec: object, where: str = "FD spec"):
@@ -140,7 +146,8 @@ def analytic_from_spec(spec: object, where: str = "FD spec"):
         raise FileFormatError(f"{where}: expected {{'kind': ..., 'params': {{...}}}}, got {spec!r:.200}")
     kind: Any = spec.get("kind")  # anything a file holds; checked below
     cls: type[ScaledFD] | type[GreenshieldsFD] | type[TriangularFD] | type[OVMEquilibriumFD] | None = (
-        ScaledFD if kind == "scaled" else ANALYTIC_KINDS.get(kind))
+        ScaledFD if kind == "scaled" else ANALYTIC_KINDS.get(kind)
+    )
     if cls is None:
         raise FileFormatError(f"{where}: unknown analytic FD kind {kind!r}; known: {['scaled', *ANALYTIC_KINDS]}")
     names = [f for f in cls.__dataclass_fields__ if f != "base"]
@@ -157,5 +164,3 @@ def analytic_from_spec(spec: object, where: str = "FD spec"):
         return cls(**params)
     except TypeError as err:
         raise FileFormatError(f"{where}: {err}") from None
-
-

@@ -15,8 +15,15 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-__all__ = ["MIN_SPEED_FOR_ERROR_MPS", "efd_accumulate", "efd_sums", "efd_pct", "speed_error_pct", "fd_error_pct",
-           "relative_l2_pct"]
+__all__ = [
+    "MIN_SPEED_FOR_ERROR_MPS",
+    "efd_accumulate",
+    "efd_sums",
+    "efd_pct",
+    "speed_error_pct",
+    "fd_error_pct",
+    "relative_l2_pct",
+]
 
 MIN_SPEED_FOR_ERROR_MPS = 0.5
 

@@ -32,8 +32,12 @@ _NORM_KEYS = ("rho_lo", "rho_hi", "rho_max", "v_scale", "omega_min", "omega_max"
 
 
 def save_neural(fd: NeuralFD, path) -> Path:
-    meta = {"format": NEURAL_FORMAT, "config": asdict(fd.config), "normalization": dict(fd.norm),
-            "report": fd.report.as_dict()}
+    meta = {
+        "format": NEURAL_FORMAT,
+        "config": asdict(fd.config),
+        "normalization": dict(fd.norm),
+        "report": fd.report.as_dict(),
+    }
     return save_tensors(path, dict(fd.model.state_dict()), meta)
 
 
@@ -71,7 +75,9 @@ def _neural(state: dict, meta: dict, where: str) -> NeuralFD:
     try:
         model.load_state_dict({k: torch.as_tensor(np.asarray(v)) for k, v in state.items()})
     except (RuntimeError, TypeError, ValueError) as err:
-        raise FileFormatError(f"{where}: network weights do not match its config ({str(err).splitlines()[0]})") from None
+        raise FileFormatError(
+            f"{where}: network weights do not match its config ({str(err).splitlines()[0]})"
+        ) from None
     model.eval()
     rep = meta.get("report")
     if not isinstance(rep, dict):

@@ -29,8 +29,16 @@ import numpy as np
 
 from .error import fd_error_pct
 
-__all__ = ["NeuralFD", "NeuralFDConfig", "FitReport", "fit_neural_fd", "constraint_check", "constraint_penalties",
-           "validate_fd_data", "mlp"]
+__all__ = [
+    "NeuralFD",
+    "NeuralFDConfig",
+    "FitReport",
+    "fit_neural_fd",
+    "constraint_check",
+    "constraint_penalties",
+    "validate_fd_data",
+    "mlp",
+]
 
 
 def validate_fd_data(rho, v, omega=None, *, inputs: int = 1):
@@ -43,13 +51,17 @@ def validate_fd_data(rho, v, omega=None, *, inputs: int = 1):
         raise ValueError(f"density and speed have different lengths ({rho.size} vs {v.size})")
     for name, a in (("density", rho), ("speed", v)):
         if not np.all(np.isfinite(a)):
-            raise ValueError(f"{name} contains NaN or inf in {int((~np.isfinite(a)).sum())} cells; drop empty cells "
-                             "(n_vehicles = 0) before fitting")
+            raise ValueError(
+                f"{name} contains NaN or inf in {int((~np.isfinite(a)).sum())} cells; drop empty cells "
+                "(n_vehicles = 0) before fitting"
+            )
     if np.any(rho < 0):
         raise ValueError("density must be >= 0")
     if np.ptp(rho) <= 0:
-        raise ValueError(f"all cells have the same density {rho[0]:.6g} veh/m: a V(rho) curve cannot be fitted from a "
-                         "single density value; use cells from several densities")
+        raise ValueError(
+            f"all cells have the same density {rho[0]:.6g} veh/m: a V(rho) curve cannot be fitted from a "
+            "single density value; use cells from several densities"
+        )
     if inputs == 2:
         if omega is None:
             raise ValueError("a two-input FD V(rho, omega) needs omega for every cell")
@@ -57,11 +69,15 @@ def validate_fd_data(rho, v, omega=None, *, inputs: int = 1):
         if omega.shape != rho.shape:
             raise ValueError(f"omega has {omega.size} values for {rho.size} cells")
         if not np.all(np.isfinite(omega)):
-            raise ValueError(f"omega contains NaN or inf in {int((~np.isfinite(omega)).sum())} cells; drop cells "
-                             "without an attribute first")
+            raise ValueError(
+                f"omega contains NaN or inf in {int((~np.isfinite(omega)).sum())} cells; drop cells "
+                "without an attribute first"
+            )
         if np.ptp(omega) <= 0:
-            raise ValueError(f"omega has a range of zero width (all {omega[0]:.6g}): V(rho, omega) cannot use it; fit "
-                             "the one-input V(rho) instead (--inputs rho)")
+            raise ValueError(
+                f"omega has a range of zero width (all {omega[0]:.6g}): V(rho, omega) cannot use it; fit "
+                "the one-input V(rho) instead (--inputs rho)"
+            )
     return rho, v, omega
 
 
@@ -144,8 +160,7 @@ class NeuralFD:
                 raise ValueError("this FD is V(rho, omega): give omega")
             omega = np.broadcast_to(np.asarray(omega, dtype=np.float64), rho.shape)
             cols.append((omega - self.norm["omega_min"]) / (self.norm["omega_max"] - self.norm["omega_min"]))
-        return torch.as_tensor(np.stack([np.ravel(c) for c in np.broadcast_arrays(*cols)], axis=1),
-                               dtype=torch.float32)
+        return torch.as_tensor(np.stack([np.ravel(c) for c in np.broadcast_arrays(*cols)], axis=1), dtype=torch.float32)
 
     def __call__(self, rho, omega=None):
         torch = _torch()
@@ -229,8 +244,15 @@ def constraint_check(fd: NeuralFD, n_rho: int = 201, n_omega: int = 51) -> tuple
     return float(np.mean(y < 0)), float(np.mean(c > tol))
 
 
-def fit_neural_fd(rho, v, omega=None, cfg: NeuralFDConfig | None = None, *, progress: bool = True,
-                  train_mask: np.ndarray | None = None) -> NeuralFD:
+def fit_neural_fd(
+    rho,
+    v,
+    omega=None,
+    cfg: NeuralFDConfig | None = None,
+    *,
+    progress: bool = True,
+    train_mask: np.ndarray | None = None,
+) -> NeuralFD:
     """Train a physics-constrained neural FD on cells (rho veh/m, v m/s, omega).
 
     ``train_mask`` overrides the random ``train_fraction`` split (e.g. a density or time split).
@@ -250,10 +272,14 @@ def fit_neural_fd(rho, v, omega=None, cfg: NeuralFDConfig | None = None, *, prog
     train_mask = np.asarray(train_mask, dtype=bool)
     if train_mask.sum() < 2:
         raise ValueError("fewer than 2 training cells")
-    norm = {"rho_lo": float(rho.min()), "rho_hi": float(rho.max()),
-            "rho_max": float(cfg.rho_max_vpm or rho.max()), "v_scale": float(max(v.max(), 1e-3)),
-            "omega_min": float(omega.min()) if omega is not None else 0.0,
-            "omega_max": float(omega.max()) if omega is not None else 1.0}
+    norm = {
+        "rho_lo": float(rho.min()),
+        "rho_hi": float(rho.max()),
+        "rho_max": float(cfg.rho_max_vpm or rho.max()),
+        "v_scale": float(max(v.max(), 1e-3)),
+        "omega_min": float(omega.min()) if omega is not None else 0.0,
+        "omega_max": float(omega.max()) if omega is not None else 1.0,
+    }
     model = mlp(cfg.inputs, cfg.hidden_layers, cfg.width)
     fd = NeuralFD(model, cfg, norm)
     x_all = fd._x(rho, omega)
@@ -263,8 +289,9 @@ def fit_neural_fd(rho, v, omega=None, cfg: NeuralFDConfig | None = None, *, prog
     sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda e: cfg.learning_rate_final_factor ** (e / max(1, cfg.epochs)))
     gen = torch.Generator().manual_seed(cfg.seed)
     history = []
-    bar = tqdm(range(cfg.epochs), desc=f"neural FD ({cfg.inputs} input)", disable=not progress, leave=False,
-               mininterval=1.0)
+    bar = tqdm(
+        range(cfg.epochs), desc=f"neural FD ({cfg.inputs} input)", disable=not progress, leave=False, mininterval=1.0
+    )
     for epoch in bar:
         opt.zero_grad()
         l_d = torch.mean((model(xt) - yt) ** 2)
@@ -276,21 +303,26 @@ def fit_neural_fd(rho, v, omega=None, cfg: NeuralFDConfig | None = None, *, prog
         sched.step()
         if epoch % max(1, cfg.epochs // 200) == 0 or epoch == cfg.epochs - 1:
             history.append((epoch, float(l_d.detach()), float((p_neg + p_cc).detach())))
-    rep = FitReport(n_train=int(train_mask.sum()), n_test=int((~train_mask).sum()),
-                    final_data_loss=history[-1][1] if history else float("nan"),
-                    final_penalty=history[-1][2] if history else float("nan"), loss_history=history)
+    rep = FitReport(
+        n_train=int(train_mask.sum()),
+        n_test=int((~train_mask).sum()),
+        final_data_loss=history[-1][1] if history else float("nan"),
+        final_penalty=history[-1][2] if history else float("nan"),
+        loss_history=history,
+    )
     om = omega if omega is not None else None
-    rep.train_error_pct, _ = fd_error_pct(fd, rho[train_mask], v[train_mask],
-                                          None if om is None else om[train_mask])
+    rep.train_error_pct, _ = fd_error_pct(fd, rho[train_mask], v[train_mask], None if om is None else om[train_mask])
     if (~train_mask).any():
-        rep.test_error_pct, _ = fd_error_pct(fd, rho[~train_mask], v[~train_mask],
-                                             None if om is None else om[~train_mask])
+        rep.test_error_pct, _ = fd_error_pct(
+            fd, rho[~train_mask], v[~train_mask], None if om is None else om[~train_mask]
+        )
     rep.neg_speed_fraction, rep.nonconcave_fraction = constraint_check(fd)
     rep.ok = rep.neg_speed_fraction == 0.0 and rep.nonconcave_fraction < 0.01
-    rep.message = ("constraints hold" if rep.ok else
-                   f"training FAILED the constraint check: V < 0 on {100 * rep.neg_speed_fraction:.2f} % and "
-                   f"non-concave flow on {100 * rep.nonconcave_fraction:.2f} % of the grid (must be 0 % and < 1 %)")
+    rep.message = (
+        "constraints hold"
+        if rep.ok
+        else f"training FAILED the constraint check: V < 0 on {100 * rep.neg_speed_fraction:.2f} % and "
+        f"non-concave flow on {100 * rep.nonconcave_fraction:.2f} % of the grid (must be 0 % and < 1 %)"
+    )
     fd.report = rep
     return fd
-
-
