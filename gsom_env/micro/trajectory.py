@@ -329,19 +329,28 @@ def read_table(path) -> pd.DataFrame:
     if not path.exists():
         raise FileNotFoundError(f"trajectory file {path} does not exist")
     name = path.name.lower()
-    if name.endswith(".parquet") or name.endswith(".pq"):
-        import pyarrow.parquet as pq
-
-        table = pq.read_table(path)
-        df = table.to_pandas()
-        meta = table.schema.metadata or {}
-        df.attrs = json.loads(meta.get(b"gsom_env", b"{}"))
-    elif name.endswith(".csv") or name.endswith(".csv.gz"):
-        attrs = _read_csv_attrs(path) if name.endswith(".csv") else {}
-        df = pd.read_csv(path, comment="#")
-        df.attrs = attrs
-    else:
+    if not name.endswith((".parquet", ".pq", ".csv", ".csv.gz")):
         raise TrajectoryError(f"{path}: unknown trajectory file type; use .csv, .csv.gz or .parquet")
+    if path.is_dir():
+        raise TrajectoryError(f"{path} is a folder; give a trajectory file (.csv, .csv.gz or .parquet)")
+    try:
+        if name.endswith((".parquet", ".pq")):
+            import pyarrow.parquet as pq
+
+            table = pq.read_table(path)
+            df = table.to_pandas()
+            meta = table.schema.metadata or {}
+            df.attrs = json.loads(meta.get(b"gsom_env", b"{}"))
+        else:
+            attrs = _read_csv_attrs(path) if name.endswith(".csv") else {}
+            df = pd.read_csv(path, comment="#")
+            df.attrs = attrs
+    except (UnicodeDecodeError, ValueError, OSError, pd.errors.ParserError, pd.errors.EmptyDataError) as err:
+        kind = "parquet" if name.endswith((".parquet", ".pq")) else "CSV (UTF-8 text, one row per vehicle and time)"
+        raise TrajectoryError(
+            f"{path} could not be read as {kind} ({type(err).__name__}: {err}); give a trajectory table "
+            "with the columns of docs/contracts.md (vehicle_id, time_s, position_m, speed_mps, ...)"
+        ) from None
     return df
 
 

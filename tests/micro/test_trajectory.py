@@ -251,3 +251,20 @@ def test_property_consistent_tables_pass_and_mislabelled_speeds_fail(v0, amp, dt
     validate_trajectory(df)
     with pytest.raises(TrajectoryError):
         validate_trajectory(df.assign(speed_mps=v * factor))
+
+
+@pytest.mark.parametrize(
+    "name, content, kind",
+    [
+        ("bin.csv", b"\x89\xff\xfe\x00garbage\x00\xff", "CSV"),
+        ("empty.csv", b"", "CSV"),
+        ("bad.parquet", b"garbage", "parquet"),
+    ],
+)
+def test_unreadable_files_name_the_file_and_the_format(tmp_path, name, content, kind):
+    from gsom_env.micro.trajectory import TrajectoryError, read_trajectory
+
+    p = tmp_path / name
+    p.write_bytes(content)
+    with pytest.raises(TrajectoryError, match=f"{name} could not be read as {kind}.*docs/contracts.md"):
+        read_trajectory(p)
