@@ -61,7 +61,7 @@ def _episode(policy_name, path):
         "info": info,
         "frame": render_frame(env.core, 0),
         "av": env.core.av_indices(0),
-        "dt": env.core.dt,
+        "dt": env.core.dt * env.config["action_repeat"],  # one record per step() call
         "L": state["ring_length_m"],
     }
 
@@ -78,17 +78,18 @@ def _figures(runs: dict, out: Path) -> None:
         r = runs[n]
         t = np.arange(len(r["pos"])) * r["dt"]
         x = np.mod(r["pos"], r["L"])
+        k = max(1, int(round(0.5 / r["dt"])))  # one point per vehicle every 0.5 s (records every dt)
         sc = ax.scatter(
-            np.repeat(t, x.shape[1])[::5],
-            x.ravel()[::5],
-            c=r["speed"].ravel()[::5],
+            np.repeat(t[::k], x.shape[1]),
+            x[::k].ravel(),
+            c=r["speed"][::k].ravel(),
             s=0.3,
             cmap="RdYlGn",
             vmin=0,
             vmax=12,
         )
         for j in r["av"]:
-            ax.plot(t[::5], x[::5, j], "k.", ms=0.6)
+            ax.plot(t[::k], x[::k, j], "k.", ms=0.6)
         ax.set_title(n)
         ax.set_xlabel("time after warm-up (s)")
     np.atleast_1d(axes)[0].set_ylabel("position on the ring (m)")

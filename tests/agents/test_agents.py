@@ -322,3 +322,17 @@ def test_committed_policies_load_and_drive_through_the_protocol():
         assert res["aggregate"]["collision"]["mean"] == 0.0, e["name"]
         assert res["aggregate"]["mean_speed_mps"]["mean"] > 0.0
         assert e["command"].startswith("gsom-env train --task")
+
+
+def test_demo_space_time_covers_the_control_period_whatever_the_action_repeat():
+    """The demo records one state per step() call: with action_repeat 10 (the committed policy)
+    a record is 1 s apart, so the diagram's time axis must still span the 300 s of control."""
+    from agents.demo import _episode, committed_policy
+    from gsom_env.envs.config import make_config
+
+    path = committed_policy()
+    assert path is not None, "models/ppo_sugiyama22 is committed with the repository"
+    cfg = make_config({}, "sugiyama22")
+    for name, p in (("pi_saturation", None), ("ppo", path)):
+        r = _episode(name, p)
+        assert len(r["pos"]) * r["dt"] == pytest.approx(cfg["control_steps"] * cfg["dt_s"], rel=1e-9), name
