@@ -73,7 +73,16 @@ def policy_kind(spec: str) -> str:
             return "rllib"
         if p.is_dir() and (p / "model.zip").exists() or p.suffix == ".zip":
             return "sb3-zip"
-        raise GsomError(f"{spec} is neither a policy folder (policy.safetensors + config.json) nor an SB3 model.zip")
+        pickled = sorted(q.name for q in p.glob("*.pkl")) if p.is_dir() else []
+        hint = (
+            f"; it holds pickled file(s) {pickled}, which are never loaded on their own (an SB3 model.zip beside "
+            "them loads with --trust-pickle; `gsom-env convert` rewrites one in the safe format)"
+            if pickled
+            else ""
+        )
+        raise GsomError(
+            f"{spec} is neither a policy folder (policy.safetensors + config.json) nor an SB3 model.zip{hint}"
+        )
     if ":" in spec:
         return "python"
     raise GsomError(

@@ -336,3 +336,12 @@ def test_demo_space_time_covers_the_control_period_whatever_the_action_repeat():
     for name, p in (("pi_saturation", None), ("ppo", path)):
         r = _episode(name, p)
         assert len(r["pos"]) * r["dt"] == pytest.approx(cfg["control_steps"] * cfg["dt_s"], rel=1e-9), name
+
+
+def test_a_folder_of_pickles_only_is_refused_naming_them_and_the_opt_in(tmp_path):
+    from agents.policies import policy_kind
+    from gsom_env.errors import GsomError
+
+    (tmp_path / "vecnormalize.pkl").write_bytes(b"\x80\x04K\x01.")
+    with pytest.raises(GsomError, match=r"vecnormalize\.pkl.*never loaded on their own.*--trust-pickle"):
+        policy_kind(str(tmp_path))
