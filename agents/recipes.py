@@ -18,7 +18,10 @@ The recipe, and why:
   score step by step), ``wave`` (the spatial std of the streaming Edie cell speeds / v*: the
   stop-and-go amplitude the reconstruction core sees), 5 x ``accel`` (the AV's squared
   acceleration / max braking), 0.2 x ``failsafe`` (driving that leans on the safety layer) and
-  0.5 x ``action`` (the squared offset from PI: deviations must pay for themselves);
+  0.5 x ``action`` (the absolute offset from PI: deviations must pay for themselves, and an L1
+  penalty pulls a small steady offset all the way to 0, i.e. to PI itself; with the squared
+  offset the trained policies kept a 0.04-0.1 m/s oscillation of their speed command in steady
+  state, measured on the development seeds at 245 m);
 - **observation** ``local+macro`` with the AV's own 38 s mean speed: its speed, relative speed and
   gap, the density, speed and omega of 3 cells downstream and 3 upstream (the waves coming at it);
 - PPO: 64 rings, 64 decisions per rollout, minibatch 2048, 10 epochs, gamma 0.99, GAE 0.95,

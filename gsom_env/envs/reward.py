@@ -18,7 +18,7 @@ lengths); "the latest row" is the last completed row of streaming Edie cells
 | ``recon`` | - E_FD (%) of V(rho, omega) on the latest row / 100 (population FD) | traffic the macroscopic model describes |
 | ``fd_spread`` | - RMS over the latest row's cells of (v - V(rho)) / v_s, V the population FD | an FD scatter close to one curve |
 | ``speed_std`` | - std of the vehicles' speeds now / v_s | the protocol's stop-and-go measure, microscopic: it also sees oscillations shorter than a cell row |
-| ``action`` | - mean over AVs of a^2, a the policy's action clipped to [-1, 1] | a residual policy (``pi_residual``) that leaves its base controller alone unless changing it pays |
+| ``action`` | - mean over AVs of abs(a), a the policy's action clipped to [-1, 1] | a residual policy (``pi_residual``) that leaves its base controller alone unless changing it pays: the absolute value (not a^2) pulls a small offset all the way to 0, so the policy's steady state is its base controller's |
 
 ``speed`` - ``speed_std`` with ``reward_speed_norm="equilibrium"`` is the protocol's episode
 score, step by step.
@@ -90,7 +90,7 @@ def reward_block(ids, lo, hi, live, r, av, rec, ep, out, accel_prev, sp):  # pra
                 jj += abs(a - accel_prev[e, j]) / dt
                 fs += abs(commanded[e, q] - ext_accel[e, j]) / sp.max_decel
                 act = min(max(actions[e, q], -1.0), 1.0)
-                act2 += act * act
+                act2 += abs(act)
                 braking = a < -BRAKE_THRESHOLD_MPS2
                 if braking and not braking_state[e, q]:
                     brakes += 1.0

@@ -17,7 +17,7 @@ def reward_terms_reference(core):
         avs = [(q, j) for q, j in enumerate(av.av_idx[e]) if j >= 0]
         pen = np.mean([(r.accel_mps2[e, j] / sp.max_decel) ** 2 for _, j in avs]) if avs else 0.0
         fs = np.mean([abs(av.commanded[e, q] - av.ext_accel[e, j]) / sp.max_decel for q, j in avs]) if avs else 0.0
-        act2 = np.mean([np.clip(av.actions[e, q], -1, 1) ** 2 for q, _ in avs]) if avs else 0.0
+        act2 = np.mean([abs(np.clip(av.actions[e, q], -1, 1)) for q, _ in avs]) if avs else 0.0
         target = np.full(n, core.episode.v_eq[e])
         uni = max(np.linalg.norm(target) - np.linalg.norm(r.speed_mps[e] - target), 0) / np.linalg.norm(target)
         vn = core.episode.v_eq[e] if sp.norm_by_equilibrium and core.episode.v_eq[e] > 0 else sp.v_scale
