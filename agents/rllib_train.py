@@ -17,7 +17,7 @@ Outputs in ``OUT`` (written atomically, except RLlib's own checkpoint folder):
   :class:`RLlibPolicy`, which acts like the RLModule's deterministic action (the mean of its
   Gaussian, clipped to [-1, 1]) on one observation or a batch of ring observations;
 - ``rllib_checkpoint/``: RLlib's checkpoint (``Algorithm.save_to_path``). It contains pickles:
-  ``--resume`` restores from it (your own run), nothing else loads it;
+  ``--resume --trust-pickle`` restores from it (your own run), nothing else loads it;
 - ``config.json`` (task, env config, these settings, versions, command), ``progress.csv``
   (iteration, env steps, episode return, seconds) and ``train_summary.json`` (timesteps,
   seconds, iterations, final return and an evaluation of the exported policy on the protocol's
@@ -512,4 +512,11 @@ def train_from_cli(a) -> dict:
         values[SB3_FLAGS[name]] = list(v) if isinstance(v, (list, tuple)) else v
     values = coerce_fields(RLlibConfig, values, "--train-config")
     cfg = RLlibConfig(task=a.task, timesteps=a.timesteps, seed=a.seed, env_config=a.config, **values)
+    if a.resume and not getattr(a, "trust_pickle", False):
+        raise GsomError(
+            f"--resume with --backend rllib restores RLlib's checkpoint in {a.out}/rllib_checkpoint, which holds "
+            "pickles (loading one runs code): add --trust-pickle if that folder is your own run's output"
+        )
+    if a.resume:
+        print(f"--trust-pickle: restoring RLlib's pickled checkpoint {a.out}/rllib_checkpoint", file=sys.stderr)
     return train_rllib(cfg, a.out, resume=a.resume, progress=not a.no_progress)

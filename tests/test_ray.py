@@ -298,7 +298,9 @@ def test_train_backend_rllib_cli_writes_safe_policies_and_evaluates(ray_local, t
     # the policy files are safetensors, no pickle; RLlib's own checkpoint is the only pickled output
     assert all(f.read_bytes()[8:9] == b"{" for f in out.glob("policy_*/rllib_policy.safetensors"))
     # resuming continues from the checkpoint up to the new total
-    assert main([*argv[:6], "800", *argv[7:], "--resume"]) == 0
+    assert main([*argv[:6], "800", *argv[7:], "--resume"]) == 2  # RLlib's checkpoint holds pickles: opt in
+    assert "--trust-pickle" in capsys.readouterr().err
+    assert main([*argv[:6], "800", *argv[7:], "--resume", "--trust-pickle"]) == 0
     again = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert again["timesteps"] >= 800 and again["iterations"] == 4
     errs = [

@@ -33,6 +33,12 @@ def _train_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", type=Path, required=True, help="output folder (model, logs, config)")
     p.add_argument("--num-envs", type=positive_int, default=32, help="rings in the batched training env")
     p.add_argument("--resume", action="store_true", help="continue from the latest checkpoint in OUT")
+    p.add_argument(
+        "--trust-pickle",
+        action="store_true",
+        help="--backend rllib --resume: allow RLlib's checkpoint, which holds pickles (only for a folder your own "
+        "run wrote); the SB3 checkpoints are safetensors and need no opt-in",
+    )
     p.add_argument("--multi-agent", action="store_true", help="shared policy over every AV of every ring")
     p.add_argument(
         "--config", type=json_object, default={}, help="env config overrides as JSON, e.g. '{\"num_avs\": 2}'"
