@@ -7,10 +7,13 @@ task). :func:`command` writes it as the one ``gsom-env train`` command that repr
 
 The recipe, and why:
 
-- **action** ``pi_residual``: the AV runs PI with saturation (Stern et al. 2018) inside the kernel at
-  every 0.1 s step, and the policy's action a in [-1, 1] shifts PI's speed command by
-  a x ``speed_offset_mps`` (2 m/s). Action 0 is PI itself, so the policy starts from the
-  strongest classic controller and learns only when to deviate from it;
+- **action** ``speed_offset`` (target speed = the AV's own 38 s mean speed + a x 3 m/s, tracked
+  with a 1 s time constant): the structure of PI with saturation, which adapts to any ring length
+  by itself, so the policy learns only the offset; action 0 cruises at the AV's own mean speed,
+  a strong damper on its own, and the ``action`` term below pulls the policy back to it. The
+  variant ``pi_residual`` (PI with saturation run inside the env, the action an offset of its
+  speed command) starts from PI itself but learned less: its policies kept a small negative
+  offset in steady state and lost mean speed at 245 and 270 m (ablation table);
 - **decisions once a second** (``action_repeat`` 10 at dt 0.1 s): exploration noise at 10 Hz
   excites the humans' waves and buries the credit of a damping decision;
 - **reward** in the protocol's unit (``reward_speed_norm="equilibrium"``): 2 x ``speed`` (the Edie
@@ -18,10 +21,10 @@ The recipe, and why:
   score step by step), ``wave`` (the spatial std of the streaming Edie cell speeds / v*: the
   stop-and-go amplitude the reconstruction core sees), 5 x ``accel`` (the AV's squared
   acceleration / max braking), 0.2 x ``failsafe`` (driving that leans on the safety layer) and
-  0.5 x ``action`` (the absolute offset from PI: deviations must pay for themselves, and an L1
-  penalty pulls a small steady offset all the way to 0, i.e. to PI itself; with the squared
-  offset the trained policies kept a 0.04-0.1 m/s oscillation of their speed command in steady
-  state, measured on the development seeds at 245 m);
+  0.5 x ``action`` (the absolute offset: deviations must pay for themselves, and an L1 penalty
+  pulls a small steady offset all the way to 0; with the squared offset the trained policies
+  kept a 0.04-0.1 m/s oscillation of their speed command after the waves were gone, measured on
+  the development seeds at 245 m);
 - **observation** ``local+macro`` with the AV's own 38 s mean speed: its speed, relative speed and
   gap, the density, speed and omega of 3 cells downstream and 3 upstream (the waves coming at it);
 - PPO: 64 rings, 64 decisions per rollout, minibatch 2048, 10 epochs, gamma 0.99, GAE 0.95,
@@ -45,8 +48,8 @@ SUGIYAMA22 = {
     "env_config": {
         "obs": "local+macro",
         "obs_mean_speed_s": 38.0,
-        "action_mode": "pi_residual",
-        "speed_offset_mps": 2.0,
+        "action_mode": "speed_offset",
+        "speed_offset_mps": 3.0,
         "action_repeat": 10,
         "reward_speed_norm": "equilibrium",
         "reward_weights": {"speed": 2.0, "speed_std": 1.0, "wave": 1.0, "accel": 5.0, "failsafe": 0.2, "action": 0.5},
@@ -88,8 +91,8 @@ ABLATIONS = {
     "+ recon and fd_spread terms": _variant(
         env_config__reward_weights__recon=1.0, env_config__reward_weights__fd_spread=1.0
     ),
-    "speed_offset action (no PI inside)": _variant(
-        env_config__action_mode="speed_offset", env_config__speed_offset_mps=3.0
+    "pi_residual action (PI with saturation inside, +-2 m/s)": _variant(
+        env_config__action_mode="pi_residual", env_config__speed_offset_mps=2.0
     ),
     "decisions every 0.1 s": _variant(
         env_config__action_repeat=1, train_config__n_steps=512, train_config__gamma=0.999, train_config__gae_lambda=0.97
