@@ -97,10 +97,29 @@ def _evaluate_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--policy", required=True, help="controller name, a trained policy folder, or module:callable")
     p.add_argument("--episodes", type=_episodes, default=10, help="test seeds per ring length (<= 10)")
     p.add_argument("--dev-seeds", action="store_true", help="use the public development seeds instead (for tuning)")
-    p.add_argument("--json", type=Path, required=True, dest="json_out")
+    p.add_argument(
+        "--json", type=Path, default=None, dest="json_out", help="write the full result (every episode) here"
+    )
     p.add_argument("--config", type=json_object, default={}, help="env config overrides as JSON")
     p.add_argument("--allow-task-mismatch", action="store_true")
     p.add_argument("--trust-pickle", action="store_true", help="allow a pickled policy (SB3 model.zip from elsewhere)")
+
+
+def _per_length_table(res: dict) -> str:
+    """Per ring length: mean speed, speed std (mean ± 95 % interval), uniform-flow speed, collision rate."""
+    rows = [
+        f"{res['policy']} on {res['task']} ({res['protocol_version']}, seeds {res['seeds'][0]}-{res['seeds'][-1]})",
+        "| ring (m) | range | mean speed (m/s) | speed std (m/s) | uniform-flow speed (m/s) | collision rate |",
+        "|---|---|---|---|---|---|",
+    ]
+    ranges = {float(L): r for r, Ls in res["ring_lengths"].items() for L in Ls}
+    for L, b in res["by_length"].items():
+        m, s, c = b["mean_speed_mps"], b["speed_std_mps"], b["collision"]
+        rows.append(
+            f"| {float(L):g} | {ranges.get(float(L), '')} | {m['mean']:.3f} ± {m['ci95']:.3f} | "
+            f"{s['mean']:.3f} ± {s['ci95']:.3f} | {b['equilibrium_speed_mps']['mean']:.2f} | {c['mean']:.2f} |"
+        )
+    return "\n".join(rows)
 
 
 @command("evaluate", "the fixed evaluation protocol for one policy on one task", _evaluate_args)
@@ -109,7 +128,8 @@ def _evaluate(a: argparse.Namespace) -> int:
 
     from ..fileio import write_json_atomic
 
-    guard([a.json_out], [a.policy if Path(a.policy).exists() else None])
+    if a.json_out is not None:
+        guard([a.json_out], [a.policy if Path(a.policy).exists() else None])
     from agents.protocol import DEV_SEEDS
 
     res = evaluate(
@@ -121,7 +141,9 @@ def _evaluate(a: argparse.Namespace) -> int:
         trust_pickle=a.trust_pickle,
         seeds=DEV_SEEDS[: a.episodes] if a.dev_seeds else None,
     )
-    write_json_atomic(a.json_out, res)
+    if a.json_out is not None:
+        write_json_atomic(a.json_out, res)
+    print(_per_length_table(res))
     agg = res["aggregate"]
     print(
         json.dumps(

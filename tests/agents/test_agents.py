@@ -345,3 +345,14 @@ def test_a_folder_of_pickles_only_is_refused_naming_them_and_the_opt_in(tmp_path
     (tmp_path / "vecnormalize.pkl").write_bytes(b"\x80\x04K\x01.")
     with pytest.raises(GsomError, match=r"vecnormalize\.pkl.*never loaded on their own.*--trust-pickle"):
         policy_kind(str(tmp_path))
+
+
+def test_evaluate_without_json_prints_the_per_length_table(capsys, tmp_path, monkeypatch):
+    from gsom_env.cli import main
+
+    monkeypatch.chdir(tmp_path)
+    assert main(["evaluate", "--task", "sugiyama22", "--policy", "acc", "--episodes", "1"]) == 0
+    out = capsys.readouterr().out
+    assert "| ring (m) | range | mean speed (m/s) |" in out and "| 245 | in_range |" in out
+    assert json.loads(out.strip().splitlines()[-1])["safe"] is True
+    assert list(tmp_path.iterdir()) == []  # nothing written without --json
