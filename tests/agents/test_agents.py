@@ -307,6 +307,8 @@ def test_committed_policies_load_and_drive_through_the_protocol():
     """Every policy of results/policies.json loads with its own interface and drives the ring."""
     from pathlib import Path
 
+    from agents.protocol import LENGTHS
+
     root = Path(__file__).resolve().parents[2]
     registry = json.loads((root / "results" / "policies.json").read_text())
     assert {"ppo_sugiyama22", "ppo_sugiyama22_2av"} <= {e["name"] for e in registry}
@@ -317,7 +319,7 @@ def test_committed_policies_load_and_drive_through_the_protocol():
             episodes=1,
             progress=False,
             config={"control_steps": 100},
-            lengths={"in_range": (245.0,), "out_of_range": ()},
+            lengths={"in_range": LENGTHS[e["task"]]["in_range"][:1], "out_of_range": ()},
         )
         assert res["aggregate"]["collision"]["mean"] == 0.0, e["name"]
         assert res["aggregate"]["mean_speed_mps"]["mean"] > 0.0
