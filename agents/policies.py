@@ -33,10 +33,10 @@ from typing import Any
 
 import numpy as np
 
-from gsom_env.errors import FileFormatError, GsomError, UnsafeFileError
+from gsom_env.errors import FileFormatError, GsomError
 
 from .controllers import CONTROLLERS, make_controller
-from .policy_io import LoadedPolicy, Normalization, is_policy_folder, load_policy_folder
+from .policy_io import LoadedPolicy, is_policy_folder, load_policy_folder
 
 __all__ = ["load_policy", "policy_interface", "PythonPolicy", "INTERFACE_KEYS", "policy_kind", "policy_budget"]
 
@@ -232,29 +232,12 @@ def _python_policy(spec: str, env_config: dict, slots: int):
 
 
 def _sb3_zip(spec: str, slots: int, trust_pickle: bool) -> LoadedPolicy:
-    import pickle
-
-    import stable_baselines3 as sb3
-
-    from gsom_env.artifacts import warn_pickle
+    from .policy_io import load_sb3_pickled
 
     folder = _folder(spec)
     zip_path = Path(spec) / "model.zip" if Path(spec).is_dir() else Path(spec)
-    if not trust_pickle:
-        raise UnsafeFileError(
-            f"{zip_path} is an SB3 model.zip: its entries are pickled and loading it would run any "
-            "code they carry; pass --trust-pickle (trust_pickle=True) only if you trust its source, "
-            "or convert it once with `gsom-env convert --trust-pickle`"
-        )
     meta = _meta(spec)
-    warn_pickle(zip_path, "SB3 model")
-    model = getattr(sb3, str(meta.get("algo", "ppo")).upper()).load(zip_path, device="cpu")
-    norm = None
-    vn = folder / "vecnormalize.pkl"
-    if vn.exists():
-        warn_pickle(vn, "VecNormalize statistics")
-        with open(vn, "rb") as fh:
-            norm = Normalization.from_vecnormalize(pickle.load(fh))  # noqa: S301 - the user opted in
+    model, norm = load_sb3_pickled(zip_path, str(meta.get("algo", "ppo")), trust_pickle=trust_pickle)
     ma = bool(meta.get("train_config", {}).get("multi_agent"))
     return LoadedPolicy(model.policy, norm, slots if ma else 0, meta, folder)
 

@@ -362,35 +362,44 @@ def load_optimizer(path, optimizer) -> dict:
 
 
 # ------------------------------------------------------------------------------------ conversion
-def convert_sb3_folder(src, out=None, *, trust_pickle: bool = False) -> Path:
-    """Rewrite an SB3 ``model.zip`` (+ ``vecnormalize.pkl``, + ``config.json``) as a policy folder."""
+def load_sb3_pickled(zip_path: Path, algo: str, *, trust_pickle: bool):
+    """(SB3 model, Normalization or None) from an SB3 ``model.zip`` and the ``vecnormalize.pkl``
+    beside it: both are pickles, so this refuses unless the user opted in (``trust_pickle``), and
+    says what it loads. The one place a policy is unpickled (``--policy`` and ``convert``)."""
     import pickle
 
     import stable_baselines3 as sb3
 
-    src = Path(src)
-    folder = src if src.is_dir() else src.parent
-    zip_path = src / "model.zip" if src.is_dir() else src
-    out = Path(out) if out is not None else folder
     if not zip_path.exists():
         raise FileNotFoundError(f"no SB3 model at {zip_path}")
     if not trust_pickle:
         raise UnsafeFileError(
-            f"{zip_path} is an SB3 zip with pickled entries: converting it unpickles them (runs any "
-            "code they carry); pass --trust-pickle only if you trust its source"
+            f"{zip_path} is an SB3 model.zip: its entries are pickled and loading it would run any "
+            "code they carry; pass --trust-pickle (trust_pickle=True) only if you trust its source, "
+            "or convert it once with `gsom-env convert --trust-pickle`"
         )
-    meta = json.loads((folder / "config.json").read_text()) if (folder / "config.json").exists() else {}
-    algo = str(meta.get("algo", "ppo")).lower()
     warn_pickle(zip_path, "SB3 model")
     model = getattr(sb3, algo.upper()).load(zip_path, device="cpu")
     norm = None
-    vn = folder / "vecnormalize.pkl"
+    vn = zip_path.parent / "vecnormalize.pkl"
     if vn.exists():
         if file_kind(vn) not in PICKLE_KINDS:
             raise FileFormatError(f"{vn} is not a pickle")
         warn_pickle(vn, "VecNormalize statistics")
         with open(vn, "rb") as fh:
             norm = Normalization.from_vecnormalize(pickle.load(fh))  # noqa: S301 - the user opted in
+    return model, norm
+
+
+def convert_sb3_folder(src, out=None, *, trust_pickle: bool = False) -> Path:
+    """Rewrite an SB3 ``model.zip`` (+ ``vecnormalize.pkl``, + ``config.json``) as a policy folder."""
+    src = Path(src)
+    folder = src if src.is_dir() else src.parent
+    zip_path = src / "model.zip" if src.is_dir() else src
+    out = Path(out) if out is not None else folder
+    meta = json.loads((folder / "config.json").read_text()) if (folder / "config.json").exists() else {}
+    algo = str(meta.get("algo", "ppo")).lower()
+    model, norm = load_sb3_pickled(zip_path, algo, trust_pickle=trust_pickle)
     tc = meta.get("train_config", {})
     net_arch = tc.get("net_arch") or model.policy_kwargs.get("net_arch") or [64, 64]
     act = model.policy_kwargs.get("activation_fn")
