@@ -1,30 +1,21 @@
 """Command-line arguments shared by the reproduction scripts (``scripts/reproduce_*.py``).
 
-Data: ``--data-dir``, else ``$GSOM_ENV_DATA``, else ``../shared/data`` next to the repository
-where that folder exists (resolved from the script's location, not the working folder), else the
-user cache where ``gsom-env data fetch NAME`` puts dataset NAME; always passed on to the
-experiments explicitly. Outputs: ``--out DIR`` and ``--json OUT``, at least one; each defaults
+Data: ``--data-dir``, else ``$GSOM_ENV_DATA``, else the user cache where ``gsom-env data fetch
+NAME`` puts dataset NAME; always passed on to the experiments explicitly. Outputs: ``--out DIR`` and ``--json OUT``, at least one; each defaults
 from the other (``OUT`` = ``DIR/errors.json``, ``DIR`` = the folder of ``OUT``).
 """
 
 from __future__ import annotations
 
 import argparse
-import os
 from pathlib import Path
 
 __all__ = ["add_common_args", "default_data_dir", "resolve_common_args"]
 
 
-def default_data_dir(script: str | Path) -> Path:
-    """``$GSOM_ENV_DATA``, else ``<repository>/../shared/data`` (for a script in ``<repository>/scripts``)
-    if it exists, else the data folder of ``gsom-env data fetch`` (the user cache)."""
-    env = os.environ.get("GSOM_ENV_DATA")
-    if env:
-        return Path(env).resolve()
-    shared = (Path(script).resolve().parents[1] / ".." / "shared" / "data").resolve()
-    if shared.is_dir():
-        return shared
+def default_data_dir(script: str | Path | None = None) -> Path:
+    """The data folder of ``gsom-env data fetch``: ``$GSOM_ENV_DATA``, else the user cache
+    (``script``, the calling script's path, is accepted for the scripts' calls and not used)."""
     from ..datasets.base import default_data_dir as fetched
 
     return fetched()
@@ -39,8 +30,7 @@ def add_common_args(ap: argparse.ArgumentParser, default_json: str = "errors.jso
         "--data-dir",
         type=Path,
         default=None,
-        help="folder holding the datasets (default: $GSOM_ENV_DATA, else ../shared/data next to the repository "
-        "if present, else the folder `gsom-env data fetch` fills)",
+        help="folder holding the datasets (default: $GSOM_ENV_DATA, else the folder `gsom-env data fetch` fills)",
     )
 
 
