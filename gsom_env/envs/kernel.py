@@ -127,48 +127,29 @@ def run_block(ids, lo, hi, n_steps, phase, control, record, stream_from, use_noi
                     accel_prev[e, k] = accel[e, k]
         if use_ctrl:
             av_accelerations_block(ids, lo, hi, live, r, av, sp)
-        if contiguous:  # the common case: the inner loop runs over consecutive envs
-            step_ring_block(
-                ids,
-                ids[lo],
-                ids[lo] + hi - lo,
-                False,
-                r,
-                d,
-                av.ext_accel,
-                av.controlled,
-                use_ctrl,
-                noise_mode,
-                st.zeros,
-                ep.episode,
-                clock,
-                sp.amin,
-                sp.amax,
-                sp.dt,
-                sp.human_min_gap,
-                live,
-            )
-        else:
-            step_ring_block(
-                ids,
-                lo,
-                hi,
-                True,
-                r,
-                d,
-                av.ext_accel,
-                av.controlled,
-                use_ctrl,
-                noise_mode,
-                st.zeros,
-                ep.episode,
-                clock,
-                sp.amin,
-                sp.amax,
-                sp.dt,
-                sp.human_min_gap,
-                live,
-            )
+        # contiguous (the common case): envs ids[lo] .. ids[lo] + hi - lo - 1 by plain range, so the
+        # inner loop runs over consecutive envs; else through ids[lo:hi]
+        start, stop = (ids[lo], ids[lo] + hi - lo) if contiguous else (lo, hi)
+        step_ring_block(
+            ids,
+            start,
+            stop,
+            not contiguous,
+            r,
+            d,
+            av.ext_accel,
+            av.controlled,
+            use_ctrl,
+            noise_mode,
+            st.zeros,
+            ep.episode,
+            clock,
+            sp.amin,
+            sp.amax,
+            sp.dt,
+            sp.human_min_gap,
+            live,
+        )
         for t in range(lo, hi):
             e = ids[t]
             if live[e]:
