@@ -1,7 +1,7 @@
 """How reliable is the default OVM calibration search on real data? (issue 13, "Must show")
 
     python scripts/calibration_reliability.py --json runs/reliability.json [--seeds 10] [--ref-seeds 5]
-        [--datasets openacc,cats,cats_1hz] [--data-dir DIR] [--cache runs/reliability_cache.pkl]
+        [--datasets openacc,cats,cats_1hz] [--data-dir DIR] [--cache runs/reliability_cache.npz]
 
 Per dataset (OpenACC AstaZero platoons and CATS Tampa platoons at 10 Hz, CATS 2-car ACC runs at
 1 Hz; the pairs exactly as ``gsom-env attributes`` / the driver-attributes study build them):
@@ -25,7 +25,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import pickle
 import time
 from pathlib import Path
 
@@ -69,6 +68,28 @@ def scipy_reference(pairs, seed):
         )
         obj[m] = r.fun
     return obj
+
+
+def save_cache(path: Path, cache: dict) -> None:
+    """The cache {(dataset, method, seed): {field: number or array}} as one .npz (atomic, no pickle)."""
+    import io
+
+    from gsom_env.fileio import write_bytes_atomic
+
+    buf = io.BytesIO()
+    np.savez(buf, **{f"{k0}|{k1}|{k2}|{f}": np.asarray(v) for (k0, k1, k2), d in cache.items() for f, v in d.items()})
+    write_bytes_atomic(path, buf.getvalue())
+
+
+def load_cache(path: Path) -> dict:
+    """What :func:`save_cache` wrote (read with ``allow_pickle=False``)."""
+    cache: dict = {}
+    with np.load(path, allow_pickle=False) as z:
+        for name in z.files:
+            k0, k1, k2, f = name.split("|")
+            v = z[name]
+            cache.setdefault((k0, k1, int(k2)), {})[f] = float(v) if v.ndim == 0 else v
+    return cache
 
 
 def run_methods(pairs, seeds, ref_seeds, cache: dict, key: str, save) -> dict:
@@ -166,16 +187,14 @@ def main() -> None:
         "--cache",
         type=Path,
         default=None,
-        help="resume from / save partial results here (pickle of numbers this script wrote)",
+        help="resume from / save partial results here (.npz of the numbers this script wrote; no pickle)",
     )
     a = ap.parse_args()
-    cache = pickle.loads(a.cache.read_bytes()) if a.cache and a.cache.exists() else {}
+    cache = load_cache(a.cache) if a.cache and a.cache.exists() else {}
 
     def save():
         if a.cache:
-            from gsom_env.fileio import write_bytes_atomic
-
-            write_bytes_atomic(a.cache, pickle.dumps(cache))
+            save_cache(a.cache, cache)
 
     out = {
         "config_default": CalibrationConfig().__dict__,
