@@ -135,3 +135,37 @@ def test_package_data_ships_every_population_file():
     for n in SHIPPED:
         assert root.joinpath("data", f"{n}.csv").is_file() and root.joinpath("data", f"{n}.json").is_file()
         json.loads(root.joinpath("data", f"{n}.json").read_text())
+
+
+# ------------------------------------------------------------------ every consumer takes a name
+def test_read_drivers_takes_a_shipped_name_and_a_real_path_still_wins(tmp_path, monkeypatch):
+    from gsom_env.recon.drivers import read_drivers
+
+    d = read_drivers("ngsim_i80")
+    assert len(d) == population_info("ngsim_i80")["summary"]["rows"]
+    monkeypatch.chdir(tmp_path)
+    d.head(3).to_csv(tmp_path / "ngsim_i80", index=False)
+    assert len(read_drivers("ngsim_i80")) == 3  # the file in the working folder, not the shipped table
+    with pytest.raises(FileNotFoundError, match="neither an existing file nor a shipped population"):
+        read_drivers("ngsim_i8O")
+
+
+def test_gym_env_config_takes_a_population_name():
+    import gymnasium as gym
+
+    import gsom_env  # noqa: F401
+    from gsom_env.envs import ENV_ID
+
+    cfg = {"drivers_csv": "ngsim_i80", "av_policy": "human", "warmup_s": 10.0, "control_steps": 20}
+    env = gym.make(ENV_ID, config=cfg)
+    obs, info = env.reset(seed=3)
+    for _ in range(20):
+        obs, r, term, trunc, info = env.step(env.action_space.sample() * 0)
+    assert trunc and not term and np.isfinite(r)
+    d = _read("ngsim_i80")
+    vf = set(d.loc[d["status"] == "ok", "v_free_mps"].round(12))
+    drawn = env.unwrapped.core.driver_params(0).v_free_mps
+    assert set(np.round(drawn, 12)) <= vf  # every driver (the AV slot included) from the table
+    env.close()
+    with pytest.raises(FileNotFoundError, match="shipped population"):
+        gym.make(ENV_ID, config={**cfg, "drivers_csv": "no_such_population"}).reset(seed=0)

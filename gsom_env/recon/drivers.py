@@ -209,12 +209,15 @@ def pairs_of(
 def read_drivers(path) -> pd.DataFrame:
     """Read a drivers table (the output of ``gsom-env attributes``) with clear errors.
 
+    ``path`` is a file, or the name of a population shipped with the package (``"ngsim_i80"``,
+    see :func:`gsom_env.populations.resolve_drivers`; an existing file wins over a name).
     Checks: a readable CSV with ``vehicle_id`` and the five OVM parameter columns, numeric. Rows
     whose parameters are missing are kept (their ``status`` says why); consumers filter."""
     from ..errors import GsomError
     from ..fileio import require_file
+    from ..populations import resolve_drivers
 
-    p = require_file(path, "drivers table")
+    p = require_file(resolve_drivers(path), "drivers table")
     try:
         d = pd.read_csv(p)
     except Exception as err:  # noqa: BLE001 - any parser failure is a bad file
