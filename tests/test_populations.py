@@ -169,3 +169,15 @@ def test_gym_env_config_takes_a_population_name():
     env.close()
     with pytest.raises(FileNotFoundError, match="shipped population"):
         gym.make(ENV_ID, config={**cfg, "drivers_csv": "no_such_population"}).reset(seed=0)
+
+
+def test_data_list_shows_the_shipped_populations(capsys):
+    from gsom_env.cli import main
+
+    assert main(["data", "list", "--json"]) == 0
+    pops = json.loads(capsys.readouterr().out)["populations"]
+    assert [p["name"] for p in pops] == sorted(SHIPPED)
+    assert {p["name"]: p["ok"] for p in pops}["ngsim_i80"] == population_info("ngsim_i80")["summary"]["ok"]
+    assert main(["data", "list"]) == 0
+    out = capsys.readouterr().out
+    assert "shipped with the package" in out and all(n in out for n in SHIPPED)

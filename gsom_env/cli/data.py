@@ -1,4 +1,5 @@
-"""``gsom-env data``: the public datasets of the registry, where they come from, and fetching them.
+"""``gsom-env data``: the public datasets of the registry, where they come from, and fetching them;
+``list`` also shows the calibrated driver populations shipped with the package (:mod:`gsom_env.populations`).
 
     gsom-env data list [--verify]
     gsom-env data fetch NAME [--dest DIR]
@@ -67,8 +68,15 @@ def _data(a: argparse.Namespace) -> int:
                 "terms": ds.terms,
             }
         )
+    from ..populations import list_populations, population_info
+
+    pops = [
+        {"name": n, "title": i["title"], "rows": i["summary"]["rows"], "ok": i["summary"]["ok"], "use": i["use"]}
+        for n in list_populations()
+        for i in [population_info(n)]
+    ]
     if a.json:
-        print(json.dumps({"data_dir": str(data_dir()), "datasets": rows}, indent=1))
+        print(json.dumps({"data_dir": str(data_dir()), "datasets": rows, "populations": pops}, indent=1))
         return 0
     print(f"data folder: {data_dir()} (set {ENV_VAR} to change it)")
     w = max(len(r["name"]) for r in rows)
@@ -77,4 +85,8 @@ def _data(a: argparse.Namespace) -> int:
         print(f"{r['name']:<{w}}  {r['size_mb']:>6.1f} MB  {here:<22}  {r['title']}")
         print(f"{'':<{w}}  source: {r['source']}")
     print("fetch one with: gsom-env data fetch NAME [--dest DIR]")
+    print("calibrated driver populations shipped with the package (no download; give the name as a drivers table):")
+    w = max((len(p["name"]) for p in pops), default=0)
+    for p in pops:
+        print(f"{p['name']:<{w}}  {p['ok']:>4} ok of {p['rows']:<4} {p['title']}")
     return 0
