@@ -46,6 +46,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from gsom_env.envs.actions import pi_command
 from gsom_env.envs.config import EnvConfig, make_env_config
 from gsom_env.micro.ovm import OVMParams, ovm_accel
 from gsom_env.micro.safety import safe_accel
@@ -159,7 +160,7 @@ class PISaturation(Controller):
     (:mod:`agents.residual`)."""
 
     stateful = True
-    g_l, g_u, v_catch, gamma, window_s = 7.0, 30.0, 1.0, 2.0, 38.0
+    window_s = 38.0
 
     def __init__(self, config):
         super().__init__(config)
@@ -191,11 +192,7 @@ class PISaturation(Controller):
         self.head = (self.head + 1) % self.w
         self.count = np.minimum(self.count + 1, self.w)
         u = self.hist.sum(axis=2) / self.count[:, None]
-        v_target = u + self.v_catch * np.clip((gap - self.g_l) / (self.g_u - self.g_l), 0.0, 1.0)
-        dx_s = np.maximum(2.0 * (v_lead - v), 4.0)
-        alpha = np.clip((gap - dx_s) / self.gamma, 0.0, 1.0)
-        beta = 1.0 - 0.5 * alpha
-        self.v_cmd = beta * (alpha * v_target + (1 - alpha) * v_lead) + (1 - beta) * self.v_cmd
+        self.v_cmd = pi_command(v, v_lead, gap, u, self.v_cmd)  # the env's own PI law (gsom_env.envs.actions)
         return (np.maximum(self.v_cmd + self.offset_mps, 0.0) - v) / self.dt
 
 

@@ -30,12 +30,22 @@ finite values (or replaced by 0 and counted with ``nan_action="zero"``).
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
+from numba import njit, vectorize
 
 from ..errors import GsomError
 from ..micro.safety import safe_speed_scalar
 
-__all__ = ["av_accelerations_block", "check_actions", "decode_action_scalar", "pi_command_scalar"]
+__all__ = [
+    "av_accelerations_block",
+    "check_actions",
+    "decode_action_scalar",
+    "pi_command_scalar",
+    "pi_command",
+    "PI_G_L",
+    "PI_G_U",
+    "PI_V_CATCH",
+    "PI_GAMMA",
+]
 
 
 @njit(cache=True, inline="always")
@@ -54,13 +64,17 @@ def decode_action_scalar(a, v, mean_speed, mode, max_accel, max_decel, v_scale, 
 PI_G_L, PI_G_U, PI_V_CATCH, PI_GAMMA = 7.0, 30.0, 1.0, 2.0  # PI with saturation (Stern et al. 2018)
 
 
-@njit(cache=True, inline="always")
-def pi_command_scalar(v, v_lead, gap, mean_speed, previous):  # pragma: no cover - compiled
+def _pi_command(v, v_lead, gap, mean_speed, previous):
     """PI with saturation's next speed command (m/s) from its previous one (module doc)."""
     v_target = mean_speed + PI_V_CATCH * min(max((gap - PI_G_L) / (PI_G_U - PI_G_L), 0.0), 1.0)
     alpha = min(max((gap - max(2.0 * (v_lead - v), 4.0)) / PI_GAMMA, 0.0), 1.0)
     beta = 1.0 - 0.5 * alpha
     return beta * (alpha * v_target + (1.0 - alpha) * v_lead) + (1.0 - beta) * previous
+
+
+# the one formula, compiled for the kernel and as a numpy ufunc for the controller (agents.controllers)
+pi_command_scalar = njit(cache=True, inline="always")(_pi_command)
+pi_command = vectorize(["float64(float64, float64, float64, float64, float64)"], cache=True)(_pi_command)
 
 
 @njit(cache=True, error_model="numpy")
@@ -108,8 +122,8 @@ def av_accelerations_block(ids, lo, hi, live, r, av, sp):  # pragma: no cover - 
             ext[e, j] = a
 
 
-def check_actions(actions, num_envs: int, slots: int, nan_mode: str) -> tuple[np.ndarray, np.ndarray]:
-    """(E, slots) float64 actions and the count of non-finite values per env.
+def check_actions(actions, num_envs: int, slots: int, nan_mode: str) -> tuple[np.ndarray, np.ndarray | None]:
+    """(E, slots) float64 actions and the count of non-finite values per env (None when all are finite).
 
     Accepted shapes: exactly (E, slots), or (E,) when there is one slot. Anything else (e.g. a
     transposed array) raises instead of scrambling commands."""
@@ -125,16 +139,14 @@ def check_actions(actions, num_envs: int, slots: int, nan_mode: str) -> tuple[np
             f"actions have shape {a.shape}; expected ({num_envs}, {slots}): one row per env, one value in "
             "[-1, 1] per AV slot"
         )
+    if np.isfinite(a).all():  # the common case: no copy beyond the dtype's
+        return a.astype(np.float64, copy=False), None
     a = a.astype(np.float64)
     finite = np.isfinite(a)
-    bad = np.zeros(num_envs, dtype=np.int64)
-    if not finite.all():
-        if nan_mode == "raise":
-            e, q = np.argwhere(~finite)[0]
-            raise GsomError(
-                f"action [{e}, {q}] is {a[e, q]}: actions must be finite numbers in [-1, 1] (or set config "
-                "nan_action='zero' to replace and count them)"
-            )
-        bad = (~finite).sum(axis=1)
-        a = np.where(finite, a, 0.0)
-    return a, bad
+    if nan_mode == "raise":
+        e, q = np.argwhere(~finite)[0]
+        raise GsomError(
+            f"action [{e}, {q}] is {a[e, q]}: actions must be finite numbers in [-1, 1] (or set config "
+            "nan_action='zero' to replace and count them)"
+        )
+    return np.where(finite, a, 0.0), (~finite).sum(axis=1)

@@ -37,10 +37,11 @@ import dataclasses
 import math
 from dataclasses import dataclass, field
 from numbers import Integral, Real
-from typing import Any
 
 from ..errors import GsomError
+from ..micro.laws import LAWS
 from ..validate import integer, number
+from .reward import REWARD_TERMS, TERM_DOCS
 
 __all__ = [
     "default_config",
@@ -51,23 +52,36 @@ __all__ = [
     "REWARD_TERMS",
     "EnvConfig",
     "HUMAN_KEYS",
+    "RewardWeights",
+    "human_keys",
 ]
 
-# Named reward terms, in kernel order (documented in gsom_env.envs.reward).
-REWARD_TERMS = (
-    "speed",
-    "wave",
-    "heterogeneity",
-    "accel",
-    "collision",
-    "uniformity",
-    "failsafe",
-    "recon",
-    "fd_spread",
-    "speed_std",
-    "action",
-)
-HUMAN_KEYS = ("tau_s", "beta_per_s", "s0_m", "time_gap_s", "v_free_mps")
+HUMAN_KEYS = LAWS["ovm"].fields  # the OVM humans' keys (config["human"] holds the fields of car_following's law)
+
+
+def human_keys(law: str) -> tuple[str, ...]:
+    """The keys of ``config["human"]`` for the car-following law ``law`` (its parameter fields)."""
+    return LAWS[law].fields
+
+
+@dataclass(frozen=True)
+class RewardWeights:
+    """The weight of every reward term (gsom_env.envs.reward): one field per term, in kernel order."""
+
+    speed: float = field(default=1.0, metadata={"help": TERM_DOCS["speed"]})
+    wave: float = field(default=0.5, metadata={"help": TERM_DOCS["wave"]})
+    heterogeneity: float = field(default=0.0, metadata={"help": TERM_DOCS["heterogeneity"]})
+    accel: float = field(default=0.05, metadata={"help": TERM_DOCS["accel"]})
+    collision: float = field(default=10.0, metadata={"help": TERM_DOCS["collision"]})
+    uniformity: float = field(default=0.0, metadata={"help": TERM_DOCS["uniformity"]})
+    failsafe: float = field(default=0.0, metadata={"help": TERM_DOCS["failsafe"]})
+    recon: float = field(default=0.0, metadata={"help": TERM_DOCS["recon"]})
+    fd_spread: float = field(default=0.0, metadata={"help": TERM_DOCS["fd_spread"]})
+    speed_std: float = field(default=0.0, metadata={"help": TERM_DOCS["speed_std"]})
+    action: float = field(default=0.0, metadata={"help": TERM_DOCS["action"]})
+
+    def as_dict(self) -> dict[str, float]:
+        return {f.name: float(getattr(self, f.name)) for f in dataclasses.fields(self)}
 
 
 class ConfigError(GsomError):
@@ -83,7 +97,7 @@ class EnvConfig:
     """Every env setting, with its unit and meaning (``field.metadata["help"]``); see module doc."""
 
     # ring and vehicles
-    ring_length_m: Any = field(
+    ring_length_m: float | tuple[float, float] = field(
         default=(220.0, 270.0), metadata=_h("ring length (m): a number, or [low, high] drawn uniformly per episode")
     )
     max_ring_length_m: float | None = field(
@@ -95,7 +109,7 @@ class EnvConfig:
     )
     num_vehicles: int = field(default=22, metadata=_h("vehicles on the ring"))
     num_avs: int | None = field(default=1, metadata=_h("AVs (evenly spaced); None when av_share varies it"))
-    av_share: Any = field(
+    av_share: tuple[float, float] | None = field(
         default=None, metadata=_h("[low, high]: draw the AV count per episode as a share of num_vehicles")
     )
     av_policy: str = field(
@@ -106,13 +120,17 @@ class EnvConfig:
         ),
     )
     vehicle_length_m: float = field(default=5.0, metadata=_h("vehicle length (m)"))
-    # human drivers (OVM)
-    human: dict = field(
-        default_factory=lambda: {"tau_s": 1.0, "beta_per_s": 1.2, "s0_m": 3.0, "time_gap_s": 0.4, "v_free_mps": 15.0},
-        metadata=_h("OVM parameters of every human (DESIGN 2.1)"),
+    # human drivers
+    car_following: str = field(
+        default="ovm",
+        metadata=_h("the humans' car-following law (gsom_env.micro.laws)", choices=tuple(LAWS)),
     )
-    human_distribution: Any = field(
-        default=None, metadata=_h("'default' or a dict of DriverDistribution ranges: per-driver draws")
+    human: dict[str, float] = field(
+        default_factory=lambda: {"tau_s": 1.0, "beta_per_s": 1.2, "s0_m": 3.0, "time_gap_s": 0.4, "v_free_mps": 15.0},
+        metadata=_h("parameters of every human: the fields of car_following's law (OVM: DESIGN 2.1)"),
+    )
+    human_distribution: str | dict[str, tuple[float, float]] | None = field(
+        default=None, metadata=_h("'default' or a dict of DriverDistribution ranges: per-driver draws (OVM)")
     )
     drivers_csv: str | None = field(
         default=None,
@@ -139,7 +157,7 @@ class EnvConfig:
     human_omega_L: float = field(
         default=1.0, metadata=_h("jerk attribute omega^L assumed for humans in the oracle cell omega")
     )
-    accel_bounds_mps2: Any = field(
+    accel_bounds_mps2: tuple[float, float] = field(
         default=(-9.0, 4.0),
         metadata=_h("[min, max] acceleration of every vehicle (m/s^2); -min is the humans' braking"),
     )
@@ -216,21 +234,9 @@ class EnvConfig:
         default=False, metadata=_h("allow pickled (older) FD / mapping files; they can run code")
     )
     # reward
-    reward_weights: dict = field(
-        default_factory=lambda: {
-            "speed": 1.0,
-            "wave": 0.5,
-            "heterogeneity": 0.0,
-            "accel": 0.05,
-            "collision": 10.0,
-            "uniformity": 0.0,
-            "failsafe": 0.0,
-            "recon": 0.0,
-            "fd_spread": 0.0,
-            "speed_std": 0.0,
-            "action": 0.0,
-        },
-        metadata=_h("weight of every named reward term (gsom_env.envs.reward)"),
+    reward_weights: dict[str, float] = field(
+        default_factory=lambda: RewardWeights().as_dict(),
+        metadata=_h("weight of every named reward term (gsom_env.envs.reward; fields of RewardWeights)"),
     )
     reward_speed_norm: str = field(
         default="speed_scale",
@@ -261,6 +267,19 @@ class EnvConfig:
 
     def __post_init__(self):
         _validate(self)
+
+    def __getitem__(self, key: str):
+        """Read access by key, as the dict API (``cfg["num_vehicles"]``); unknown keys raise KeyError."""
+        if key not in _FIELD_NAMES:
+            raise KeyError(key)
+        return getattr(self, key)
+
+    def get(self, key: str, default=None):
+        return getattr(self, key) if key in _FIELD_NAMES else default
+
+    def replace(self, **changes) -> EnvConfig:
+        """A validated copy with ``changes`` (config keys)."""
+        return make_env_config({**self.as_dict(), **changes, "task": None}, self.task)
 
     # -------------------------------------------------------------------------------- derived
     @property
@@ -335,6 +354,26 @@ class EnvConfig:
     def weights(self) -> tuple[float, ...]:
         return tuple(float(self.reward_weights[t]) for t in REWARD_TERMS)
 
+    @property
+    def law(self):
+        """The humans' :class:`~gsom_env.micro.laws.Law`."""
+        return LAWS[self.car_following]
+
+    @property
+    def slot_dim(self) -> int:
+        """Observation values per AV slot (gsom_env.envs.observe)."""
+        from .observe import slot_size
+
+        return slot_size(self.obs, self.macro_cells, self.nx_max, self.variable_avs, self.mem_steps > 0)
+
+    @property
+    def obs_dim(self) -> int:
+        """Length of one env's observation: slot_dim x slots."""
+        return self.slot_dim * self.slots
+
+
+_FIELD_NAMES = frozenset(f.name for f in dataclasses.fields(EnvConfig))
+
 
 def default_config() -> dict:
     """All keys with their defaults (the sugiyama22 task)."""
@@ -343,26 +382,7 @@ def default_config() -> dict:
     return d
 
 
-TASKS: dict[str, dict] = {
-    "sugiyama22": {},
-    "paper600": {
-        "ring_length_m": 600.0,
-        "num_vehicles": 24,
-        "num_avs": 2,
-        "human": {"tau_s": 1.7, "beta_per_s": 0.9, "s0_m": 15.0, "time_gap_s": 0.5, "v_free_mps": 40.0},
-        "cell_dx_m": 30.0,
-        "cell_dt_s": 5.0,
-        "max_accel_mps2": 4.0,
-        "max_decel_mps2": 9.0,
-    },
-    "hetero": {
-        "ring_length_m": [400.0, 480.0],
-        "num_vehicles": 30,
-        "num_avs": None,
-        "av_share": [0.05, 0.5],
-        "human_distribution": "default",
-    },
-}
+from .tasks import TASKS  # noqa: E402 - the task registry (gsom_env.envs.tasks) derives its presets from here
 
 _NESTED = ("human", "reward_weights")
 
@@ -374,7 +394,9 @@ def _merge(base: dict, over: dict, where: str) -> dict:
     for k, v in over.items():
         if k not in base:
             raise ConfigError(f"unknown {where} key {k!r}; valid keys: {', '.join(sorted(base))}")
-        if k in _NESTED and isinstance(v, dict):
+        if k == "human" and isinstance(v, dict) and any(set(v) == set(law.fields) for law in LAWS.values()):
+            out[k] = copy.deepcopy(v)  # a whole parameter set (of any law) replaces the humans
+        elif k in _NESTED and isinstance(v, dict):
             if not isinstance(base[k], dict):
                 raise ConfigError(f"config[{k!r}] must be a dict")
             out[k] = _merge(base[k], v, f"{where}[{k!r}]")
@@ -459,6 +481,18 @@ def _set(cfg, key, value) -> None:
     object.__setattr__(cfg, key, value)
 
 
+_HUMAN_BOUNDS = {  # (low, high, low excluded) of every law's parameter in config["human"]
+    "tau_s": (0.0, 100.0, True),
+    "beta_per_s": (0.0, 20.0, False),
+    "s0_m": (0.0, 200.0, False),
+    "time_gap_s": (0.0, 20.0, True),
+    "v_free_mps": (0.0, 100.0, True),
+    "a_mps2": (0.0, 20.0, True),
+    "b_mps2": (0.0, 20.0, True),
+    "delta": (0.0, 20.0, True),
+}
+
+
 def _validate(cfg: EnvConfig) -> None:  # noqa: C901 - one check per key, in order
     for f in dataclasses.fields(cfg):
         choices = f.metadata.get("choices")
@@ -503,19 +537,22 @@ def _validate(cfg: EnvConfig) -> None:  # noqa: C901 - one check per key, in ord
     if cfg.max_ring_length_m is not None and cfg.max_ring_length_m < hi:
         raise ConfigError(f"config['max_ring_length_m'] = {cfg.max_ring_length_m} is below the longest ring {hi} m")
     # human drivers
-    if not isinstance(cfg.human, dict) or set(cfg.human) != set(HUMAN_KEYS):
-        raise ConfigError(f"config['human'] must be a dict with exactly the keys {list(HUMAN_KEYS)}, got {cfg.human!r}")
-    bounds = {
-        "tau_s": (0.0, 100.0, True),
-        "beta_per_s": (0.0, 20.0, False),
-        "s0_m": (0.0, 200.0, False),
-        "time_gap_s": (0.0, 20.0, True),
-        "v_free_mps": (0.0, 100.0, True),
-    }
+    keys = human_keys(cfg.car_following)
+    if not isinstance(cfg.human, dict) or set(cfg.human) != set(keys):
+        raise ConfigError(
+            f"config['human'] must be a dict with exactly the keys {list(keys)} (the fields of car_following="
+            f"{cfg.car_following!r}), got {cfg.human!r}"
+        )
     hum = {}
-    for k, (blo, bhi, open_lo) in bounds.items():
+    for k in keys:
+        blo, bhi, open_lo = _HUMAN_BOUNDS[k]
         hum[k] = number(cfg.human[k], f"config['human'][{k!r}]", lo=blo, hi=bhi, lo_open=open_lo, error=ConfigError)
     _set(cfg, "human", hum)
+    if cfg.car_following != "ovm" and (cfg.human_distribution is not None or cfg.drivers_csv or cfg.av_drivers_csv):
+        raise ConfigError(
+            f"config['human_distribution'] / drivers tables draw OVM drivers; with car_following="
+            f"{cfg.car_following!r} give the humans in config['human']"
+        )
     if cfg.human_distribution is not None and cfg.human_distribution != "default":
         _check_distribution(cfg.human_distribution)
     for key in ("drivers_csv", "av_drivers_csv"):
@@ -593,7 +630,7 @@ def _validate(cfg: EnvConfig) -> None:  # noqa: C901 - one check per key, in ord
     unknown = sorted(set(w) - set(REWARD_TERMS))
     if unknown:
         raise ConfigError(f"unknown reward term(s) {unknown}; valid terms: {', '.join(REWARD_TERMS)}")
-    full = {
+    full = {  # a term missing here (a config built directly, not merged over the defaults) weighs 0
         t: number(w.get(t, 0.0), f"config['reward_weights'][{t!r}]", lo=-1e6, hi=1e6, error=ConfigError)
         for t in REWARD_TERMS
     }

@@ -29,15 +29,34 @@ import numpy as np
 
 from ..errors import GsomError
 from ..limits import require_memory
-from ..micro.ovm import OVMParams, ring_equilibrium_batch
-from ..micro.ring import RingArrays, driver_arrays
+from ..micro.laws import KERNEL_SLOTS, equilibrium_speed_np, kernel_params, ring_equilibrium_kernel
+from ..micro.ring import NOISE_COUNTER, NOISE_NONE, RingStepParams, driver_arrays, new_ring_arrays
 from ..recon.fd import MIN_SPEED_FOR_ERROR_MPS, efd_pct
-from ..recon.streaming import N_FEATURE_SUMS, ReconSpec, new_recon_arrays, row_features
-from .config import REWARD_TERMS, ConfigError, EnvConfig, make_env_config
-from .kernel import run_parallel, run_serial
-from .observe import OBS_MODES, obs_bounds, slot_size
+from ..recon.streaming import (
+    EP_ROW,
+    ERR,
+    N_FEATURE_SUMS,
+    ReconSpec,
+    new_recon_arrays,
+    population_fd,
+    row_features,
+    start_streams,
+)
+from .config import ConfigError, EnvConfig, make_env_config
+from .kernel import PHASE_FINISH, PHASE_FULL, PHASE_TO_ROW, kernels
+from .observe import OBS_MODES, obs_bounds
+from .reward import REWARD_TERMS
 from .seeding import env_streams
-from .state import EP_FIELDS, KernelState, make_spec, new_av_arrays, new_episode_arrays, new_outputs
+from .state import (
+    ACTION_MODES,
+    EP,
+    TIME_GAP_BIN_S,
+    StepSpec,
+    new_av_arrays,
+    new_episode_arrays,
+    new_kernel_state,
+    new_outputs,
+)
 
 __all__ = ["RingCore", "ResetNeeded", "PARALLEL_MIN_ENVS", "default_threads"]
 
@@ -63,7 +82,41 @@ def default_threads() -> int:
     return integer(value, "environment variable GSOM_ENV_NUM_THREADS", lo=1, hi=1024)
 
 
-_EP = {name: i for i, name in enumerate(EP_FIELDS)}
+POP_FD_SAMPLE = 4096  # drivers drawn (fixed seed) to tabulate a drawn population's FD V_pop
+POP_FD_GRID = 1024  # densities of the V_pop table
+
+
+def make_spec(cfg: EnvConfig, obs_mode: int, data_driven: bool) -> StepSpec:
+    """The config's scalars in kernel form (:class:`~gsom_env.envs.state.StepSpec`)."""
+    v = cfg.speed_scale
+    return StepSpec(
+        dt=float(cfg.dt_s),
+        amin=float(cfg.accel_bounds_mps2[0]),
+        amax=float(cfg.accel_bounds_mps2[1]),
+        max_accel=float(cfg.max_accel_mps2),
+        max_decel=float(cfg.max_decel_mps2),
+        human_decel=cfg.human_decel_mps2,
+        min_gap=float(cfg.failsafe_min_gap_m),
+        v_scale=float(v),
+        tau_track=float(cfg.speed_tracking_s),
+        offset_mps=float(cfg.speed_offset_mps),
+        action_mode=ACTION_MODES[cfg.action_mode],
+        failsafe=cfg.av_failsafe == "safe_velocity",
+        external=cfg.av_policy == "external",
+        steps_per_row=cfg.steps_per_row,
+        obs_mode=obs_mode,
+        macro_cells=int(cfg.macro_cells),
+        gap_scale=cfg.gap_scale,
+        rho_jam=1.0 / float(cfg.vehicle_length_m),
+        om_scale=2.0 if data_driven else 2.0 * v,
+        present_flag=cfg.variable_avs,
+        use_mean_speed=cfg.mem_steps > 0,
+        mem_steps=cfg.mem_steps,
+        control_steps=int(cfg.control_steps),
+        human_min_gap=-1.0 if cfg.human_failsafe_min_gap_m is None else float(cfg.human_failsafe_min_gap_m),
+        norm_by_equilibrium=cfg.reward_speed_norm == "equilibrium",
+        weights=np.array(cfg.weights, dtype=np.float64),
+    )
 
 
 class ResetNeeded(GsomError):
@@ -84,8 +137,7 @@ class RingCore:
         from ..validate import integer
 
         self.threads = default_threads() if threads is None else integer(threads, "threads", lo=1, hi=1024)
-        self.config = cfg = make_env_config(config)
-        self.cfg = cfg.as_dict()
+        self.config = cfg = config if isinstance(config, EnvConfig) else make_env_config(config)
         self.E = E = integer(num_envs, "num_envs", lo=1, hi=10_000_000)
         self.N = N = cfg.num_vehicles
         self.slots = cfg.slots
@@ -97,22 +149,23 @@ class RingCore:
         self.warmup_steps = cfg.warmup_steps
         self.v_max = cfg.speed_scale
         self.length = float(cfg.vehicle_length_m)
+        self.law = cfg.law
         self.external = cfg.av_policy == "external"
         self.data_driven = cfg.attributes == "data-driven"
         self.collected: list | None = [] if collect_features else None
         use_feat = self.data_driven or collect_features
-        mode = cfg.obs
-        self.slot_dim = slot_size(mode, cfg.macro_cells, nx, cfg.variable_avs, cfg.mem_steps > 0)
-        self.obs_dim = self.slot_dim * self.slots
-        lo, hi = obs_bounds(mode, cfg.macro_cells, nx, cfg.variable_avs, cfg.mem_steps > 0)
+        self.slot_dim = cfg.slot_dim
+        self.obs_dim = cfg.obs_dim
+        lo, hi = obs_bounds(cfg.obs, cfg.macro_cells, nx, cfg.variable_avs, cfg.mem_steps > 0)
         self.obs_low, self.obs_high = np.tile(lo, self.slots), np.tile(hi, self.slots)
         per_env = 8.0 * (
             2 * N * nx
             + (N * nx * N_FEATURE_SUMS if use_feat else 0)
             + self.rows_max * nx * 4.2
-            + 12 * nx
-            + 30 * N
-            + self.slots * (max(cfg.mem_steps, 1) + 8)
+            + 14 * nx
+            + (40 + KERNEL_SLOTS) * N
+            + self.slots * (max(cfg.mem_steps, 1) + 12)
+            + 450
             + self.obs_dim / 2
         )
         require_memory(
@@ -121,7 +174,7 @@ class RingCore:
             "use fewer envs (num_envs), fewer cells (larger cell_dx_m) or a shorter episode",
         )
         self._load_models(cfg)
-        self.spec = make_spec(cfg, OBS_MODES[mode], self.fd1 is None and self.fd2 is None, self.data_driven)
+        self.spec = make_spec(cfg, OBS_MODES[cfg.obs], self.data_driven)
         self.rspec = ReconSpec(
             self.dx,
             float(cfg.cell_dt_s),
@@ -130,44 +183,33 @@ class RingCore:
             not self.data_driven,
             self.data_driven,
             MIN_SPEED_FOR_ERROR_MPS,
+            self.law.code,
+            1.0 / self.length,
         )
-        h = cfg.human
-        base = OVMParams.of(
-            tau_s=h["tau_s"],
-            beta_per_s=h["beta_per_s"],
-            s0_m=h["s0_m"],
-            time_gap_s=h["time_gap_s"],
-            v_free_mps=h["v_free_mps"],
-            length_m=self.length,
-        ).broadcast((E, N))
-        self._params = OVMParams(
-            *(
-                a.copy()
-                for a in (base.tau_s, base.beta_per_s, base.s0_m, base.time_gap_s, base.v_free_mps, base.length_m)
-            )
+        self._params = self.law.make_params(
+            {k: np.full((E, N), float(cfg.human[k])) for k in self.law.fields}, np.full((E, N), self.length)
         )
-        self.drivers = driver_arrays(base, cfg.human_accel_noise_mps2)
-        z = np.zeros
-        f = lambda: np.zeros((E, N), order="F")  # noqa: E731 - (E, N) state in Fortran order (the ring step's)
-        self.ring = RingArrays(f(), f(), f(), f(), np.full(E, cfg.max_ring_length), z(E), z(E), z(E), f(), f())
+        self.drivers = driver_arrays(self._params, cfg.human_accel_noise_mps2)
+        self.ring = new_ring_arrays(E, N, cfg.max_ring_length)
         self.av = new_av_arrays(E, N, self.slots, cfg.mem_steps)
-        self.recon = new_recon_arrays(E, N, nx, self.rows_max, use_feat)
+        self.recon = new_recon_arrays(E, N, nx, self.rows_max, use_feat, POP_FD_GRID)
         self.recon.w_l[:] = np.exp(-float(cfg.human_omega_L))
         self.episode = new_episode_arrays(E)
-        self.out = new_outputs(E, self.obs_dim)
-        self._pending = z(E, dtype=np.bool_)
-        self._pos_prev, self._accel_prev = f(), f()
-        self._live = z(E, dtype=np.bool_)
+        self.out = new_outputs(E, self.obs_dim, self.slots, len(REWARD_TERMS))
+        self._pending = np.zeros(E, dtype=np.bool_)
+        self._live = np.zeros(E, dtype=np.bool_)
         self._rngs: list = [None] * E
-        self._started = z(E, dtype=np.bool_)
-        self._ended = z(E, dtype=np.bool_)
+        self._started = np.zeros(E, dtype=np.bool_)
+        self._ended = np.zeros(E, dtype=np.bool_)
         self._all = np.arange(E, dtype=np.int64)
         self._row_info_cache: dict = {}
         self._distribution = self._population(cfg)
         self._av_distribution = self._av_population(cfg)
-        self._use_noise = bool(np.any(self.drivers.noise_std_mps2 > 0))
-        self.ring.scratch_cap[:] = float(cfg.accel_bounds_mps2[1])  # the cap without the humans' brake
-        self._state = KernelState(
+        self.recon.pop_fd[:] = self._population_fd()
+        self._noise_mode = NOISE_COUNTER if np.any(self.drivers.noise_std_mps2 > 0) else NOISE_NONE
+        self._learned_err = np.zeros((E, 4))  # E_FD sums (sq, n) of the learned fd_path and fd1_path files
+        ring_params = RingStepParams(self.spec.amin, self.spec.amax, self.dt, self.spec.human_min_gap)
+        self._state = new_kernel_state(
             self.ring,
             self.drivers,
             self.av,
@@ -175,12 +217,10 @@ class RingCore:
             self.episode,
             self.out,
             self._pending,
-            self._pos_prev,
-            self._accel_prev,
             self.spec,
             self.rspec,
             self._live,
-            f(),
+            ring_params,
         )
 
     # ------------------------------------------------------------------------------ set-up
@@ -228,6 +268,20 @@ class RingCore:
                 DriverDistribution() if hd == "default" else DriverDistribution(**{k: tuple(v) for k, v in hd.items()})
             )
         return None
+
+    def _population_fd(self) -> np.ndarray:
+        """V_pop on the density grid (:func:`gsom_env.recon.streaming.population_fd`): the humans'
+        FD, over a fixed-seed sample of the population when drivers are drawn (documented there)."""
+        if self._distribution is None:
+            one = self.law.make_params(
+                {k: np.array([float(self.config.human[k])]) for k in self.law.fields}, [self.length]
+            )
+            sample = one
+        else:
+            draw = self._distribution.sample((POP_FD_SAMPLE,), np.random.default_rng(np.random.SeedSequence(0)))
+            p = draw.params
+            sample = p.with_values(length_m=np.full(POP_FD_SAMPLE, self.length))
+        return population_fd(sample, 1.0 / self.length, POP_FD_GRID)
 
     # ------------------------------------------------------------------------------- seeding
     def seed(self, seed: int | None, env_ids=None) -> None:
@@ -313,37 +367,52 @@ class RingCore:
         self._start_episode(ids)
         self._warmup(ids)
 
+    MAX_DRAWS = 200  # redraws of a population that leaves the ring no room to move (then an error)
+
     def _draw_drivers(self, ids) -> None:
+        """The episode's drivers of the envs ``ids``: the config's humans, or a population's draw
+        (the AV slots' own parameters from ``av_drivers_csv`` when given). A drawn population whose
+        jam gaps and lengths do not fit the ring is drawn again (from the env's own stream: the
+        population conditioned on the ring leaving its drivers room to move; documented in docs/env.md)."""
         d, p = self.drivers, self._params
-        names = ("tau_s", "beta_per_s", "s0_m", "time_gap_s", "v_free_mps")
+        names = self.law.fields
         if self._distribution is not None or self._av_distribution is not None:
             for e in ids:
-                if self._distribution is not None:
-                    draw = self._distribution.sample((self.N,), self._rngs[e])
-                    for name in names:
-                        getattr(p, name)[e] = getattr(draw.params, name)
-                    d.noise_std_mps2[e] = draw.accel_noise_mps2
-                else:  # the config's humans (AV slots move between episodes)
-                    for name in names:
-                        getattr(p, name)[e] = self.config.human[name]
-                    d.noise_std_mps2[e] = self.config.human_accel_noise_mps2
-                if self._av_distribution is not None:  # the AV slots' own parameters
-                    slots = self.av.av_idx[e, : self.av.n_avs[e]]
-                    draw = self._av_distribution.sample((slots.size,), self._rngs[e])
-                    for name in names:
-                        getattr(p, name)[e, slots] = getattr(draw.params, name)
-                    d.noise_std_mps2[e, slots] = 0.0
-                p.length_m[e] = self.length
-            d.inv_tau[ids] = 1.0 / p.tau_s[ids]
-            d.beta[ids] = p.beta_per_s[ids]
-            d.s0_m[ids] = p.s0_m[ids]
-            d.inv_time_gap[ids] = 1.0 / p.time_gap_s[ids]
-            d.v_free_mps[ids] = p.v_free_mps[ids]
-            d.length_m[ids] = p.length_m[ids]
-        self.recon.pop[ids] = np.column_stack(
-            [p.s0_m[ids].mean(1), p.time_gap_s[ids].mean(1), p.v_free_mps[ids].mean(1), p.length_m[ids].mean(1)]
+                L = self.ring.ring_length_m[e]
+                for _ in range(self.MAX_DRAWS):
+                    if self._distribution is not None:
+                        draw = self._distribution.sample((self.N,), self._rngs[e])
+                        for name in names:
+                            getattr(p, name)[e] = getattr(draw.params, name)
+                        d.noise_std_mps2[e] = draw.accel_noise_mps2
+                    else:  # the config's humans (AV slots move between episodes)
+                        for name in names:
+                            getattr(p, name)[e] = self.config.human[name]
+                        d.noise_std_mps2[e] = self.config.human_accel_noise_mps2
+                    if self._av_distribution is not None:  # the AV slots' own parameters
+                        slots = self.av.av_idx[e, : self.av.n_avs[e]]
+                        draw = self._av_distribution.sample((slots.size,), self._rngs[e])
+                        for name in names:
+                            getattr(p, name)[e, slots] = getattr(draw.params, name)
+                        d.noise_std_mps2[e, slots] = 0.0
+                    p.length_m[e] = self.length
+                    if self.N * self.length + p.s0_m[e].sum() < L:
+                        break
+                else:
+                    raise ConfigError(
+                        f"env {e}: {self.MAX_DRAWS} draws of {self.N} drivers from the population all needed more than "
+                        f"the {L:g} m ring (jam gaps plus lengths): use a longer ring_length_m or fewer vehicles"
+                    )
+            d.kp[ids] = kernel_params(p.take(ids))
+            d.length_ext[ids, : self.N] = p.length_m[ids]
+            d.length_ext[ids, self.N] = p.length_m[ids, 0]
+            self._noise_mode = NOISE_COUNTER if np.any(d.noise_std_mps2 > 0) else NOISE_NONE
+        mean = self.law.make_params(
+            {k: getattr(p, k)[ids].mean(axis=1, keepdims=True) for k in names},
+            p.length_m[ids].mean(axis=1, keepdims=True),
         )
-        self._use_noise = bool(np.any(d.noise_std_mps2 > 0))
+        self.recon.ep_kp[ids] = kernel_params(mean)
+        self.recon.ep_length_m[ids] = p.length_m[ids].mean(axis=1)
 
     def _initial_state(self, ids) -> None:
         p, r = self._params, self.ring
@@ -351,11 +420,10 @@ class RingCore:
         v_star = np.zeros(n)
         gaps = np.zeros((n, self.N))
         c = np.ascontiguousarray
-        ring_equilibrium_batch(
+        ring_equilibrium_kernel(
+            self.law.code,
             c(r.ring_length_m[ids]),
-            c(p.s0_m[ids]),
-            c(p.time_gap_s[ids]),
-            c(p.v_free_mps[ids]),
+            np.asfortranarray(self.drivers.kp[ids]),
             c(p.length_m[ids]),
             v_star,
             gaps,
@@ -385,7 +453,9 @@ class RingCore:
         ep, av, rec = self.episode, self.av, self.recon
         ep.episode[ids] += 1  # the noise counter of the new episode
         ep.stats[ids] = 0.0
-        ep.stats[ids, _EP["min_gap"]] = np.inf
+        for f in ("min_gap", "time_gap_min", "ttc_min"):
+            ep.stats[ids, getattr(EP, f)] = np.inf
+        ep.time_gap_hist[ids] = 0.0
         ep.control_step[ids] = 0
         ep.clock[ids] = 0
         ep.warmup_collided[ids] = False
@@ -393,55 +463,70 @@ class RingCore:
         self.out.truncated[ids] = False
         self.out.reward[ids] = 0.0
         self.out.terms[ids] = 0.0
+        self.out.agent_reward[ids] = 0.0
         av.controlled[ids] = False
-        if self.external:
-            for e in ids:
-                av.controlled[e, av.av_idx[e, : av.n_avs[e]]] = True
+        for e in ids:
+            av.controlled[e, av.av_idx[e, : av.n_avs[e]]] = True  # the AVs (driven as humans in the warm-up)
         av.ext_accel[ids] = 0.0
         av.actions[ids] = 0.0
         av.commanded[ids] = 0.0
         av.braking[ids] = False
-        for a in (
-            rec.tot_t,
-            rec.tot_x,
-            rec.veh_t,
-            rec.veh_x,
-            rec.row_rho,
-            rec.row_q,
-            rec.row_v,
-            rec.row_om,
-            rec.row_ok,
-            rec.hist_rows,
-            rec.err,
-            rec.row_stats,
-            rec.ep_rows,
-            rec.step_in_row,
-        ):
+        av.accel_prev[ids] = 0.0
+        for a in (rec.row_rho, rec.row_q, rec.row_v, rec.row_om, rec.row_om_pred, rec.row_ok, rec.hist_rows, rec.err,
+                  rec.row_stats, rec.ep_rows, rec.step_in_row, rec.veh_t, rec.veh_x):  # fmt: skip
             a[ids] = 0
         if self.rspec.use_feat:
             rec.feat[ids] = 0.0
+        self._learned_err[ids] = 0.0
         self._pending[ids] = False
 
-    def _run(self, ids, n_steps, phase, control, record, stream_from):
-        ids = np.unique(np.asarray(ids, dtype=np.int64))  # the kernel takes ascending, distinct ids
-        if ids.size == 0:
-            return
+    # -------------------------------------------------------------------------- the phases
+    def _kernel(self, ids: np.ndarray):
         parallel = self.threads > 1 and ids.size >= PARALLEL_MIN_ENVS
+        serial, par = kernels(self.law.code, self._noise_mode, self.spec.human_min_gap >= 0.0)
         if parallel:
             import numba
 
             numba.set_num_threads(min(self.threads, numba.config.NUMBA_NUM_THREADS))
-        run = run_parallel if parallel else run_serial
-        run(ids, n_steps, phase, control, record, stream_from, self._use_noise, self._state)
+            return par
+        return serial
+
+    def _run(self, ids, n_steps, phase, control, record, stream_from) -> None:
+        if ids is not self._all:
+            ids = np.unique(np.asarray(ids, dtype=np.int64))  # the kernel takes ascending, distinct ids
+            if ids.size == 0:
+                return
+        self._kernel(ids)(ids, n_steps, phase, control, record, stream_from, self._state)
+
+    def _advance(self, ids, n_steps: int, *, control: bool, record: bool, stream_from: int, stop_at_rows: bool) -> None:
+        """``n_steps`` steps of the envs ``ids`` (warm-up: ``control`` False), streaming from step
+        ``stream_from``; with ``stop_at_rows`` an env whose row completes stops there (pending)."""
+        self._run(ids, n_steps, PHASE_TO_ROW if stop_at_rows else PHASE_FULL, control, record, stream_from)
+
+    def _finish_rows(self, ids, *, control: bool, record: bool) -> None:
+        """Finish the pending rows of ``ids`` (after the Python work on them) and the rest of their step."""
+        self._run(ids, 1, PHASE_FINISH, control, record, 0)
+
+    def _observe(self, ids) -> None:
+        """Write the observation of the envs ``ids`` from their current state (no step)."""
+        self._run(ids, 0, PHASE_FULL, False, False, 0)
 
     def _warmup(self, ids) -> None:
-        stream = min(self.steps_per_row, self.warmup_steps)
         n = self.warmup_steps
         two = self._two_phase
         if n == 0:
-            self._run(ids, 0, 0, False, False, 0)
+            start_streams(
+                np.asarray(ids, dtype=np.int64),
+                self.recon,
+                self.ring.position_m,
+                self.ring.accel_mps2,
+                self.ring.ring_length_m,
+                self.rspec,
+            )
+            self._observe(ids)
         else:
-            self._run(ids, n, 1 if two else 0, False, False, n - stream)
+            stream = min(self.steps_per_row, n)
+            self._advance(ids, n, control=False, record=False, stream_from=n - stream, stop_at_rows=two)
             if two:
                 self._finish_pending(ids, False, record=False)
         bad = ids[self.episode.warmup_collided[ids]]
@@ -455,8 +540,11 @@ class RingCore:
                 "initial_perturbation_m or human_accel_noise_mps2, or stronger drivers (beta_per_s)"
             )
         p = self.av
+        if not self.external:
+            p.controlled[ids] = False  # av_policy "human": the AV slots stay their humans
         v0 = np.take_along_axis(self.ring.speed_mps[ids], np.maximum(p.av_idx[ids], 0), axis=1)
         p.pi_cmd[ids] = v0  # PI's command starts at the AV's speed (action_mode "pi_residual")
+        p.accel_prev[ids] = np.take_along_axis(self.ring.accel_mps2[ids], np.maximum(p.av_idx[ids], 0), axis=1)
         if self.config.mem_steps:
             self._start_mean_speed(ids, v0)
         self._started[ids] = True
@@ -479,7 +567,7 @@ class RingCore:
 
     # ---------------------------------------------------------------------------------- step
     def step(self, actions) -> None:
-        """Advance every env one step with ``actions`` ((E, slots) in [-1, 1]); see the kernel doc."""
+        """Advance every env one decision with ``actions`` ((E, slots) in [-1, 1]); see the kernel doc."""
         from .actions import check_actions
 
         if not self._started.all():
@@ -490,28 +578,30 @@ class RingCore:
             raise ResetNeeded(f"env {e}'s episode has ended (terminated or truncated): call reset() before step()")
         a, bad = check_actions(actions, self.E, self.slots, self.config.nan_action)
         self.av.actions[:] = a
-        if bad.any():
-            self.episode.stats[:, _EP["nan_actions"]] += bad
+        if bad is not None:
+            self.episode.stats[:, EP.nan_actions] += bad
         learned = self.fd1 is not None or self.fd2 is not None
         rows_before = self.recon.hist_rows.copy() if learned else None
-        self.out.reward[:] = 0.0
-        self.out.terms[:] = 0.0
+        out = self.out
+        out.reward[:] = 0.0
+        out.terms[:] = 0.0
+        out.agent_reward[:] = 0.0
         repeat = self.config.action_repeat
         if self._two_phase:
             live = self._all
             for _ in range(repeat):
-                self._run(live, 1, 1, True, True, 0)
+                self._advance(live, 1, control=True, record=True, stream_from=0, stop_at_rows=True)
                 self._finish_pending(live, True, record=True)
-                live = live[~(self.out.terminated[live] | self.out.truncated[live])]
+                live = live[~(out.terminated[live] | out.truncated[live])]
                 if live.size == 0:
                     break
         else:
-            self._run(self._all, repeat, 0, True, True, 0)
+            self._advance(self._all, repeat, control=True, record=True, stream_from=0, stop_at_rows=False)
         if learned:
             done = np.flatnonzero(self.recon.hist_rows > rows_before)
             if done.size:
                 self._learned_errors(done)
-        self._ended[:] = self.out.terminated | self.out.truncated
+        np.logical_or(out.terminated, out.truncated, out=self._ended)
 
     def _finish_pending(self, ids, control, *, record) -> None:
         pend = ids[self._pending[ids]]
@@ -535,34 +625,46 @@ class RingCore:
                 raise RuntimeError("data-driven attributes without an omega mapping (config['mapping_path'])")
             om = self.mapping.predict(feats, flat, pend.size * self.nx_max).reshape(pend.size, self.nx_max)
             rec.row_om[pend] = np.where(rec.row_ok[pend], om, 0.0)
-        self._run(pend, 1, 2, control, record, 0)
+        self._finish_rows(pend, control=control, record=record)
 
     def _learned_errors(self, ids) -> None:
-        """E_FD sums of the learned FD files over the rows just completed (:mod:`gsom_env.recon.fd.error`)."""
+        """E_FD sums of the learned FD files over the rows just completed (:mod:`gsom_env.recon.fd.error`):
+        ``fd_path`` with the observed omega (a consistency check, as the oracle), ``fd1_path`` as V(rho)."""
         from ..recon.fd import efd_sums
 
         rec = self.recon
         rho, v, om, ok = rec.row_rho[ids], rec.row_v[ids], rec.row_om[ids], rec.row_ok[ids]
-        v2, v1 = self.fd_speeds(ids, rho, om)
         for j, e in enumerate(ids):
             m = ok[j]
-            rec.err[e, 0:2] += efd_sums(v2[j][m], v[j][m], MIN_SPEED_FOR_ERROR_MPS)
-            rec.err[e, 2:4] += efd_sums(v1[j][m], v[j][m], MIN_SPEED_FOR_ERROR_MPS)
+            if self.fd2 is not None:
+                lo, hi = self.fd2.omega_range
+                self._learned_err[e, 0:2] += efd_sums(self.fd2(rho[j][m], np.clip(om[j][m], lo, hi)), v[j][m])
+            if self.fd1 is not None:
+                self._learned_err[e, 2:4] += efd_sums(self.fd1(rho[j][m]), v[j][m])
 
     def fd_speeds(self, ids, rho, omega):
-        """(V(rho, omega), V(rho)) of the env's FDs (learned files, else the analytic population FD)."""
-        from ..micro.ovm import density_speed
-
-        pop = self.recon.pop
-        s0, tg, vf, ln = (pop[ids, i][:, None] for i in range(4))
-        v1 = self.fd1(rho) if self.fd1 is not None else density_speed(rho, s0, tg, vf, ln)
+        """(V(rho, omega), V(rho)) of the env's FDs at densities ``rho`` and observed omega: the learned
+        files when given, else the episode drivers' mean FD (with omega as in the oracle error)."""
+        rec = self.recon
+        out1 = np.zeros(np.shape(rho))
+        ids = np.atleast_1d(ids)
+        vf = np.zeros(ids.size)
+        for j, e in enumerate(ids):
+            one = self.law.make_params(
+                {k: getattr(self._params, k)[e].mean(keepdims=True) for k in self.law.fields}, [rec.ep_length_m[e]]
+            )
+            vf[j] = equilibrium_speed_np(1e9, one)[0]
+            with np.errstate(divide="ignore"):
+                g = np.where(rho[j] > 0, 1.0 / np.where(rho[j] > 0, rho[j], 1.0) - rec.ep_length_m[e], 1e9)
+            out1[j] = equilibrium_speed_np(g, one.broadcast(g.shape))
+        v1 = self.fd1(rho) if self.fd1 is not None else out1
         if self.fd2 is not None:
             lo, hi = self.fd2.omega_range
             v2 = self.fd2(rho, np.clip(omega, lo, hi))
         elif self.data_driven:
             v2 = omega * v1
         else:
-            v2 = np.maximum(v1 + (omega - vf), 0.0)
+            v2 = np.maximum(v1 + (omega - vf[:, None]), 0.0)
         return v2, v1
 
     # ------------------------------------------------------------------------- read API
@@ -605,15 +707,25 @@ class RingCore:
         a = self.av.av_idx[e]
         return a[a >= 0].copy()
 
-    def driver_params(self, e: int) -> OVMParams:
-        """The OVM parameters of env ``e``'s drivers this episode (N,)."""
+    def driver_params(self, e: int):
+        """The law parameters of env ``e``'s drivers this episode (N,)."""
         p = self._params
-        return OVMParams(
-            *(getattr(p, f)[e].copy() for f in ("tau_s", "beta_per_s", "s0_m", "time_gap_s", "v_free_mps", "length_m"))
-        )
+        return p.take(e)
 
     def equilibrium_speed(self, e: int) -> float:
         return float(self.episode.v_eq[e])
+
+    def driver_heterogeneity(self, e: int) -> float:
+        """Spread of env ``e``'s human drivers (m/s): the std over them of their own equilibrium speed at
+        the ring's mean gap L / N - l (their law and parameters; the AVs left out). Zero exactly when every
+        human drives the same uniform flow there (identical drivers)."""
+        av = set(self.av_indices(e).tolist()) if self.external else set()
+        humans = np.array([k for k in range(self.N) if k not in av], dtype=np.int64)
+        if humans.size < 2:
+            return 0.0
+        p = self._params.take((e, humans))
+        gap = self.ring.ring_length_m[e] / self.N - p.length_m
+        return float(np.std(equilibrium_speed_np(gap, p)))
 
     def latest_row(self, e: int) -> dict:
         rec = self.recon
@@ -622,6 +734,7 @@ class RingCore:
             "flow_vps": rec.row_q[e].copy(),
             "speed_mps": rec.row_v[e].copy(),
             "omega": rec.row_om[e].copy(),
+            "omega_pred": rec.row_om_pred[e].copy(),
             "cell_valid": rec.row_ok[e].copy(),
             "n_cells": int(rec.n_cells[e]),
         }
@@ -640,20 +753,33 @@ class RingCore:
         v[~rec.hist_ok[e, :r, :nc]] = np.nan
         return v
 
+    def _err_sums(self) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+        """(sum of squared relative errors, cells scored) per env of each error (learned files win)."""
+        err, le = self.recon.err, self._learned_err
+        one = (le[:, 2], le[:, 3]) if self.fd1 is not None else (err[:, ERR.fd1_sq], err[:, ERR.fd1_n])
+        orc = (le[:, 0], le[:, 1]) if self.fd2 is not None else (err[:, ERR.oracle_sq], err[:, ERR.oracle_n])
+        return {
+            "recon_error": (err[:, ERR.pred_sq], err[:, ERR.pred_n]),
+            "recon_error_1d": one,
+            "recon_error_oracle": orc,
+        }
+
+    def recon_errors(self) -> dict[str, np.ndarray]:
+        """E_FD (%) per env of ``recon_error`` (predictive), ``recon_error_1d`` (population V(rho)) and
+        ``recon_error_oracle`` (DESIGN 2.5 consistency check) over the episode's scored cells (NaN before any)."""
+        return {k: efd_pct(sq, n) for k, (sq, n) in self._err_sums().items()}
+
     def recon_error(self, e: int | None = None):
-        """E_FD (%) of V(rho, omega) and of V(rho) over the episode's scored cells (NaN before any)."""
-        err = self.recon.err if e is None else self.recon.err[e : e + 1]
-        e2, e1 = efd_pct(err[:, 0], err[:, 1]), efd_pct(err[:, 2], err[:, 3])
-        return (e2, e1) if e is None else (float(e2[0]), float(e1[0]))
+        """(recon_error, recon_error_1d) E_FD (%): all envs as arrays, or env ``e`` as floats (NaN before any)."""
+        r = self.recon_errors()
+        if e is None:
+            return r["recon_error"], r["recon_error_1d"]
+        return float(r["recon_error"][e]), float(r["recon_error_1d"][e])
 
     def agent_rewards(self) -> np.ndarray:
-        """(E, slots) per-AV rewards: the shared system terms plus the AV's own acceleration penalty."""
-        i = REWARD_TERMS.index("accel")
-        shared = self.out.reward - self.out.terms[:, i]
-        valid = self.av.av_idx >= 0
-        a = np.take_along_axis(self.ring.accel_mps2, np.where(valid, self.av.av_idx, 0), axis=1)
-        own = -self.spec.weights[i] * (a / self.spec.max_decel) ** 2
-        return np.where(valid, shared[:, None] + own, 0.0)
+        """(E, slots) per-AV rewards of the last decision (computed in the kernel, :mod:`gsom_env.envs.reward`):
+        the shared system terms plus the AV's own acceleration penalty; 0 for empty slots."""
+        return self.out.agent_reward.copy()
 
     def place_avs(self, e: int, positions) -> None:
         """Put env ``e``'s AVs at these vehicle indices (one per slot, distinct), right after a reset."""
@@ -675,9 +801,10 @@ class RingCore:
         if self.external:
             av.controlled[e, pos] = True
         av.pi_cmd[e] = self.ring.speed_mps[e, pos]
+        av.accel_prev[e] = self.ring.accel_mps2[e, pos]
         if self.config.mem_steps:
             self._start_mean_speed(np.array([e]), self.ring.speed_mps[e, pos][None])
-        self._run(np.array([e], dtype=np.int64), 0, 0, False, False, 0)  # re-observe
+        self._observe(np.array([e], dtype=np.int64))
 
     # ---------------------------------------------------------------------------------- infos
     def _row_info(self, e: int) -> dict:
@@ -686,33 +813,33 @@ class RingCore:
         cached = self._row_info_cache.get(e)
         if cached is not None and cached[0] == key:
             return cached[1]
-        rec = self.recon
         pts = self.fd_scatter(e)
         scatter = np.zeros((self.rows_max * self.nx_max, 4))
         scatter[: len(pts)] = pts
-        e2, e1 = self.recon_error(e)
-        scored = int(rec.err[e, 1])
+        sums = self._err_sums()
+        errs = {k: efd_pct(sq[e], n[e]) for k, (sq, n) in sums.items()}
+        scored = int(sums["recon_error"][1][e])
         info = {
             **self.latest_row(e),
             "fd_scatter": scatter,
             "fd_scatter_count": len(pts),
-            "recon_error": e2 if scored else 0.0,
-            "recon_error_1d": e1 if scored else 0.0,
+            **{k: (float(v) if np.isfinite(v) else 0.0) for k, v in errs.items()},
             "recon_cells": scored,
             "recon_error_valid": scored > 0,
             "ring_length_m": float(self.ring.ring_length_m[e]),
             "num_avs": int(self.av.n_avs[e]),
+            "driver_heterogeneity_mps": self.driver_heterogeneity(e),
         }
         self._row_info_cache[e] = (key, info)
         return info
 
     def info(self, e: int) -> dict:
-        """The per-step info dict of env ``e`` (documented in the env). Arrays have fixed shapes and
-        hold no NaN: cell rows are padded with zeros beyond the ring's cells, ``cell_valid`` marks
-        the visited cells, ``fd_scatter`` has ``fd_scatter_count`` rows then zeros, and
-        ``recon_error`` is the sentinel 0.0 with ``recon_error_valid = False`` until a cell is
-        scored. The row entries are built once per completed row and copied for every call (no
-        two infos share an array)."""
+        """The per-step info dict of env ``e`` (documented in the env and docs/env.md). Arrays have
+        fixed shapes and hold no NaN: cell rows are padded with zeros beyond the ring's cells,
+        ``cell_valid`` marks the visited cells, ``fd_scatter`` has ``fd_scatter_count`` rows then
+        zeros, and the ``recon_error*`` values are the sentinel 0.0 with ``recon_error_valid =
+        False`` until a cell is scored. The row entries are built once per completed row and copied
+        for every call (no two infos share an array)."""
         r, st = self.ring, self.episode.stats[e]
         n = self.N
         row = {k: (v.copy() if isinstance(v, np.ndarray) else v) for k, v in self._row_info(e).items()}
@@ -721,24 +848,46 @@ class RingCore:
             "rewards": dict(zip(REWARD_TERMS, self.out.terms[e].tolist())),
             "collision": bool(self.out.terminated[e]),
             "min_gap_m": float(r.min_gap_m[e]),
-            "mean_speed_mps": float(self.recon.step_distance[e] / (n * self.dt)),
+            "mean_speed_mps": float(r.step_distance_m[e] / (n * self.dt)),
             "speed_std_mps": float(r.speed_mps[e].std()),
-            "nan_actions": int(st[_EP["nan_actions"]]),
+            "nan_actions": int(st[EP.nan_actions]),
         }
 
     def step_infos(self) -> dict:
         """Per-step values of every env as arrays (Gymnasium's dict-of-arrays convention)."""
-        e2, e1 = self.recon_error()
-        valid = self.recon.err[:, 1] > 0
-        return {
-            "mean_speed_mps": self.recon.step_distance / (self.N * self.dt),
+        errs = self.recon_errors()
+        valid = self.recon.err[:, ERR.pred_n] > 0
+        out = {
+            "mean_speed_mps": self.ring.step_distance_m / (self.N * self.dt),
             "speed_std_mps": self.ring.speed_mps.std(axis=1),
             "min_gap_m": self.ring.min_gap_m.copy(),
             "collision": self.out.terminated.copy(),
-            "recon_error": np.where(valid, e2, 0.0),
-            "recon_error_1d": np.where(valid, e1, 0.0),
+            **{k: np.where(np.isfinite(v), v, 0.0) for k, v in errs.items()},
             "recon_error_valid": valid,
             "rewards": {t: self.out.terms[:, i].copy() for i, t in enumerate(REWARD_TERMS)},
+        }
+        return out
+
+    def safety_summary(self, e: int) -> dict:
+        """The AVs' safety over env ``e``'s episode (docs/protocol.md): failsafe intervention share,
+        time gaps (min, 5th percentile, share below 0.8 s) at speeds above 1 m/s, and the minimum time-to-collision."""
+        from .reward import TIME_GAP_ISO_S  # noqa: F401 - documented threshold
+
+        st = self.episode.stats[e]
+        n_av = st[EP.av_steps]
+        n_tg = st[EP.time_gap_n]
+        hist = self.episode.time_gap_hist[e]
+        p5 = None
+        if n_tg > 0:
+            c = np.cumsum(hist)
+            b = int(np.searchsorted(c, 0.05 * n_tg))
+            p5 = float((b + 0.5) * TIME_GAP_BIN_S)
+        return {
+            "failsafe_intervention_share": float(st[EP.failsafe_interventions] / n_av) if n_av > 0 else 0.0,
+            "time_gap_min_s": float(st[EP.time_gap_min]) if np.isfinite(st[EP.time_gap_min]) else None,
+            "time_gap_p5_s": p5,
+            "time_gap_below_0_8s_share": float(st[EP.time_gap_below] / n_tg) if n_tg > 0 else 0.0,
+            "min_ttc_s": float(st[EP.ttc_min]) if np.isfinite(st[EP.ttc_min]) else None,
         }
 
     def episode_summary(self, e: int) -> dict:
@@ -746,32 +895,33 @@ class RingCore:
         from ..recon.scatter import fd_spread
 
         st = self.episode.stats[e]
-        n = max(st[_EP["steps"]], 1.0)
-        e2, e1 = self.recon_error(e)
+        n = max(st[EP.steps], 1.0)
+        errs = {k: float(v[e]) for k, v in self.recon_errors().items()}
         L = float(self.ring.ring_length_m[e])
-        mean_speed = float(st[_EP["speed_sum"]] / n)
-        dist_km = mean_speed * st[_EP["steps"]] * self.dt * self.N / 1000.0
+        mean_speed = float(st[EP.speed_sum] / n)
+        dist_km = mean_speed * st[EP.steps] * self.dt * self.N / 1000.0
         pts = self.fd_scatter(e)
         rows = self.recon.ep_rows[e]
         return {
-            "steps": int(st[_EP["steps"]]),
+            "steps": int(st[EP.steps]),
             "mean_speed_mps": mean_speed,
-            "speed_std_mps": float(st[_EP["speed_std_sum"]] / n),
-            "min_gap_m": float(st[_EP["min_gap"]]),
-            "mean_abs_accel_mps2": float(st[_EP["av_abs_accel_sum"]] / n),
-            "mean_abs_jerk_mps3": float(st[_EP["av_abs_jerk_sum"]] / n),
+            "speed_std_mps": float(st[EP.speed_std_sum] / n),
+            "min_gap_m": float(st[EP.min_gap]),
+            "mean_abs_accel_mps2": float(st[EP.av_abs_accel_sum] / n),
+            "mean_abs_jerk_mps3": float(st[EP.av_abs_jerk_sum] / n),
             "collision": bool(self.out.terminated[e]),
-            "recon_error": None if np.isnan(e2) else e2,
-            "recon_error_1d": None if np.isnan(e1) else e1,
+            **{k: (None if np.isnan(v) else v) for k, v in errs.items()},
             "ring_length_m": L,
             "throughput_vph": mean_speed * self.N / L * 3600.0,
-            "fuel_l_per_100km": float(st[_EP["fuel_ml"]] / 1000.0 / max(dist_km, 1e-9) * 100.0),
-            "av_braking_events": float(st[_EP["av_braking_events"]]),
-            "failsafe_mean_mps2": float(st[_EP["failsafe_sum"]] / n * self.spec.max_decel),
-            "wave_std_mps": float(st[_EP["wave_sum"]] / n),
-            "omega_spread": float(rows[1] / rows[0]) if rows[0] > 0 else 0.0,
+            "fuel_l_per_100km": float(st[EP.fuel_ml] / 1000.0 / max(dist_km, 1e-9) * 100.0),
+            "av_braking_events": float(st[EP.av_braking_events]),
+            "failsafe_mean_mps2": float(st[EP.failsafe_sum] / n * self.spec.max_decel),
+            "wave_std_mps": float(st[EP.wave_sum] / n),
+            "omega_spread": float(rows[EP_ROW.omega_std_sum] / rows[EP_ROW.rows]) if rows[EP_ROW.rows] > 0 else 0.0,
+            "driver_heterogeneity_mps": self.driver_heterogeneity(e),
             "fd_spread_vph": fd_spread(pts[:, 0] * 1000, pts[:, 1] * 3600, 2.0) if len(pts) > 2 else 0.0,
-            "nan_actions": int(st[_EP["nan_actions"]]),
+            "nan_actions": int(st[EP.nan_actions]),
             "equilibrium_speed_mps": float(self.episode.v_eq[e]),
             "num_avs": int(self.av.n_avs[e]),
+            "safety": self.safety_summary(e),
         }

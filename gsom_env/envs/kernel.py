@@ -3,44 +3,56 @@
 One step of a block of envs (:func:`run_block`, in this order):
 
 1. AV actions -> applied accelerations, failsafe included (:mod:`gsom_env.envs.actions`), per env;
-2. the ring step of the whole block, humans by OVM with their own noise and emergency brake
+2. the ring step of the whole block, humans by their law with their own noise and emergency brake
    (:func:`gsom_env.micro.ring.step_ring_block`: column by column, the inner loop over the
    block's envs, vectorised);
-3. per env: the step streamed into the current cell row; a completed row gets its Edie fields,
-   omega, statistics and E_FD sums (:mod:`gsom_env.recon.streaming`);
-4. per env, after the warm-up: termination (collision), truncation (``control_steps``), reward
-   terms (added to the decision's sums: ``n_steps`` > 1 is ``action_repeat``; an env stops at its
-   episode's end) and episode statistics (:mod:`gsom_env.envs.reward`), the AVs' speed memory, and
-   the observation (:mod:`gsom_env.envs.observe`).
+3. per env: the step streamed into the current cell row (a comparison per vehicle, the rare edge
+   crossings written); a completed row gets its Edie fields, omega, predictions, statistics and
+   E_FD sums (:mod:`gsom_env.recon.streaming`);
+4. after the warm-up: termination (collision), truncation (``control_steps``), reward terms and
+   per-AV rewards (added to the decision's sums: ``n_steps`` > 1 is ``action_repeat``; an env stops
+   at its episode's end), episode statistics (:mod:`gsom_env.envs.reward`), the AVs' speed
+   memory, and the observation (:mod:`gsom_env.envs.observe`).
 
 The warm-up is the same path with ``control=False`` (the AV slots drive as their humans, nothing is
-recorded) for ``warmup_steps`` steps, streaming only the last row, observing at the end.
-:func:`run_serial` runs the blocks one after the other, :func:`run_parallel` on numba's threads
-(envs are independent: the results are the same).
+recorded), streaming only its last row, observing at the end.
 
-``phase`` splits a step where Python work must sit between row completion and the rest (the
-data-driven omega mapping is a torch network): phase 1 stops each env whose row completed after
-its Edie fields (``pending``), phase 2 finishes those rows and the rest of their step; phase 0
-is the whole step.
+**Specialisation.** :func:`kernels` returns the entry points (serial, and parallel on numba's
+threads: envs are independent, the results are the same) for one combination of what a
+configuration uses: the car-following law, noise, the humans' emergency brake. They are closures
+over those constants (numba freezes them), compiled once per combination and cached on disk; the
+block body (:func:`run_block`) and the ring step are inlined into them, so a configuration
+without noise or brake runs loops without them, and the warm-up and control steps each get their
+own ring loop (with and without external control).
+
+**Phases** (:data:`PHASE_FULL`, :data:`PHASE_TO_ROW`, :data:`PHASE_FINISH`) split a step where
+Python work must sit between row completion and the rest (the data-driven omega mapping is a
+torch network): PHASE_TO_ROW stops each env whose row completed after its Edie fields
+(``pending``), PHASE_FINISH finishes those rows and the rest of their step; PHASE_FULL is the
+whole step. The core calls them through named methods (``RingCore._advance``, ``_finish_rows``,
+``_observe``).
 """
 
 from __future__ import annotations
 
+import functools
+
 from numba import njit, prange
 
 from ..micro.ring import step_ring_block
-from ..recon.streaming import clear_row_env, complete_row_env, finish_row_env, stream_block
+from ..recon.streaming import clear_row_env, complete_row_env, finish_row_env, start_stream_env, stream_block
 from .actions import av_accelerations_block
 from .observe import observe_block
 from .reward import reward_block
 
-__all__ = ["run_block", "run_serial", "run_parallel", "BLOCK"]
+__all__ = ["run_block", "kernels", "BLOCK", "PHASE_FULL", "PHASE_TO_ROW", "PHASE_FINISH"]
 
 BLOCK = 64  # envs per block: a block's state stays in cache between the phases
+PHASE_FULL, PHASE_TO_ROW, PHASE_FINISH = 0, 1, 2
 
 
 @njit(cache=True, error_model="numpy")
-def _tail_block(ids, lo, hi, live, r, av, rec, ep, out, accel_prev, sp, rsp):  # pragma: no cover - compiled
+def _tail_block(ids, lo, hi, live, r, av, rec, ep, out, sp, dx, acc):  # pragma: no cover - compiled
     """Termination, truncation, reward and statistics, speed memory and observation of the live envs."""
     min_gap, control_step, terminated, truncated = r.min_gap_m, ep.control_step, out.terminated, out.truncated
     for t in range(lo, hi):
@@ -50,7 +62,7 @@ def _tail_block(ids, lo, hi, live, r, av, rec, ep, out, accel_prev, sp, rsp):  #
             control_step[e] += 1
             terminated[e] = collided
             truncated[e] = control_step[e] >= sp.control_steps and not collided
-    reward_block(ids, lo, hi, live, r, av, rec, ep, out, accel_prev, sp)
+    reward_block(ids, lo, hi, live, r, av, rec, ep, out, sp, acc)
     if sp.use_mean_speed:
         mem, mem_sum, mem_mean, av_idx, speed, head = (
             av.mem,
@@ -75,81 +87,61 @@ def _tail_block(ids, lo, hi, live, r, av, rec, ep, out, accel_prev, sp, rsp):  #
                 mem[e, q, h] = v
                 mem_mean[e, q] = mem_sum[e, q] / c
             head[e] = (h + 1) % sp.mem_steps
-    observe_block(ids, lo, hi, live, r, av, rec, out.obs, sp, rsp.dx_m)
+    observe_block(ids, lo, hi, live, r, av, rec, out.obs, sp, dx)
 
 
-@njit(cache=True, error_model="numpy")
-def run_block(ids, lo, hi, n_steps, phase, control, record, stream_from, use_noise, st):  # pragma: no cover
+@njit(inline="always", error_model="numpy")
+def run_block(law, noise_mode, use_brake, ids, lo, hi, n_steps, phase, control, record, stream_from, st):
+    # pragma: no cover - compiled
     """``n_steps`` steps of the envs ``ids[lo:hi]`` (ascending) of the
     :class:`~gsom_env.envs.state.KernelState` ``st`` (module doc); everything is written in place.
-    Every phase runs over the whole block, with the arrays taken out of the state once per block."""
+    ``law``, ``noise_mode`` and ``use_brake`` are the constants of the entry point it is inlined into."""
     r, d, av, rec, ep, out = st.ring, st.drivers, st.av, st.recon, st.episode, st.out
-    pending, pos_prev, accel_prev, sp, rsp, live = st.pending, st.pos_prev, st.accel_prev, st.spec, st.rspec, st.live
-    pos, accel, min_gap = r.position_m, r.accel_mps2, r.min_gap_m
-    clock, warmup_collided, step_in_row = ep.clock, ep.warmup_collided, rec.step_in_row
-    terminated, truncated = out.terminated, out.truncated
+    pending, sp, rsp, live, rp = st.pending, st.spec, st.rspec, st.live, st.ring_params
+    min_gap, clock, warmup_collided, step_in_row = r.min_gap_m, ep.clock, ep.warmup_collided, rec.step_in_row
+    terminated, truncated, acc = out.terminated, out.truncated, ep.scratch
     use_ctrl = control and sp.external
-    n_veh = pos.shape[1]
     contiguous = ids[hi - 1] - ids[lo] == hi - 1 - lo
-    noise_mode = 2 if use_noise else 1  # 1 with the all-zero st.zeros: no noise, no fill pass
     for t in range(lo, hi):
         e = ids[t]
-        live[e] = pending[e] if phase == 2 else True
-    if phase == 2:  # finish the pending rows, then the rest of their step
+        live[e] = pending[e] if phase == PHASE_FINISH else True
+    if phase == PHASE_FINISH:  # finish the pending rows, then the rest of their step
         for t in range(lo, hi):
             e = ids[t]
             if live[e]:
-                finish_row_env(e, rec, record, sp.analytic_err, rsp)
+                finish_row_env(e, rec, record, rsp)
                 clear_row_env(e, rec, rsp.use_feat)
                 pending[e] = False
         if control:
-            _tail_block(ids, lo, hi, live, r, av, rec, ep, out, accel_prev, sp, rsp)
+            _tail_block(ids, lo, hi, live, r, av, rec, ep, out, sp, rsp.dx_m, acc)
         else:
             observe_block(ids, lo, hi, live, r, av, rec, out.obs, sp, rsp.dx_m)
         return
+    # contiguous (the common case): envs ids[lo] .. ids[lo] + hi - lo - 1 by plain range, so the
+    # ring step's inner loop runs over consecutive envs; else through ids[lo:hi]
+    start, stop = (ids[lo], ids[lo] + hi - lo) if contiguous else (lo, hi)
     for s in range(n_steps):
         n_live = 0
         for t in range(lo, hi):
             n_live += live[ids[t]]
         if n_live == 0:
             break
-        if contiguous:  # column by column: contiguous in Fortran order, a vectorised copy
-            e0 = ids[lo]
-            for k in range(n_veh):
-                for e in range(e0, e0 + hi - lo):
-                    pos_prev[e, k] = pos[e, k]
-                    accel_prev[e, k] = accel[e, k]
-        else:
-            for k in range(n_veh):
-                for t in range(lo, hi):
-                    e = ids[t]
-                    pos_prev[e, k] = pos[e, k]
-                    accel_prev[e, k] = accel[e, k]
+        if not control and s == stream_from:  # the warm-up's last row: streaming starts (then runs on)
+            for t in range(lo, hi):
+                e = ids[t]
+                if live[e]:
+                    start_stream_env(e, rec, r.position_m, r.accel_mps2, r.ring_length_m, rsp)
         if use_ctrl:
             av_accelerations_block(ids, lo, hi, live, r, av, sp)
-        # contiguous (the common case): envs ids[lo] .. ids[lo] + hi - lo - 1 by plain range, so the
-        # inner loop runs over consecutive envs; else through ids[lo:hi]
-        start, stop = (ids[lo], ids[lo] + hi - lo) if contiguous else (lo, hi)
-        step_ring_block(
-            ids,
-            start,
-            stop,
-            not contiguous,
-            r,
-            d,
-            av.ext_accel,
-            av.controlled,
-            use_ctrl,
-            noise_mode,
-            st.zeros,
-            ep.episode,
-            clock,
-            sp.amin,
-            sp.amax,
-            sp.dt,
-            sp.human_min_gap,
-            live,
-        )
+            step_ring_block(
+                law, noise_mode, True, use_brake, True, ids, start, stop, not contiguous, r, d, av.ext_accel,
+                av.controlled, live, ep.episode, clock, rp,
+            )  # fmt: skip
+        else:
+            step_ring_block(
+                law, noise_mode, False, use_brake, True, ids, start, stop, not contiguous, r, d, av.ext_accel,
+                av.controlled, live, ep.episode, clock, rp,
+            )  # fmt: skip
         for t in range(lo, hi):
             e = ids[t]
             if live[e]:
@@ -157,32 +149,20 @@ def run_block(ids, lo, hi, n_steps, phase, control, record, stream_from, use_noi
                 if not control and min_gap[e] < 0.0:
                     warmup_collided[e] = True
         if s >= stream_from:
-            stream_block(
-                ids,
-                lo,
-                hi,
-                live,
-                pos_prev,
-                r.position_m,
-                r.speed_mps,
-                r.accel_mps2,
-                accel_prev,
-                r.ring_length_m,
-                rec,
-                rsp,
-            )
+            stream_block(ids, lo, hi, live, r.position_prev_m, r.position_m, r.speed_mps, r.accel_mps2,
+                         r.ring_length_m, rec, rsp)  # fmt: skip
             for t in range(lo, hi):
                 e = ids[t]
                 if live[e] and step_in_row[e] >= sp.steps_per_row:  # a row completed (rare: every cell_dt_s)
-                    complete_row_env(e, rec, r.ring_length_m, d.s0_m, d.inv_time_gap, d.v_free_mps, d.length_m, rsp)
-                    if phase == 1:
+                    complete_row_env(e, rec, r.position_m, r.ring_length_m, d.kp, d.length_m, av.controlled, rsp)
+                    if phase == PHASE_TO_ROW:
                         pending[e] = True
                         live[e] = False
                     else:
-                        finish_row_env(e, rec, record, sp.analytic_err, rsp)
+                        finish_row_env(e, rec, record, rsp)
                         clear_row_env(e, rec, rsp.use_feat)
         if control:
-            _tail_block(ids, lo, hi, live, r, av, rec, ep, out, accel_prev, sp, rsp)
+            _tail_block(ids, lo, hi, live, r, av, rec, ep, out, sp, rsp.dx_m, acc)
             for t in range(lo, hi):
                 e = ids[t]
                 if terminated[e] or truncated[e]:
@@ -194,17 +174,24 @@ def run_block(ids, lo, hi, n_steps, phase, control, record, stream_from, use_noi
         observe_block(ids, lo, hi, live, r, av, rec, out.obs, sp, rsp.dx_m)
 
 
-@njit(cache=True)
-def run_serial(ids, n_steps, phase, control, record, stream_from, use_noise, st):  # pragma: no cover - compiled
-    """The envs of ``ids`` (ascending), block by block."""
-    for lo in range(0, ids.size, BLOCK):
-        run_block(ids, lo, min(ids.size, lo + BLOCK), n_steps, phase, control, record, stream_from, use_noise, st)
+@functools.cache
+def kernels(law: int, noise_mode: int, use_brake: bool):
+    """``(run_serial, run_parallel)`` for one combination of the step's constants (module doc):
+    ``run(ids, n_steps, phase, control, record, stream_from, st)`` over the envs ``ids`` (ascending,
+    distinct), block by block."""
 
+    @njit(cache=True, error_model="numpy")
+    def run_serial(ids, n_steps, phase, control, record, stream_from, st):  # pragma: no cover - compiled
+        for lo in range(0, ids.size, BLOCK):
+            hi = min(ids.size, lo + BLOCK)
+            run_block(law, noise_mode, use_brake, ids, lo, hi, n_steps, phase, control, record, stream_from, st)
 
-@njit(cache=True, parallel=True)
-def run_parallel(ids, n_steps, phase, control, record, stream_from, use_noise, st):  # pragma: no cover - compiled
-    """The blocks of ``ids`` on numba's threads."""
-    n_blocks = (ids.size + BLOCK - 1) // BLOCK
-    for b in prange(n_blocks):
-        lo = b * BLOCK
-        run_block(ids, lo, min(ids.size, lo + BLOCK), n_steps, phase, control, record, stream_from, use_noise, st)
+    @njit(cache=True, parallel=True, error_model="numpy")
+    def run_parallel(ids, n_steps, phase, control, record, stream_from, st):  # pragma: no cover - compiled
+        n_blocks = (ids.size + BLOCK - 1) // BLOCK
+        for b in prange(n_blocks):
+            lo = b * BLOCK
+            hi = min(ids.size, lo + BLOCK)
+            run_block(law, noise_mode, use_brake, ids, lo, hi, n_steps, phase, control, record, stream_from, st)
+
+    return run_serial, run_parallel

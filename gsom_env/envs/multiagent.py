@@ -8,9 +8,10 @@ it) and acts with one value in [-1, 1] (its acceleration, as in the single-agent
 ``reset(options=...)`` uses ``ring_length_m``, ``num_avs`` and ``av_positions`` and ignores
 other keys (PettingZoo's API test passes arbitrary ones).
 
-Per-agent reward (documented split): the shared system term, i.e. the env's speed, wave,
-heterogeneity, uniformity and collision terms (the same for every AV of the ring), plus the
-agent's own term, its own acceleration penalty -w_accel (a_i / max_decel)^2.
+Per-agent reward (documented split, computed once in the kernel: :mod:`gsom_env.envs.reward`):
+every term of the env's reward but the AVs' mean acceleration penalty (the same for every AV of
+the ring), plus the agent's own term, its own acceleration penalty -w_accel (a_i / max_decel)^2,
+summed over the decision's ``action_repeat`` steps. With one AV it is exactly the env's reward.
 """
 
 from __future__ import annotations
@@ -21,18 +22,18 @@ from pettingzoo import ParallelEnv
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv
 
 from ..errors import GsomError
-from .config import ConfigError, make_config
+from .config import ConfigError, make_env_config
 from .core import RingCore
-from .sb3 import CoreVecEnvMixin
+from .sb3 import CoreEnvView, CoreVecEnvMixin
 
 __all__ = ["RingMultiAgentEnv", "SharedPolicyVecEnv", "agent_rewards"]
 
 
 def _config(config, task, kwargs):
-    cfg = make_config(config, task, **kwargs)
-    if cfg["av_share"] is not None:
+    cfg = make_env_config(config, task, **kwargs)
+    if cfg.av_share is not None:
         raise ConfigError("the multi-agent env needs a fixed number of AVs: set num_avs (and av_share=None)")
-    if cfg["num_avs"] < 1 or cfg["av_policy"] != "external":
+    if cfg.max_avs < 1 or cfg.av_policy != "external":
         raise ConfigError("the multi-agent env needs num_avs >= 1 and av_policy='external'")
     return cfg
 
@@ -124,6 +125,13 @@ class RingMultiAgentEnv(ParallelEnv):
         pass
 
 
+class _RingEntryView(CoreEnvView):
+    """Entry ``index`` (ring index // A, AV index % A) of the shared-policy VecEnv: per-env methods act on its ring."""
+
+    def core_envs(self) -> list[int]:
+        return [self.index // self._vec.A]
+
+
 class SharedPolicyVecEnv(CoreVecEnvMixin, VecEnv):
     """SB3 VecEnv with one entry per AV of every ring: ``num_rings x num_avs`` entries, each with
     the AV's slot observation and its own reward (``agent_rewards``). A ring that ends resets in
@@ -144,6 +152,12 @@ class SharedPolicyVecEnv(CoreVecEnvMixin, VecEnv):
 
     def _flat_obs(self):
         return self.core.obs.reshape(-1, self.core.slot_dim).copy()
+
+    def _env_obs(self, index: int):
+        return self._flat_obs()[index]
+
+    def _view(self, i: int) -> CoreEnvView:
+        return _RingEntryView(self, i)
 
     def reset(self):
         seed = self._seeds[0] if any(s is not None for s in self._seeds) else None

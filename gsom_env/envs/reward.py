@@ -1,8 +1,8 @@
-"""The reward: named terms, each normalised, weighted by ``reward_weights``, summed.
+"""The reward: named terms, each one compiled function, weighted by ``reward_weights``, summed.
 
 ``info["rewards"]`` holds the weighted terms; the reward is their sum. v_s is the speed scale
 (``EnvConfig.speed_scale``), or the ring's uniform-flow speed v* with ``reward_speed_norm =
-"equilibrium"`` (then speed - wave is the protocol's score unit, comparable across ring
+"equilibrium"`` (then speed - speed_std is the protocol's score unit, comparable across ring
 lengths); "the latest row" is the last completed row of streaming Edie cells
 (:mod:`gsom_env.recon.streaming`, ``cell_dx_m`` x ``cell_dt_s``).
 
@@ -15,126 +15,291 @@ lengths); "the latest row" is the last completed row of streaming Edie cells
 | ``collision`` | - 1 in the step an env collides (the episode then terminates) | safety |
 | ``uniformity`` | max(\\|v*\\| - \\|v - v*\\|, 0) / \\|v*\\| over all vehicles, v* the ring's uniform-flow speed (Flow's ``desired_velocity``) | every vehicle at the uniform-flow speed: damping and throughput at once, dense in time |
 | ``failsafe`` | - mean over AVs of \\|a_cmd - a\\| / max_decel, how far the failsafe overrode the command | driving that does not lean on the safety layer |
-| ``recon`` | - E_FD (%) of V(rho, omega) on the latest row / 100 (population FD) | traffic the macroscopic model describes |
-| ``fd_spread`` | - RMS over the latest row's cells of (v - V(rho)) / v_s, V the population FD | an FD scatter close to one curve |
+| ``recon`` | - the predictive E_FD (%) of the latest row / 100 (``recon_error``'s, see the streaming module) | traffic the macroscopic model predicts |
+| ``fd_spread`` | - RMS over the latest row's cells of (v - V_pop(rho)) / v_s, V_pop the population FD | an FD scatter close to one curve |
 | ``speed_std`` | - std of the vehicles' speeds now / v_s | the protocol's stop-and-go measure, microscopic: it also sees oscillations shorter than a cell row |
-| ``action`` | - mean over AVs of abs(a), a the policy's action clipped to [-1, 1] | a residual policy (``pi_residual``) that leaves its base controller alone unless changing it pays: the absolute value (not a^2) pulls a small offset all the way to 0, so the policy's steady state is its base controller's |
+| ``action`` | - mean over AVs of abs(a), a the policy's action clipped to [-1, 1] | a residual policy (``pi_residual``) that leaves its base controller alone unless changing it pays: the absolute value (not a^2) pulls a small offset all the way to 0 |
 
-``speed`` - ``speed_std`` with ``reward_speed_norm="equilibrium"`` is the protocol's episode
-score, step by step.
+Every term is one compiled function of the step's :class:`TermInputs`, registered with
+:func:`reward_term`; :data:`REWARD_TERMS` (their names, in kernel order) and the config's
+:class:`~gsom_env.envs.config.RewardWeights` (one field per term: its default weight and help)
+must agree (``tests/envs/test_reward_terms.py``). Adding a term: its weight field in
+``RewardWeights``, its function here, its test.
 
 With ``action_repeat`` k > 1 an action holds for k steps and its reward (and every term) is the
-sum over them. Defaults (speed 1, wave 0.5, accel 0.05, collision 10, the rest 0) make a wave-damping controller
-score above uncontrolled traffic (``tests/envs/test_ring_env.py``). The episode statistics of the
-evaluation protocol (speed, speed std, min gap, AV |accel| and |jerk|, fuel, braking events,
-failsafe use, wave amplitude) are accumulated in the same pass.
+sum over them. The per-AV reward of the multi-agent env (``StepOutputs.agent_reward``) is, per
+step, the reward with the ``accel`` term replaced by that AV's own -(a_j / max_decel)^2 x its
+weight, summed over the same k steps: with one AV it equals the reward. The episode statistics of
+the evaluation protocol (speed, speed std, min gap, AV |accel| and |jerk|, fuel, braking events,
+failsafe use and interventions, AV time gaps and time-to-collision, wave amplitude) are
+accumulated in the same pass (:data:`gsom_env.envs.state.EP_FIELDS`).
 """
 
 from __future__ import annotations
 
+import warnings
+from typing import NamedTuple
+
 import numpy as np
-from numba import njit
+from numba import literal_unroll, njit
 
+from ..recon.streaming import ROW
 from .metrics import BRAKE_THRESHOLD_MPS2, fuel_rate_scalar
+from .state import EP, TIME_GAP_BIN_S, TIME_GAP_BINS
 
-__all__ = ["reward_block"]
+__all__ = [
+    "reward_block",
+    "reward_term",
+    "REWARD_TERMS",
+    "TERM_DOCS",
+    "TermInputs",
+    "T",
+    "INTERVENTION_MPS2",
+    "TIME_GAP_MIN_SPEED_MPS",
+    "TIME_GAP_ISO_S",
+]
+
+# a tuple of compiled functions iterated with literal_unroll is "first-class function" typing,
+# which numba flags as experimental; the loop is unrolled at compile time (direct calls)
+warnings.filterwarnings("ignore", message="First-class function type feature is experimental")
+
+INTERVENTION_MPS2 = 0.1  # a failsafe intervention: the applied acceleration differs from the command by more
+TIME_GAP_MIN_SPEED_MPS = 1.0  # time gaps gap / v count above this speed
+TIME_GAP_ISO_S = 0.8  # ISO 15622's smallest steady-state ACC time gap
+
+
+class TermInputs(NamedTuple):
+    """What the terms read, per env and step (computed once; units in the names)."""
+
+    mean_speed_mps: float  # Edie speed of the step: distance driven / (N dt)
+    speed_std_mps: float  # std of the vehicles' speeds now
+    v_norm_mps: float  # v_s (module doc)
+    uniformity: float  # max(|v*| - |v - v*|, 0) / |v*|
+    wave_std_mps: float  # the latest row's spatial std of cell speeds
+    omega_std: float  # its spatial std of omega
+    omega_scale: float
+    recon_pct: float  # the latest row's predictive E_FD (%)
+    fd_dev_mps: float  # its RMS deviation from V_pop
+    av_accel_sq: float  # mean over AVs of (a / max_decel)^2
+    failsafe: float  # mean over AVs of |a_cmd - a| / max_decel
+    action_abs: float  # mean over AVs of |clip(action, -1, 1)|
+    collided: float  # 1.0 in the step the env collides
+
+
+_NAMES: list[str] = []
+_FUNCS: list = []
+TERM_DOCS: dict[str, str] = {}
+
+
+def reward_term(name: str, doc: str):
+    """Register a reward term: a function ``TermInputs -> float`` (before its weight), compiled."""
+
+    def register(fn):
+        if name in _NAMES:
+            raise ValueError(f"reward term {name!r} registered twice")
+        compiled = njit(cache=True, inline="always")(fn)
+        _NAMES.append(name)
+        _FUNCS.append(compiled)
+        TERM_DOCS[name] = doc
+        return compiled
+
+    return register
+
+
+@reward_term("speed", "+ system mean speed / v_s")
+def term_speed(c):  # pragma: no cover - compiled
+    return c.mean_speed_mps / c.v_norm_mps
+
+
+@reward_term("wave", "- spatial std of the latest row's cell speeds / v_s")
+def term_wave(c):  # pragma: no cover - compiled
+    return -c.wave_std_mps / c.v_norm_mps
+
+
+@reward_term("heterogeneity", "- std of the latest row's omega / omega scale")
+def term_heterogeneity(c):  # pragma: no cover - compiled
+    return -c.omega_std / c.omega_scale
+
+
+@reward_term("accel", "- mean over AVs of (a / max_decel)^2")
+def term_accel(c):  # pragma: no cover - compiled
+    return -c.av_accel_sq
+
+
+@reward_term("collision", "- 1 in the step an env collides")
+def term_collision(c):  # pragma: no cover - compiled
+    return -c.collided
+
+
+@reward_term("uniformity", "max(|v*| - |v - v*|, 0) / |v*| over all vehicles")
+def term_uniformity(c):  # pragma: no cover - compiled
+    return c.uniformity
+
+
+@reward_term("failsafe", "- mean over AVs of |a_cmd - a| / max_decel")
+def term_failsafe(c):  # pragma: no cover - compiled
+    return -c.failsafe
+
+
+@reward_term("recon", "- predictive E_FD (%) of the latest row / 100")
+def term_recon(c):  # pragma: no cover - compiled
+    return -c.recon_pct / 100.0
+
+
+@reward_term("fd_spread", "- RMS of (v - V_pop(rho)) / v_s over the latest row's cells")
+def term_fd_spread(c):  # pragma: no cover - compiled
+    return -c.fd_dev_mps / c.v_norm_mps
+
+
+@reward_term("speed_std", "- std of the vehicles' speeds now / v_s")
+def term_speed_std(c):  # pragma: no cover - compiled
+    return -c.speed_std_mps / c.v_norm_mps
+
+
+@reward_term("action", "- mean over AVs of |action|")
+def term_action(c):  # pragma: no cover - compiled
+    return -c.action_abs
+
+
+REWARD_TERMS: tuple[str, ...] = tuple(_NAMES)
+TERM_FUNCS = tuple(_FUNCS)
+T = NamedTuple("TermIndex", [(n, int) for n in REWARD_TERMS])(*range(len(REWARD_TERMS)))
 
 
 @njit(cache=True, error_model="numpy")
-def reward_block(ids, lo, hi, live, r, av, rec, ep, out, accel_prev, sp):  # pragma: no cover - compiled
-    """Reward terms of the envs ``ids[lo:hi]`` with ``live[e]`` after their step, and their running
-    episode statistics."""
-    # arrays taken out of the tuples once per block (no reference counting per env)
-    speed = r.speed_mps
-    accel = r.accel_mps2
-    min_gap_now = r.min_gap_m
-    av_idx, commanded, ext_accel, braking_state, actions = av.av_idx, av.commanded, av.ext_accel, av.braking, av.actions
-    row_stats, step_distance = rec.row_stats, rec.step_distance
-    v_eq, stats = ep.v_eq, ep.stats
-    t_out, reward, terminated = out.terms, out.reward, out.terminated
+def reward_block(ids, lo, hi, live, r, av, rec, ep, out, sp, acc):  # pragma: no cover - compiled
+    """Reward terms, per-AV rewards and running episode statistics of the envs ``ids[lo:hi]``
+    (ascending) with ``live[e]`` after their step. ``acc`` is (E, 4) scratch."""
+    speed, accel, gap = r.speed_mps, r.accel_mps2, r.gap_m
+    min_gap_now, step_distance = r.min_gap_m, r.step_distance_m
+    av_idx, commanded, ext_accel, braking_state, actions, a_prev = (
+        av.av_idx,
+        av.commanded,
+        av.ext_accel,
+        av.braking,
+        av.actions,
+        av.accel_prev,
+    )
+    row_stats = rec.row_stats
+    v_eq, stats, tg_hist = ep.v_eq, ep.stats, ep.time_gap_hist
+    t_out, reward, agent, terminated = out.terms, out.reward, out.agent_reward, out.terminated
     w = sp.weights
     n_veh = speed.shape[1]
     dt = sp.dt
-    for tt in range(lo, hi):
-        e = ids[tt]
+    contiguous = ids[hi - 1] - ids[lo] == hi - 1 - lo
+    e0 = ids[lo]
+    # per-vehicle sums column by column (vehicle k of every env: contiguous, vectorised)
+    for t in range(lo, hi):
+        e = e0 + t - lo if contiguous else ids[t]
+        for j in range(4):
+            acc[e, j] = 0.0
+    for k in range(n_veh):
+        for t in range(lo, hi):
+            e = e0 + t - lo if contiguous else ids[t]
+            v = speed[e, k]
+            d = v - v_eq[e]
+            acc[e, 0] += v
+            acc[e, 1] += v * v
+            acc[e, 2] += d * d
+            acc[e, 3] += fuel_rate_scalar(v, accel[e, k])
+    n_slot = av_idx.shape[1]
+    for t in range(lo, hi):
+        e = ids[t]
         if not live[e]:
             continue
-        s = 0.0
-        s2 = 0.0
-        dev2 = 0.0
-        fuel = 0.0
+        mean_v = acc[e, 0] / n_veh
+        std = np.sqrt(max(acc[e, 1] / n_veh - mean_v * mean_v, 0.0))
         ve = v_eq[e]
-        for k in range(n_veh):
-            v = speed[e, k]
-            s += v
-            s2 += v * v
-            dev2 += (v - ve) * (v - ve)
-            fuel += fuel_rate_scalar(v, accel[e, k])
-        m = s / n_veh
-        std = np.sqrt(max(s2 / n_veh - m * m, 0.0))
-        mean_speed = step_distance[e] / (n_veh * dt)
         na = 0
         pen = 0.0
         aa = 0.0
         jj = 0.0
         fs = 0.0
-        act2 = 0.0
+        act = 0.0
         brakes = 0.0
-        for q in range(av_idx.shape[1]):
+        for q in range(n_slot):
             j = av_idx[e, q]
-            if j >= 0:
-                a = accel[e, j]
-                na += 1
-                pen += (a / sp.max_decel) ** 2
-                aa += abs(a)
-                jj += abs(a - accel_prev[e, j]) / dt
-                fs += abs(commanded[e, q] - ext_accel[e, j]) / sp.max_decel
-                act = min(max(actions[e, q], -1.0), 1.0)
-                act2 += abs(act)
-                braking = a < -BRAKE_THRESHOLD_MPS2
-                if braking and not braking_state[e, q]:
-                    brakes += 1.0
-                braking_state[e, q] = braking
+            if j < 0:
+                continue
+            a = accel[e, j]
+            na += 1
+            pen += (a / sp.max_decel) ** 2
+            aa += abs(a)
+            jj += abs(a - a_prev[e, q]) / dt
+            a_prev[e, q] = a
+            diff = abs(commanded[e, q] - ext_accel[e, j]) if sp.external else 0.0
+            fs += diff / sp.max_decel
+            act += abs(min(max(actions[e, q], -1.0), 1.0))
+            braking = a < -BRAKE_THRESHOLD_MPS2
+            if braking and not braking_state[e, q]:
+                brakes += 1.0
+            braking_state[e, q] = braking
+            # safety of this AV step (docs/protocol.md): interventions, time gap, time-to-collision
+            stats[e, EP.av_steps] += 1.0
+            if diff > INTERVENTION_MPS2 or (not sp.external and r.capped[e, j]):
+                stats[e, EP.failsafe_interventions] += 1.0
+            v = speed[e, j]
+            g = gap[e, j]
+            if v > TIME_GAP_MIN_SPEED_MPS:
+                tg = g / v
+                stats[e, EP.time_gap_n] += 1.0
+                if tg < TIME_GAP_ISO_S:
+                    stats[e, EP.time_gap_below] += 1.0
+                if tg < stats[e, EP.time_gap_min]:
+                    stats[e, EP.time_gap_min] = tg
+                b = int(tg / TIME_GAP_BIN_S) if tg > 0.0 else 0
+                tg_hist[e, min(b, TIME_GAP_BINS - 1)] += 1.0
+            vl = speed[e, j + 1] if j + 1 < n_veh else speed[e, 0]
+            if v > vl:
+                ttc = g / (v - vl)
+                if ttc < stats[e, EP.ttc_min]:
+                    stats[e, EP.ttc_min] = ttc
         if na > 0:
             pen /= na
             aa /= na
             jj /= na
             fs /= na
-            act2 /= na
+            act /= na
         vn = ve if sp.norm_by_equilibrium and ve > 0.0 else sp.v_scale
         norm = np.sqrt(n_veh) * ve
+        uni = max(norm - np.sqrt(acc[e, 2]), 0.0) / norm if norm > 0 else 0.0
+        c = TermInputs(
+            step_distance[e] / (n_veh * dt),
+            std,
+            vn,
+            uni,
+            row_stats[e, ROW.wave_std_mps],
+            row_stats[e, ROW.omega_std],
+            sp.om_scale,
+            row_stats[e, ROW.recon_pct],
+            row_stats[e, ROW.fd_dev_mps],
+            pen,
+            fs,
+            act,
+            1.0 if terminated[e] else 0.0,
+        )
         # added, not assigned: with action_repeat > 1 a decision's reward sums its steps (zeroed by the core)
-        t0 = w[0] * mean_speed / vn
-        t1 = -w[1] * row_stats[e, 0] / vn
-        t2 = -w[2] * row_stats[e, 1] / sp.om_scale
-        t3 = -w[3] * pen
-        t4 = -w[4] * (1.0 if terminated[e] else 0.0)
-        t5 = w[5] * max(norm - np.sqrt(dev2), 0.0) / norm if norm > 0 else 0.0
-        t6 = -w[6] * fs
-        t7 = -w[7] * row_stats[e, 2] / 100.0
-        t8 = -w[8] * row_stats[e, 3] / vn
-        t9 = -w[9] * std / vn
-        t10 = -w[10] * act2
-        t_out[e, 0] += t0
-        t_out[e, 1] += t1
-        t_out[e, 2] += t2
-        t_out[e, 3] += t3
-        t_out[e, 4] += t4
-        t_out[e, 5] += t5
-        t_out[e, 6] += t6
-        t_out[e, 7] += t7
-        t_out[e, 8] += t8
-        t_out[e, 9] += t9
-        t_out[e, 10] += t10
-        reward[e] += t0 + t1 + t2 + t3 + t4 + t5 + t6 + t7 + t8 + t9 + t10
-        stats[e, 0] += 1.0
-        stats[e, 1] += mean_speed
-        stats[e, 2] += std
-        if min_gap_now[e] < stats[e, 3]:
-            stats[e, 3] = min_gap_now[e]
-        stats[e, 4] += aa
-        stats[e, 5] += jj
-        stats[e, 7] += fuel * dt
-        stats[e, 8] += brakes
-        stats[e, 9] += fs
-        stats[e, 10] += row_stats[e, 0]
+        total = 0.0
+        i = 0
+        for fn in literal_unroll(TERM_FUNCS):
+            val = w[i] * fn(c)
+            t_out[e, i] += val
+            total += val
+            i += 1
+        reward[e] += total
+        shared = total + w[T.accel] * pen  # every term but the AVs' mean accel penalty
+        for q in range(n_slot):
+            j = av_idx[e, q]
+            if j >= 0:
+                agent[e, q] += shared - w[T.accel] * (accel[e, j] / sp.max_decel) ** 2
+        stats[e, EP.steps] += 1.0
+        stats[e, EP.speed_sum] += c.mean_speed_mps
+        stats[e, EP.speed_std_sum] += std
+        if min_gap_now[e] < stats[e, EP.min_gap]:
+            stats[e, EP.min_gap] = min_gap_now[e]
+        stats[e, EP.av_abs_accel_sum] += aa
+        stats[e, EP.av_abs_jerk_sum] += jj
+        stats[e, EP.fuel_ml] += acc[e, 3] * dt
+        stats[e, EP.av_braking_events] += brakes
+        stats[e, EP.failsafe_sum] += fs
+        stats[e, EP.wave_sum] += c.wave_std_mps

@@ -69,7 +69,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from .config import make_config
+from .config import make_env_config
 from .core import RingCore
 
 __all__ = ["RingMixedEnv"]
@@ -79,10 +79,10 @@ class RingMixedEnv(gym.Env):
     metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
 
     def __init__(self, config: dict | None = None, task: str | None = None, render_mode: str | None = None, **kwargs):
-        self.config = make_config(config, task, **kwargs)
+        self.config = make_env_config(config, task, **kwargs)  # the typed EnvConfig, handed to the core as is
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode {render_mode!r} is not supported; use 'rgb_array' or None")
-        self.render_mode = render_mode or self.config["render_mode"]
+        self.render_mode = render_mode or self.config.render_mode
         self.core = RingCore(1, self.config)
         self.observation_space = spaces.Box(self.core.obs_low, self.core.obs_high, dtype=np.float32)
         self.action_space = spaces.Box(-1.0, 1.0, (self.core.slots,), dtype=np.float32)

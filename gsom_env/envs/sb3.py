@@ -4,9 +4,11 @@ SB3 contract: ``step_wait`` resets finished envs in the same step and returns th
 first observation; for those envs ``infos[i]`` holds ``terminal_observation`` (the last
 observation of the ended episode), ``TimeLimit.truncated`` (True when it ended by the time
 limit, not by a collision, so SB3 bootstraps its value) and ``episode_metrics``. Every env gets
-its own info dict. ``get_attr`` / ``set_attr`` / ``env_method`` act on the one core: attributes
-of the VecEnv itself, once per requested index (``set_attr`` with ``indices`` other than all
-envs is refused: the envs share one core). Seeding follows :mod:`gsom_env.envs.seeding`.
+its own info dict. ``get_attr`` / ``set_attr`` / ``env_method`` act on exactly the indexed envs,
+as ``DummyVecEnv`` does: each env of the core is seen through a view (:class:`CoreEnvView`) whose
+per-env methods (``reset``, ``seed``, ``render``, ``episode_metrics``, ``info``) touch only that
+env; other attributes are the VecEnv's own (one shared core), read once per index, and set only
+for all envs at once (a subset is refused). Seeding follows :mod:`gsom_env.envs.seeding`.
 """
 
 from __future__ import annotations
@@ -18,7 +20,7 @@ from gymnasium import spaces
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv
 
 from ..errors import GsomError
-from .config import make_config
+from .config import make_env_config
 from .core import RingCore
 
 if TYPE_CHECKING:
@@ -26,7 +28,46 @@ if TYPE_CHECKING:
 
     from stable_baselines3.common.vec_env.base_vec_env import VecEnvIndices
 
-__all__ = ["RingMixedSB3VecEnv", "CoreVecEnvMixin"]
+__all__ = ["RingMixedSB3VecEnv", "CoreVecEnvMixin", "CoreEnvView"]
+
+
+class CoreEnvView:
+    """Env ``index`` of a batched core seen as a sub-env (what ``env_method`` calls on)."""
+
+    def __init__(self, vec, index: int):
+        self._vec, self.index = vec, int(index)
+
+    @property
+    def _core(self):
+        return self._vec.core
+
+    def core_envs(self) -> list[int]:
+        """The core's env ids this view covers (one env; a ring of several AV entries in the multi-agent VecEnv)."""
+        return [self.index]
+
+    def reset(self, seed: int | None = None, options: dict | None = None):
+        """Start a new episode of this env only (seeded with ``seed`` when given); returns its observation."""
+        ids = self.core_envs()
+        if seed is not None:
+            self._core.seed_each([seed] * len(ids), ids)
+        self._core.reset(ids, options)
+        return self._vec._env_obs(self.index)
+
+    def seed(self, seed: int | None = None):
+        ids = self.core_envs()
+        self._core.seed_each([seed] * len(ids), ids)
+        return [seed]
+
+    def render(self):
+        from .render import render_frame
+
+        return render_frame(self._core, self.core_envs()[0])
+
+    def episode_metrics(self) -> dict:
+        return self._core.episode_summary(self.core_envs()[0])
+
+    def info(self) -> dict:
+        return self._core.info(self.core_envs()[0])
 
 
 class CoreVecEnvMixin:
@@ -34,15 +75,25 @@ class CoreVecEnvMixin:
 
     if TYPE_CHECKING:  # provided by VecEnv, which the classes using this mixin also derive from
         num_envs: int
+        core: RingCore
 
         def _get_indices(self, indices: VecEnvIndices) -> Iterable[int]: ...
 
     def close(self) -> None:
         pass
 
+    def _env_obs(self, index: int):
+        return self.core.obs[index].copy()
+
+    def _view(self, i: int) -> CoreEnvView:
+        return CoreEnvView(self, i)
+
     def get_attr(self, attr_name, indices=None):
-        value = getattr(self, attr_name)
-        return [value for _ in self._get_indices(indices)]
+        out = []
+        for i in self._get_indices(indices):
+            view = self._view(i)
+            out.append(getattr(view, attr_name) if hasattr(CoreEnvView, attr_name) else getattr(self, attr_name))
+        return out
 
     def set_attr(self, attr_name, value, indices=None) -> None:
         idx = list(self._get_indices(indices))
@@ -54,8 +105,14 @@ class CoreVecEnvMixin:
         setattr(self, attr_name, value)
 
     def env_method(self, method_name, *method_args, indices=None, **method_kwargs):
-        method = getattr(self, method_name)
-        return [method(*method_args, **method_kwargs) for _ in self._get_indices(indices)]
+        """Call ``method_name`` on exactly the indexed envs: a per-env method of :class:`CoreEnvView`
+        (``reset``, ``seed``, ``render``, ``episode_metrics``, ``info``) on each env's view; any other
+        is the VecEnv's own method, called once per index."""
+        out = []
+        for i in self._get_indices(indices):
+            target = self._view(i) if hasattr(CoreEnvView, method_name) else self
+            out.append(getattr(target, method_name)(*method_args, **method_kwargs))
+        return out
 
     def env_is_wrapped(self, wrapper_class, indices=None):
         return [False for _ in self._get_indices(indices)]
@@ -65,7 +122,7 @@ class RingMixedSB3VecEnv(CoreVecEnvMixin, VecEnv):
     def __init__(
         self, num_envs: int = 1, config: dict | None = None, task: str | None = None, seed: int | None = 0, **kwargs
     ):
-        self.config = make_config(config, task, **kwargs)
+        self.config = make_env_config(config, task, **kwargs)
         self.core = RingCore(num_envs, self.config)
         obs_space = spaces.Box(self.core.obs_low, self.core.obs_high, dtype=np.float32)
         act_space = spaces.Box(-1.0, 1.0, (self.core.slots,), dtype=np.float32)

@@ -4,17 +4,21 @@ The core (:class:`gsom_env.envs.core.RingCore`) owns one instance of each, alloc
 written in place; kernels receive them as named tuples (numba passes those without copying):
 
 - ``ring`` (:class:`gsom_env.micro.ring.RingArrays`): positions, speeds, accelerations, gaps;
-- ``drivers`` (:class:`gsom_env.micro.ring.DriverArrays`): per-vehicle OVM parameters, noise;
+- ``drivers`` (:class:`gsom_env.micro.ring.DriverArrays`): per-vehicle law parameters, noise;
 - ``recon`` (:class:`gsom_env.recon.streaming.ReconArrays`): cells, omega, history, E_FD sums;
 - :class:`AVArrays`: which vehicles the actions drive, their commands and speed memory;
 - :class:`EpisodeArrays`: per-env episode statistics (the protocol's metrics come from here);
-- :class:`StepOutputs`: observation, reward, its named terms, terminated / truncated;
+- :class:`StepOutputs`: observation, reward, its named terms, the per-AV rewards, terminated / truncated;
 - :class:`StepSpec`: the config's scalars in kernel form (no arrays but the reward weights).
 
+Columns have names: :data:`EP` indexes ``EpisodeArrays.stats`` by :data:`EP_FIELDS` (numba
+freezes the global named tuple, so ``stats[e, EP.fuel_ml]`` costs what ``stats[e, 7]`` does).
+
 :class:`KernelState` bundles them (the same array objects, nothing copied) into one numba
-structref, built once per core: handing the kernel one object costs about a microsecond, where
-the named tuples themselves would cost about 0.2 us per array at every call (the single env is
-dispatch-bound).
+structref, built once per core by a cached compiled constructor: handing the kernel one object
+costs about a microsecond, where the named tuples themselves would cost about 0.2 us per array at
+every call (the single env is dispatch-bound), and the cached constructor costs nothing at start-up
+(numba's own structref constructor compiled for 4-12 s in every new process).
 """
 
 from __future__ import annotations
@@ -22,10 +26,8 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import numpy as np
-from numba import types
+from numba import njit, types
 from numba.experimental import structref
-
-from .config import REWARD_TERMS, EnvConfig
 
 __all__ = [
     "AVArrays",
@@ -33,16 +35,23 @@ __all__ = [
     "StepOutputs",
     "StepSpec",
     "EP_FIELDS",
+    "EP",
+    "TIME_GAP_BINS",
+    "TIME_GAP_BIN_S",
     "new_av_arrays",
     "new_episode_arrays",
     "new_outputs",
-    "make_spec",
     "ACTION_MODES",
     "KernelState",
     "KERNEL_FIELDS",
+    "new_kernel_state",
 ]
 
 ACTION_MODES = {"accel": 0, "speed": 1, "speed_offset": 2, "pi_residual": 3}
+
+
+def _index(name: str, names: tuple[str, ...]):
+    return NamedTuple(name, [(n, int) for n in names])(*range(len(names)))
 
 
 class AVArrays(NamedTuple):
@@ -59,39 +68,52 @@ class AVArrays(NamedTuple):
     braking: np.ndarray  # (E, slots) bool: decelerating harder than 1 m/s^2 in the last step
     pi_cmd: np.ndarray  # (E, slots) PI with saturation's speed command (action_mode "pi_residual", m/s)
     mem_count: np.ndarray  # (E,) int64: speeds in the mean-speed window so far (grows to mem_steps)
+    accel_prev: np.ndarray  # (E, slots) the AVs' accelerations one step earlier (jerk)
+
+
+# Running episode sums (per env), by name (EP.<field> is the column).
+EP_FIELDS = (
+    "steps",  # control steps counted
+    "speed_sum",  # sum of the step's Edie mean speed (m/s)
+    "speed_std_sum",  # sum of the std of vehicle speeds (m/s)
+    "min_gap",  # smallest gap of any vehicle (m)
+    "av_abs_accel_sum",  # sum over steps of the AVs' mean |a| (m/s^2)
+    "av_abs_jerk_sum",  # and of their mean |jerk| (m/s^3)
+    "nan_actions",  # non-finite actions replaced (nan_action="zero")
+    "fuel_ml",  # fuel of all vehicles (mL)
+    "av_braking_events",  # AV decelerations crossing 1 m/s^2
+    "failsafe_sum",  # sum of the AVs' mean |commanded - applied| / max_decel
+    "wave_sum",  # sum of the latest row's spatial speed std (m/s)
+    "av_steps",  # AV control steps (one per AV and step)
+    "failsafe_interventions",  # AV steps where a safety layer changed the acceleration by > 0.1 m/s^2
+    "time_gap_min",  # smallest AV time gap gap / v at v > 1 m/s (s)
+    "time_gap_n",  # AV steps at v > 1 m/s
+    "time_gap_below",  # of which with a time gap below 0.8 s
+    "ttc_min",  # smallest AV time-to-collision gap / (v - v_leader) while closing (s)
+)
+EP = _index("EpIndex", EP_FIELDS)
+TIME_GAP_BINS = 400  # histogram of the AV time gaps (5th percentile): bins of ...
+TIME_GAP_BIN_S = 0.025  # ... 0.025 s over [0, 10) s, the last bin open-ended
 
 
 class EpisodeArrays(NamedTuple):
     stats: np.ndarray  # (E, len(EP_FIELDS)) running sums, see EP_FIELDS
+    time_gap_hist: np.ndarray  # (E, TIME_GAP_BINS) counts of AV time gaps
     control_step: np.ndarray  # (E,) int64 steps since the warm-up
     clock: np.ndarray  # (E,) int64 steps since the episode began (noise counter)
     episode: np.ndarray  # (E,) int64 episodes this env has started (noise counter)
     v_eq: np.ndarray  # (E,) uniform-flow speed of the ring (m/s)
     warmup_collided: np.ndarray  # (E,) bool
+    scratch: np.ndarray  # (E, 4) per-env sums of the statistics pass
 
 
 class StepOutputs(NamedTuple):
     obs: np.ndarray  # (E, obs_dim) float32
     reward: np.ndarray  # (E,)
     terms: np.ndarray  # (E, len(REWARD_TERMS)) weighted terms
+    agent_reward: np.ndarray  # (E, slots) per-AV rewards: shared terms + the AV's own accel penalty
     terminated: np.ndarray  # (E,) bool
     truncated: np.ndarray  # (E,) bool
-
-
-# Running episode sums (per env), in this column order.
-EP_FIELDS = (
-    "steps",
-    "speed_sum",
-    "speed_std_sum",
-    "min_gap",
-    "av_abs_accel_sum",
-    "av_abs_jerk_sum",
-    "nan_actions",
-    "fuel_ml",
-    "av_braking_events",
-    "failsafe_sum",
-    "wave_sum",
-)
 
 
 class StepSpec(NamedTuple):
@@ -118,7 +140,6 @@ class StepSpec(NamedTuple):
     use_mean_speed: bool
     mem_steps: int
     control_steps: int
-    analytic_err: bool
     human_min_gap: float
     norm_by_equilibrium: bool
     weights: np.ndarray  # (len(REWARD_TERMS),)
@@ -141,78 +162,35 @@ def new_av_arrays(E: int, N: int, slots: int, mem_steps: int) -> AVArrays:
         z((E, slots), dtype=np.bool_),
         z((E, slots)),
         z(E, dtype=np.int64),
+        z((E, slots)),
     )
 
 
 def new_episode_arrays(E: int) -> EpisodeArrays:
     return EpisodeArrays(
         np.zeros((E, len(EP_FIELDS))),
+        np.zeros((E, TIME_GAP_BINS)),
         np.zeros(E, dtype=np.int64),
         np.zeros(E, dtype=np.int64),
         np.zeros(E, dtype=np.int64),
         np.zeros(E),
         np.zeros(E, dtype=np.bool_),
+        np.zeros((E, 4)),
     )
 
 
-def new_outputs(E: int, obs_dim: int) -> StepOutputs:
+def new_outputs(E: int, obs_dim: int, slots: int, n_terms: int) -> StepOutputs:
     return StepOutputs(
         np.zeros((E, obs_dim), dtype=np.float32),
         np.zeros(E),
-        np.zeros((E, len(REWARD_TERMS))),
+        np.zeros((E, n_terms)),
+        np.zeros((E, slots)),
         np.zeros(E, dtype=np.bool_),
         np.zeros(E, dtype=np.bool_),
     )
 
 
-def make_spec(cfg: EnvConfig, obs_mode: int, analytic_err: bool, data_driven: bool) -> StepSpec:
-    v = cfg.speed_scale
-    return StepSpec(
-        dt=float(cfg.dt_s),
-        amin=float(cfg.accel_bounds_mps2[0]),
-        amax=float(cfg.accel_bounds_mps2[1]),
-        max_accel=float(cfg.max_accel_mps2),
-        max_decel=float(cfg.max_decel_mps2),
-        human_decel=cfg.human_decel_mps2,
-        min_gap=float(cfg.failsafe_min_gap_m),
-        v_scale=float(v),
-        tau_track=float(cfg.speed_tracking_s),
-        offset_mps=float(cfg.speed_offset_mps),
-        action_mode=ACTION_MODES[cfg.action_mode],
-        failsafe=cfg.av_failsafe == "safe_velocity",
-        external=cfg.av_policy == "external",
-        steps_per_row=cfg.steps_per_row,
-        obs_mode=obs_mode,
-        macro_cells=int(cfg.macro_cells),
-        gap_scale=cfg.gap_scale,
-        rho_jam=1.0 / float(cfg.vehicle_length_m),
-        om_scale=2.0 if data_driven else 2.0 * v,
-        present_flag=cfg.variable_avs,
-        use_mean_speed=cfg.mem_steps > 0,
-        mem_steps=cfg.mem_steps,
-        control_steps=int(cfg.control_steps),
-        analytic_err=analytic_err,
-        human_min_gap=-1.0 if cfg.human_failsafe_min_gap_m is None else float(cfg.human_failsafe_min_gap_m),
-        norm_by_equilibrium=cfg.reward_speed_norm == "equilibrium",
-        weights=np.array(cfg.weights, dtype=np.float64),
-    )
-
-
-KERNEL_FIELDS = (
-    "ring",
-    "drivers",
-    "av",
-    "recon",
-    "episode",
-    "out",
-    "pending",
-    "pos_prev",
-    "accel_prev",
-    "spec",
-    "rspec",
-    "live",
-    "zeros",
-)
+KERNEL_FIELDS = ("ring", "drivers", "av", "recon", "episode", "out", "pending", "spec", "rspec", "live", "ring_params")
 
 
 @structref.register
@@ -222,13 +200,18 @@ class KernelStateType(types.StructRef):
 
 
 class KernelState(structref.StructRefProxy):
-    """One handle on everything the kernel reads and writes (fields :data:`KERNEL_FIELDS`)."""
-
-    def __new__(cls, ring, drivers, av, recon, episode, out, pending, pos_prev, accel_prev, spec, rspec, live, zeros):
-        return structref.StructRefProxy.__new__(
-            cls, ring, drivers, av, recon, episode, out, pending, pos_prev, accel_prev, spec, rspec, live, zeros
-        )
+    """One handle on everything the kernel reads and writes (fields :data:`KERNEL_FIELDS`);
+    build it with :func:`new_kernel_state`."""
 
 
 structref.define_proxy(KernelState, KernelStateType, list(KERNEL_FIELDS))
-assert len(REWARD_TERMS) == 11
+
+
+@njit(cache=True)
+def _make_state(ring, drivers, av, recon, episode, out, pending, spec, rspec, live, ring_params):  # pragma: no cover
+    return KernelState(ring, drivers, av, recon, episode, out, pending, spec, rspec, live, ring_params)
+
+
+def new_kernel_state(ring, drivers, av, recon, episode, out, pending, spec, rspec, live, ring_params) -> KernelState:
+    """The :class:`KernelState` of these tuples (compiled once per field types and cached on disk)."""
+    return _make_state(ring, drivers, av, recon, episode, out, pending, spec, rspec, live, ring_params)

@@ -18,7 +18,7 @@ from gymnasium import spaces
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
-from .config import make_config
+from .config import make_env_config
 from .core import RingCore
 
 __all__ = ["RingMixedVectorEnv"]
@@ -35,7 +35,7 @@ class RingMixedVectorEnv(VectorEnv):
         render_mode: str | None = None,
         **kwargs,
     ):
-        self.config = make_config(config, task, **kwargs)
+        self.config = make_env_config(config, task, **kwargs)
         self.core = RingCore(num_envs, self.config)
         self.num_envs = self.core.E
         self.render_mode = render_mode

@@ -57,6 +57,7 @@ class OVMParams:
     time_gap_s: np.ndarray
     v_free_mps: np.ndarray
     length_m: np.ndarray
+    law = 0  # the car-following law code of gsom_env.micro.laws (OVM)
 
     @classmethod
     def of(cls, *, tau_s, beta_per_s, s0_m, time_gap_s, v_free_mps, length_m=5.0) -> OVMParams:

@@ -1,35 +1,46 @@
-"""Batched single-lane ring-road simulator: OVM human drivers plus externally controlled vehicles.
+"""Batched single-lane ring-road simulator: human drivers by a car-following law plus externally
+controlled vehicles. One block step serves the simulator (:func:`simulate`, :func:`ring_step`,
+:class:`RingBuffers`) and the environments (:mod:`gsom_env.envs.kernel`).
 
-State arrays have shape (E, N) = (num_envs, num_vehicles), float64:
-``position_m`` (unwrapped, m), ``speed_mps``, ``accel_mps2``. Vehicle k follows vehicle
-k + 1 (mod N): indices increase in the driving direction and the last vehicle follows the
-first across the wrap-around, so its gap is ``x[0] + L - x[N-1] - l[0]``. Ring length L is
-per env, shape (E,).
+State arrays have shape (E, N) = (num_envs, num_vehicles), float64: ``position_m`` (unwrapped,
+m), ``speed_mps``, ``accel_mps2``. Vehicle k follows vehicle k + 1 (mod N): indices increase in
+the driving direction and the last vehicle follows the first across the wrap-around, so its gap
+is ``x[0] + L - x[N-1] - l[0]``. Ring length L is per env, shape (E,).
 
 One step (explicit, dt fixed):
 
 1. gaps s_k = x_{k+1} - x_k - l_{k+1} (wrap-around for the last vehicle);
-2. a_k = OVM acceleration (DESIGN 2.1) plus optional additive noise for human drivers, or the
-   given external acceleration for controlled vehicles; then clipped to
-   [accel_min_mps2, accel_max_mps2];
-3. ballistic integration with speed kept >= 0: v' = v + a dt, x' = x + (v + v') dt / 2; if
-   v' < 0 the vehicle stops inside the step at x + v^2 / (2 |a|) and v' = 0 (the stored
-   acceleration is then the effective one, -v / dt);
+2. a_k = the law's acceleration (:mod:`gsom_env.micro.laws`: OVM or IDM) plus optional additive
+   noise for human drivers, or the given external acceleration for controlled vehicles; a human's
+   acceleration is optionally capped by the safe-velocity law (an emergency brake,
+   :mod:`gsom_env.micro.safety`); then clipped to [accel_min_mps2, accel_max_mps2];
+3. ballistic integration with speed kept >= 0 (:func:`ballistic_step`): v' = v + a dt,
+   x' = x + (v + v') dt / 2; if v' < 0 the vehicle stops inside the step at x + v^2 / (2 |a|) and
+   v' = 0 (the stored acceleration is then the effective one, -v / dt);
 4. gaps after the move; an env with any gap < 0 has collided. Collisions are reported
    (``collided``, ``min_gap_m``), never corrected.
 
-The hot loop is one compiled pass over envs and vehicles (numba); the readable reference it must
-match lives in ``tests/micro/reference.py``.
+Layout (:class:`RingArrays`): (E, N) arrays in Fortran order, so column k (vehicle k of every env)
+is contiguous and the step's inner loop runs over envs, vectorised. Position, speed and length
+carry one ghost column N holding vehicle 0 plus one lap (its old state while the others move,
+its new state for the gaps), so every vehicle reads its leader from column k + 1 in one loop.
+
+The step is compiled once per combination of what a configuration uses (law, noise, external
+control, emergency brake): those are literal arguments, so a configuration without noise or
+without a brake runs a loop without them. The readable reference it must match lives in
+``tests/micro/reference.py``.
 """
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 from typing import NamedTuple
 
 import numpy as np
 from numba import njit
 
+from .laws import KERNEL_SLOTS, kernel_params, law_accel, law_of_params
 from .noise import normal_draw
 from .ovm import OVMParams, ovm_accel_scalar
 from .safety import safe_speed_scalar
@@ -40,13 +51,22 @@ __all__ = [
     "ring_gaps",
     "ring_step",
     "simulate",
+    "Simulation",
     "RingBuffers",
+    "ballistic_step",
     "advance_vehicle",
     "RingArrays",
     "DriverArrays",
+    "RingStepParams",
     "step_ring_block",
+    "new_ring_arrays",
     "driver_arrays",
+    "NOISE_NONE",
+    "NOISE_GIVEN",
+    "NOISE_COUNTER",
 ]
+
+NOISE_NONE, NOISE_GIVEN, NOISE_COUNTER = 0, 1, 2  # noise modes of the step (module doc of step_ring_block)
 
 
 @dataclass(frozen=True)
@@ -84,16 +104,9 @@ _FASTMATH = {"contract", "arcp", "reassoc", "nsz", "afn"}
 
 
 @njit(inline="always", fastmath=_FASTMATH, error_model="numpy")
-def advance_vehicle(
-    x, v, xl, vl, leader_len, s0, inv_tg, vf, inv_tau, beta, noise, ext, ctrl, amin, amax, dt, use_noise, use_ctrl
-):  # pragma: no cover - compiled
-    """One vehicle's step; returns (x', v', a_effective). Branch-free so the env loop vectorises."""
-    a = ovm_accel_scalar(xl - x - leader_len, v, vl, s0, inv_tg, vf, inv_tau, beta)
-    if use_noise:
-        a += noise
-    if use_ctrl:
-        a = ext if ctrl else a
-    a = min(max(a, amin), amax)
+def ballistic_step(x, v, a, dt):  # pragma: no cover - compiled
+    """Ballistic update at constant acceleration ``a`` with speed kept >= 0 (module doc, step 3):
+    returns (x', v', a_effective). Branch-free (selects), so loops over it vectorise."""
     vn = v + a * dt
     stop = vn < 0.0
     d_stop = (v * v) / (-2.0 * a) if a < 0.0 else 0.0
@@ -102,56 +115,104 @@ def advance_vehicle(
     return xn, (0.0 if stop else vn), an
 
 
+@njit(inline="always", fastmath=_FASTMATH, error_model="numpy")
+def advance_vehicle(
+    x, v, xl, vl, leader_len, s0, inv_tg, vf, inv_tau, beta, noise, ext, ctrl, amin, amax, dt, use_noise, use_ctrl
+):  # pragma: no cover - compiled
+    """One OVM vehicle's step from scalars (the calibration rollouts' form): (x', v', a_effective)."""
+    a = ovm_accel_scalar(xl - x - leader_len, v, vl, s0, inv_tg, vf, inv_tau, beta)
+    if use_noise:
+        a += noise
+    if use_ctrl:
+        a = ext if ctrl else a
+    return ballistic_step(x, v, min(max(a, amin), amax), dt)
+
+
 class RingArrays(NamedTuple):
-    """Batched ring state: (E, N) arrays in Fortran order (column k of every env contiguous, the
-    ring step's inner loop) plus per-env values (E,). ``gap_m[e, k]`` is vehicle k's gap to its
-    leader after the last step; ``lead_x`` / ``lead_v`` are scratch (vehicle 0's old state)."""
+    """Batched ring state (module doc): (E, N) arrays in Fortran order plus per-env values (E,).
+
+    ``position_m`` / ``speed_mps`` are the first N columns of ``position_ext`` / ``speed_ext``
+    (column N: the ghost of vehicle 0 one lap ahead). ``gap_m[e, k]`` is vehicle k's gap to its
+    leader after the last step, ``min_gap_m`` the smallest per env, ``step_distance_m`` the
+    distance all vehicles of the env drove in it, ``position_prev_m`` the positions before it and
+    ``capped[e, k]`` whether the emergency brake lowered vehicle k's acceleration in it (steps with a brake)."""
 
     position_m: np.ndarray
     speed_mps: np.ndarray
     accel_mps2: np.ndarray
     gap_m: np.ndarray
+    position_prev_m: np.ndarray
+    position_ext: np.ndarray
+    speed_ext: np.ndarray
     ring_length_m: np.ndarray
     min_gap_m: np.ndarray
-    lead_x: np.ndarray
-    lead_v: np.ndarray
-    scratch_cap: np.ndarray
+    step_distance_m: np.ndarray
     scratch_noise: np.ndarray
+    capped: np.ndarray
 
 
 class DriverArrays(NamedTuple):
-    """Per-vehicle OVM parameters as the kernels use them ((E, N) Fortran order; reciprocals of
-    tau and T precomputed), the std of each human's acceleration noise and each env's noise key (E,)."""
+    """Per-vehicle law parameters as the kernels use them: ``kp`` (E, N, KERNEL_SLOTS) in the law's
+    kernel form (:func:`gsom_env.micro.laws.kernel_params`), lengths with the ghost column
+    (``length_ext`` (E, N + 1), ``length_m`` its first N columns), the std of each human's
+    acceleration noise (E, N) and each env's noise key (E,)."""
 
-    inv_tau: np.ndarray
-    beta: np.ndarray
-    s0_m: np.ndarray
-    inv_time_gap: np.ndarray
-    v_free_mps: np.ndarray
+    kp: np.ndarray
     length_m: np.ndarray
+    length_ext: np.ndarray
     noise_std_mps2: np.ndarray
     noise_key: np.ndarray
 
 
-def driver_arrays(params: OVMParams, noise_std_mps2=0.0, noise_key=None) -> DriverArrays:
-    """:class:`DriverArrays` of (E, N) parameters (copies, Fortran order)."""
-    shape = params.shape
-    c = lambda a: np.asfortranarray(np.broadcast_to(np.asarray(a, dtype=np.float64), shape)).copy(order="F")  # noqa: E731
-    key = np.zeros(shape[0], dtype=np.uint64) if noise_key is None else np.asarray(noise_key, dtype=np.uint64)
-    return DriverArrays(
-        c(1.0 / params.tau_s),
-        c(params.beta_per_s),
-        c(params.s0_m),
-        c(1.0 / params.time_gap_s),
-        c(params.v_free_mps),
-        c(params.length_m),
-        c(noise_std_mps2),
-        key.copy(),
+class RingStepParams(NamedTuple):
+    """The step's scalars: acceleration bounds of every vehicle (m/s^2), time step (s) and the
+    humans' emergency-brake gap (m; negative: no brake)."""
+
+    accel_min_mps2: float
+    accel_max_mps2: float
+    dt_s: float
+    human_min_gap_m: float
+
+
+def new_ring_arrays(E: int, N: int, ring_length_m=0.0) -> RingArrays:
+    """Zeroed :class:`RingArrays` for E rings of N vehicles (Fortran order, ghost columns)."""
+    f = lambda n=N: np.zeros((E, n), order="F")  # noqa: E731
+    pos_ext, speed_ext = f(N + 1), f(N + 1)
+    ring = np.array(np.broadcast_to(np.asarray(ring_length_m, np.float64), (E,)), copy=True)
+    return RingArrays(
+        pos_ext[:, :N],
+        speed_ext[:, :N],
+        f(),
+        f(),
+        f(),
+        pos_ext,
+        speed_ext,
+        ring,
+        np.zeros(E),
+        np.zeros(E),
+        f(),
+        np.zeros((E, N), dtype=np.bool_, order="F"),
     )
 
 
-@njit(fastmath=_FASTMATH, error_model="numpy", cache=True)
+def driver_arrays(params, noise_std_mps2=0.0, noise_key=None) -> DriverArrays:
+    """:class:`DriverArrays` of (E, N) parameters of any law (copies, Fortran order)."""
+    E, N = params.shape
+    length_ext = np.zeros((E, N + 1), order="F")
+    length_ext[:, :N] = params.length_m
+    length_ext[:, N] = length_ext[:, 0]
+    key = np.zeros(E, dtype=np.uint64) if noise_key is None else np.asarray(noise_key, dtype=np.uint64)
+    noise = np.asfortranarray(np.broadcast_to(np.asarray(noise_std_mps2, dtype=np.float64), (E, N))).copy(order="F")
+    return DriverArrays(kernel_params(params), length_ext[:, :N], length_ext, noise, key.copy())
+
+
+@njit(inline="always", fastmath=_FASTMATH, error_model="numpy")
 def step_ring_block(
+    law,
+    noise_mode,
+    use_ctrl,
+    use_brake,
+    save_prev,
     ids,
     lo,
     hi,
@@ -160,334 +221,181 @@ def step_ring_block(
     d,
     ext,
     controlled,
-    use_ctrl,
-    noise_mode,
-    noise,
+    live,
     episode,
     clock,
-    amin,
-    amax,
-    dt,
-    human_min_gap,
-    live,
+    p,
 ):  # pragma: no cover - compiled
-    """One step of envs ``ids[lo:hi]`` (or of envs lo..hi-1 when not ``use_ids``): the ring step of
-    the module doc, column by column (vehicle k of every env, then k + 1), so the inner loop runs
-    over envs on contiguous memory with (E, N) arrays in Fortran order. Vehicle k reads its
-    leader k + 1 before that one moves; the last vehicle reads vehicle 0's saved old state.
+    """One step (module doc) of the envs ``ids[lo:hi]`` (``use_ids``) or lo..hi-1, in place.
 
-    Noise: ``noise_mode`` 1 the given (E, N) array ``noise`` (all zeros for none), 2 counter-based
-    per env (``d.noise_std_mps2`` x :func:`gsom_env.micro.noise.normal_draw` of the env's key,
-    episode and clock: batch-independent). ``human_min_gap`` >= 0 gives the humans an emergency brake: their
-    acceleration is capped by the safe-velocity law of :mod:`gsom_env.micro.safety` (both vehicles
-    braking at up to -amin); the cap is at least amax wherever the largest acceleration is safe, so
-    it binds only where OVM's own braking would not suffice. A negative value is pure OVM. Envs
-    with ``live[e]`` False keep their state. Fills ``r.gap_m`` and ``r.min_gap_m``.
+    Literal flags (callers pass constants, so each combination compiles its own loop): ``law``
+    (:data:`gsom_env.micro.laws.OVM` / ``IDM``); ``noise_mode`` NOISE_NONE, NOISE_GIVEN (the caller
+    filled ``r.scratch_noise``) or NOISE_COUNTER (``d.noise_std_mps2`` x the counter-based normal
+    of :mod:`gsom_env.micro.noise` of the env's key, ``episode[e]``, ``clock[e]`` and the vehicle:
+    batch-independent); ``use_ctrl``: vehicles with ``controlled[e, k]`` take ``ext[e, k]``;
+    ``use_brake``: the humans' emergency brake keeping ``p.human_min_gap_m`` behind the leader's
+    stopping point (both braking at up to -accel_min; it binds only where the law's own braking
+    would not suffice); ``save_prev``: keep the positions before the step in
+    ``r.position_prev_m`` (the streaming reconstruction interpolates edge crossings with them).
+    Envs with ``live[e]`` False keep their state. Fills ``r.gap_m``, ``r.min_gap_m`` and
+    ``r.step_distance_m``.
 
-    The noise and the brake's cap are computed in passes of their own (``r.scratch_noise``,
-    ``r.scratch_cap``), so the update loop has no data-dependent branch and vectorises; without the
-    brake, ``r.scratch_cap`` must hold ``amax`` (the caller fills it once)."""
-    pos, speed, accel, gap, ring = r.position_m, r.speed_mps, r.accel_mps2, r.gap_m, r.ring_length_m
-    lead_x, lead_v, min_gap, cap, nzs = r.lead_x, r.lead_v, r.min_gap_m, r.scratch_cap, r.scratch_noise
-    length, s0, inv_tg, vf, inv_tau, beta = d.length_m, d.s0_m, d.inv_time_gap, d.v_free_mps, d.inv_tau, d.beta
-    noise_std, keys = d.noise_std_mps2, d.noise_key
-    n = pos.shape[1]
-    guard = human_min_gap >= 0.0
-    src = noise if noise_mode == 1 else nzs
+    Column by column (vehicle k of every env, then k + 1): vehicle k reads its leader k + 1
+    before that one moves; the last one reads the ghost column (vehicle 0's old state)."""
+    pos, speed, accel, gap, prev = r.position_m, r.speed_mps, r.accel_mps2, r.gap_m, r.position_prev_m
+    pos_x, speed_x, ring, min_gap, dist, nz = (
+        r.position_ext,
+        r.speed_ext,
+        r.ring_length_m,
+        r.min_gap_m,
+        r.step_distance_m,
+        r.scratch_noise,
+    )
+    kp, len_x, noise_std, keys, capped = d.kp, d.length_ext, d.noise_std_mps2, d.noise_key, r.capped
+    amin, amax, dt, hgap = p.accel_min_mps2, p.accel_max_mps2, p.dt_s, p.human_min_gap_m
     b = -amin
-    m = hi - lo
-    for t in range(m):
-        e = ids[lo + t] if use_ids else lo + t
-        lead_x[e] = pos[e, 0] + ring[e]
-        lead_v[e] = speed[e, 0]
-    # the update loops load the noise and the cap unconditionally (a load behind a flag would keep
-    # them from vectorising): mode 2 fills the noise scratch, the brake fills the cap
-    if noise_mode == 2:
+    n = pos.shape[1]
+    for t in range(lo, hi):
+        e = ids[t] if use_ids else t
+        pos_x[e, n] = pos[e, 0] + ring[e]
+        speed_x[e, n] = speed[e, 0]
+        dist[e] = 0.0
+    if noise_mode == NOISE_COUNTER:
         for k in range(n):
-            for t in range(m):
-                e = ids[lo + t] if use_ids else lo + t
+            for t in range(lo, hi):
+                e = ids[t] if use_ids else t
                 std = noise_std[e, k]
-                nzs[e, k] = std * normal_draw(keys[e], episode[e], clock[e], k) if std > 0.0 else 0.0
-    if guard:
-        for k in range(n):
-            for t in range(m):
-                e = ids[lo + t] if use_ids else lo + t
-                if k < n - 1:
-                    g = pos[e, k + 1] - pos[e, k] - length[e, k + 1]
-                    vl = speed[e, k + 1]
-                else:
-                    g = lead_x[e] - pos[e, k] - length[e, 0]
-                    vl = lead_v[e]
-                v = speed[e, k]
-                us = safe_speed_scalar(g, v, vl, b, b, human_min_gap, dt, np.inf)
-                c = max(min(amax, (us - v) / dt), amin)
-                cap[e, k] = amax if (use_ctrl and controlled[e, k]) else c
-    if not use_ids:  # the common case, written out with plain ranges so the inner loop vectorises
-        for k in range(n - 1):
-            for e in range(lo, hi):
-                x = pos[e, k]
-                v = speed[e, k]
-                xn, vn, an = advance_vehicle(
-                    x,
-                    v,
-                    pos[e, k + 1],
-                    speed[e, k + 1],
-                    length[e, k + 1],
-                    s0[e, k],
-                    inv_tg[e, k],
-                    vf[e, k],
-                    inv_tau[e, k],
-                    beta[e, k],
-                    src[e, k],
-                    ext[e, k],
-                    controlled[e, k],
-                    amin,
-                    cap[e, k],
-                    dt,
-                    True,
-                    use_ctrl,
-                )
-                keep = not live[e]
-                pos[e, k] = x if keep else xn
-                speed[e, k] = v if keep else vn
-                accel[e, k] = accel[e, k] if keep else an
-        k = n - 1
-        for e in range(lo, hi):
-            x = pos[e, k]
-            v = speed[e, k]
-            xn, vn, an = advance_vehicle(
-                x,
-                v,
-                lead_x[e],
-                lead_v[e],
-                length[e, 0],
-                s0[e, k],
-                inv_tg[e, k],
-                vf[e, k],
-                inv_tau[e, k],
-                beta[e, k],
-                src[e, k],
-                ext[e, k],
-                controlled[e, k],
-                amin,
-                cap[e, k],
-                dt,
-                True,
-                use_ctrl,
-            )
-            keep = not live[e]
-            pos[e, k] = x if keep else xn
-            speed[e, k] = v if keep else vn
-            accel[e, k] = accel[e, k] if keep else an
-        for e in range(lo, hi):
-            g = pos[e, 0] + ring[e] - pos[e, n - 1] - length[e, 0]
-            gap[e, n - 1] = g
-            min_gap[e] = g
-        for k in range(n - 1):
-            for e in range(lo, hi):
-                g = pos[e, k + 1] - pos[e, k] - length[e, k + 1]
-                gap[e, k] = g
-                min_gap[e] = min(min_gap[e], g)
-        return
+                nz[e, k] = std * normal_draw(keys[e], episode[e], clock[e], k) if std > 0.0 else 0.0
+    # positions and speeds are read and written through the ghost-column arrays only (one base
+    # pointer each), so the compiler sees that column k + 1 never aliases column k and vectorises
     for k in range(n):
-        last = k == n - 1
-        for t in range(m):
-            e = ids[lo + t]
-            x = pos[e, k]
-            v = speed[e, k]
-            if last:
-                xl = lead_x[e]
-                vl = lead_v[e]
-                ll = length[e, 0]
-            else:
-                xl = pos[e, k + 1]
-                vl = speed[e, k + 1]
-                ll = length[e, k + 1]
-            xn, vn, an = advance_vehicle(
-                x,
-                v,
-                xl,
-                vl,
-                ll,
-                s0[e, k],
-                inv_tg[e, k],
-                vf[e, k],
-                inv_tau[e, k],
-                beta[e, k],
-                src[e, k],
-                ext[e, k],
-                controlled[e, k],
-                amin,
-                cap[e, k],
-                dt,
-                True,
-                use_ctrl,
-            )
+        for t in range(lo, hi):
+            e = ids[t] if use_ids else t
+            x = pos_x[e, k]
+            v = speed_x[e, k]
+            vl = speed_x[e, k + 1]
+            g = pos_x[e, k + 1] - x - len_x[e, k + 1]
+            a = law_accel(law, g, v, vl, kp, e, k)
+            if noise_mode != NOISE_NONE:
+                a += nz[e, k]
+            top = amax
+            if use_brake:
+                us = safe_speed_scalar(g, v, vl, b, b, hgap, dt, np.inf)
+                top = max(min(amax, (us - v) / dt), amin)
+                capped[e, k] = a > top
+            if use_ctrl:
+                c = controlled[e, k]
+                a = ext[e, k] if c else a
+                top = amax if c else top
+            xn, vn, an = ballistic_step(x, v, min(max(a, amin), top), dt)
             keep = not live[e]  # selects, not branches: the loop stays vectorisable
-            pos[e, k] = x if keep else xn
-            speed[e, k] = v if keep else vn
+            if save_prev:
+                prev[e, k] = x
+            pos_x[e, k] = x if keep else xn
+            speed_x[e, k] = v if keep else vn
             accel[e, k] = accel[e, k] if keep else an
-    for t in range(m):
-        e = ids[lo + t]
-        g = pos[e, 0] + ring[e] - pos[e, n - 1] - length[e, 0]
-        gap[e, n - 1] = g
-        min_gap[e] = g
-    for k in range(n - 1):
-        for t in range(m):
-            e = ids[lo + t]
-            g = pos[e, k + 1] - pos[e, k] - length[e, k + 1]
+            dist[e] += 0.0 if keep else xn - x
+    for t in range(lo, hi):
+        e = ids[t] if use_ids else t
+        pos_x[e, n] = pos[e, 0] + ring[e]
+        speed_x[e, n] = speed[e, 0]
+        min_gap[e] = np.inf
+    for k in range(n):
+        for t in range(lo, hi):
+            e = ids[t] if use_ids else t
+            g = pos_x[e, k + 1] - pos[e, k] - len_x[e, k + 1]
             gap[e, k] = g
             min_gap[e] = min(min_gap[e], g)
 
 
-@njit(fastmath=_FASTMATH, error_model="numpy", cache=True)
-def _step_kernel(
-    pos,
-    speed,
-    accel,
-    gap,
-    inv_tau,
-    beta,
-    s0,
-    inv_tg,
-    vf,
-    length,
-    ring,
-    controlled,
-    ext,
-    noise,
-    amin,
-    amax,
-    dt,
-    collided,
-    min_gap,
-    lead_x,
-    lead_v,
-    use_noise,
-    use_ctrl,
-    live,
-    key,
-    dummy,
-    cap,
-):  # pragma: no cover
-    """All envs of the simulator's buffers, one step: :func:`step_ring_block` over every env
-    (``live`` all True, ``key`` (1,) uint64, ``dummy`` (1,) int64 and ``cap`` (E, N) scratch from
-    the caller)."""
-    n_env = pos.shape[0]
-    r = RingArrays(pos, speed, accel, gap, ring, min_gap, lead_x, lead_v, cap, noise)
-    d = DriverArrays(inv_tau, beta, s0, inv_tg, vf, length, noise, key)
-    step_ring_block(
-        dummy, 0, n_env, False, r, d, ext, controlled, use_ctrl, 1, noise, dummy, dummy, amin, amax, dt, -1.0, live
-    )
-    for e in range(n_env):
-        collided[e] = min_gap[e] < 0.0
+@functools.cache
+def ring_kernels(law: int, noise_mode: int, use_ctrl: bool, use_brake: bool):
+    """The simulator's compiled loops for one combination of the step's flags (module doc): numba
+    freezes the closure's constants, so each combination is its own loop without the others' work
+    (compiled once, cached on disk). Returns ``(step_all, simulate_loop)``."""
 
-
-@njit(cache=True)
-def _simulate_kernel(
-    pos,
-    speed,
-    accel,
-    gap,
-    inv_tau,
-    beta,
-    s0,
-    inv_tg,
-    vf,
-    length,
-    ring,
-    controlled,
-    ext,
-    noise,
-    amin,
-    amax,
-    dt,
-    n_steps,
-    record_every,
-    rec_pos,
-    rec_speed,
-    rec_accel,
-    collided,
-    min_gap,
-    first_collision_step,
-    use_noise,
-    use_ctrl,
-):  # pragma: no cover - compiled
-    n_env = pos.shape[0]
-    step_collided = np.zeros(n_env, dtype=np.bool_)
-    step_min_gap = np.empty(n_env)
-    lead_x = np.empty(n_env)
-    lead_v = np.empty(n_env)
-    live = np.ones(n_env, dtype=np.bool_)
-    key = np.zeros(1, dtype=np.uint64)
-    dummy = np.zeros(1, dtype=np.int64)
-    cap = np.full(pos.shape, amax)
-    r = 0
-    rec_pos[0] = pos
-    rec_speed[0] = speed
-    rec_accel[0] = accel
-    for step in range(n_steps):
-        _step_kernel(
-            pos,
-            speed,
-            accel,
-            gap,
-            inv_tau,
-            beta,
-            s0,
-            inv_tg,
-            vf,
-            length,
-            ring,
-            controlled,
-            ext,
-            noise[step if noise.shape[0] > 1 else 0],
-            amin,
-            amax,
-            dt,
-            step_collided,
-            step_min_gap,
-            lead_x,
-            lead_v,
-            use_noise,
+    @njit(cache=True, fastmath=_FASTMATH, error_model="numpy")
+    def step_all(ids, r, d, ext, controlled, live, clock, p):  # pragma: no cover - compiled
+        step_ring_block(
+            law,
+            noise_mode,
             use_ctrl,
+            use_brake,
+            False,
+            ids,
+            0,
+            r.position_m.shape[0],
+            False,
+            r,
+            d,
+            ext,
+            controlled,
             live,
-            key,
-            dummy,
-            cap,
+            clock,
+            clock,
+            p,
         )
-        for e in range(n_env):
-            if step_min_gap[e] < min_gap[e]:
-                min_gap[e] = step_min_gap[e]
-            if step_collided[e] and not collided[e]:
-                collided[e] = True
-                first_collision_step[e] = step + 1
-        if (step + 1) % record_every == 0:
-            r += 1
-            rec_pos[r] = pos
-            rec_speed[r] = speed
-            rec_accel[r] = accel
 
+    @njit(cache=True, fastmath=_FASTMATH, error_model="numpy")
+    def simulate_loop(r, d, ext, controlled, p, n_steps, record_every, noise, rec, collided, min_gap, first):
+        # pragma: no cover - compiled
+        n_env = r.position_m.shape[0]
+        ids = np.zeros(1, dtype=np.int64)
+        live = np.ones(n_env, dtype=np.bool_)
+        clock = np.zeros(n_env, dtype=np.int64)
+        rec[0][0] = r.position_m
+        rec[1][0] = r.speed_mps
+        rec[2][0] = r.accel_mps2
+        k = 0
+        for step in range(n_steps):
+            if noise_mode == NOISE_GIVEN:
+                r.scratch_noise[:, :] = noise[step]
+            step_ring_block(
+                law,
+                noise_mode,
+                use_ctrl,
+                use_brake,
+                False,
+                ids,
+                0,
+                n_env,
+                False,
+                r,
+                d,
+                ext,
+                controlled,
+                live,
+                clock,
+                clock,
+                p,
+            )
+            for e in range(n_env):
+                g = r.min_gap_m[e]
+                if g < min_gap[e]:
+                    min_gap[e] = g
+                if g < 0.0 and not collided[e]:
+                    collided[e] = True
+                    first[e] = step + 1
+            if (step + 1) % record_every == 0:
+                k += 1
+                rec[0][k] = r.position_m
+                rec[1][k] = r.speed_mps
+                rec[2][k] = r.accel_mps2
 
-def _fortran(a, dtype=np.float64):
-    return np.asfortranarray(a, dtype=dtype)
+    return step_all, simulate_loop
 
 
 class RingBuffers:
-    """Preallocated arrays for stepping a batch in place (what environments hold).
+    """Preallocated arrays for stepping a batch in place (the simulator's state holder).
 
-    Parameters are expanded to (E, N) once and stored column-major (Fortran order), with the
-    reciprocals 1/tau and 1/T precomputed, so the kernel streams one contiguous column of all
-    envs per vehicle index. State arrays passed to :meth:`step` are fastest in the same order
-    (``new_state`` allocates them so). ``controlled``, ``external_accel_mps2`` and ``noise_mps2``
-    are read only when ``use_control`` / ``use_noise`` are on (set automatically by the pure
-    functions; environments set them once).
+    Parameters (any law) are expanded to (E, N) once in kernel form; state arrays passed to
+    :meth:`step` are copied into the buffers' Fortran-ordered state and back.
+    ``controlled``, ``external_accel_mps2`` and ``noise_mps2`` are read only when
+    ``use_control`` / ``use_noise`` are on (set by the pure functions).
     """
 
-    def __init__(
-        self, params: OVMParams, ring_length_m, accel_min_mps2: float = -np.inf, accel_max_mps2: float = np.inf
-    ):
-        if params.tau_s.ndim != 2:
+    def __init__(self, params, ring_length_m, accel_min_mps2: float = -np.inf, accel_max_mps2: float = np.inf):
+        if len(params.shape) != 2:
             raise ValueError(f"RingBuffers needs (E, N) parameters, got shape {params.shape}")
         if accel_min_mps2 > 0 or accel_max_mps2 < 0 or accel_min_mps2 >= accel_max_mps2:
             raise ValueError(
@@ -496,80 +404,58 @@ class RingBuffers:
         self.shape = params.shape
         n_env, n_veh = self.shape
         self.params = params
-        self.ring_length_m = np.array(np.broadcast_to(np.asarray(ring_length_m, np.float64), (n_env,)), copy=True)
+        self.law = law_of_params(params)
+        self.arrays = new_ring_arrays(n_env, n_veh, ring_length_m)
+        self.ring_length_m = self.arrays.ring_length_m
+        self.step_params = RingStepParams(float(accel_min_mps2), float(accel_max_mps2), 0.1, -1.0)
         self.accel_min_mps2 = float(accel_min_mps2)
         self.accel_max_mps2 = float(accel_max_mps2)
-        self.set_params(params)
-        self.gap_m = np.zeros(self.shape, order="F")
+        self.drivers = driver_arrays(params)
         self.controlled = np.zeros(self.shape, dtype=np.bool_, order="F")
         self.external_accel_mps2 = np.zeros(self.shape, order="F")
-        self.noise_mps2 = np.zeros(self.shape, order="F")
+        self.noise_mps2 = self.arrays.scratch_noise
         self.use_control = False
         self.use_noise = False
         self.collided = np.zeros(n_env, dtype=np.bool_)
-        self.min_gap_m = np.zeros(n_env)
-        self._lead_x = np.empty(n_env)
-        self._lead_v = np.empty(n_env)
+        self.min_gap_m = self.arrays.min_gap_m
+        self.gap_m = self.arrays.gap_m
         self._live = np.ones(n_env, dtype=np.bool_)
-        self._key = np.zeros(1, dtype=np.uint64)
-        self._dummy = np.zeros(1, dtype=np.int64)
-        self._cap = np.full(self.shape, self.accel_max_mps2, order="F")
-
-    def set_params(self, params: OVMParams, envs=None) -> None:
-        """(Re)load parameters, for all envs or only ``envs`` (an index or mask), e.g. at reset."""
-        if envs is None:
-            self.params = params
-            self.inv_tau = _fortran(1.0 / params.tau_s)
-            self.beta = _fortran(params.beta_per_s)
-            self.s0 = _fortran(params.s0_m)
-            self.inv_tg = _fortran(1.0 / params.time_gap_s)
-            self.vf = _fortran(params.v_free_mps)
-            self.length = _fortran(params.length_m)
-            return
-        for f in ("tau_s", "beta_per_s", "s0_m", "time_gap_s", "v_free_mps", "length_m"):
-            getattr(self.params, f)[envs] = getattr(params, f)
-        self.inv_tau[envs] = 1.0 / params.tau_s
-        self.beta[envs] = params.beta_per_s
-        self.s0[envs] = params.s0_m
-        self.inv_tg[envs] = 1.0 / params.time_gap_s
-        self.vf[envs] = params.v_free_mps
-        self.length[envs] = params.length_m
+        self._ids = np.zeros(1, dtype=np.int64)
+        self._clock = np.zeros(n_env, dtype=np.int64)
 
     def new_state(self) -> RingState:
-        """Zeroed (E, N) state arrays in the kernel's preferred (Fortran) order."""
-        return RingState(*(np.zeros(self.shape, order="F") for _ in range(3)))
+        """The buffers' own (E, N) state arrays (Fortran order): :meth:`step` on them copies nothing."""
+        r = self.arrays
+        return RingState(r.position_m, r.speed_mps, r.accel_mps2)
 
     def step(self, position_m: np.ndarray, speed_mps: np.ndarray, accel_mps2: np.ndarray, dt_s: float) -> None:
         """Advance the given (E, N) state arrays in place by ``dt_s``; fills gap/collision buffers."""
-        _step_kernel(
-            position_m,
-            speed_mps,
-            accel_mps2,
-            self.gap_m,
-            self.inv_tau,
-            self.beta,
-            self.s0,
-            self.inv_tg,
-            self.vf,
-            self.length,
-            self.ring_length_m,
-            self.controlled,
-            self.external_accel_mps2,
-            self.noise_mps2,
-            self.accel_min_mps2,
-            self.accel_max_mps2,
-            float(dt_s),
-            self.collided,
-            self.min_gap_m,
-            self._lead_x,
-            self._lead_v,
-            self.use_noise,
-            self.use_control,
-            self._live,
-            self._key,
-            self._dummy,
-            self._cap,
+        r = self.arrays
+        own = position_m is r.position_m
+        if not own:
+            r.position_m[:] = position_m
+            r.speed_mps[:] = speed_mps
+            r.accel_mps2[:] = accel_mps2
+        if self.step_params.dt_s != dt_s:
+            self.step_params = self.step_params._replace(dt_s=float(dt_s))
+        step_all, _ = ring_kernels(
+            self.law.code, NOISE_GIVEN if self.use_noise else NOISE_NONE, self.use_control, False
         )
+        step_all(
+            self._ids,
+            r,
+            self.drivers,
+            self.external_accel_mps2,
+            self.controlled,
+            self._live,
+            self._clock,
+            self.step_params,
+        )
+        self.collided[:] = r.min_gap_m < 0.0
+        if not own:
+            position_m[:] = r.position_m
+            speed_mps[:] = r.speed_mps
+            accel_mps2[:] = r.accel_mps2
 
 
 def _as_batch(a, shape, name, dtype=np.float64):
@@ -580,7 +466,7 @@ def _as_batch(a, shape, name, dtype=np.float64):
         raise ValueError(f"{name} has shape {a.shape}, which does not broadcast to the state shape {shape}") from None
 
 
-def _check_state(state: RingState, params: OVMParams, ring_length_m):
+def _check_state(state: RingState, params, ring_length_m):
     shape = state.position_m.shape
     if len(shape) != 2:
         raise ValueError(f"RingState arrays must be (num_envs, num_vehicles), got {shape}")
@@ -601,7 +487,7 @@ def _check_state(state: RingState, params: OVMParams, ring_length_m):
 
 def ring_step(
     state: RingState,
-    params: OVMParams,
+    params,
     ring_length_m,
     dt_s: float,
     *,
@@ -615,12 +501,13 @@ def ring_step(
 
     Args:
         state: current (E, N) state.
-        params: OVM parameters broadcastable to (E, N).
+        params: law parameters (:class:`~gsom_env.micro.ovm.OVMParams` or
+            :class:`~gsom_env.micro.laws.IDMParams`) broadcastable to (E, N).
         ring_length_m: ring length per env, scalar or (E,).
         dt_s: time step (s).
         external_accel_mps2: accelerations for controlled vehicles, broadcastable to (E, N).
         controlled: boolean mask (E, N) of vehicles driven by ``external_accel_mps2``
-            (default: every vehicle for which an external acceleration is given, i.e. none).
+            (default: none).
         noise_mps2: additive acceleration noise for human (uncontrolled) drivers, (E, N).
         accel_min_mps2, accel_max_mps2: bounds applied to every vehicle's acceleration.
     """
@@ -630,7 +517,9 @@ def ring_step(
     if noise_mps2 is not None:
         buf.noise_mps2[:] = _as_batch(noise_mps2, state.position_m.shape, "noise_mps2")
         buf.use_noise = True
-    new = RingState(*(_fortran(a).copy(order="F") for a in (state.position_m, state.speed_mps, state.accel_mps2)))
+    new = RingState(
+        *(np.array(a, dtype=np.float64, order="F") for a in (state.position_m, state.speed_mps, state.accel_mps2))
+    )
     buf.step(new.position_m, new.speed_mps, new.accel_mps2, dt_s)
     return new, StepReport(buf.collided.copy(), buf.min_gap_m.copy())
 
@@ -671,7 +560,7 @@ class Simulation:
 
 def simulate(
     state: RingState,
-    params: OVMParams,
+    params,
     ring_length_m,
     dt_s: float,
     n_steps: int,
@@ -685,11 +574,12 @@ def simulate(
     accel_max_mps2: float = np.inf,
     t0_s: float = 0.0,
 ) -> Simulation:
-    """Run ``n_steps`` in one compiled loop, recording every ``record_every`` steps.
+    """Run ``n_steps`` in one compiled loop (the block step of the envs), recording every ``record_every`` steps.
 
-    Controlled vehicles hold the constant ``external_accel_mps2``; human drivers get Gaussian
-    acceleration noise of std ``noise_std_mps2`` (per vehicle, broadcastable) drawn from
-    ``numpy.random.default_rng(seed)`` when given.
+    ``params``: any law's parameters (OVM or IDM). Controlled vehicles hold the constant
+    ``external_accel_mps2``; human drivers get Gaussian acceleration noise of std
+    ``noise_std_mps2`` (per vehicle, broadcastable) drawn from ``numpy.random.default_rng(seed)``
+    when given.
     """
     if n_steps < 0 or record_every < 1:
         raise ValueError("n_steps must be >= 0 and record_every >= 1")
@@ -702,43 +592,36 @@ def simulate(
         std = _as_batch(noise_std_mps2, shape, "noise_std_mps2")
         # drawn as (step, vehicle, env) so each step's slice is column-major like the state
         noise = np.random.default_rng(seed).standard_normal((n_steps, n_veh, n_env)).transpose(0, 2, 1) * std
-        buf.use_noise = True
+        mode = NOISE_GIVEN
     else:
-        noise = buf.noise_mps2[None]  # one zero slice, reused every step
+        noise = np.zeros((1, n_env, n_veh))
+        mode = NOISE_NONE
     n_rec = n_steps // record_every + 1
-    rec = [np.empty((n_rec,) + shape) for _ in range(3)]
-    pos, speed, accel = (_fortran(a).copy(order="F") for a in (state.position_m, state.speed_mps, state.accel_mps2))
+    rec = tuple(np.empty((n_rec,) + shape) for _ in range(3))
+    r = buf.arrays
+    r.position_m[:] = state.position_m
+    r.speed_mps[:] = state.speed_mps
+    r.accel_mps2[:] = state.accel_mps2
     collided = np.zeros(n_env, dtype=np.bool_)
     min_gap = np.full(n_env, np.inf)
     first = np.full(n_env, -1, dtype=np.int64)
-    _simulate_kernel(
-        pos,
-        speed,
-        accel,
-        buf.gap_m,
-        buf.inv_tau,
-        buf.beta,
-        buf.s0,
-        buf.inv_tg,
-        buf.vf,
-        buf.length,
-        buf.ring_length_m,
-        buf.controlled,
+    _, simulate_loop = ring_kernels(buf.law.code, mode, buf.use_control, False)
+    simulate_loop(
+        r,
+        buf.drivers,
         buf.external_accel_mps2,
-        noise,
-        buf.accel_min_mps2,
-        buf.accel_max_mps2,
-        float(dt_s),
+        buf.controlled,
+        buf.step_params._replace(dt_s=float(dt_s)),
         int(n_steps),
         int(record_every),
-        rec[0],
-        rec[1],
-        rec[2],
+        noise,
+        rec,
         collided,
         min_gap,
         first,
-        buf.use_noise,
-        buf.use_control,
     )
     time_s = t0_s + np.arange(n_rec) * record_every * dt_s
     return Simulation(time_s, rec[0], rec[1], rec[2], buf.ring_length_m, buf.params, collided, min_gap, first)
+
+
+_ = KERNEL_SLOTS  # (the kernel parameter layout: gsom_env.micro.laws)

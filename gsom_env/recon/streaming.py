@@ -1,31 +1,52 @@
-"""Streaming reconstruction: Edie cells, the cell attribute omega and E_FD, one step at a time.
+"""Streaming reconstruction: Edie cells, the cell attribute omega and the FD errors, step by step.
 
 The component the ring envs compose (``gsom_env.envs``): E rings, each with cells
 [i dx, (i + 1) dx) (the last one [(n - 1) dx, L)) and rows of ``cell_dt`` (a whole number of
-steps). Per env and step (:func:`stream_block`, for a block of envs at once):
+steps). Vehicles only move forward (speed >= 0), linear in time over a step exactly as offline
+Edie interpolates between samples, and a step never crosses a row boundary.
 
-- Edie totals: between two steps each vehicle moves forward (speed >= 0) from x to x + d,
-  linear in time over the step exactly as offline Edie interpolates between samples. A step
-  never crosses a row boundary, so only space boundaries split it: the piece inside cell i adds
-  its distance and its time (dt x distance / d) to the cell totals T_i, X_i and to the vehicle's
-  own T_ki, X_ki (needed for omega). A stopped vehicle adds dt to its cell. O(vehicles) per step.
-- optionally the sample sums of the data-driven features (DESIGN 2.7) per vehicle and cell:
-  count, speed, speed^2, accel, accel^2, jerk, |jerk|, jerk^2 (each step's new state one
-  sample; jerk the backward difference of acceleration).
+**Per step** (:func:`stream_block`): each vehicle is in one cell *piece* since it entered the
+cell (or since the row began) at row time ``t_in`` and unwrapped position ``x_in``. Only when its
+new position passes the next cell edge does anything get written: the crossing time
+t_c = t_step + dt (edge - x_prev) / (x - x_prev) closes the piece, adding T = t_c - t_in and
+X = edge - x_in to the vehicle's own (T_ki, X_ki) of that cell, and a new piece starts at
+(t_c, edge). A stopped vehicle costs nothing. So a step is one comparison per vehicle plus the
+rare crossings (bounded: at most one lap per step). Optionally the sample sums of the
+data-driven features (DESIGN 2.7) per vehicle and cell: count, speed, speed^2, accel, accel^2,
+jerk, |jerk|, jerk^2 (each step's new state one sample; jerk the backward difference).
 
-When a row completes (:func:`complete_row_env`): Edie density T / |A|, flow X / |A| and speed
-X / T per cell; the oracle cell attribute (DESIGN 2.5)
+**When a row completes** (:func:`complete_row_env`): every open piece is closed at the row end;
+the cell totals T_i = sum_k T_ki, X_i = sum_k X_ki give Edie density T / |A|, flow X / |A| and
+speed X / T; then, per cell, three speed predictions, each scored by E_FD
+(:mod:`gsom_env.recon.fd.error`, cells at >= 0.5 m/s):
 
-    omega = mean_k V_f,k + sum_k w_k (V_k - V_opt,k(1/rho - l_k)) / sum_k w_k,   w_k = exp(-omega^L_k)
+- ``pred`` (the env's ``recon_error``): the macroscopic model's *prediction* from what does not
+  contain the cell's speeds: its density rho and the drivers present with their time in it,
 
-(V_k = X_k / T_k the vehicle's own speed in the cell); then (:func:`finish_row_env`) the row's
-spatial std of cell speed (wave amplitude) and of omega, its FD deviation from the population FD,
-the episode history (FD scatter), and E_FD sums (:mod:`gsom_env.recon.fd.error`) of the analytic
-population FDs V(rho) = V_opt(1/rho - l) of the drivers' mean s0, T, V_f, l and V(rho, omega) =
-V(rho) + (omega - mean V_f) (oracle omega) or omega V(rho) (data-driven omega).
+      v_pred = sum_k T_ki V_e,k(1 / rho - l_k) / sum_k T_ki,
 
-``tests/recon/test_streaming.py`` shows the cells equal offline Edie (:mod:`gsom_env.recon.edie`)
-of the recorded trajectory and the attribute equals :mod:`gsom_env.recon.attribute`.
+  every human driver at its own equilibrium speed of its law at the cell's spacing (the
+  drivers' attributes: their parameters), a controlled AV at the population FD V_pop(rho) (its
+  behaviour is the policy, not an attribute). In the GSOM family V(rho, omega) = V_pop(rho) +
+  omega - V_pop(0) this is omega_pred = V_pop(0) + v_pred - V_pop(rho) (``row_om_pred``). With
+  identical drivers v_pred = V_pop(rho): no heterogeneity, no gain.
+- ``fd1`` (``recon_error_1d``): V_pop(rho), the population's FD: the mean over the population's
+  drivers of V_e,k(1 / rho - l_k), tabulated once per core (``pop_fd``, linear interpolation on
+  a grid of densities; not the episode's drawn drivers).
+- ``oracle`` (``recon_error_oracle``, a consistency check, DESIGN 2.5): the oracle cell
+  attribute omega = mean_k V_f,k + sum_k w_k (V_k - V_e,k(1/rho - l_k)) / sum_k w_k (w_k =
+  exp(-omega^L_k), V_k = X_ki / T_ki the vehicle's own speed in the cell) in the episode's FD,
+  V_ep(rho) + (omega - mean V_f) with V_ep the FD of the episode drivers' mean parameters (or
+  omega V_ep(rho) for data-driven omega). It contains the cell's own speeds.
+
+Then (:func:`finish_row_env`) the row's statistics (:data:`ROW_FIELDS`: spatial std of the cell
+speeds (wave amplitude) and of omega, the three row E_FDs, the FD deviation from V_pop), the
+episode history (FD scatter) and the episode's E_FD sums (:data:`ERR_FIELDS`).
+
+For a non-OVM law, V_f,k is the law's free speed and V_e,k its equilibrium speed at a gap
+(:mod:`gsom_env.micro.laws`; ``docs/equations.md``). ``tests/recon/test_streaming.py`` shows the
+cells equal offline Edie (:mod:`gsom_env.recon.edie`) of the recorded trajectory and the oracle
+attribute equals :mod:`gsom_env.recon.attribute`.
 """
 
 from __future__ import annotations
@@ -35,49 +56,82 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit
 
-from ..micro.ovm import density_speed_scalar, v_opt_scalar
+from ..micro.laws import equilibrium_speed, free_speed, kernel_params, law_of_params
 from .fd.error import efd_accumulate
 
 __all__ = [
     "N_FEATURE_SUMS",
+    "ERR_FIELDS",
+    "ROW_FIELDS",
+    "EP_ROW_FIELDS",
+    "ERR",
+    "ROW",
+    "EP_ROW",
     "ReconArrays",
     "ReconSpec",
     "new_recon_arrays",
+    "start_stream_env",
+    "start_streams",
     "stream_block",
     "complete_row_env",
     "finish_row_env",
     "clear_row_env",
     "row_features",
+    "population_fd",
     "StreamingRecon",
 ]
 
 N_FEATURE_SUMS = 8
 
 
-class ReconArrays(NamedTuple):
-    """Accumulators and results of E rings (row-major: an env's block stays in cache)."""
+def _index(name: str, names: tuple[str, ...]):
+    """A named tuple of column indices (numba freezes a global one: a named index costs nothing)."""
+    return NamedTuple(name, [(n, int) for n in names])(*range(len(names)))
 
-    tot_t: np.ndarray  # (E, n_x) s
-    tot_x: np.ndarray  # (E, n_x) m
-    veh_t: np.ndarray  # (E, N, n_x)
-    veh_x: np.ndarray  # (E, N, n_x)
+
+# E_FD running sums of the episode, per env: (sum of squared relative errors, cells) per model
+ERR_FIELDS = ("pred_sq", "pred_n", "fd1_sq", "fd1_n", "oracle_sq", "oracle_n")
+ERR = _index("ErrIndex", ERR_FIELDS)
+# the latest completed row's statistics, per env
+ROW_FIELDS = ("wave_std_mps", "omega_std", "recon_pct", "fd_dev_mps", "recon_oracle_pct", "recon_1d_pct")
+ROW = _index("RowIndex", ROW_FIELDS)
+# the episode's row counters, per env
+EP_ROW_FIELDS = ("rows", "omega_std_sum")
+EP_ROW = _index("EpRowIndex", EP_ROW_FIELDS)
+
+
+class ReconArrays(NamedTuple):
+    """Accumulators and results of E rings (per-vehicle (E, N) arrays in Fortran order, the ring
+    step's; per-cell arrays row-major: an env's block stays in cache)."""
+
+    cell_g: np.ndarray  # (E, N) int64: lap x n_cells + cell of each vehicle's current piece
+    edge_m: np.ndarray  # (E, N) unwrapped position of the edge ahead (m)
+    t_in_s: np.ndarray  # (E, N) row time at which the current piece began (s)
+    x_in_m: np.ndarray  # (E, N) unwrapped position at which it began (m)
+    veh_t: np.ndarray  # (E, N, n_x) each vehicle's time in each cell this row (s)
+    veh_x: np.ndarray  # (E, N, n_x) and distance (m)
+    tot_t: np.ndarray  # (E, n_x) scratch: cell totals at row completion
+    tot_x: np.ndarray  # (E, n_x)
     feat: np.ndarray  # (E, N, n_x, 8) sums, or (1, 1, 1, 8) when features are off
+    accel_prev: np.ndarray  # (E, N) last step's accelerations (features only; else (1, 1))
     n_cells: np.ndarray  # (E,) int64
     step_in_row: np.ndarray  # (E,) int64
     row_rho: np.ndarray  # (E, n_x) veh/m (latest completed row)
     row_q: np.ndarray  # (E, n_x) veh/s
     row_v: np.ndarray  # (E, n_x) m/s
-    row_om: np.ndarray  # (E, n_x)
+    row_om: np.ndarray  # (E, n_x) the cell attribute omega the env observes (oracle or data-driven)
+    row_om_pred: np.ndarray  # (E, n_x) the predictive attribute omega_pred (module doc)
     row_ok: np.ndarray  # (E, n_x) bool: cell visited
     hist: np.ndarray  # (E, rows_max, n_x, 4): rho, q, v, omega of the episode's rows
     hist_ok: np.ndarray  # (E, rows_max, n_x) bool
     hist_rows: np.ndarray  # (E,) int64
-    err: np.ndarray  # (E, 4): E_FD sums of V(rho, omega) (sq, n) and of V(rho) (sq, n)
-    row_stats: np.ndarray  # (E, 4): latest row's wave std, omega std, E_FD 2D (%), FD deviation (m/s)
-    ep_rows: np.ndarray  # (E, 2): rows completed this episode, sum of their omega std
+    err: np.ndarray  # (E, len(ERR_FIELDS)) E_FD sums of the episode
+    row_stats: np.ndarray  # (E, len(ROW_FIELDS)) the latest row's statistics
+    ep_rows: np.ndarray  # (E, len(EP_ROW_FIELDS))
     w_l: np.ndarray  # (E, N) exp(-omega^L)
-    pop: np.ndarray  # (E, 4) mean s0, T, V_f, l of the env's drivers (population FD)
-    step_distance: np.ndarray  # (E,) distance driven in the last step (m)
+    ep_kp: np.ndarray  # (E, 1, KERNEL_SLOTS) kernel parameters of the episode drivers' mean (the oracle FD)
+    ep_length_m: np.ndarray  # (E,) their mean length
+    pop_fd: np.ndarray  # (G,) V_pop on the density grid [0, pop_rho_max] (m/s)
 
 
 class ReconSpec(NamedTuple):
@@ -88,18 +142,31 @@ class ReconSpec(NamedTuple):
     oracle: bool
     data_driven: bool
     min_speed_mps: float
+    law: int
+    pop_rho_max: float
 
 
-def new_recon_arrays(n_env: int, n_veh: int, n_x: int, rows_max: int, use_feat: bool) -> ReconArrays:
+def new_recon_arrays(
+    n_env: int, n_veh: int, n_x: int, rows_max: int, use_feat: bool, n_grid: int = 1024
+) -> ReconArrays:
     z = np.zeros
+    f = lambda dtype=np.float64: np.zeros((n_env, n_veh), dtype=dtype, order="F")  # noqa: E731
+    from ..micro.laws import KERNEL_SLOTS
+
     return ReconArrays(
-        z((n_env, n_x)),
-        z((n_env, n_x)),
+        f(np.int64),
+        f(),
+        f(),
+        f(),
         z((n_env, n_veh, n_x)),
         z((n_env, n_veh, n_x)),
+        z((n_env, n_x)),
+        z((n_env, n_x)),
         z((n_env, n_veh, n_x, N_FEATURE_SUMS) if use_feat else (1, 1, 1, N_FEATURE_SUMS)),
+        f() if use_feat else z((1, 1), order="F"),
         z(n_env, dtype=np.int64),
         z(n_env, dtype=np.int64),
+        z((n_env, n_x)),
         z((n_env, n_x)),
         z((n_env, n_x)),
         z((n_env, n_x)),
@@ -108,90 +175,125 @@ def new_recon_arrays(n_env: int, n_veh: int, n_x: int, rows_max: int, use_feat: 
         z((n_env, rows_max, n_x, 4)),
         z((n_env, rows_max, n_x), dtype=np.bool_),
         z(n_env, dtype=np.int64),
-        z((n_env, 4)),
-        z((n_env, 4)),
-        z((n_env, 2)),
-        np.ones((n_env, n_veh)),
-        z((n_env, 4)),
-        z(n_env),
+        z((n_env, len(ERR_FIELDS))),
+        z((n_env, len(ROW_FIELDS))),
+        z((n_env, len(EP_ROW_FIELDS))),
+        np.ones((n_env, n_veh), order="F"),
+        z((n_env, 1, KERNEL_SLOTS), order="F"),
+        np.full(n_env, 5.0),
+        z(n_grid),
     )
 
 
+def population_fd(sample_params, rho_max_vpm: float, n_grid: int) -> np.ndarray:
+    """V_pop on ``n_grid`` densities in [0, rho_max]: the mean over a sample of the population's
+    drivers (parameters of any law, 1-D) of their equilibrium speed at the gap 1/rho - l (m/s)."""
+    from ..micro.laws import equilibrium_speed_np
+
+    rho = np.linspace(0.0, rho_max_vpm, n_grid)
+    with np.errstate(divide="ignore"):
+        gap = (
+            np.where(rho[:, None] > 0, 1.0 / np.where(rho[:, None] > 0, rho[:, None], 1.0), np.inf)
+            - sample_params.length_m[None, :]
+        )
+    p = sample_params.broadcast((n_grid, sample_params.shape[-1]))
+    return equilibrium_speed_np(np.where(np.isfinite(gap), gap, 1e9), p).mean(axis=1)
+
+
+@njit(cache=True, inline="always")
+def _pop_fd(rho, pop_fd, rho_max):  # pragma: no cover - compiled
+    """V_pop(rho) by linear interpolation of the table (0 above rho_max)."""
+    g = pop_fd.size - 1
+    u = rho / rho_max * g
+    if not u > 0.0:
+        return pop_fd[0]
+    if u >= g:
+        return pop_fd[g] if u == g else 0.0
+    i = int(u)
+    w = u - i
+    return (1.0 - w) * pop_fd[i] + w * pop_fd[i + 1]
+
+
+@njit(cache=True, inline="always")
+def _edge(g, nc, ring, dx):  # pragma: no cover - compiled
+    """Unwrapped position of the far edge of global cell ``g`` (lap g // nc, cell g % nc)."""
+    lap = g // nc
+    c = g - lap * nc
+    return lap * ring + ((c + 1) * dx if c < nc - 1 else ring)
+
+
+@njit(cache=True)
+def start_stream_env(e, rec, pos, accel, ring_length, sp):  # pragma: no cover - compiled
+    """Start env ``e``'s first row of streaming at the vehicles' positions ``pos[e]`` (row time 0);
+    ``accel[e]`` the accelerations before its first step (the first jerk sample's)."""
+    cell_g, edge, t_in, x_in = rec.cell_g, rec.edge_m, rec.t_in_s, rec.x_in_m
+    nc = rec.n_cells[e]
+    L = ring_length[e]
+    dx = sp.dx_m
+    for k in range(pos.shape[1]):
+        x = pos[e, k]
+        lap = np.floor(x / L) if x == x else 0.0
+        xr = x - lap * L
+        c = int(xr / dx) if xr == xr else 0
+        c = min(max(c, 0), nc - 1)
+        g = int(lap) * nc + c
+        cell_g[e, k] = g
+        edge[e, k] = _edge(g, nc, L, dx)
+        t_in[e, k] = 0.0
+        x_in[e, k] = x
+        if sp.use_feat:
+            rec.accel_prev[e, k] = accel[e, k]
+    clear_row_env(e, rec, sp.use_feat)
+
+
 @njit(cache=True, error_model="numpy")
-def stream_block(
-    ids, lo, hi, live, pos_prev, pos, speed, accel, accel_prev, ring_length, rec, sp
-):  # pragma: no cover - compiled
+def stream_block(ids, lo, hi, live, pos_prev, pos, speed, accel, ring_length, rec, sp):  # pragma: no cover - compiled
     """Add one step of every vehicle of the envs ``ids[lo:hi]`` with ``live[e]`` to their current
     rows (module doc), and count the step in ``rec.step_in_row``."""
-    # arrays taken out of the tuple once per block: LLVM does not hoist loads through a tuple, and
-    # every array handed to a call costs reference counting
-    tot_t, tot_x, veh_t, veh_x, f = rec.tot_t, rec.tot_x, rec.veh_t, rec.veh_x, rec.feat
-    n_cells, step_distance, step_in_row = rec.n_cells, rec.step_distance, rec.step_in_row
+    # arrays taken out of the tuple once per block: LLVM does not hoist loads through a tuple
+    cell_g, edge, t_in, x_in, veh_t, veh_x = rec.cell_g, rec.edge_m, rec.t_in_s, rec.x_in_m, rec.veh_t, rec.veh_x
+    f, acc_prev, n_cells, step_in_row = rec.feat, rec.accel_prev, rec.n_cells, rec.step_in_row
     use_feat = sp.use_feat
     n_veh = pos.shape[1]
     dx = sp.dx_m
     dt = sp.dt_s
-    inv_dx = 1.0 / dx
     for t in range(lo, hi):
         e = ids[t]
         if not live[e]:
             continue
         L = ring_length[e]
-        inv_L = 1.0 / L
         nc = n_cells[e]
-        dist = 0.0
+        t0 = step_in_row[e] * dt
         for k in range(n_veh):
-            x0 = pos_prev[e, k]
-            d = pos[e, k] - x0
-            if not d > 0.0:  # also NaN: a bad step adds nothing instead of looping
-                d = 0.0
-            elif d > L:  # more than a lap in one step: count it as one lap (bounded work)
-                d = L
-            dist += d
-            xr = x0 - np.floor(x0 * inv_L) * L
-            i = int(xr * inv_dx) if xr == xr else 0
-            if i >= nc:
-                i = nc - 1
-            if i < 0:
-                i = 0
-            if d == 0.0:
-                tot_t[e, i] += dt
-                veh_t[e, k, i] += dt
-            else:
-                rem = d
-                p = xr
-                rate = dt / d
-                for _ in range(nc + 1):  # at most one lap: nc + 1 pieces
-                    edge = (i + 1) * dx if i < nc - 1 else L
-                    room = edge - p
-                    if rem <= room:
-                        tp = rate * rem
-                        tot_t[e, i] += tp
-                        tot_x[e, i] += rem
-                        veh_t[e, k, i] += tp
-                        veh_x[e, k, i] += rem
+            x = pos[e, k]
+            if x >= edge[e, k]:  # crossed at least one edge in this step (rare)
+                x0 = pos_prev[e, k]
+                rate = dt / (x - x0)
+                g = cell_g[e, k]
+                ed = edge[e, k]
+                ti = t_in[e, k]
+                xi = x_in[e, k]
+                for _ in range(nc + 1):  # at most one lap: bounded work
+                    if not x >= ed:
                         break
-                    tp = rate * room
-                    tot_t[e, i] += tp
-                    tot_x[e, i] += room
-                    veh_t[e, k, i] += tp
-                    veh_x[e, k, i] += room
-                    rem -= room
-                    p = edge
-                    i += 1
-                    if i == nc:
-                        i = 0
-                        p = 0.0
+                    tc = t0 + (ed - x0) * rate
+                    c = g % nc
+                    veh_t[e, k, c] += tc - ti
+                    veh_x[e, k, c] += ed - xi
+                    ti = tc
+                    xi = ed
+                    g += 1
+                    ed = _edge(g, nc, L, dx)
+                cell_g[e, k] = g
+                edge[e, k] = ed
+                t_in[e, k] = ti
+                x_in[e, k] = xi
             if use_feat:
-                xn = pos[e, k] - np.floor(pos[e, k] * inv_L) * L
-                c = int(xn * inv_dx) if xn == xn else 0
-                if c >= nc:
-                    c = nc - 1
-                if c < 0:
-                    c = 0
+                c = cell_g[e, k] % nc
                 v = speed[e, k]
                 a = accel[e, k]
-                j = (a - accel_prev[e, k]) / dt
+                j = (a - acc_prev[e, k]) / dt
+                acc_prev[e, k] = a
                 f[e, k, c, 0] += 1.0
                 f[e, k, c, 1] += v
                 f[e, k, c, 2] += v * v
@@ -200,20 +302,46 @@ def stream_block(
                 f[e, k, c, 5] += j
                 f[e, k, c, 6] += abs(j)
                 f[e, k, c, 7] += j * j
-        step_distance[e] = dist
         step_in_row[e] += 1
 
 
 @njit(cache=True, error_model="numpy")
-def complete_row_env(e, rec, ring_length, s0, inv_tg, vf, length, sp):  # pragma: no cover - compiled
-    """Edie density, flow, speed of env ``e``'s finished row and (oracle) omega (module doc)."""
-    tot_t, tot_x, veh_t, veh_x, w_l = rec.tot_t, rec.tot_x, rec.veh_t, rec.veh_x, rec.w_l
-    row_rho, row_q, row_v, row_om, row_ok = rec.row_rho, rec.row_q, rec.row_v, rec.row_om, rec.row_ok
-    oracle = sp.oracle
-    n_veh = veh_t.shape[1]
+def complete_row_env(e, rec, pos, ring_length, kp, length, controlled, sp):  # pragma: no cover - compiled
+    """Close env ``e``'s row: Edie density, flow, speed per cell, the oracle omega and the
+    predictive omega (module doc). ``kp`` / ``length`` the drivers' law parameters, ``controlled``
+    (E, N) the AVs."""
+    cell_g, t_in, x_in, veh_t, veh_x = rec.cell_g, rec.t_in_s, rec.x_in_m, rec.veh_t, rec.veh_x
+    tot_t, tot_x, w_l, step_in_row = rec.tot_t, rec.tot_x, rec.w_l, rec.step_in_row
+    row_rho, row_q, row_v, row_om, row_pred, row_ok = (
+        rec.row_rho,
+        rec.row_q,
+        rec.row_v,
+        rec.row_om,
+        rec.row_om_pred,
+        rec.row_ok,
+    )
+    law = sp.law
+    n_veh = pos.shape[1]
+    n_x = row_rho.shape[1]
     nc = rec.n_cells[e]
     dx = sp.dx_m
-    for i in range(row_rho.shape[1]):
+    T_row = sp.cell_dt_s
+    for k in range(n_veh):  # close the open pieces at the row end; the next row starts here
+        c = cell_g[e, k] % nc
+        veh_t[e, k, c] += T_row - t_in[e, k]
+        veh_x[e, k, c] += pos[e, k] - x_in[e, k]
+        t_in[e, k] = 0.0
+        x_in[e, k] = pos[e, k]
+    for i in range(n_x):
+        tot_t[e, i] = 0.0
+        tot_x[e, i] = 0.0
+    for k in range(n_veh):
+        for i in range(nc):
+            tot_t[e, i] += veh_t[e, k, i]
+            tot_x[e, i] += veh_x[e, k, i]
+    step_in_row[e] = 0
+    vf_pop = rec.pop_fd[0]
+    for i in range(n_x):
         width = dx if i < nc - 1 else (ring_length[e] - (nc - 1) * dx if i == nc - 1 else 0.0)
         T = tot_t[e, i]
         ok = T > 0.0 and width > 0.0
@@ -223,79 +351,100 @@ def complete_row_env(e, rec, ring_length, s0, inv_tg, vf, length, sp):  # pragma
             row_q[e, i] = 0.0
             row_v[e, i] = 0.0
             row_om[e, i] = 0.0
+            row_pred[e, i] = 0.0
             continue
-        area = width * sp.cell_dt_s
+        area = width * T_row
         rho = T / area
         row_rho[e, i] = rho
         row_q[e, i] = tot_x[e, i] / area
         row_v[e, i] = tot_x[e, i] / T
-        if oracle:
-            cnt = 0.0
-            s_vf = 0.0
-            s_w = 0.0
-            s_dev = 0.0
-            for k in range(n_veh):
-                t = veh_t[e, k, i]
-                if t > 0.0:
-                    vk = veh_x[e, k, i] / t
-                    vd = v_opt_scalar(1.0 / rho - length[e, k], s0[e, k], inv_tg[e, k], vf[e, k])
+        v_pop = _pop_fd(rho, rec.pop_fd, sp.pop_rho_max)
+        s_pred = 0.0
+        cnt = 0.0
+        s_vf = 0.0
+        s_w = 0.0
+        s_dev = 0.0
+        for k in range(n_veh):
+            t = veh_t[e, k, i]
+            if t > 0.0:
+                ve = equilibrium_speed(law, 1.0 / rho - length[e, k], kp, e, k)
+                s_pred += t * (v_pop if controlled[e, k] else ve)
+                if sp.oracle:
                     w = w_l[e, k]
                     cnt += 1.0
-                    s_vf += vf[e, k]
+                    s_vf += free_speed(law, kp, e, k)
                     s_w += w
-                    s_dev += w * (vk - vd)
+                    s_dev += w * (veh_x[e, k, i] / t - ve)
+        row_pred[e, i] = vf_pop + s_pred / T - v_pop
+        if sp.oracle:
             row_om[e, i] = s_vf / cnt + s_dev / s_w if cnt > 0 else 0.0
+    veh_t[e, :, :] = 0.0  # consumed: the next row's sums start at zero
+    veh_x[e, :, :] = 0.0
 
 
 @njit(cache=True, error_model="numpy")
-def finish_row_env(e, rec, record, analytic_err, sp):  # pragma: no cover - compiled
-    """Row statistics, the episode history and the analytic E_FD sums of env ``e`` (module doc)."""
-    row_rho, row_q, row_v, row_om, row_ok = rec.row_rho, rec.row_q, rec.row_v, rec.row_om, rec.row_ok
-    hist, hist_ok, row_stats = rec.hist, rec.hist_ok, rec.row_stats
-    data_driven = sp.data_driven
+def finish_row_env(e, rec, record, sp):  # pragma: no cover - compiled
+    """Row statistics, the episode history and the E_FD sums of env ``e`` (module doc)."""
+    row_rho, row_q, row_v, row_om, row_pred, row_ok = (
+        rec.row_rho,
+        rec.row_q,
+        rec.row_v,
+        rec.row_om,
+        rec.row_om_pred,
+        rec.row_ok,
+    )
+    hist, hist_ok, row_stats, err = rec.hist, rec.hist_ok, rec.row_stats, rec.err
+    law = sp.law
     min_speed = sp.min_speed_mps
     n_x = row_rho.shape[1]
     rows_max = hist.shape[1]
-    s0, tg, vfm, lm = rec.pop[e, 0], rec.pop[e, 1], rec.pop[e, 2], rec.pop[e, 3]
-    inv_tg = 1.0 / tg
+    vf_pop = rec.pop_fd[0]
+    vf_ep = free_speed(law, rec.ep_kp, e, 0)
+    l_ep = rec.ep_length_m[e]
     n = 0.0
     sv = 0.0
     sv2 = 0.0
     so = 0.0
     so2 = 0.0
     dev2 = 0.0
-    row_err = np.zeros(2)
+    row_err = np.zeros(6)
     for i in range(n_x):
         if row_ok[e, i]:
             n += 1.0
+            rho = row_rho[e, i]
             v = row_v[e, i]
             o = row_om[e, i]
             sv += v
             sv2 += v * v
             so += o
             so2 += o * o
-            v1 = density_speed_scalar(row_rho[e, i], s0, inv_tg, vfm, lm)
+            v1 = _pop_fd(rho, rec.pop_fd, sp.pop_rho_max)
             dev2 += (v - v1) * (v - v1)
-            v2 = o * v1 if data_driven else max(v1 + o - vfm, 0.0)
-            efd_accumulate(v2, v, min_speed, row_err, 0)
-            if record and analytic_err:
-                efd_accumulate(v2, v, min_speed, rec.err[e], 0)
-                efd_accumulate(v1, v, min_speed, rec.err[e], 2)
+            v_pred = max(v1 + row_pred[e, i] - vf_pop, 0.0)
+            v_ep = equilibrium_speed(law, 1.0 / rho - l_ep, rec.ep_kp, e, 0)
+            v_or = o * v_ep if sp.data_driven else max(v_ep + o - vf_ep, 0.0)
+            efd_accumulate(v_pred, v, min_speed, row_err, ERR.pred_sq)
+            efd_accumulate(v1, v, min_speed, row_err, ERR.fd1_sq)
+            efd_accumulate(v_or, v, min_speed, row_err, ERR.oracle_sq)
+    if record:
+        for j in range(row_err.size):
+            err[e, j] += row_err[j]
     if n > 0:
         mv = sv / n
         mo = so / n
-        row_stats[e, 0] = np.sqrt(max(sv2 / n - mv * mv, 0.0))
-        row_stats[e, 1] = np.sqrt(max(so2 / n - mo * mo, 0.0))
-        row_stats[e, 3] = np.sqrt(dev2 / n)
+        row_stats[e, ROW.wave_std_mps] = np.sqrt(max(sv2 / n - mv * mv, 0.0))
+        row_stats[e, ROW.omega_std] = np.sqrt(max(so2 / n - mo * mo, 0.0))
+        row_stats[e, ROW.fd_dev_mps] = np.sqrt(dev2 / n)
     else:
-        row_stats[e, 0] = 0.0
-        row_stats[e, 1] = 0.0
-        row_stats[e, 3] = 0.0
-    row_stats[e, 2] = np.sqrt(row_err[0] / row_err[1]) * 100.0 if row_err[1] > 0 else 0.0
+        row_stats[e, ROW.wave_std_mps] = 0.0
+        row_stats[e, ROW.omega_std] = 0.0
+        row_stats[e, ROW.fd_dev_mps] = 0.0
+    for col, s in ((ROW.recon_pct, ERR.pred_sq), (ROW.recon_1d_pct, ERR.fd1_sq), (ROW.recon_oracle_pct, ERR.oracle_sq)):
+        row_stats[e, col] = np.sqrt(row_err[s] / row_err[s + 1]) * 100.0 if row_err[s + 1] > 0 else 0.0
     if not record:
         return
-    rec.ep_rows[e, 0] += 1.0
-    rec.ep_rows[e, 1] += row_stats[e, 1]
+    rec.ep_rows[e, EP_ROW.rows] += 1.0
+    rec.ep_rows[e, EP_ROW.omega_std_sum] += row_stats[e, ROW.omega_std]
     r = rec.hist_rows[e]
     if r < rows_max:
         for i in range(n_x):
@@ -309,9 +458,8 @@ def finish_row_env(e, rec, record, analytic_err, sp):  # pragma: no cover - comp
 
 @njit(cache=True)
 def clear_row_env(e, rec, use_feat):  # pragma: no cover - compiled
-    """Zero env ``e``'s accumulators: its next row starts."""
-    rec.tot_t[e, :] = 0.0
-    rec.tot_x[e, :] = 0.0
+    """Zero env ``e``'s per-vehicle cell sums and feature sums: its next row starts (after a
+    completed row has been finished; :func:`complete_row_env` already consumed the cell sums)."""
     rec.veh_t[e, :, :] = 0.0
     rec.veh_x[e, :, :] = 0.0
     if use_feat:
@@ -343,26 +491,33 @@ def row_features(rec: ReconArrays, ids, rho=None):
 
 
 @njit(cache=True)
-def _stream_all(
-    pos_prev, pos, speed, accel, accel_prev, ring_length, rec, sp, s0, inv_tg, vf, length, steps_per_row
-):  # pragma: no cover - compiled
+def _stream_all(pos_prev, pos, speed, accel, ring_length, rec, sp, kp, length, controlled, steps_per_row):
+    # pragma: no cover - compiled
     ids = np.arange(pos.shape[0])
     live = np.ones(pos.shape[0], dtype=np.bool_)
-    stream_block(ids, 0, ids.size, live, pos_prev, pos, speed, accel, accel_prev, ring_length, rec, sp)
+    stream_block(ids, 0, ids.size, live, pos_prev, pos, speed, accel, ring_length, rec, sp)
     for e in range(pos.shape[0]):
         if rec.step_in_row[e] >= steps_per_row:
-            complete_row_env(e, rec, ring_length, s0, inv_tg, vf, length, sp)
-            finish_row_env(e, rec, True, True, sp)
+            complete_row_env(e, rec, pos, ring_length, kp, length, controlled, sp)
+            finish_row_env(e, rec, True, sp)
             clear_row_env(e, rec, sp.use_feat)
+
+
+@njit(cache=True)
+def start_streams(ids, rec, pos, accel, ring_length, sp):  # pragma: no cover - compiled
+    """:func:`start_stream_env` for every env of ``ids``."""
+    for e in ids:
+        start_stream_env(e, rec, pos, accel, ring_length, sp)
 
 
 class StreamingRecon:
     """The streaming reconstruction on its own, for any batch of ring trajectories (tests, tools).
 
     ``StreamingRecon(ring_length_m (E,), params, dx_m=, cell_dt_s=, dt_s=, rows_max=)`` then
-    ``push(pos_prev, pos, speed, accel, accel_prev)`` once per step; completed rows are in
-    :attr:`rec` (``hist``, ``row_*``). Oracle omega from ``params`` (an (E, N) OVMParams) and
-    ``omega_L`` (E, N)."""
+    ``push(pos_prev, pos, speed, accel, accel_prev)`` once per step (rows start at the first
+    push's ``pos_prev``); completed rows are in :attr:`rec` (``hist``, ``row_*``). Oracle omega
+    from ``params`` (an (E, N) parameter object of any law, also the population of ``pop_fd``)
+    and ``omega_L`` (E, N)."""
 
     def __init__(
         self,
@@ -378,30 +533,47 @@ class StreamingRecon:
     ):
         ring = np.asarray(ring_length_m, dtype=np.float64).reshape(-1)
         E, N = params.shape
+        law = law_of_params(params)
         self.ring = ring
         self.steps_per_row = int(round(cell_dt_s / dt_s))
         n_x = int(np.ceil(ring.max() / dx_m - 1e-9))
         self.rec = new_recon_arrays(E, N, n_x, rows_max, features)
         self.rec.n_cells[:] = np.ceil(ring / dx_m - 1e-9).astype(np.int64)
         self.rec.w_l[:] = np.exp(-np.broadcast_to(omega_L, (E, N)))
-        self.rec.pop[:] = np.column_stack(
-            [params.s0_m.mean(1), params.time_gap_s.mean(1), params.v_free_mps.mean(1), params.length_m.mean(1)]
+        mean = {f: getattr(params, f).mean(axis=1, keepdims=True) for f in law.fields}
+        self.rec.ep_kp[:] = kernel_params(law.make_params(mean, params.length_m.mean(axis=1, keepdims=True)))
+        self.rec.ep_length_m[:] = params.length_m.mean(axis=1)
+        rho_max = 1.0 / float(params.length_m.min())
+        self.rec.pop_fd[:] = population_fd(_flat(params), rho_max, self.rec.pop_fd.size)
+        self.sp = ReconSpec(
+            float(dx_m), float(cell_dt_s), float(dt_s), bool(features), True, False, 0.5, law.code, rho_max
         )
-        self.sp = ReconSpec(float(dx_m), float(cell_dt_s), float(dt_s), bool(features), True, False, 0.5)
-        c = np.ascontiguousarray
-        self._p = (c(params.s0_m), c(1.0 / params.time_gap_s), c(params.v_free_mps), c(params.length_m))
+        self._kp = kernel_params(params)
+        self._length = np.asfortranarray(params.length_m)
+        self._controlled = np.zeros((E, N), dtype=np.bool_, order="F")
+        self._started = False
 
     def push(self, pos_prev, pos, speed, accel, accel_prev) -> None:
-        c = lambda a: np.ascontiguousarray(a, dtype=np.float64)  # noqa: E731
+        c = lambda a: np.asfortranarray(a, dtype=np.float64)  # noqa: E731
+        if not self._started:
+            start_streams(np.arange(self.ring.size), self.rec, c(pos_prev), c(accel_prev), self.ring, self.sp)
+            self._started = True
         _stream_all(
             c(pos_prev),
             c(pos),
             c(speed),
             c(accel),
-            c(accel_prev),
             self.ring,
             self.rec,
             self.sp,
-            *self._p,
+            self._kp,
+            self._length,
+            self._controlled,
             self.steps_per_row,
         )
+
+
+def _flat(params):
+    """The drivers of all envs of an (E, N) parameter object as one 1-D population sample."""
+    law = law_of_params(params)
+    return law.make_params({f: getattr(params, f).ravel() for f in law.fields}, params.length_m.ravel())

@@ -3,7 +3,8 @@ gsom_env.envs.reward, gsom_env.envs.observe and gsom_env.envs.actions)."""
 
 import numpy as np
 
-from gsom_env.envs.config import REWARD_TERMS
+from gsom_env.envs.reward import REWARD_TERMS
+from gsom_env.recon.streaming import ROW
 
 
 def reward_terms_reference(core):
@@ -11,26 +12,27 @@ def reward_terms_reference(core):
     n = core.N
     sp = core.spec
     r, av, rec = core.ring, core.av, core.recon
-    mean_speed = rec.step_distance / (n * core.dt)
+    mean_speed = r.step_distance_m / (n * core.dt)
     out = np.zeros((core.E, len(REWARD_TERMS)))
     for e in range(core.E):
         avs = [(q, j) for q, j in enumerate(av.av_idx[e]) if j >= 0]
         pen = np.mean([(r.accel_mps2[e, j] / sp.max_decel) ** 2 for _, j in avs]) if avs else 0.0
         fs = np.mean([abs(av.commanded[e, q] - av.ext_accel[e, j]) / sp.max_decel for q, j in avs]) if avs else 0.0
+        fs = fs if sp.external else 0.0
         act2 = np.mean([abs(np.clip(av.actions[e, q], -1, 1)) for q, _ in avs]) if avs else 0.0
         target = np.full(n, core.episode.v_eq[e])
         uni = max(np.linalg.norm(target) - np.linalg.norm(r.speed_mps[e] - target), 0) / np.linalg.norm(target)
         vn = core.episode.v_eq[e] if sp.norm_by_equilibrium and core.episode.v_eq[e] > 0 else sp.v_scale
         out[e] = [
             mean_speed[e] / vn,
-            -rec.row_stats[e, 0] / vn,
-            -rec.row_stats[e, 1] / sp.om_scale,
+            -rec.row_stats[e, ROW.wave_std_mps] / vn,
+            -rec.row_stats[e, ROW.omega_std] / sp.om_scale,
             -pen,
             -float(core.terminated[e]),
             uni,
             -fs,
-            -rec.row_stats[e, 2] / 100.0,
-            -rec.row_stats[e, 3] / vn,
+            -rec.row_stats[e, ROW.recon_pct] / 100.0,
+            -rec.row_stats[e, ROW.fd_dev_mps] / vn,
             -r.speed_mps[e].std() / vn,
             -act2,
         ]

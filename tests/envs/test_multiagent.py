@@ -22,7 +22,7 @@ def test_per_agent_reward_is_shared_plus_own_and_placement():
     shared = c.reward[0] - c.terms[0, 3]
     accel = c.vehicle_state(0)["accel_mps2"]
     for i, j in enumerate((3, 14)):
-        own = -c.spec.weights[3] * (accel[j] / c.cfg["max_decel_mps2"]) ** 2
+        own = -c.spec.weights[3] * (accel[j] / c.config.max_decel_mps2) ** 2
         assert rew[f"av_{i}"] == pytest.approx(shared + own)
     assert rew["av_0"] != rew["av_1"]
     with pytest.raises(ValueError, match="distinct vehicle indices"):

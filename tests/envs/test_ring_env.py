@@ -136,6 +136,9 @@ def test_reward_terms_and_observation_match_the_references_and_info_is_complete(
         "fd_scatter",
         "recon_error",
         "recon_error_1d",
+        "recon_error_oracle",
+        "driver_heterogeneity_mps",
+        "omega_pred",
         "rewards",
         "collision",
         "min_gap_m",
@@ -145,7 +148,10 @@ def test_reward_terms_and_observation_match_the_references_and_info_is_complete(
         assert key in info
     k = info["fd_scatter_count"]
     assert k > 0 and (info["fd_scatter"][:k, 0] > 0).all() and (info["fd_scatter"][k:] == 0).all()
-    assert np.isfinite(info["recon_error"]) and info["recon_error"] < info["recon_error_1d"]
+    # identical drivers: the predictive error is V(rho)'s (no heterogeneity, no gain); the oracle
+    # attribute carries the cell's own speeds, so its consistency error is far smaller
+    assert np.isfinite(info["recon_error"]) and info["recon_error"] == pytest.approx(info["recon_error_1d"], rel=0.01)
+    assert info["recon_error_oracle"] < 0.5 * info["recon_error_1d"] and info["driver_heterogeneity_mps"] == 0.0
 
 
 def test_collision_terminates_with_info():
