@@ -2,7 +2,10 @@
 
 All episodes of a task (every ring length x every seed) run in one batched core: env j is seeded
 with its own protocol seed (the episode a single env reset with that seed runs) and reset to its
-ring length; the policy is called once per step on the whole batch. A policy's own interface keys
+ring length; the policy is called once per step on the whole batch. A Python controller runs in
+its own process that sees only the observations (:mod:`agents.isolation`), and its episodes run
+in a batch order drawn from OS entropy for each evaluation. ``evaluate`` takes the development
+seeds unless asked for the test seeds. A policy's own interface keys
 come from its folder (:func:`agents.policies.policy_interface`); ``config`` overrides anything,
 those keys included; the protocol's forced keys (the failsafe) override everything.
 """
@@ -17,9 +20,10 @@ import numpy as np
 from gsom_env.envs.config import make_env_config
 from gsom_env.envs.core import RingCore
 from gsom_env.envs.metrics import fuel_rate_mlps
+from gsom_env.errors import GsomError
 
 from .policies import load_policy, policy_budget, policy_interface
-from .protocol import FORCED_CONFIG, LENGTHS, METRICS, PROTOCOL_VERSION, TEST_SEEDS, aggregate, episode_score
+from .protocol import DEV_SEEDS, FORCED_CONFIG, LENGTHS, METRICS, PROTOCOL_VERSION, TEST_SEEDS, aggregate, episode_score
 
 __all__ = [
     "evaluate",
@@ -97,8 +101,17 @@ def run_episodes(
     allow_task_mismatch: bool = False,
     trust_pickle: bool = False,
     policy_obj=None,
+    isolate: bool = True,
+    limits=None,
+    order=None,
 ) -> list[dict]:
-    """One episode per (range kind, ring length, seed) job, all in one batched core."""
+    """One episode per (range kind, ring length, seed) job, all in one batched core.
+
+    A Python controller runs in its own process (``isolate``, :mod:`agents.isolation`, with
+    ``limits``) and its episodes in a batch order drawn from OS entropy; ``order`` (env row j
+    runs ``jobs[order[j]]``) fixes it. The records come back in the order of ``jobs``."""
+    from .isolation import batch_order
+
     lengths = [L for _, L, _ in jobs]
     base = make_env_config(cfg_over, task)
     hi = base.ring_range[1]
@@ -117,7 +130,27 @@ def run_episodes(
             task=task,
             allow_task_mismatch=allow_task_mismatch,
             trust_pickle=trust_pickle,
+            isolate=isolate,
+            limits=limits,
         )
+    try:
+        if order is None:
+            order = batch_order(len(jobs)) if getattr(probe, "isolated", False) else range(len(jobs))
+        order = [int(i) for i in order]
+        if sorted(order) != list(range(len(jobs))):
+            raise GsomError(f"order must be a permutation of range({len(jobs)})")
+        records = _run_batch(probe, [jobs[i] for i in order], cfg, task)
+    finally:
+        if policy_obj is None and hasattr(probe, "close"):
+            probe.close()
+    out: list = [None] * len(jobs)
+    for j, i in enumerate(order):
+        out[i] = records[j]
+    return out
+
+
+def _run_batch(probe, jobs: list[tuple[str, float, int]], cfg, task: str) -> list[dict]:
+    lengths = [L for _, L, _ in jobs]
     overrides = getattr(probe, "env_overrides", {}) or {}
     if overrides:
         cfg = make_env_config({**cfg.as_dict(), **overrides, "task": None}, task)
@@ -157,25 +190,52 @@ def evaluate(
     allow_task_mismatch: bool = False,
     progress: bool = True,
     trust_pickle: bool = False,
+    test_seeds: bool = False,
+    isolate: bool = True,
+    limits=None,
 ) -> dict:
     """Run the protocol; return the JSON-ready result (``episodes``, ``aggregate``, ...).
 
-    ``seeds`` defaults to the first ``episodes`` test seeds; pass ``DEV_SEEDS`` for tuning."""
-    from gsom_env.errors import GsomError
+    ``seeds`` defaults to the first ``episodes`` development seeds (for tuning and model
+    selection); ``test_seeds=True`` takes the first ``episodes`` test seeds instead (report
+    them, never tune on them). ``isolate`` / ``limits``: see :func:`run_episodes`."""
     from gsom_env.validate import integer
 
     if task not in LENGTHS:
         raise GsomError(f"unknown task {task!r}; valid tasks: {', '.join(LENGTHS)}")
     if seeds is None:
-        episodes = integer(episodes, "episodes", lo=1, hi=len(TEST_SEEDS))
-        seeds = TEST_SEEDS[:episodes]
+        pool = TEST_SEEDS if test_seeds else DEV_SEEDS
+        episodes = integer(episodes, "episodes", lo=1, hi=len(pool))
+        seeds = pool[:episodes]
     seeds = [integer(s, "seed", lo=0) for s in seeds]
+    seed_set = next(
+        (
+            n
+            for n, pool in (("test", TEST_SEEDS), ("development", DEV_SEEDS))
+            if list(seeds) == list(pool[: len(seeds)])
+        ),
+        "custom",
+    )
     plan = lengths or LENGTHS[task]
     cfg_over = {**policy_interface(policy, task), **(config or {}), **FORCED_CONFIG}
     jobs = [(kind, float(L), s) for kind, ls in plan.items() for L in ls for s in seeds]
     if progress:
-        print(f"evaluate {policy} on {task}: {len(jobs)} episodes in one batch", flush=True)
-    eps = run_episodes(task, policy, jobs, cfg_over, allow_task_mismatch=allow_task_mismatch, trust_pickle=trust_pickle)
+        print(
+            f"evaluate {policy} on {task}: {len(jobs)} episodes in one batch, {seed_set} seeds "
+            f"{seeds[0]}-{seeds[-1]}"
+            + (" (test seeds: report them, never tune on them)" if seed_set == "test" else ""),
+            flush=True,
+        )
+    eps = run_episodes(
+        task,
+        policy,
+        jobs,
+        cfg_over,
+        allow_task_mismatch=allow_task_mismatch,
+        trust_pickle=trust_pickle,
+        isolate=isolate,
+        limits=limits,
+    )
     by_length = {
         str(L): aggregate([e for e in eps if e["ring_length_m"] == L])
         for L in dict.fromkeys(float(x) for ls in plan.values() for x in ls)
@@ -190,7 +250,7 @@ def evaluate(
         "policy": policy,
         "config": cfg_over,
         "seeds": list(seeds),
-        "seed_set": "test" if list(seeds) == list(TEST_SEEDS[: len(seeds)]) else "custom",
+        "seed_set": seed_set,
         "ring_lengths": {k: list(v) for k, v in plan.items()},
         "code_version": code_version(),
         "episodes": eps,

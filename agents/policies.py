@@ -5,11 +5,11 @@ optionally ``env_overrides`` (env keys it needs, e.g. ``human`` runs ``av_policy
 The spec given to the CLI or to :func:`load_policy` is one of
 
 - a registered controller name (:data:`agents.controllers.CONTROLLERS`);
-- ``module:callable`` or ``path/to/file.py:callable``: a Python controller. A function is
-  called with one observation (obs_dim,) and returns the action (slots,) (a function that
-  handles a batch (E, obs_dim) -> (E, slots) is called once per step with the whole batch); a
-  class is instantiated (with the env config if its constructor takes an argument) and its
-  ``act(obs)`` (or ``__call__``) is used the same way, ``reset()`` if it has one;
+- ``module:callable`` or ``path/to/file.py:callable``: a Python controller
+  (:mod:`agents.python_policy`: a function ``obs -> action`` or a class with ``act(obs)``).
+  It runs in its own process that sees only observations (:mod:`agents.isolation`), unless
+  the caller asks for ``isolate=False`` (trusted code only: in-process it can reach the
+  engine);
 - a trained policy folder (the safe format of :mod:`agents.policy_io`: from ``gsom-env
   train``, one of its ``checkpoints/step_*`` or its ``best`` folder);
 - an RLlib training output (``gsom-env train --backend rllib``: ``policy_*/rllib_policy.safetensors``,
@@ -23,13 +23,8 @@ their base controller as in training.
 
 from __future__ import annotations
 
-import importlib
-import importlib.util
-import inspect
 import json
-from collections.abc import Callable
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 
@@ -37,6 +32,7 @@ from gsom_env.errors import FileFormatError, GsomError
 
 from .controllers import CONTROLLERS, make_controller
 from .policy_io import LoadedPolicy, is_policy_folder, load_policy_folder
+from .python_policy import PythonPolicy, make_python_policy
 
 __all__ = ["load_policy", "policy_interface", "PythonPolicy", "INTERFACE_KEYS", "policy_kind", "policy_budget"]
 
@@ -126,109 +122,43 @@ def policy_interface(spec: str, task: str | None = None) -> dict:
 
 
 def policy_budget(spec: str) -> dict:
-    """Training budget of a trained policy (env steps, wall time, seeds); zeros for controllers."""
+    """Training budget of a trained policy; zeros for controllers.
+
+    ``decisions``: policy decisions of the training run (SB3's timesteps: one per ring per
+    step() call, or one per AV with ``--multi-agent``); ``simulator_steps``: steps of dt_s the
+    training rings were simulated, decisions / AVs per ring x ``action_repeat`` (a policy with
+    action_repeat 10 trained for 2 M decisions used 20 M simulator steps); ``agents_per_ring``,
+    ``action_repeat``, ``wall_time_s`` and the training ``seeds``."""
     if policy_kind(spec) not in ("trained", "sb3-zip"):
-        return {"env_steps": 0, "wall_time_s": 0.0, "seeds": [], "kind": "no training"}
+        return {
+            "simulator_steps": 0,
+            "decisions": 0,
+            "action_repeat": None,
+            "agents_per_ring": None,
+            "wall_time_s": 0.0,
+            "seeds": [],
+            "kind": "no training",
+        }
     meta = _meta(spec)
-    tc = meta.get("train_config", {})
+    tc = meta.get("train_config", {}) if isinstance(meta.get("train_config"), dict) else {}
+    env = meta.get("env_config", {}) if isinstance(meta.get("env_config"), dict) else {}
     summ = _folder(spec) / "train_summary.json"
-    s = json.loads(summ.read_text()) if summ.exists() else {}
+    try:
+        s = json.loads(summ.read_text()) if summ.exists() else {}
+    except (json.JSONDecodeError, UnicodeDecodeError) as err:
+        raise FileFormatError(f"{summ} is not valid JSON ({err})") from None
+    decisions = int(s.get("timesteps", tc.get("timesteps", 0)) or 0)
+    repeat = int(env.get("action_repeat", tc.get("env_config", {}).get("action_repeat", 1)) or 1)
+    agents = max(int(env.get("num_avs") or 1), 1) if tc.get("multi_agent") else 1
     return {
-        "env_steps": int(s.get("timesteps", tc.get("timesteps", 0)) or 0),
+        "simulator_steps": decisions // agents * repeat,
+        "decisions": decisions,
+        "action_repeat": repeat,
+        "agents_per_ring": agents,
         "wall_time_s": float(s.get("seconds", 0.0) or 0.0),
         "seeds": [tc.get("seed")] if "seed" in tc else [],
         "kind": "trained",
     }
-
-
-class PythonPolicy:
-    """A user's ``obs -> action`` function (or an object's ``act``) as a batched policy."""
-
-    def __init__(self, fn, slots: int, reset=None, name: str = "python policy"):
-        self.fn, self.slots, self._reset, self.name = fn, int(slots), reset, name
-        self.batched: bool | None = None
-
-    @property
-    def stateful(self) -> bool:
-        return self._reset is not None
-
-    def reset(self, mask=None):
-        if self._reset is not None:
-            try:
-                self._reset(mask)
-            except TypeError:
-                self._reset()
-
-    def _check(self, a, want):
-        a = np.asarray(a, dtype=np.float64)
-        if a.size == int(np.prod(want)):
-            return a.reshape(want)
-        raise GsomError(f"{self.name} returned an action of shape {a.shape}; expected {want}")
-
-    def __call__(self, obs):
-        o = np.asarray(obs, dtype=np.float32)
-        single = o.ndim == 1
-        o = np.atleast_2d(o)
-        n = o.shape[0]
-        if self.batched is None:
-            try:
-                out = np.asarray(self.fn(o), dtype=np.float64)
-                self.batched = out.shape in ((n, self.slots),) + (((n,),) if self.slots == 1 else ())
-            except Exception:  # noqa: BLE001 - a function written for one observation
-                self.batched = False
-        if self.batched:
-            act = self._check(self.fn(o), (n, self.slots))
-        else:
-            act = np.stack([self._check(self.fn(row), (self.slots,)) for row in o])
-        return act[0].astype(np.float32) if single else act.astype(np.float32)
-
-
-def _import_callable(spec: str) -> Callable[..., Any]:
-    mod_name, _, attr = spec.rpartition(":")
-    if not mod_name or not attr:
-        raise GsomError(f"policy {spec!r}: write module:callable (e.g. mypkg.controllers:Damper)")
-    try:
-        if mod_name.endswith(".py") or "/" in mod_name:
-            path = Path(mod_name)
-            if not path.exists():
-                raise GsomError(f"policy {spec!r}: no such file {path}")
-            module_spec = importlib.util.spec_from_file_location(path.stem, path)
-            if module_spec is None or module_spec.loader is None:
-                raise GsomError(f"policy {spec!r}: {path} cannot be imported as a Python module")
-            module = importlib.util.module_from_spec(module_spec)
-            module_spec.loader.exec_module(module)
-        else:
-            module = importlib.import_module(mod_name)
-    except GsomError:
-        raise
-    except Exception as err:  # noqa: BLE001 - the user's module failed to import
-        raise GsomError(f"policy {spec!r}: importing {mod_name} failed ({type(err).__name__}: {err})") from None
-    obj = getattr(module, attr, None)
-    if obj is None:
-        raise GsomError(f"policy {spec!r}: {mod_name} has no attribute {attr!r}")
-    if not callable(obj):
-        raise GsomError(f"policy {spec!r}: {attr} is not callable")
-    return obj
-
-
-def _python_policy(spec: str, env_config: dict, slots: int):
-    obj = _import_callable(spec)
-    if inspect.isclass(obj):
-        make: Callable[..., Any] = obj  # the user's class: it takes the env config or nothing
-        try:
-            params = [
-                p
-                for p in inspect.signature(obj).parameters.values()
-                if p.default is p.empty and p.kind in (p.POSITIONAL_ONLY, p.POSITIONAL_OR_KEYWORD)
-            ]
-        except (TypeError, ValueError):
-            params = []
-        inst = make(env_config) if params else make()
-        fn = getattr(inst, "act", None) or inst
-        if not callable(fn):
-            raise GsomError(f"policy {spec!r}: the class needs an act(obs) method")
-        return PythonPolicy(fn, slots, getattr(inst, "reset", None), spec)
-    return PythonPolicy(obj, slots, None, spec)
 
 
 def _sb3_zip(spec: str, slots: int, trust_pickle: bool) -> LoadedPolicy:
@@ -251,13 +181,23 @@ def load_policy(
     task: str | None = None,
     allow_task_mismatch: bool = False,
     trust_pickle: bool = False,
+    isolate: bool = True,
+    limits=None,
 ):
-    """The policy named by ``spec`` (module doc), checked against the env's spaces."""
+    """The policy named by ``spec`` (module doc), checked against the env's spaces.
+
+    A Python controller runs isolated (:class:`agents.isolation.IsolatedPolicy`, ``limits``
+    its :class:`~agents.isolation.TimeLimits`; close it with ``.close()``) unless ``isolate`` is
+    False."""
     kind = policy_kind(spec)
     if kind == "controller":
         return make_controller(spec, env_config, obs_dim=obs_dim, slots=slots)
     if kind == "python":
-        return _python_policy(spec, env_config, slots)
+        if isolate:
+            from .isolation import IsolatedPolicy
+
+            return IsolatedPolicy(spec, env_config, obs_dim, slots, limits=limits)
+        return make_python_policy(spec, env_config, slots)
     if kind == "rllib":
         from .rllib_train import RLlibPolicy
 
