@@ -300,6 +300,14 @@ def load_policy_folder(folder, *, slots: int | None = None, multi_agent: bool | 
         )
     policy = build_policy(block, where)
     arrays, _ = load_tensors(folder / "policy.safetensors", formats=(POLICY_FORMAT,), what="policy weights")
+    bad = {k: int(np.size(v) - np.isfinite(v).sum()) for k, v in arrays.items() if not np.all(np.isfinite(v))}
+    if bad:
+        k = next(iter(bad))
+        raise FileFormatError(
+            f"{where}: policy.safetensors holds non-finite weights ({bad[k]} NaN/inf values in {k!r}"
+            + (f" and {len(bad) - 1} more tensors" if len(bad) > 1 else "")
+            + "): a policy that diverged; use an earlier checkpoint or train again"
+        )
     try:
         policy.load_state_dict({k: torch.as_tensor(v) for k, v in arrays.items()})
     except (RuntimeError, TypeError, ValueError) as err:
@@ -347,6 +355,13 @@ def load_optimizer(path, optimizer) -> dict:
     import torch
 
     arrays, meta = load_tensors(path, formats=("gsom_env.optimizer/1",), what="optimizer state")
+    bad = [k for k, v in arrays.items() if not np.all(np.isfinite(v))]
+    if bad:
+        raise FileFormatError(
+            f"optimizer state {path} holds non-finite values (in {bad[0]!r}"
+            + (f" and {len(bad) - 1} more tensors" if len(bad) > 1 else "")
+            + "): resume from an earlier checkpoint"
+        )
     state: dict = {}
     for k, v in arrays.items():
         _, pid, name = k.split(".", 2)

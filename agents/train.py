@@ -11,7 +11,10 @@ seeded from the development range (``OUT/eval``; its best model in ``OUT/best``,
 a progress bar, the learning curve (``OUT/learning_curve.png``) and the full config in
 ``OUT/config.json`` (arguments, env config, package versions, the command line). Every policy
 folder is the safe format of :mod:`agents.policy_io` (no pickles). ``--resume`` continues from
-the latest checkpoint (weights, optimizer, normalisation, step count) up to ``--timesteps``.
+the latest checkpoint (weights, optimizer, normalisation, step count) up to ``--timesteps``; the
+checkpoint is loaded and checked (finite weights, optimizer state and normalisation, the run's
+architecture) before anything is written, so a failed resume leaves the run folder as it was,
+and the run's own files (``config.json``, the policy) are rewritten only by the final save.
 
 ``--multi-agent``: shared-policy training for rings with several AVs: every AV of every ring is
 one entry of the batch (``gsom_env.envs.multiagent.SharedPolicyVecEnv``): one policy, all AVs.
@@ -233,6 +236,7 @@ def train(
     from stable_baselines3.common.vec_env import VecMonitor, VecNormalize
 
     from gsom_env.envs.config import make_config
+    from gsom_env.errors import GsomError
     from gsom_env.fileio import write_json_atomic
 
     from .policy_io import load_optimizer, load_policy_folder
@@ -288,11 +292,20 @@ def train(
             verbose=0,
         )
     remaining = cfg.timesteps
-    if latest is not None:
-        loaded = load_policy_folder(latest)
-        model.policy.load_state_dict(loaded.policy.state_dict())
-        extra = load_optimizer(latest / "optimizer.safetensors", model.policy.optimizer)
-        model.num_timesteps = int(extra["num_timesteps"])
+    if latest is not None:  # load and check everything before any file of the run is written
+        loaded = load_policy_folder(latest)  # refuses non-finite weights
+        try:
+            model.policy.load_state_dict(loaded.policy.state_dict())
+        except (RuntimeError, ValueError) as err:
+            raise GsomError(
+                f"checkpoint {latest} does not fit this run's network ({str(err).splitlines()[0]}); resume with the "
+                "settings the run was started with"
+            ) from None
+        extra = load_optimizer(latest / "optimizer.safetensors", model.policy.optimizer)  # refuses non-finite state
+        steps = extra.get("num_timesteps")
+        if not isinstance(steps, int) or steps < 0:
+            raise GsomError(f"checkpoint {latest}: optimizer.safetensors has no valid num_timesteps ({steps!r})")
+        model.num_timesteps = steps
         model._n_updates = int(extra.get("n_updates", 0))
         if loaded.norm is not None:
             loaded.norm.to_vecnormalize(venv)
@@ -324,7 +337,10 @@ def train(
             ),
         ]
     )
-    write_json_atomic(out / "config.json", json.loads(json.dumps(meta, default=str)))
+    if latest is None and not (out / "policy.safetensors").exists():
+        # a new run shows its config at once; a resumed run (or a folder holding a policy) keeps its files
+        # until the final save below rewrites them together, so a failed resume leaves the run as it was
+        write_json_atomic(out / "config.json", json.loads(json.dumps(meta, default=str)))
     t0 = time.perf_counter()
     model.learn(
         total_timesteps=remaining,
