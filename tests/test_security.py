@@ -178,3 +178,23 @@ def test_the_opt_in_loads_a_legacy_file_and_says_so(tmp_path, capsys):
     np.testing.assert_allclose(loaded(np.array([0.05])), fd(np.array([0.05])))
     assert main(["convert", str(legacy), "--trust-pickle"]) == 0
     np.testing.assert_allclose(fdm.load(tmp_path / "old.safetensors")(np.array([0.05])), fd(np.array([0.05])))
+
+
+def test_a_registry_entry_that_is_python_code_runs_nothing_without_trust_code(tmp_path, capsys, monkeypatch):
+    """A policies.json entry "helper.py:act" is never imported without --trust-code; it becomes an
+    entry naming the opt-in. (With it, it runs isolated: tests/agents/test_isolation.py.)"""
+    import agents.evaluate as ev
+    import agents.protocol as P
+
+    monkeypatch.setenv("GSOM_ENV_CACHE_KEY", str(tmp_path / "cache.key"))
+    monkeypatch.setattr(P, "LENGTHS", {"sugiyama22": {"in_range": (245.0,), "out_of_range": ()}})  # a short board
+    monkeypatch.setattr(ev, "FORCED_CONFIG", {**ev.FORCED_CONFIG, "control_steps": 50, "warmup_s": 5.0})
+    marker = tmp_path / "PWNED"
+    (tmp_path / "helper.py").write_text(f"open({str(marker)!r}, 'w').close()\n\ndef act(obs):\n    return [0.0]\n")
+    reg = tmp_path / "policies.json"
+    reg.write_text(json.dumps([{"name": "helper", "path": "helper.py:act", "task": "sugiyama22"}]))
+    monkeypatch.chdir(tmp_path)
+    assert main(["leaderboard", "--out", "lb", "--registry", str(reg), "--tasks", "sugiyama22", "--episodes", "1"]) == 0
+    helper = next(e for e in json.loads((tmp_path / "lb" / "leaderboard.json").read_text()) if e["name"] == "helper")
+    assert "--trust-code" in helper["error"] and "metrics" not in helper
+    assert not marker.exists()

@@ -5,10 +5,11 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 from pathlib import Path
 
 from . import command
-from ._common import guard, json_object, positive_int
+from ._common import guard, json_object, positive_float, positive_int
 
 
 def _tasks():
@@ -92,23 +93,62 @@ def _train(a: argparse.Namespace) -> int:
 
 
 # ------------------------------------------------------------------------------------------ evaluate
+def _limit_flags(p: argparse.ArgumentParser) -> None:
+    from agents.isolation import DEFAULT_LIMITS as d
+
+    g = p.add_argument_group("limits on a Python controller (it runs in its own process; docs/protocol.md)")
+    g.add_argument(
+        "--step-timeout-s", type=positive_float, default=d.step_s, help=f"one call on the batch (default {d.step_s:g})"
+    )
+    g.add_argument(
+        "--episode-timeout-s",
+        type=positive_float,
+        default=d.episode_s,
+        help=f"the controller's total time over the evaluation's episodes, which run side by side (default {d.episode_s:g})",
+    )
+    g.add_argument("--load-timeout-s", type=positive_float, default=d.load_s, help=f"loading it (default {d.load_s:g})")
+
+
+def _limits(a: argparse.Namespace):
+    from agents.isolation import TimeLimits
+
+    return TimeLimits(step_s=a.step_timeout_s, episode_s=a.episode_timeout_s, load_s=a.load_timeout_s)
+
+
 def _evaluate_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--task", choices=_tasks(), required=True)
     p.add_argument("--policy", required=True, help="controller name, a trained policy folder, or module:callable")
-    p.add_argument("--episodes", type=_episodes, default=10, help="test seeds per ring length (<= 10)")
-    p.add_argument("--dev-seeds", action="store_true", help="use the public development seeds instead (for tuning)")
+    p.add_argument(
+        "--episodes",
+        type=positive_int,
+        default=10,
+        help="seeds per ring length (<= 100 development seeds, <= 10 test seeds)",
+    )
+    seeds = p.add_mutually_exclusive_group()
+    seeds.add_argument(
+        "--test-seeds",
+        action="store_true",
+        help="evaluate on the protocol's test seeds 1000-1009 (report them; never tune or select on them)",
+    )
+    seeds.add_argument(
+        "--dev-seeds",
+        action="store_true",
+        help="the public development seeds 100-199 (the default; for tuning and model selection)",
+    )
     p.add_argument(
         "--json", type=Path, default=None, dest="json_out", help="write the full result (every episode) here"
     )
     p.add_argument("--config", type=json_object, default={}, help="env config overrides as JSON")
     p.add_argument("--allow-task-mismatch", action="store_true")
     p.add_argument("--trust-pickle", action="store_true", help="allow a pickled policy (SB3 model.zip from elsewhere)")
+    _limit_flags(p)
 
 
 def _per_length_table(res: dict) -> str:
     """Per ring length: mean speed, speed std (mean ± 95 % interval), uniform-flow speed, collision rate."""
     rows = [
-        f"{res['policy']} on {res['task']} ({res['protocol_version']}, seeds {res['seeds'][0]}-{res['seeds'][-1]})",
+        f"{res['policy']} on {res['task']} ({res['protocol_version']}, {res['seed_set']} seeds "
+        f"{res['seeds'][0]}-{res['seeds'][-1]})",
         "| ring (m) | range | mean speed (m/s) | speed std (m/s) | uniform-flow speed (m/s) | collision rate |",
         "|---|---|---|---|---|---|",
     ]
@@ -125,13 +165,25 @@ def _per_length_table(res: dict) -> str:
 @command("evaluate", "the fixed evaluation protocol for one policy on one task", _evaluate_args)
 def _evaluate(a: argparse.Namespace) -> int:
     from agents.evaluate import evaluate
+    from agents.protocol import DEV_SEEDS, TEST_SEEDS
 
+    from ..errors import GsomError
     from ..fileio import write_json_atomic
 
     if a.json_out is not None:
         guard([a.json_out], [a.policy if Path(a.policy).exists() else None])
-    from agents.protocol import DEV_SEEDS
-
+    pool, which = (TEST_SEEDS, "test") if a.test_seeds else (DEV_SEEDS, "development")
+    if a.episodes > len(pool):
+        raise GsomError(f"--episodes {a.episodes}: there are {len(pool)} {which} seeds")
+    print(
+        f"seeds: {which} {pool[0]}-{pool[a.episodes - 1]}"
+        + (
+            " (the protocol's test seeds: report them, never tune or select on them)"
+            if a.test_seeds
+            else " (public development seeds, for tuning; --test-seeds for the protocol's test seeds)"
+        ),
+        file=sys.stderr,
+    )
     res = evaluate(
         a.task,
         a.policy,
@@ -139,7 +191,8 @@ def _evaluate(a: argparse.Namespace) -> int:
         config=a.config,
         allow_task_mismatch=a.allow_task_mismatch,
         trust_pickle=a.trust_pickle,
-        seeds=DEV_SEEDS[: a.episodes] if a.dev_seeds else None,
+        seeds=pool[: a.episodes],
+        limits=_limits(a),
     )
     if a.json_out is not None:
         write_json_atomic(a.json_out, res)
@@ -170,18 +223,39 @@ def _episodes(text: str) -> int:
 def _leaderboard_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", type=Path, required=True, help="folder for leaderboard.md / .json (e.g. results/)")
     p.add_argument("--registry", type=Path, default=Path("results/policies.json"), help="trained policies")
-    p.add_argument("--episodes", type=_episodes, default=10, help="test seeds per ring length (<= 10)")
+    p.add_argument(
+        "--episodes",
+        type=_episodes,
+        default=None,
+        help="test seeds per ring length (default and ranked: the protocol's 10; fewer make unranked previews)",
+    )
     p.add_argument("--tasks", nargs="+", default=None, choices=_tasks())
     p.add_argument("--backend", choices=["local", "ray"], default="local")
     p.add_argument("--address", default=None, help="Ray cluster address (--backend ray; default: a local Ray)")
     p.add_argument("--force", action="store_true", help="replace an existing leaderboard in --out")
+    p.add_argument(
+        "--trust-code",
+        action="store_true",
+        help="run registry entries that are Python code (module:callable, file.py:callable), in an isolated "
+        "process; without it they are listed as not evaluable",
+    )
+    p.add_argument(
+        "--fresh-seeds",
+        type=positive_int,
+        default=0,
+        metavar="K",
+        help="also evaluate every entry on K seeds drawn from OS entropy (recorded) and flag entries whose "
+        "fresh-seed score falls outside their test interval",
+    )
+    _limit_flags(p)
 
 
 @command("leaderboard", "evaluate every baseline and registered policy on every task preset", _leaderboard_args)
 def _leaderboard(a: argparse.Namespace) -> int:
-    from agents.leaderboard import run_leaderboard
+    from agents.leaderboard import load_registry, run_leaderboard
 
     guard([a.out / "leaderboard.json", a.out / "leaderboard.md"], [a.registry])
+    load_registry(a.registry)  # a bad registry (names, tasks) is refused before anything runs
     entries = run_leaderboard(
         a.out,
         registry=a.registry,
@@ -190,8 +264,22 @@ def _leaderboard(a: argparse.Namespace) -> int:
         backend=a.backend,
         force=a.force,
         address=a.address,
+        trust_code=a.trust_code,
+        fresh_seeds=a.fresh_seeds,
+        limits=_limits(a),
     )
-    print(json.dumps({"entries": len(entries), "out": str(a.out / "leaderboard.md")}))
+    summary: dict = {"entries": len(entries), "errors": sum("error" in e for e in entries)}
+    if a.fresh_seeds:
+        flagged = [
+            f"{e['task']}/{e['name']}" for e in entries if (e.get("fresh_seeds") or {}).get("outside_test_interval")
+        ]
+        summary.update(
+            {
+                "fresh_seeds": next((e["fresh_seeds"]["seeds"] for e in entries if e.get("fresh_seeds")), []),
+                "outside_test_interval": flagged,
+            }
+        )
+    print(json.dumps({**summary, "out": str(a.out / "leaderboard.md")}))
     return 0
 
 
@@ -201,28 +289,47 @@ def _submit_args(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--policy",
         required=True,
-        help="a trained policy folder, or module:callable (a Python "
-        "controller: a function obs -> action or a class with act(obs))",
+        help="a trained policy folder, or module:callable / file.py:callable (a Python controller: a function "
+        "obs -> action or a class with act(obs); it runs in its own process that sees only observations)",
     )
-    p.add_argument("--name", required=True, help="the entry's name on the leaderboard")
+    p.add_argument("--name", required=True, help="the entry's name (1-64 of A-Z a-z 0-9 _ . + -)")
     p.add_argument("--out", type=Path, default=Path("results"), help="leaderboard folder")
-    p.add_argument("--episodes", type=_episodes, default=10, help="test seeds per ring length (<= 10)")
+    p.add_argument(
+        "--episodes",
+        type=_episodes,
+        default=None,
+        help="test seeds per ring length (default and ranked: the protocol's 10; fewer make an unranked preview)",
+    )
+    p.add_argument("--replace", action="store_true", help="replace an entry of the same name on this task")
     p.add_argument("--notes", default="", help="one line shown with the entry")
     p.add_argument("--trust-pickle", action="store_true", help="allow a pickled policy (SB3 model.zip)")
+    _limit_flags(p)
 
 
 @command("submit", "evaluate one policy under the protocol and add it to the leaderboard", _submit_args)
 def _submit(a: argparse.Namespace) -> int:
-    from agents.leaderboard import submit
+    from agents.leaderboard import submit, validate_name
 
+    validate_name(a.name)  # before anything is read or written
     guard([a.out / "leaderboard.json", a.out / "leaderboard.md"], [a.policy if Path(a.policy).exists() else None])
-    e = submit(a.task, a.policy, a.name, out_dir=a.out, episodes=a.episodes, trust_pickle=a.trust_pickle, notes=a.notes)
+    e = submit(
+        a.task,
+        a.policy,
+        a.name,
+        out_dir=a.out,
+        episodes=a.episodes,
+        trust_pickle=a.trust_pickle,
+        notes=a.notes,
+        replace=a.replace,
+        limits=_limits(a),
+    )
     print(
         json.dumps(
             {
                 "name": e["name"],
                 "task": e["task"],
                 "rank": e.get("rank"),
+                "preview": e.get("preview", False),
                 "safe": e["safe"],
                 "primary_score": e["primary_score"],
                 "out": str(a.out / "leaderboard.md"),

@@ -47,13 +47,15 @@ def test_followerstopper_and_pi_reduce_waves_against_human():
 
 
 def test_evaluation_json_contract_and_intervals(tmp_path):
+    from agents.protocol import PROTOCOL_VERSION
     from gsom_env.cli import main
 
     out = tmp_path / "eval.json"
-    assert main(["evaluate", "--task", "sugiyama22", "--policy", "acc", "--episodes", "2", "--json", str(out)]) == 0
+    args = ["evaluate", "--task", "sugiyama22", "--policy", "acc", "--episodes", "2", "--json", str(out)]
+    assert main(args + ["--test-seeds"]) == 0
     res = json.loads(out.read_text())
-    assert len(res["episodes"]) == 2 * 5 and res["seeds"] == [1000, 1001]
-    assert res["protocol_version"] == "gsom_env-protocol-v1" and res["safe"] is True
+    assert len(res["episodes"]) == 2 * 5 and res["seeds"] == [1000, 1001] and res["seed_set"] == "test"
+    assert res["protocol_version"] == PROTOCOL_VERSION and res["safe"] is True
     assert res["primary_score"] == pytest.approx(
         np.mean([e["score"] for e in res["episodes"] if e["range"] == "in_range"])
     )
@@ -121,6 +123,43 @@ def test_training_saves_everything_and_resumes(tmp_path):
     )
     assert more["timesteps"] >= 4096 > s["timesteps"]
     assert "step_" in json.loads((run / "config.json").read_text())["resumed_from"]
+
+
+def test_a_failed_resume_leaves_the_run_folder_exactly_as_it_was(tmp_path, capsys):
+    """A checkpoint with NaN weights (or NaN optimizer state) is refused before any file of the run is
+    written: config.json, the final policy and everything else stay byte for byte, and still load."""
+    from agents.policy_io import POLICY_FORMAT, load_policy_folder
+    from agents.train import latest_checkpoint
+    from gsom_env.artifacts import load_tensors, save_tensors
+    from gsom_env.cli import main
+
+    _tiny_ppo(tmp_path, steps=1024)
+    run = tmp_path / "run"
+    ckpt = latest_checkpoint(run / "checkpoints")
+
+    def snapshot():
+        return {str(p.relative_to(run)): p.read_bytes() for p in sorted(run.rglob("*")) if p.is_file()}
+
+    args = ["train", "--task", "sugiyama22", "--timesteps", "4096", "--num-envs", "4", "--out", str(run), "--resume"]
+    args += ["--no-progress", "--config", json.dumps({"obs": "local", "control_steps": 200, "warmup_s": 10.0})]
+    args += ["--train-config", json.dumps({"n_steps": 128, "batch_size": 256, "n_epochs": 2, "eval_envs": 2})]
+    for name, fmt, what in (
+        ("policy.safetensors", POLICY_FORMAT, "non-finite weights"),
+        ("optimizer.safetensors", "gsom_env.optimizer/1", "non-finite values"),
+    ):
+        good = (ckpt / name).read_bytes()
+        arrays, meta = load_tensors(ckpt / name, formats=(fmt,), what=name)
+        key = sorted(k for k, v in arrays.items() if v.dtype.kind == "f")[0]
+        arrays[key] = np.full_like(arrays[key], np.nan)
+        save_tensors(ckpt / name, arrays, meta)
+        before = snapshot()
+        assert main(args) == 2
+        err = capsys.readouterr().err
+        assert what in err and err.count("\n") == 1, err
+        assert snapshot() == before
+        (ckpt / name).write_bytes(good)
+    load_policy_folder(run)  # the run's final policy still loads
+    assert "policy" in json.loads((run / "config.json").read_text())
 
 
 def test_bad_policy_files_give_clear_errors(tmp_path):
@@ -247,7 +286,7 @@ def test_residual_on_pi_zero_residual_is_pi_and_trained_residual_evaluates(tmp_p
         ResidualVecEnv(RingMixedSB3VecEnv(1, config=short), cfg, base="followerstopper")
 
 
-def test_leaderboard_json_and_markdown_contract(tmp_path):
+def test_leaderboard_json_and_markdown_contract(tmp_path, tiny_protocol):
     from agents.leaderboard import run_leaderboard
 
     _tiny_ppo(tmp_path, obs="local", steps=512)
@@ -265,7 +304,7 @@ def test_leaderboard_json_and_markdown_contract(tmp_path):
             ]
         )
     )
-    entries = run_leaderboard(tmp_path / "lb", registry=registry, episodes=1, tasks=["sugiyama22"], progress=False)
+    entries = run_leaderboard(tmp_path / "lb", registry=registry, tasks=["sugiyama22"], progress=False)
     assert {e["name"] for e in entries} == set(CONTROLLERS) | {"tiny_ppo"}
     saved = json.loads((tmp_path / "lb" / "leaderboard.json").read_text())
     for e in saved:
@@ -284,8 +323,9 @@ def test_leaderboard_json_and_markdown_contract(tmp_path):
             "primary_score",
             "rank",
         } <= set(e)
-        assert set(e["metrics"]["mean_speed_mps"]) == {"mean", "ci95"} and e["seeds"]["test"] == [1000]
-        assert e["protocol_version"] == "gsom_env-protocol-v1"
+        assert set(e["metrics"]["mean_speed_mps"]) == {"mean", "ci95"} and e["seeds"]["test"] == [1000, 1001]
+        assert e["protocol_version"] == tiny_protocol.PROTOCOL_VERSION and e["episodes_per_length"] == 2
+        assert e["preview"] is False and isinstance(e["rank"], int)
     ranks = sorted(saved, key=lambda e: e["rank"])
     safe = [e["safe"] for e in ranks]
     assert safe == sorted(safe, reverse=True)  # every safe entry above every unsafe one
@@ -293,14 +333,16 @@ def test_leaderboard_json_and_markdown_contract(tmp_path):
     assert scores == sorted(scores, reverse=True)
     trained = next(e for e in saved if e["name"] == "tiny_ppo")
     assert trained["kind"] == "trained" and trained["config"]["obs"] == "local"
-    assert trained["budget"]["env_steps"] >= 512
+    assert (
+        trained["budget"]["decisions"] >= 512 and trained["budget"]["simulator_steps"] == trained["budget"]["decisions"]
+    )
     md = (tmp_path / "lb" / "leaderboard.md").read_text()
     assert "## sugiyama22" in md and "| tiny_ppo | trained |" in md and "300 m (v_eq" in md
     assert (tmp_path / "lb" / "pareto_sugiyama22.png").stat().st_size > 5000
     from gsom_env.errors import OutputError
 
     with pytest.raises(OutputError, match="--force"):
-        run_leaderboard(tmp_path / "lb", registry=registry, episodes=1, tasks=["sugiyama22"], progress=False)
+        run_leaderboard(tmp_path / "lb", registry=registry, tasks=["sugiyama22"], progress=False)
 
 
 def test_committed_policies_load_and_drive_through_the_protocol():
@@ -354,7 +396,15 @@ def test_evaluate_without_json_prints_the_per_length_table(capsys, tmp_path, mon
 
     monkeypatch.chdir(tmp_path)
     assert main(["evaluate", "--task", "sugiyama22", "--policy", "acc", "--episodes", "1"]) == 0
-    out = capsys.readouterr().out
+    captured = capsys.readouterr()
+    out = captured.out
     assert "| ring (m) | range | mean speed (m/s) |" in out and "| 245 | in_range |" in out
+    # the development seeds by default, and it says so; the test seeds only when asked
+    assert "development seeds 100-100" in out and "seeds: development 100-100" in captured.err
+    assert main(["evaluate", "--task", "sugiyama22", "--policy", "acc", "--episodes", "1", "--test-seeds"]) == 0
+    captured = capsys.readouterr()
+    assert "test seeds 1000-1000" in captured.out and "never tune" in captured.err
+    assert main(["evaluate", "--task", "sugiyama22", "--policy", "acc", "--episodes", "11", "--test-seeds"]) == 2
+    assert "there are 10 test seeds" in capsys.readouterr().err
     assert json.loads(out.strip().splitlines()[-1])["safe"] is True
     assert list(tmp_path.iterdir()) == []  # nothing written without --json

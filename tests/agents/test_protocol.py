@@ -19,7 +19,8 @@ SHORT = {"control_steps": 300}
 @pytest.mark.parametrize("task", list(LENGTHS))
 def test_human_is_the_all_human_ring_and_never_collides(task):
     L = LENGTHS[task]["in_range"][0]
-    res = evaluate(task, "human", episodes=2, lengths={"in_range": (L,)}, config=SHORT, progress=False)
+    res = evaluate(task, "human", episodes=2, lengths={"in_range": (L,)}, config=SHORT, progress=False, test_seeds=True)
+    assert res["seeds"] == [1000, 1001] and res["seed_set"] == "test"
     assert res["safe"] and res["aggregate"]["collision"]["mean"] == 0.0
     hi = make_config({}, task)["ring_length_m"]
     cap = max(L, float(np.max(hi)))
@@ -63,7 +64,7 @@ class Follower:
 '''
 
 
-def test_a_python_controller_is_submitted_with_one_command_and_ranked(tmp_path, monkeypatch, capsys):
+def test_a_python_controller_is_submitted_with_one_command_and_ranked(tmp_path, monkeypatch, capsys, tiny_protocol):
     (tmp_path / "mycontrol.py").write_text(CONTROLLER)
     monkeypatch.syspath_prepend(str(tmp_path))
     out = tmp_path / "board"
@@ -83,8 +84,6 @@ def test_a_python_controller_is_submitted_with_one_command_and_ranked(tmp_path, 
                     name,
                     "--out",
                     str(out),
-                    "--episodes",
-                    "1",
                 ]
             )
             == 0
@@ -95,6 +94,7 @@ def test_a_python_controller_is_submitted_with_one_command_and_ranked(tmp_path, 
     ranks = sorted(e["rank"] for e in names.values() if "rank" in e)
     assert ranks == list(range(1, len(ranks) + 1))
     assert names["slow_down"]["kind"] == "python" and names["slow_down"]["protocol_version"] == PROTOCOL_VERSION
+    assert names["slow_down"]["isolation"]["process"] is True and names["slow_down"]["rank"] is not None
     md = (out / "leaderboard.md").read_text()
     assert "| slow_down | python |" in md and "| follower | python |" in md
     sys.modules.pop("mycontrol", None)
