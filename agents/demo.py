@@ -136,7 +136,12 @@ def run_demo(out_dir="runs/demo", *, episodes: int = 5, progress: bool = True) -
     results, runs = {}, {}
     for name, path in tqdm(list(policies.items()), desc="demo: policies", disable=not progress):
         results[name] = evaluate(
-            "sugiyama22", str(path) if path else name, episodes=episodes, progress=False, lengths=PROTOCOL["sugiyama22"]
+            "sugiyama22",
+            str(path) if path else name,
+            episodes=episodes,
+            progress=False,
+            lengths=PROTOCOL["sugiyama22"],
+            test_seeds=True,  # the report shows the protocol's test seeds (evaluate defaults to the development ones)
         )
         runs[name] = _episode(name, path)
     _figures(runs, out)

@@ -189,6 +189,8 @@ def landlock_abi() -> int:
 def _confine(writable: str) -> int:
     """No new privileges; a Landlock domain allowing writes only under ``writable`` (module doc).
     Returns the Landlock ABI applied (0: none)."""
+    if not sys.platform.startswith("linux"):
+        return 0
     import ctypes
 
     abi = landlock_abi()
@@ -373,6 +375,9 @@ class IsolatedPolicy:
         self._w, self._r = p2c_w, c2p_r
         os.set_blocking(self._w, False)
         os.set_blocking(self._r, False)
+        self._wpoll, self._rpoll = select.poll(), select.poll()
+        self._wpoll.register(self._w, select.POLLOUT)
+        self._rpoll.register(self._r, select.POLLIN)
         self._finalizer = weakref.finalize(self, _cleanup, self._proc, [self._w, self._r], self._tmp)
         init = {
             "spec": spec,
@@ -394,8 +399,7 @@ class IsolatedPolicy:
             left = deadline - time.monotonic()
             if left <= 0:
                 raise _Timeout
-            _, ready, _ = select.select([], [self._w], [], left)
-            if not ready:
+            if not self._wpoll.poll(max(int(left * 1000), 1)):
                 raise _Timeout
             try:
                 view = view[os.write(self._w, view) :]
@@ -410,8 +414,7 @@ class IsolatedPolicy:
             left = deadline - time.monotonic()
             if left <= 0:
                 raise _Timeout
-            ready, _, _ = select.select([self._r], [], [], left)
-            if not ready:
+            if not self._rpoll.poll(max(int(left * 1000), 1)):
                 raise _Timeout
             try:
                 b = os.read(self._r, min(n - got, 1 << 20))
