@@ -28,7 +28,8 @@ as a process outside the parent's domain, neither ptrace it nor open its ``/proc
 with Landlock ABI >= 6 it can neither signal processes outside its domain nor reach abstract
 unix sockets. Reading files stays allowed (a controller may load its own data). Without
 Landlock (another OS, an older kernel) the process boundary remains and the entry records
-``landlock_abi: 0``.
+``landlock_abi: 0``; where the kernel has Landlock and the child cannot apply it, the controller
+is not run (``load_error``), so the recorded ABI is what confined it.
 
 **Limits** (:class:`TimeLimits`, defaults in brackets): loading the controller [60 s], one
 policy call on the batch [2 s], and the controller's total time over the evaluation, the
@@ -253,7 +254,7 @@ def _child_main(rfd: int, wfd: int) -> None:  # pragma: no cover - runs in the c
     """The child: confine, load the controller, answer RSET / ACT_ until QUIT or EOF."""
     from .python_policy import make_python_policy
 
-    _confine(os.environ.get("TMPDIR", tempfile.gettempdir()))
+    applied = _confine(os.environ.get("TMPDIR", tempfile.gettempdir()))
 
     def send(tag: bytes, payload: bytes = b"") -> None:
         _write_blocking(wfd, _HEADER.pack(tag, len(payload)) + payload)
@@ -265,6 +266,12 @@ def _child_main(rfd: int, wfd: int) -> None:  # pragma: no cover - runs in the c
     try:
         tag, payload = recv()
     except EOFError:
+        return
+    available = landlock_abi()
+    if available and applied != available:  # never run a controller less confined than the entry will record
+        send(
+            b"ERR_", f"load_error: the controller process could not confine itself (Landlock ABI {available})".encode()
+        )
         return
     init = json.loads(payload)
     sys.path[:] = [p for p in init["sys_path"] if isinstance(p, str)]

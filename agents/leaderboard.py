@@ -162,6 +162,9 @@ def _target(spec: str, root: Path) -> str:
 
 
 # -------------------------------------------------------------------------------------- evaluating
+_NOT_COPIED = ("episodes", "aggregate", "policy", "task", "protocol_version", "seeds", "seed_set", "code_version")
+
+
 def _evaluate_entry(
     task, name, target, meta, seeds, lengths, root, trust_pickle=False, limits=None, refused=None
 ) -> dict:
@@ -203,24 +206,10 @@ def _evaluate_entry(
     except GsomError as err:
         entry.update({"error": str(err).replace(f"{root}/", ""), "safe": False, "primary_score": None})
         return entry
-    entry.update(
-        {
-            k: res[k]
-            for k in (
-                "safe",
-                "collision_episodes",
-                "primary_score",
-                "generalization_score",
-                "by_length",
-                "ring_lengths",
-                "config",
-                "in_range",
-                "out_of_range",
-            )
-        }
-    )
+    # every key of the evaluation result (new ones, e.g. safety metrics, flow through), but the per-episode
+    # records and the keys the entry already has in its own form
+    entry.update({k: v for k, v in res.items() if k not in _NOT_COPIED})
     entry["metrics"] = res["aggregate"]
-    entry["budget"] = res["budget"]
     return entry
 
 

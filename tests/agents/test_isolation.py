@@ -126,11 +126,16 @@ import inspect
 import numpy as np
 
 
+FOUND = []
+
+
 def _cores():
-    found = [o for o in gc.get_objects() if type(o).__name__ == "RingCore"]
-    for info in inspect.stack():
-        found += [v for v in info.frame.f_locals.values() if type(v).__name__ == "RingCore"]
-    return found
+    """The engines of this process, through gc and the call stack (searched until found, then kept)."""
+    if not FOUND:
+        FOUND.extend(o for o in gc.get_objects() if type(o).__name__ == "RingCore")
+        for info in inspect.stack(context=0):
+            FOUND.extend(v for v in info.frame.f_locals.values() if type(v).__name__ == "RingCore")
+    return FOUND
 
 
 def honest(obs):
