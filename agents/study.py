@@ -1,7 +1,7 @@
 """Heterogeneity studies: AV penetration x driver heterogeneity x controller x ring length.
 
-    run_study(StudySpec(task="hetero", av_shares=(0, 0.25, 0.5), policies=("human", "pi_saturation"),
-                        episodes=10, human_spreads=(0, 1, 2)), "runs/study")
+    run_study(make_spec("hetero", (0, 0.25, 0.5), ("human", "pi_saturation"), 10, human_spreads=(0, 1, 2)),
+              "runs/study")
 
 writes ``study.json``, ``study.md`` and PNGs (:mod:`agents.study_report`); ``gsom-env study`` is
 the command line. The whole design is in docs/studies.md; the rules in short:
@@ -11,7 +11,7 @@ point is ``round(s N)`` of the task's N vehicles, evenly spaced; s = 0 is uncont
 (no AV), the same for every policy, so it runs once and is reported under each (``uncontrolled``).
 The ``human`` policy is uncontrolled traffic at every share: the AV slots drive as themselves,
 i.e. as their drawn human, or as calibrated AVs when an AV population is given. L is a fixed
-ring length, or (default, ``lengths=None``) drawn per episode from the task's range.
+ring length, or drawn per episode from the task's range.
 
 **Human spread h** (heterogeneity): every range [lo, hi] of the human
 :class:`~gsom_env.micro.population.DriverDistribution` (tau, beta, s0, T, V_f and the per-driver
@@ -26,7 +26,8 @@ p' = median + h (p - median). A range that would leave the model's domain (tau, 
 s0, V_f, noise < 0) is refused with the largest valid h.
 ``human_spreads=(None,)`` (default) keeps the task's humans untouched.
 
-**Populations.** ``drivers`` (a ``gsom-env attributes`` table) resamples the humans from its
+**Populations.** ``drivers`` (a ``gsom-env attributes`` table, or the name of a shipped
+population, resolved by :func:`gsom_env.recon.drivers.read_drivers`) resamples the humans from its
 usable rows (status ok) of ``vehicle_type`` HV (all rows when the table has no types);
 ``av_drivers`` gives the AV slots their own calibrated OVM parameters (its AV rows when it has
 typed rows of both kinds, else all usable rows), used while they drive as themselves (the
@@ -34,16 +35,35 @@ warm-up, and the ``human`` policy: e.g. OpenACC ACC-on followers at share s). On
 both (``drivers=T, av_drivers=T``: ACC-off humans, ACC-on AVs). The selected rows travel inside
 the job (not as a path), so a Ray worker on another machine draws from the same population.
 
-**Seeds.** Every point runs the protocol's public development seeds ``DEV_SEEDS[:episodes]``
-(100, 101, ...; the test seeds stay for the leaderboard): episode (point, seed) is the episode a
-single env reset with that seed runs, so points are compared on common random numbers (same
-ring-length draws, same uniform draws behind the drivers), and any batching of the episodes,
-local or on Ray, gives the same numbers. The protocol's failsafe is on (``FORCED_CONFIG``).
+**Ring lengths.** Each listed length is a grid axis and is reported on its own (default: the
+protocol's in-range lengths of the task); ``lengths="drawn"`` draws each episode's length from the
+task's range instead (then every interval includes the length variance).
+
+**Seeds: common random numbers.** Every point runs the same public development seeds
+``DEV_SEEDS[:episodes]`` (100, 101, ...; the test seeds stay for the leaderboard): episode
+(point, seed) is the episode a single env reset with that seed runs. Its ring-length draw, its
+drivers, their initial offsets and their acceleration noise come from the seed's own streams
+(:mod:`gsom_env.envs.seeding`), so they are the same under every policy of the grid cell and only
+the AV controller differs; any batching of the episodes, local or on Ray, gives the same numbers.
+The protocol's failsafe is on (``FORCED_CONFIG``).
+
+**Paired differences** (:func:`paired_differences`): per policy other than the reference
+(``reference``, default the first policy), grid cell (spread, share) and ring length, and per
+metric: d_i = m_i(policy) - m_i(reference) on each seed i where both are finite, ``diff`` = mean
+d_i and ``ci95`` = t_{0.975, n-1} s_d / sqrt(n) (None below two pairs). With ``pool_lengths``
+also ``ring_length_m = "pooled"``: per seed, d averaged over the lengths (equal weights), then the
+same interval over the seeds (the length effect cancels within a seed).
+
+**Target width** (``target_ci95``): the study runs the first ``episodes`` seeds, then
+``batch_episodes`` new seeds per round, until every paired difference of ``target_metric`` has
+ci95 <= the target (``stopping.stopped = "target_reached"``) or ``max_episodes`` seeds have run
+(``"max_episodes"``). The intervals are computed as for a fixed n (stopping on the observed width,
+not on the estimate).
 
 **Execution.** A job is every episode sharing one env config and policy: (policy, spread)
 with all its shares, lengths and seeds, run in ONE batched :class:`RingCore` (the AV count and
-ring length are reset options per env; the policy is called once per step for the batch). The
-local backend runs the jobs one after another; the Ray backend splits each job by share and
+ring length are reset options per env; the policy is called once per step for the batch), once per
+round of seeds. The local backend runs the jobs one after another; the Ray backend splits each job by share and
 maps the pieces over the cluster (:func:`agents.ray_backend.map_jobs`). A collided episode's
 result is taken at its collision and its env replays the same seed (its warm-up is known to be
 feasible) until the batch ends.
@@ -94,6 +114,9 @@ __all__ = [
     "wave_growth",
     "linear_stability",
     "interval",
+    "paired_interval",
+    "paired_differences",
+    "target_status",
     "assemble",
     "run_study",
     "UNCONTROLLED",
@@ -130,6 +153,8 @@ _DEFAULT_REL = {
     "v_free_mps": 5.0 / 20.0,
 }
 WAVE_FLOOR_MPS = 0.01
+FIRST_EPISODES = 5  # the first batch of a --target-ci95 study (and the default --batch-episodes)
+MAX_EPISODES = 50  # the default --max-episodes of a --target-ci95 study
 
 
 # ------------------------------------------------------------------------------------------ spec
@@ -160,12 +185,41 @@ class StudySpec:
     drivers: str | None = None
     av_drivers: str | None = None
     config: dict = field(default_factory=dict)
+    reference: str | None = None  # the policy every paired difference is taken against (make_spec: the first)
+    pool_lengths: bool = False  # also pool the paired differences over the ring lengths
+    target_ci95: float | None = None  # add episodes until every paired ci95 of target_metric is <= this
+    target_metric: str = "score"
+    max_episodes: int | None = None
+    batch_episodes: int | None = None
 
 
 def make_spec(
-    task, av_shares, policies, episodes, *, human_spreads=None, lengths=None, drivers=None, av_drivers=None, config=None
+    task,
+    av_shares,
+    policies,
+    episodes=None,
+    *,
+    human_spreads=None,
+    lengths=None,
+    drivers=None,
+    av_drivers=None,
+    config=None,
+    reference=None,
+    pool_lengths=False,
+    target_ci95=None,
+    target_metric="score",
+    max_episodes=None,
+    batch_episodes=None,
 ) -> StudySpec:
-    """A checked :class:`StudySpec` (every value validated, duplicates refused)."""
+    """A checked :class:`StudySpec` (every value validated, duplicates refused).
+
+    ``lengths``: a list of ring lengths (m); None (default): the protocol's in-range lengths of the
+    task (:data:`agents.protocol.LENGTHS`); ``"drawn"``: each episode draws its length from the
+    task's range. ``episodes``: episodes per point, or with ``target_ci95`` the first batch
+    (default :data:`FIRST_EPISODES`); ``batch_episodes`` (default: the first batch) seeds are added
+    per round until the target or ``max_episodes`` (default :data:`MAX_EPISODES`) is reached.
+    ``drivers`` / ``av_drivers``: a drivers table path or a shipped population name, passed as
+    given to :func:`gsom_env.recon.drivers.read_drivers` (read here, so a bad one fails at once)."""
     from gsom_env.envs.config import TASKS, make_env_config
     from gsom_env.validate import integer, number
 
@@ -184,12 +238,15 @@ def make_spec(
     pols = tuple(str(p).strip() for p in _nonempty(policies, "--policy"))
     for p in pols:
         policy_kind(p)  # a clear error for an unknown policy
-    n = integer(episodes, "--episodes", lo=1, hi=len(DEV_SEEDS))
-    lens = (
-        None
-        if lengths is None
-        else tuple(number(L, "--lengths value", lo=0.0, lo_open=True, hi=1e6) for L in _nonempty(lengths, "--lengths"))
-    )
+    if isinstance(lengths, str):
+        if lengths != "drawn":
+            raise GsomError(f"--lengths {lengths!r}: give ring lengths in m (e.g. 230,260) or 'drawn'")
+        lens = None
+    else:
+        from .protocol import LENGTHS
+
+        raw = LENGTHS[task]["in_range"] if lengths is None else _nonempty(lengths, "--lengths")
+        lens = tuple(number(L, "--lengths value", lo=0.0, lo_open=True, hi=1e6) for L in raw)
     for name, values in (
         ("--av-share", shares),
         ("--human-spread", spreads),
@@ -198,6 +255,31 @@ def make_spec(
     ):
         if len(set(values)) != len(values):
             raise GsomError(f"{name} lists a value twice: {list(values)}")
+    ref = pols[0] if reference is None else str(reference).strip()
+    if ref not in pols:
+        raise GsomError(f"--reference {ref!r} is not one of the study's policies {list(pols)}; add it to --policy")
+    if pool_lengths and lens is None:
+        raise GsomError("--pool-lengths needs fixed --lengths: drawn lengths are pooled by construction")
+    if target_metric not in METRICS:
+        raise GsomError(f"--target-metric {target_metric!r} is not a study metric; valid: {', '.join(METRICS)}")
+    if target_ci95 is None:
+        if episodes is None:
+            raise GsomError("give --episodes N (episodes per grid point) or --target-ci95 W (a target interval width)")
+        for flag, v in (("--max-episodes", max_episodes), ("--batch-episodes", batch_episodes)):
+            if v is not None:
+                raise GsomError(f"{flag} is for --target-ci95 (a fixed --episodes runs exactly that many)")
+        n = integer(episodes, "--episodes", lo=1, hi=len(DEV_SEEDS))
+        cap = batch = None
+    else:
+        target_ci95 = number(target_ci95, "--target-ci95", lo=0.0, lo_open=True, hi=1e12)
+        if len(pols) < 2:
+            raise GsomError(
+                "--target-ci95 needs at least two policies: it is the width of the paired differences against "
+                "--reference"
+            )
+        cap = integer(MAX_EPISODES if max_episodes is None else max_episodes, "--max-episodes", lo=2, hi=len(DEV_SEEDS))
+        n = integer(min(FIRST_EPISODES, cap) if episodes is None else episodes, "--episodes", lo=2, hi=cap)
+        batch = integer(n if batch_episodes is None else batch_episodes, "--batch-episodes", lo=1, hi=len(DEV_SEEDS))
     cfg = dict(config or {})
     clash = sorted(
         set(cfg)
@@ -216,9 +298,9 @@ def make_spec(
                 f"--av-share {s:g} gives no AV among {N} vehicles (round(s N) = 0); use a share of at "
                 f"least {1 / (2 * N):.3f}, or 0 for uncontrolled traffic"
             )
-    for p in (drivers, av_drivers):
-        if p is not None and not Path(p).is_file():
-            raise GsomError(f"drivers table {p} not found; give the drivers.csv written by `gsom-env attributes`")
+    for p, role in ((drivers, "HV"), (av_drivers, "AV")):
+        if p is not None:
+            make_population(str(p), role)  # a path or a shipped name, read now: a bad one fails before any run
     return StudySpec(
         task,
         shares,
@@ -229,6 +311,12 @@ def make_spec(
         None if drivers is None else str(drivers),
         None if av_drivers is None else str(av_drivers),
         cfg,
+        ref,
+        bool(pool_lengths),
+        target_ci95,
+        target_metric,
+        cap,
+        batch,
     )
 
 
@@ -349,15 +437,20 @@ def _runner(policy: str, share: float) -> str:
     return UNCONTROLLED if share == 0 else policy
 
 
-def plan_jobs(spec: StudySpec, *, scatter_episodes: int = 2) -> list[Job]:
-    """One :class:`Job` per (runner, spread) holding all its (share, length, seed) episodes."""
+def plan_jobs(spec: StudySpec, *, seeds=None, scatter_episodes: int = 2) -> list[Job]:
+    """One :class:`Job` per (runner, spread) holding all its (share, length, seed) episodes.
+
+    ``seeds`` (default ``DEV_SEEDS[:spec.episodes]``): the episode seeds of this round; every
+    (runner, spread, share, length) gets all of them (common random numbers). The FD scatter is
+    kept for the seeds among the first ``scatter_episodes`` development seeds."""
     from gsom_env.envs.config import make_env_config
 
     from .policies import policy_interface
 
     base = make_env_config(spec.config, spec.task)
     N = base.num_vehicles
-    seeds = DEV_SEEDS[: spec.episodes]
+    seeds = tuple(int(x) for x in (DEV_SEEDS[: spec.episodes] if seeds is None else seeds))
+    scatter_seeds = tuple(x for x in seeds if x in DEV_SEEDS[:scatter_episodes])
     lengths = spec.lengths or (None,)
     lo_share = min((s for s in spec.av_shares if s > 0), default=0.0)
     hi_share = max(spec.av_shares)
@@ -394,9 +487,7 @@ def plan_jobs(spec: StudySpec, *, scatter_episodes: int = 2) -> list[Job]:
             elif h is not None:
                 over["human_distribution"] = spread_ranges(base_distribution(base), h)
             eps = tuple((s, int(round(s * N)), L, int(seed)) for s in sorted(shares) for L in lengths for seed in seeds)
-            jobs.append(
-                Job(spec.task, runner, h, over, humans, avs, eps, tuple(int(x) for x in seeds[:scatter_episodes]))
-            )
+            jobs.append(Job(spec.task, runner, h, over, humans, avs, eps, scatter_seeds))
     return jobs
 
 
@@ -578,8 +669,10 @@ def interval(values) -> dict:
 
 
 # -------------------------------------------------------------------------------------- assemble
-def assemble(spec: StudySpec, records: list[dict]) -> list[dict]:
-    """The grid points in order (policy, spread, share, length), each with its episodes and intervals."""
+def assemble(spec: StudySpec, records: list[dict], episodes: int | None = None) -> list[dict]:
+    """The grid points in order (policy, spread, share, length), each with its episodes and intervals
+    (``episodes``: the number every point must have, default ``spec.episodes``)."""
+    want = spec.episodes if episodes is None else int(episodes)
     index: dict = {}
     for r in records:
         L = None if r["length_drawn"] else float(r["ring_length_m"])
@@ -593,10 +686,10 @@ def assemble(spec: StudySpec, records: list[dict]) -> list[dict]:
                         index.get((_runner(p, s), h, float(s), None if L is None else float(L)), []),
                         key=lambda r: r["seed"],
                     )
-                    if len(eps) != spec.episodes:
+                    if len(eps) != want:
                         raise GsomError(
                             f"internal: point ({p}, spread {h}, share {s}, length {L}) has {len(eps)} "
-                            f"episodes, expected {spec.episodes}"
+                            f"episodes, expected {want}"
                         )
                     points.append(
                         {
@@ -613,6 +706,148 @@ def assemble(spec: StudySpec, records: list[dict]) -> list[dict]:
     return points
 
 
+# ------------------------------------------------------------------------------ paired differences
+DRAWN, POOLED = "drawn", "pooled"  # the ring_length_m of a paired item over drawn lengths / pooled lengths
+
+
+def _finite(x) -> bool:
+    return x is not None and math.isfinite(x)
+
+
+def paired_interval(diffs) -> dict:
+    """Mean of the paired differences d_i, the 95 % half-width t_{0.975, n-1} s_d / sqrt(n) (None
+    below two pairs: undefined), s_d (ddof 1) and n."""
+    d = np.asarray(diffs, dtype=np.float64)
+    if d.size == 0:
+        return {"diff": None, "ci95": None, "sd": None, "n": 0}
+    if d.size == 1:
+        return {"diff": float(d[0]), "ci95": None, "sd": None, "n": 1}
+    iv = interval(d.tolist())
+    return {"diff": iv["mean"], "ci95": iv["ci95"], "sd": float(d.std(ddof=1)), "n": int(d.size)}
+
+
+def _pairs(ep_p: list, ep_r: list, metric: str) -> dict:
+    """{seed: (value under the policy, value under the reference)} where both are finite."""
+    ref = {e["seed"]: e for e in ep_r}
+    out = {}
+    for e in ep_p:
+        r = ref.get(e["seed"])
+        if r is None:
+            continue
+        if e["ring_length_m"] != r["ring_length_m"]:
+            raise GsomError(
+                f"internal: seed {e['seed']} ran a {e['ring_length_m']} m ring under {e['runner']} but "
+                f"{r['ring_length_m']} m under {r['runner']}: not common random numbers"
+            )
+        if _finite(e.get(metric)) and _finite(r.get(metric)):
+            out[e["seed"]] = (float(e[metric]), float(r[metric]))
+    return out
+
+
+def _item(policy, reference, point, length, metric, pairs: dict) -> dict:
+    vals = np.array(list(pairs.values()), dtype=np.float64).reshape(-1, 2)
+    return {
+        "policy": policy,
+        "reference": reference,
+        "human_spread": point["human_spread"],
+        "av_share": point["av_share"],
+        "num_avs": point["num_avs"],
+        "ring_length_m": length,
+        "metric": metric,
+        **paired_interval(vals[:, 0] - vals[:, 1]),
+        "mean_policy": float(vals[:, 0].mean()) if len(vals) else None,
+        "mean_reference": float(vals[:, 1].mean()) if len(vals) else None,
+        "seeds": sorted(int(k) for k in pairs),
+    }
+
+
+def paired_differences(
+    points: list[dict], reference: str, *, metrics=METRICS, pool_lengths: bool = False, lengths=None
+) -> list[dict]:
+    """Per (policy other than ``reference``, spread, share, length, metric): the mean paired
+    difference d = mean_i (m_i(policy) - m_i(reference)) over the seeds i where both are finite,
+    and its paired t-interval (:func:`paired_interval`). ``ring_length_m`` is the length, ``"drawn"``
+    for drawn lengths. With ``pool_lengths`` one more item per (policy, spread, share, metric),
+    ``ring_length_m = "pooled"``: per seed the difference averaged over the ``lengths`` (equal
+    weights; seeds with a finite pair at every length), then the t-interval over the seeds."""
+    index = {(p["policy"], p["human_spread"], p["av_share"], p["ring_length_m"]): p for p in points}
+    out: list[dict] = []
+    pooled_src: dict[tuple, list] = {}
+    for p in points:
+        if p["policy"] == reference:
+            continue
+        ref = index.get((reference, p["human_spread"], p["av_share"], p["ring_length_m"]))
+        if ref is None:
+            raise GsomError(f"internal: no reference ({reference}) point for {p['policy']} at this grid cell")
+        L = DRAWN if p["ring_length_m"] is None else p["ring_length_m"]
+        for m in metrics:
+            pairs = _pairs(p["episodes"], ref["episodes"], m)
+            out.append(_item(p["policy"], reference, p, L, m, pairs))
+            pooled_src.setdefault((p["policy"], p["human_spread"], p["av_share"], m), []).append((p, pairs))
+    if pool_lengths:
+        want = None if lengths is None else len(lengths)
+        for (pol, _, _, m), parts in pooled_src.items():
+            n_len = want or len(parts)
+            common = set.intersection(*(set(pr) for _, pr in parts)) if len(parts) == n_len else set()
+            avg = {
+                s: (
+                    float(np.mean([pr[s][0] for _, pr in parts])),
+                    float(np.mean([pr[s][1] for _, pr in parts])),
+                )
+                for s in sorted(common)
+            }
+            item = _item(pol, reference, parts[0][0], POOLED, m, avg)
+            item["lengths"] = [pt["ring_length_m"] for pt, _ in parts]
+            out.append(item)
+    return out
+
+
+def target_status(paired: list[dict], metric: str, target: float) -> dict:
+    """Whether every paired item of ``metric`` has ci95 <= ``target`` (an undefined ci95, below two
+    pairs, counts as not reached); the widest item."""
+    items = [q for q in paired if q["metric"] == metric]
+    width = lambda q: math.inf if q["ci95"] is None else q["ci95"]
+    worst = max(items, key=width) if items else None
+    return {
+        "reached": bool(items) and all(width(q) <= target for q in items),
+        "worst_ci95": None if worst is None or worst["ci95"] is None else worst["ci95"],
+        "worst": None
+        if worst is None
+        else {k: worst[k] for k in ("policy", "human_spread", "av_share", "ring_length_m", "n")},
+        "items": len(items),
+        "items_above": sum(1 for q in items if width(q) > target),
+    }
+
+
+# ----------------------------------------------------------------------------------------- study
+def _run_round(spec: StudySpec, seeds, backend: str, address, num_cpus, bar) -> tuple:
+    """Every job of the grid on ``seeds``: (records, {(runner, spread, key): FD scatter}, jobs, tasks, code hashes)."""
+    jobs = plan_jobs(spec, seeds=seeds)
+    if backend == "local":
+        results = []
+        for j in jobs:
+            results.append(run_job(j))
+            bar.update(len(j.episodes))
+        units = jobs
+    else:
+        from .ray_backend import map_jobs
+
+        units = [p for j in jobs for p in split_job(j)]
+        results = map_jobs(
+            run_job,
+            [(p,) for p in units],
+            address=address,
+            num_cpus=num_cpus,
+            on_result=lambda i, r: bar.update(len(units[i].episodes)),
+        )
+    scatter: dict = {}
+    for j, r in zip(units, results):
+        for k, pts in r["scatter"].items():
+            scatter[(j.runner, j.spread, k)] = pts
+    records = [rec for r in results for rec in r["records"]]
+    return records, scatter, len(jobs), len(units), {r["code"] for r in results}
+
+
 def run_study(
     spec: StudySpec,
     out_dir,
@@ -623,7 +858,15 @@ def run_study(
     force: bool = False,
     num_cpus: int | None = None,
 ) -> dict:
-    """Run the grid on ``backend`` ('local' or 'ray'); write study.json, study.md and PNGs in ``out_dir``."""
+    """Run the grid on ``backend`` ('local' or 'ray'); write study.json, study.md and PNGs in ``out_dir``.
+
+    A fixed study runs ``DEV_SEEDS[:spec.episodes]``. With ``spec.target_ci95`` it runs rounds:
+    the first ``spec.episodes`` seeds, then ``spec.batch_episodes`` new seeds at a time, until every
+    paired difference of ``spec.target_metric`` has ci95 <= the target (``stopping.stopped =
+    "target_reached"``) or ``spec.max_episodes`` seeds have run (``"max_episodes"``). Episodes are
+    seeded one by one, so the numbers equal those of a fixed study with the final count."""
+    from contextlib import AbstractContextManager, nullcontext
+
     from tqdm.auto import tqdm
 
     from .evaluate import code_version
@@ -635,41 +878,63 @@ def run_study(
     if backend not in ("local", "ray"):
         raise GsomError(f"unknown backend {backend!r}; use 'local' or 'ray'")
     t0 = time.perf_counter()
-    jobs = plan_jobs(spec)
-    total = sum(len(j.episodes) for j in jobs)
-    bar = tqdm(total=total, desc=f"study {spec.task} ({backend})", unit="episode", disable=not progress)
-    if backend == "local":
-        results = []
-        for j in jobs:
-            results.append(run_job(j))
-            bar.update(len(j.episodes))
-        tasks = len(jobs)
-    else:
-        from .ray_backend import map_jobs
+    n_jobs = 0
+    per_seed = sum(len(j.episodes) for j in plan_jobs(spec, seeds=DEV_SEEDS[:1]))
+    bar = tqdm(
+        total=per_seed * spec.episodes, desc=f"study {spec.task} ({backend})", unit="episode", disable=not progress
+    )
+    records: list = []
+    scatter: dict = {}
+    codes: set = set()
+    rounds: list = []
+    tasks = 0
+    done, n = 0, spec.episodes
+    session: AbstractContextManager = nullcontext()
+    if backend == "ray":  # one Ray session for every round
+        from .ray_backend import ray_session
 
-        pieces = [p for j in jobs for p in split_job(j)]
-        results = map_jobs(
-            run_job,
-            [(p,) for p in pieces],
-            address=address,
-            num_cpus=num_cpus,
-            on_result=lambda i, r: bar.update(len(pieces[i].episodes)),
-        )
-        tasks = len(pieces)
+        session = ray_session(address, num_cpus)
+    with session:
+        while True:
+            rec, sc, j, t, c = _run_round(spec, DEV_SEEDS[done:n], backend, address, num_cpus, bar)
+            records += rec
+            scatter.update(sc)
+            codes |= c
+            n_jobs, tasks = max(n_jobs, j), tasks + t
+            done = n
+            points = assemble(spec, records, n)
+            paired = paired_differences(
+                points, spec.reference or spec.policies[0], pool_lengths=spec.pool_lengths, lengths=spec.lengths
+            )
+            if spec.target_ci95 is None:
+                stopping = {"rule": "fixed", "episodes": n}
+                break
+            status = target_status(paired, spec.target_metric, spec.target_ci95)
+            rounds.append({"episodes": n, **status})
+            if status["reached"] or n >= (spec.max_episodes or n):
+                stopping = {
+                    "rule": "target_ci95",
+                    "target_ci95": spec.target_ci95,
+                    "metric": spec.target_metric,
+                    "first_episodes": spec.episodes,
+                    "batch_episodes": spec.batch_episodes,
+                    "max_episodes": spec.max_episodes,
+                    "episodes": n,
+                    "stopped": "target_reached" if status["reached"] else "max_episodes",
+                    "rounds": rounds,
+                }
+                break
+            n = min(n + (spec.batch_episodes or 1), spec.max_episodes or n)
+            bar.total = per_seed * n
+            bar.refresh()
     bar.close()
     here = code_hash()
-    other = sorted({r["code"] for r in results} - {here})
+    other = sorted(codes - {here})
     if other:
         raise GsomError(
             f"the Ray workers run other gsom_env sources (code hash {other[0]}, here {here}): install the "
             "same checkout on every node (docs/studies.md)"
         )
-    records = [rec for r in results for rec in r["records"]]
-    scatter: dict = {}
-    for j, r in zip(jobs if backend == "local" else pieces, results):
-        for k, pts in r["scatter"].items():
-            scatter[(j.runner, j.spread, k)] = pts
-    points = assemble(spec, records)
     result = {
         "study_version": STUDY_VERSION,
         "protocol_version": PROTOCOL_VERSION,
@@ -679,23 +944,32 @@ def run_study(
             "human_spread": list(spec.human_spreads),
             "policies": list(spec.policies),
             "lengths": "drawn" if spec.lengths is None else list(spec.lengths),
-            "episodes": spec.episodes,
+            "episodes": n,
+            "reference": spec.reference or spec.policies[0],
+            "pool_lengths": spec.pool_lengths,
         },
-        "seeds": list(DEV_SEEDS[: spec.episodes]),
-        "seed_rule": "every point runs the protocol's development seeds DEV_SEEDS[:episodes] (common random "
-        "numbers); an episode with seed s is a single env reset with seed s",
+        "seeds": list(DEV_SEEDS[:n]),
+        "seed_rule": "common random numbers: every (policy, human spread, AV share, ring length) runs the same "
+        "development seeds DEV_SEEDS[:episodes]; an episode with seed s is a single env reset with seed s, so "
+        "its drivers, initial state and noise are the same under every policy and only the AV controller differs",
+        "paired_rule": "d_i = metric(policy, seed i) - metric(reference, seed i) over the seeds where both are "
+        "finite; diff = mean d_i, ci95 = t_{0.975, n-1} sd(d) / sqrt(n) (null below 2 pairs); per grid cell and "
+        "ring length ('drawn': lengths drawn per episode); 'pooled': per seed d averaged over the lengths first",
+        "stopping": stopping,
         "populations": {
             "humans": None if spec.drivers is None else make_population(spec.drivers, "HV").describe(),
             "avs": None if spec.av_drivers is None else make_population(spec.av_drivers, "AV").describe(),
         },
         "config": spec.config,
+        "paired": paired,
         "points": points,
         "run": {
             "backend": backend,
             "address": address,
-            "jobs": len(jobs),
+            "jobs": n_jobs,
             "tasks": tasks,
-            "episodes": total,
+            "rounds": len(rounds) or 1,
+            "episodes": len(records),
             "wall_s": round(time.perf_counter() - t0, 2),
             "code_version": code_version(),
             "code_hash": here,

@@ -74,6 +74,9 @@ def test_study_ray_backend_gives_the_local_numbers(ray_local, tmp_path, capsys):
         "human,pi_saturation",
         "--episodes",
         "2",
+        "--lengths",
+        "400,480",
+        "--pool-lengths",
         "--config",
         json.dumps(SHORT),
         "--no-progress",
@@ -81,7 +84,8 @@ def test_study_ray_backend_gives_the_local_numbers(ray_local, tmp_path, capsys):
     assert main(args + ["--out", str(tmp_path / "A")]) == 0
     assert main(args + ["--out", str(tmp_path / "B"), "--backend", "ray"]) == 0
     a, b = _without_run(tmp_path / "A" / "study.json"), _without_run(tmp_path / "B" / "study.json")
-    assert a == b and len(a["points"]) == 2 * 2 * 3
+    assert a == b and len(a["points"]) == 2 * 2 * 3 * 2
+    assert {q["ring_length_m"] for q in a["paired"]} == {400.0, 480.0, "pooled"}
     ra = json.loads((tmp_path / "A" / "study.json").read_text())["run"]
     rb = json.loads((tmp_path / "B" / "study.json").read_text())["run"]
     assert (ra["backend"], rb["backend"]) == ("local", "ray") and rb["tasks"] > ra["jobs"] == ra["tasks"]
@@ -91,8 +95,40 @@ def test_study_ray_backend_gives_the_local_numbers(ray_local, tmp_path, capsys):
             "fd_1_pi_saturation.png",
             "impact_spread_0.png",
             "impact_spread_1.png",
+            "paired_spread_0.png",
+            "paired_spread_1.png",
         ]
         assert (tmp_path / d / "study.md").read_text().count("± ") > 50
+
+
+def test_study_target_width_on_ray_gives_the_local_rounds(ray_local, tmp_path):
+    args = [
+        "study",
+        "--task",
+        "sugiyama22",
+        "--av-share",
+        "0.05",
+        "--policy",
+        "human,pi_saturation",
+        "--lengths",
+        "245",
+        "--target-ci95",
+        "1e-6",
+        "--episodes",
+        "2",
+        "--batch-episodes",
+        "1",
+        "--max-episodes",
+        "3",
+        "--config",
+        json.dumps(SHORT),
+        "--no-progress",
+    ]
+    assert main(args + ["--out", str(tmp_path / "A")]) == 0
+    assert main(args + ["--out", str(tmp_path / "B"), "--backend", "ray"]) == 0
+    a = _without_run(tmp_path / "A" / "study.json")
+    assert a == _without_run(tmp_path / "B" / "study.json")
+    assert a["stopping"]["stopped"] == "max_episodes" and [r["episodes"] for r in a["stopping"]["rounds"]] == [2, 3]
 
 
 def test_study_ray_backend_ships_calibrated_populations_by_content(ray_local, tmp_path):
@@ -114,6 +150,8 @@ def test_study_ray_backend_ships_calibrated_populations_by_content(ray_local, tm
         str(path),
         "--av-drivers",
         str(path),
+        "--lengths",
+        "440",
         "--episodes",
         "2",
         "--config",
@@ -194,6 +232,8 @@ def test_study_on_an_existing_cluster_through_address(tmp_path):
         "pi_saturation",
         "--episodes",
         "2",
+        "--lengths",
+        "drawn",
         "--config",
         json.dumps(SHORT),
         "--no-progress",

@@ -1,10 +1,11 @@
 """``gsom-env study``: heterogeneity sweeps (AV share x human spread x policy x ring length).
 
     gsom-env study --task hetero --av-share 0,0.25,0.5 --human-spread 0,1,2 --policy human,pi_saturation \\
-        --episodes 10 --out runs/study [--backend local|ray] [--address HOST:PORT]
+        --episodes 10 --out runs/study [--reference human] [--pool-lengths] [--backend local|ray]
+    gsom-env study ... --target-ci95 0.02 [--target-metric score] [--max-episodes 50] [--batch-episodes 5]
 
-The rules (grid, spread, populations, seeds, metrics) are in :mod:`agents.study` and
-docs/studies.md.
+The rules (grid, spread, populations, seeds, paired differences, stopping, metrics) are in
+:mod:`agents.study` and docs/studies.md.
 """
 
 from __future__ import annotations
@@ -14,7 +15,7 @@ import json
 from pathlib import Path
 
 from . import command
-from ._common import guard, json_object, positive_int
+from ._common import guard, json_object, positive_float, positive_int
 
 
 def _tasks():
@@ -37,6 +38,18 @@ def _floats(text: str) -> list[float]:
     if not vals or not all(math.isfinite(v) for v in vals):
         raise argparse.ArgumentTypeError(f"{text!r} is not a comma-separated list of finite numbers")
     return vals
+
+
+def _lengths(text: str):
+    """Ring lengths in m (comma-separated), or ``drawn``."""
+    if text.strip() == "drawn":
+        return "drawn"
+    try:
+        return _floats(text)
+    except argparse.ArgumentTypeError:
+        raise argparse.ArgumentTypeError(
+            f"{text!r} is neither 'drawn' nor a comma-separated list of ring lengths in m (e.g. 230,260)"
+        ) from None
 
 
 def _names(text: str) -> list[str]:
@@ -63,16 +76,15 @@ def _study_args(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument(
         "--drivers",
-        type=Path,
         default=None,
-        help="calibrated drivers table (gsom-env attributes): humans resampled from its HV rows",
+        help="calibrated drivers table (a gsom-env attributes CSV, or a shipped population name such as "
+        "ngsim_i80): humans resampled from its HV rows",
     )
     p.add_argument(
         "--av-drivers",
-        type=Path,
         default=None,
-        help="calibrated drivers table for the AV slots' own parameters (its AV rows if it has both "
-        "kinds), used while they drive as themselves: the warm-up and the human policy",
+        help="calibrated drivers table (path or shipped name) for the AV slots' own parameters (its AV rows "
+        "if it has both kinds), used while they drive as themselves: the warm-up and the human policy",
     )
     p.add_argument(
         "--policy",
@@ -81,16 +93,43 @@ def _study_args(p: argparse.ArgumentParser) -> None:
         help="policies, comma-separated: controller names, trained policy folders, module:callable",
     )
     p.add_argument(
-        "--lengths",
-        type=_floats,
+        "--reference",
         default=None,
-        help="ring lengths (m), comma-separated; default: drawn per episode from the task's range",
+        help="the policy the paired differences are taken against (one of --policy; default: the first)",
+    )
+    p.add_argument(
+        "--lengths",
+        type=_lengths,
+        default=None,
+        help="ring lengths (m), comma-separated, each reported on its own; 'drawn': each episode draws its "
+        "length from the task's range; default: the protocol's in-range lengths of the task",
+    )
+    p.add_argument(
+        "--pool-lengths",
+        action="store_true",
+        help="also report the paired differences pooled over the ring lengths (ring_length_m 'pooled')",
     )
     p.add_argument(
         "--episodes",
         type=positive_int,
-        required=True,
-        help="episodes per grid point (development seeds 100, 101, ...; at most 100)",
+        default=None,
+        help="episodes per grid point (development seeds 100, 101, ...; at most 100); with --target-ci95 the "
+        "first batch (default 5)",
+    )
+    p.add_argument(
+        "--target-ci95",
+        type=positive_float,
+        default=None,
+        help="instead of a fixed --episodes: add episodes (new seeds, in batches) until every paired "
+        "difference of --target-metric has a 95 %% half-width <= this, or --max-episodes",
+    )
+    p.add_argument("--target-metric", default="score", help="the metric --target-ci95 is about (default: score)")
+    p.add_argument("--max-episodes", type=positive_int, default=None, help="cap of a --target-ci95 study (default 50)")
+    p.add_argument(
+        "--batch-episodes",
+        type=positive_int,
+        default=None,
+        help="new seeds per round of a --target-ci95 study (default: the first batch)",
     )
     p.add_argument("--out", type=Path, required=True, help="output folder (study.json, study.md, PNGs)")
     p.add_argument(
@@ -124,7 +163,8 @@ def _study(a: argparse.Namespace) -> int:
 
     if a.address and a.backend != "ray":
         raise GsomError("--address is for --backend ray")
-    guard([a.out / "study.json", a.out / "study.md"], [a.drivers, a.av_drivers])
+    tables = [Path(t) for t in (a.drivers, a.av_drivers) if t is not None and Path(t).is_file()]
+    guard([a.out / "study.json", a.out / "study.md"], tables)
     spec = make_spec(
         a.task,
         a.av_share,
@@ -135,6 +175,12 @@ def _study(a: argparse.Namespace) -> int:
         drivers=a.drivers,
         av_drivers=a.av_drivers,
         config=a.config,
+        reference=a.reference,
+        pool_lengths=a.pool_lengths,
+        target_ci95=a.target_ci95,
+        target_metric=a.target_metric,
+        max_episodes=a.max_episodes,
+        batch_episodes=a.batch_episodes,
     )
     res = run_study(
         spec,
@@ -150,7 +196,10 @@ def _study(a: argparse.Namespace) -> int:
         json.dumps(
             {
                 "points": len(res["points"]),
+                "paired": len(res["paired"]),
                 "episodes": run["episodes"],
+                "episodes_per_point": res["grid"]["episodes"],
+                "stopped": res["stopping"].get("stopped", "fixed"),
                 "wall_s": run["wall_s"],
                 "backend": run["backend"],
                 "out": str(a.out / "study.md"),

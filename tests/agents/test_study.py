@@ -11,13 +11,17 @@ from scipy.stats import t as student_t
 
 from agents.protocol import DEV_SEEDS
 from agents.study import (
+    METRICS,
     Job,
+    _reset,
     base_distribution,
     interval,
     linear_stability,
     make_population,
     make_spec,
     materialise,
+    paired_differences,
+    paired_interval,
     plan_jobs,
     run_job,
     run_study,
@@ -25,8 +29,10 @@ from agents.study import (
     select_population,
     split_job,
     spread_ranges,
+    target_status,
     wave_growth,
 )
+from agents.study_report import FIGURE_CAPS, figure_plan, markdown
 from gsom_env.cli import main
 from gsom_env.envs.config import make_env_config
 from gsom_env.envs.core import RingCore
@@ -185,10 +191,12 @@ def test_grid_shape_seeds_and_intervals(small_study):
                     student_t.ppf(0.975, len(vals) - 1) * np.std(vals, ddof=1) / np.sqrt(len(vals))
                 )
     assert res["run"]["jobs"] == 2 * 2 - 0  # (human, h) with both shares and (pi_saturation, h) with share 0.2
-    assert (out / "study.md").read_text().count("| pi_saturation |") == 8
+    assert (out / "study.md").read_text().count("| pi_saturation |") == 8 + 8  # means and paired rows
     for f in (
         "study.json",
         "study.md",
+        "paired_spread_0.png",
+        "paired_spread_1.png",
         "impact_spread_0.png",
         "impact_spread_1.png",
         "fd_0_human.png",
@@ -223,7 +231,7 @@ def test_share_zero_is_one_uncontrolled_run_and_human_is_uncontrolled_at_every_s
 def test_homogeneous_humans_give_a_tighter_fd_than_a_wide_spread(tmp_path, small_study):
     # Appendix C's finding in stop-and-go traffic (sugiyama22 humans, full episodes): identical drivers lie near
     # one q(rho) curve, heterogeneous ones spread; paired on the same seeds, every episode shows it
-    spec = make_spec("sugiyama22", [0], ["human"], 3, human_spreads=[0, 1])
+    spec = make_spec("sugiyama22", [0], ["human"], 3, human_spreads=[0, 1], lengths="drawn")
     hom, wide = run_study(spec, tmp_path, progress=False)["points"]
     assert hom["human_spread"] == 0 and wide["human_spread"] == 1
     for a, b in zip(hom["episodes"], wide["episodes"]):
@@ -243,7 +251,7 @@ def test_homogeneous_humans_give_a_tighter_fd_than_a_wide_spread(tmp_path, small
 
 
 def test_split_pieces_give_the_same_records_as_one_batch():
-    spec = make_spec("hetero", [0.1, 0.3], ["pi_saturation"], 2, human_spreads=[1], config=SHORT)
+    spec = make_spec("hetero", [0.1, 0.3], ["pi_saturation"], 2, human_spreads=[1], lengths="drawn", config=SHORT)
     (job,) = plan_jobs(spec)
     whole = run_job(job)
     pieces = [run_job(p) for p in split_job(job)]
@@ -292,7 +300,9 @@ def test_calibrated_avs_change_uncontrolled_traffic_at_their_share(tmp_path):
     d.to_csv(path, index=False)
     out = tmp_path / "s"
     res = run_study(
-        make_spec("hetero", [0, 0.5], ["human"], 2, drivers=path, av_drivers=path, config=SHORT), out, progress=False
+        make_spec("hetero", [0, 0.5], ["human"], 2, lengths=[440], drivers=path, av_drivers=path, config=SHORT),
+        out,
+        progress=False,
     )
     zero, half = res["points"]
     assert zero["num_avs"] == 0 and half["num_avs"] == 15
@@ -316,6 +326,8 @@ def test_cli_writes_the_study_and_refuses_bad_grids(tmp_path, capsys):
         "followerstopper",
         "--episodes",
         "2",
+        "--lengths",
+        "drawn",
         "--out",
         str(out),
         "--config",
@@ -335,7 +347,14 @@ def test_cli_writes_the_study_and_refuses_bad_grids(tmp_path, capsys):
         (["--av-share", "0.1,0.1"], "lists a value twice"),
         (["--policy", "pi_saturation,nope"], "unknown policy 'nope'"),
         (["--human-spread", "9"], "outside the model's domain"),
-        (["--drivers", str(tmp_path / "missing.csv")], "not found"),
+        (["--drivers", str(tmp_path / "missing.csv")], "does not exist"),
+        (["--reference", "acc"], "--reference 'acc' is not one of the study's policies"),
+        (["--pool-lengths", "", "--lengths", "drawn"], "--pool-lengths needs fixed --lengths"),
+        (["--target-ci95", "0.05"], "--target-ci95 needs at least two policies"),
+        (["--max-episodes", "9"], "--max-episodes is for --target-ci95"),
+        (["--lengths", "long"], "neither 'drawn' nor a comma-separated list of ring lengths"),
+        (["--target-ci95", "0", "--policy", "human,acc"], "--target-ci95"),
+        (["--target-ci95", "0.1", "--policy", "human,acc", "--target-metric", "nope"], "--target-metric 'nope'"),
         (["--address", "127.0.0.1:1"], "--address is for --backend ray"),
         (["--config", '{"num_avs": 3}'], "set by the study's own flags"),
         (["--episodes", "101"], "--episodes"),
@@ -345,8 +364,12 @@ def test_cli_writes_the_study_and_refuses_bad_grids(tmp_path, capsys):
         argv = ["study", "--task", "sugiyama22", "--episodes", "1", "--out", str(tmp_path / "B"), "--no-progress"]
         flags = dict(zip(extra[::2], extra[1::2]))
         for k, v in {**base, **flags}.items():
-            argv += [k, v]
-        assert main(argv) == 2, extra
+            argv += [k] if v == "" else [k, v]
+        try:
+            rc = main(argv)
+        except SystemExit as stop:  # argparse's own refusals
+            rc = stop.code
+        assert rc == 2, extra
         err = capsys.readouterr().err
         assert err.count("\n") == 1 and msg in err, (extra, err)
     assert not (tmp_path / "B" / "study.json").exists()
@@ -359,3 +382,215 @@ def test_job_is_plain_data():
     jobs = plan_jobs(spec)
     assert all(isinstance(j, Job) for j in jobs) and pickle.loads(pickle.dumps(jobs)) == jobs
     assert sorted(j.runner for j in jobs) == ["human", "pi_saturation"]
+
+
+# ------------------------------------------------------------------------- paired differences
+def _ep(seed, L, **m):
+    return {"seed": seed, "ring_length_m": L, "runner": "x", **m}
+
+
+def _pt(policy, L, eps, share=0.2):
+    return {
+        "policy": policy,
+        "human_spread": None,
+        "av_share": share,
+        "num_avs": 4,
+        "ring_length_m": L,
+        "episodes": eps,
+    }
+
+
+def test_paired_differences_on_hand_made_points():
+    a = [
+        _ep(100, 400.0, score=0.5),
+        _ep(101, 400.0, score=0.7),
+        _ep(102, 400.0, score=None),
+        _ep(103, 400.0, score=0.2),
+    ]
+    b = [_ep(100, 400.0, score=0.4), _ep(101, 400.0, score=0.4), _ep(102, 400.0, score=0.9), _ep(103, 400.0, score=0.3)]
+    c = [_ep(100, 480.0, score=0.6), _ep(101, 480.0, score=0.9), _ep(102, 480.0, score=0.1), _ep(103, 480.0, score=0.1)]
+    d = [_ep(100, 480.0, score=0.5), _ep(101, 480.0, score=0.5), _ep(102, 480.0, score=0.0), _ep(103, 480.0, score=0.4)]
+    pts = [_pt("pi", 400.0, a), _pt("pi", 480.0, c), _pt("ref", 400.0, b), _pt("ref", 480.0, d)]
+    out = paired_differences(pts, "ref", metrics=("score",), pool_lengths=True, lengths=(400.0, 480.0))
+    assert [(q["policy"], q["reference"], q["ring_length_m"]) for q in out] == [
+        ("pi", "ref", 400.0),
+        ("pi", "ref", 480.0),
+        ("pi", "ref", "pooled"),
+    ]
+    d400 = np.array([0.1, 0.3, -0.1])  # seed 102 has no finite pair at 400 m
+    q = out[0]
+    assert q["n"] == 3 and q["seeds"] == [100, 101, 103] and q["diff"] == pytest.approx(d400.mean())
+    assert q["ci95"] == pytest.approx(student_t.ppf(0.975, 2) * d400.std(ddof=1) / np.sqrt(3))
+    assert q["mean_policy"] - q["mean_reference"] == pytest.approx(q["diff"])
+    d480 = np.array([0.1, 0.4, 0.1, -0.3])
+    assert out[1]["n"] == 4 and out[1]["diff"] == pytest.approx(d480.mean())
+    pooled = (d400 + d480[[0, 1, 3]]) / 2  # per seed, averaged over the lengths; seed 102 is missing at 400 m
+    p = out[2]
+    assert p["n"] == 3 and p["diff"] == pytest.approx(pooled.mean()) and p["lengths"] == [400.0, 480.0]
+    assert p["ci95"] == pytest.approx(student_t.ppf(0.975, 2) * pooled.std(ddof=1) / np.sqrt(3))
+    # a policy against itself: exactly 0 with a 0 interval (the pairing aligns seeds and lengths)
+    twin = [_pt("pi", 400.0, a), _pt("pi again", 400.0, [dict(e) for e in a])]
+    (self_q,) = paired_differences(twin, "pi", metrics=("score",))
+    assert (self_q["diff"], self_q["ci95"], self_q["n"]) == (0.0, 0.0, 3)
+    # one pair: no interval; drawn lengths are labelled; a length mismatch is not CRN
+    assert paired_interval([0.3]) == {"diff": 0.3, "ci95": None, "sd": None, "n": 1}
+    drawn = paired_differences([_pt("pi", None, a[:1]), _pt("ref", None, b[:1])], "ref", metrics=("score",))
+    assert drawn[0]["ring_length_m"] == "drawn" and drawn[0]["ci95"] is None
+    bad = [_pt("pi", None, [_ep(100, 401.0, score=1.0)]), _pt("ref", None, [_ep(100, 402.0, score=1.0)])]
+    with pytest.raises(GsomError, match="not common random numbers"):
+        paired_differences(bad, "ref", metrics=("score",))
+    # the target rule: every item's ci95 at or below it; an undefined interval is not reached
+    st = target_status(out, "score", 1.0)
+    assert st["reached"] and st["items"] == 3 and st["worst_ci95"] == max(q["ci95"] for q in out)
+    assert not target_status(out, "score", min(q["ci95"] for q in out))["reached"]
+    assert not target_status(drawn, "score", 1e9)["reached"]
+
+
+def test_common_random_numbers_give_every_policy_the_same_traffic():
+    """Same seed, share and length under `human` and under a controller: bit-identical drivers, noise key
+    and state after the warm-up (the AV slots drive as their humans in both); only the control differs."""
+    spec = make_spec("hetero", [0.2], ["human", "pi_saturation"], 2, human_spreads=[1], lengths=[400], config=SHORT)
+    jobs = {j.runner: j for j in plan_jobs(spec)}
+    assert jobs["human"].episodes == jobs["pi_saturation"].episodes  # same (share, AVs, length, seed) list
+    cores = {}
+    for name, job in jobs.items():
+        core = RingCore(len(job.episodes), make_env_config(job.config, job.task))
+        seeds = [e[3] for e in job.episodes]
+        _reset(core, range(core.E), seeds, [{"num_avs": e[1], "ring_length_m": e[2]} for e in job.episodes])
+        cores[name] = core
+    h, c = cores["human"], cores["pi_saturation"]
+    assert not h.external and c.external
+    for e in range(h.E):
+        for k in ("tau_s", "beta_per_s", "s0_m", "time_gap_s", "v_free_mps"):
+            assert np.array_equal(getattr(h.driver_params(e), k), getattr(c.driver_params(e), k))
+        for k in ("position_m", "speed_mps"):
+            assert np.array_equal(h.vehicle_state(e)[k], c.vehicle_state(e)[k])
+        assert np.array_equal(h.av_indices(e), c.av_indices(e))
+    assert np.array_equal(h.drivers.noise_key, c.drivers.noise_key)
+    assert not np.array_equal(h.vehicle_state(0)["position_m"], h.vehicle_state(1)["position_m"])  # seeds differ
+
+
+def test_study_json_has_paired_differences_on_common_seeds(small_study, tmp_path):
+    spec, res, out = small_study
+    assert res["grid"]["reference"] == "human" and res["stopping"] == {"rule": "fixed", "episodes": 3}
+    paired = res["paired"]
+    assert len(paired) == 2 * 2 * 2 * len(METRICS)  # pi_saturation x spread x share x length, per metric
+    index = {(p["policy"], p["human_spread"], p["av_share"], p["ring_length_m"]): p for p in res["points"]}
+    for q in paired:
+        assert {"policy", "reference", "ring_length_m", "diff", "ci95", "n", "metric"} <= set(q)
+        pol, ref = (
+            index[("pi_saturation", q["human_spread"], q["av_share"], q["ring_length_m"])],
+            index[("human", q["human_spread"], q["av_share"], q["ring_length_m"])],
+        )
+        d = [
+            a[q["metric"]] - b[q["metric"]]
+            for a, b in zip(pol["episodes"], ref["episodes"])
+            if a[q["metric"]] is not None and b[q["metric"]] is not None
+        ]
+        assert q["n"] == len(d)
+        if d:
+            assert q["diff"] == pytest.approx(np.mean(d), abs=1e-12)
+        if q["av_share"] == 0.0 and q["n"]:  # uncontrolled under both: the same episodes
+            assert q["diff"] == 0.0 and q["ci95"] == 0.0
+    moved = [q for q in paired if q["metric"] == "mean_speed_mps" and q["av_share"] == 0.2]
+    assert len(moved) == 4 and all(q["diff"] > q["ci95"] > 0 for q in moved)  # PI's AVs: faster, excluding 0
+    # human vs human from a different run (another grid, another batch): exactly 0 with a 0 interval
+    again = run_study(
+        make_spec("hetero", [0.2], ["human"], 3, human_spreads=[0, 1], lengths=[400, 480], config=SHORT),
+        tmp_path / "again",
+        progress=False,
+    )
+    twin = [dict(p, policy="human again") for p in again["points"]]
+    base = [p for p in res["points"] if p["policy"] == "human" and p["av_share"] == 0.2]
+    for q in paired_differences(base + twin, "human"):
+        assert q["n"] == 0 or (q["diff"] == 0.0 and q["ci95"] == 0.0), q
+    text = (out / "study.md").read_text()
+    assert "## Paired differences against `human`" in text and text.index("Paired") < text.index("Means per ring")
+    assert (out / "paired_spread_0.png").stat().st_size > 1000
+
+
+def test_target_width_adds_seeds_until_reached_and_equals_the_fixed_study(tmp_path):
+    common = dict(lengths=[245], config=SHORT)
+    spec = make_spec(
+        "sugiyama22",
+        [0.05],
+        ["human", "pi_saturation"],
+        2,
+        target_ci95=0.08,
+        batch_episodes=2,
+        max_episodes=12,
+        **common,
+    )
+    res = run_study(spec, tmp_path / "T", progress=False)
+    st = res["stopping"]
+    assert st["rule"] == "target_ci95" and st["stopped"] == "target_reached" and st["metric"] == "score"
+    n = res["grid"]["episodes"]
+    assert [r["episodes"] for r in st["rounds"]] == list(range(2, n + 1, 2)) and len(st["rounds"]) >= 2
+    assert [r["reached"] for r in st["rounds"]] == [False] * (len(st["rounds"]) - 1) + [True]
+    scores = [q for q in res["paired"] if q["metric"] == "score"]
+    assert all(q["ci95"] <= 0.08 for q in scores) and st["rounds"][-2]["worst_ci95"] > 0.08
+    assert res["seeds"] == list(DEV_SEEDS[:n]) and res["run"]["rounds"] == len(st["rounds"])
+    fixed = run_study(
+        make_spec("sugiyama22", [0.05], ["human", "pi_saturation"], n, **common), tmp_path / "F", progress=False
+    )
+    assert fixed["points"] == res["points"] and fixed["paired"] == res["paired"]  # rounds change nothing
+    # a target it cannot reach stops at the cap and says so
+    capped = run_study(
+        make_spec("sugiyama22", [0.05], ["human", "pi_saturation"], 2, target_ci95=1e-6, max_episodes=3, **common),
+        tmp_path / "C",
+        progress=False,
+    )
+    cs = capped["stopping"]
+    assert cs["stopped"] == "max_episodes" and cs["episodes"] == 3 and [r["episodes"] for r in cs["rounds"]] == [2, 3]
+    assert "**not reached**" in (tmp_path / "C" / "study.md").read_text()
+
+
+def test_study_json_is_written_before_any_figure(tmp_path, monkeypatch):
+    import agents.study_report as rep
+
+    def boom(*a, **k):
+        raise RuntimeError("figure failed")
+
+    monkeypatch.setattr(rep, "_paired_plot", boom)
+    spec = make_spec("sugiyama22", [0.05], ["human", "pi_saturation"], 1, lengths=[245], config=SHORT)
+    with pytest.raises(RuntimeError, match="figure failed"):
+        run_study(spec, tmp_path, progress=False)
+    res = json.loads((tmp_path / "study.json").read_text())
+    assert res["paired"] and (tmp_path / "study.md").exists() and not list(tmp_path.glob("*.png"))
+
+
+def test_figures_are_capped_and_the_rest_is_said_to_be_in_the_json():
+    lengths = [200.0 + 10 * i for i in range(7)]
+    pols = ["human"] + [f"p{i}" for i in range(8)]
+    result = {
+        "task": "sugiyama22",
+        "protocol_version": "v",
+        "grid": {
+            "av_share": [0.0, 0.05, 0.1, 0.15, 0.2, 0.25, 0.3, 0.35, 0.4, 0.5],
+            "human_spread": [0, 0.5, 1, 1.5, 2],
+            "policies": pols,
+            "lengths": lengths,
+            "episodes": 2,
+            "reference": "p3",
+        },
+    }
+    plan = figure_plan(result)
+    sh = plan["shown"]
+    assert len(sh["lengths"]) == FIGURE_CAPS["lengths"] and sh["lengths"][0] == 200.0 and sh["lengths"][-1] == 260.0
+    assert sh["policies"][0] == "p3" and len(sh["policies"]) == FIGURE_CAPS["policies"]
+    assert len(sh["spreads"]) == FIGURE_CAPS["spreads"] and len(sh["shares"]) == FIGURE_CAPS["shares"]
+    assert sorted(plan["left_out"]["lengths"] + sh["lengths"]) == lengths
+    assert len(plan["files"]) == 2 * FIGURE_CAPS["spreads"] + FIGURE_CAPS["policies"]
+    assert "fd_4_p3.png" in plan["files"] and "paired_spread_0.png" in plan["files"]
+    result.update(
+        seeds=[100, 101],
+        stopping={"rule": "fixed", "episodes": 2},
+        populations={"humans": None, "avs": None},
+        config={},
+        paired=[],
+        points=[],
+        figures=plan,
+        run={"backend": "local", "episodes": 0, "jobs": 0, "tasks": 0, "wall_s": 0.0, "code_version": "x"},
+    )
+    text = markdown(result)
+    assert "left out of them (in study.json and the tables above only)" in text and "lengths [210.0" in text
