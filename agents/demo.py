@@ -4,7 +4,9 @@ the committed PPO policy, through the evaluation protocol and the reconstruction
 Writes ``OUT/report.md`` with: the metrics table (protocol subset: 5 fixed seeds at 220, 245,
 270 m and the out-of-range 200 and 300 m), space-time speed diagrams of one episode per policy
 (vehicle trajectories coloured by speed), the FD scatter of that episode's Edie cells coloured by
-the cell attribute omega, and the ring at the end of the episode; plus ``OUT/metrics.json``.
+the cell attribute omega, and the ring at the end of the episode; plus ``OUT/metrics.json``; with ``--video`` one video per
+policy of that episode (``OUT/video_<policy>.mp4``: the ring and its space-time diagram side by
+side, :func:`gsom_env.envs.render.render_frame`), linked from the report.
 No data files are needed. Runs in about a minute on 2 cores.
 """
 
@@ -22,6 +24,7 @@ __all__ = ["run_demo", "committed_policy"]
 
 POLICIES = ("human", "followerstopper", "pi_saturation")
 SHOW_LENGTH_M = 250.0
+VIDEO_FRAME_S, VIDEO_FPS = 1.0, 10.0  # a frame per simulated second, played 10x faster
 
 
 def committed_policy() -> Path | None:
@@ -30,8 +33,10 @@ def committed_policy() -> Path | None:
     return p if (p / "policy.safetensors").exists() else None
 
 
-def _episode(policy_name, path):
-    """One sugiyama22 episode at SHOW_LENGTH_M: trajectories, final info, final frame."""
+def _episode(policy_name, path, *, config: dict | None = None, video_frame_s: float | None = None):
+    """One sugiyama22 episode at SHOW_LENGTH_M: trajectories, final info, final frame, and with
+    ``video_frame_s`` the rendered frames (:func:`gsom_env.envs.render.render_frame`: the ring and
+    the growing space-time diagram) every ``video_frame_s`` seconds of simulated time."""
     from gsom_env.envs.render import render_frame
     from gsom_env.envs.ring_env import RingMixedEnv
 
@@ -39,20 +44,24 @@ def _episode(policy_name, path):
     from .protocol import FORCED_CONFIG
 
     spec = str(path) if path else policy_name
-    probe = RingMixedEnv(config={**policy_interface(spec), **FORCED_CONFIG}, task="sugiyama22")
+    over = {**(config or {}), **policy_interface(spec), **FORCED_CONFIG}
+    probe = RingMixedEnv(config=over, task="sugiyama22")
     pol = load_policy(spec, probe.config, probe.core.obs_dim, probe.core.slots, task="sugiyama22")
-    env = RingMixedEnv(
-        config={**policy_interface(spec), **FORCED_CONFIG, **getattr(pol, "env_overrides", {})}, task="sugiyama22"
-    )
+    env = RingMixedEnv(config={**over, **getattr(pol, "env_overrides", {})}, task="sugiyama22")
     obs, _ = env.reset(seed=7, options={"ring_length_m": SHOW_LENGTH_M})
     pol.reset()
+    dt = env.core.dt * env.config["action_repeat"]  # one record per step() call
+    every = None if video_frame_s is None else max(1, int(round(video_frame_s / dt)))
+    frames = [render_frame(env.core, 0)] if every else []
     pos, spd = [], []
     info = {}
-    for _ in range(env.config["control_steps"]):
+    for i in range(env.config["control_steps"]):
         obs, r, term, trunc, info = env.step(np.asarray(pol(obs[None])[0], dtype=np.float32))
         state = env.core.vehicle_state(0)
         pos.append(state["position_m"])
         spd.append(state["speed_mps"])
+        if every and ((i + 1) % every == 0 or term or trunc):
+            frames.append(render_frame(env.core, 0))
         if term or trunc:
             break
     return {
@@ -60,10 +69,24 @@ def _episode(policy_name, path):
         "speed": np.array(spd),
         "info": info,
         "frame": render_frame(env.core, 0),
+        "frames": frames,
         "av": env.core.av_indices(0),
-        "dt": env.core.dt * env.config["action_repeat"],  # one record per step() call
+        "dt": dt,
         "L": state["ring_length_m"],
     }
+
+
+def _slug(name: str) -> str:
+    import re
+
+    return re.sub(r"[^A-Za-z0-9]+", "_", name).strip("_") or "policy"
+
+
+def _videos(runs: dict, out: Path, fps: float) -> dict:
+    """One video per policy, ``video_<policy>.mp4`` (a GIF where imageio-ffmpeg is missing)."""
+    from gsom_env.envs.render import write_video
+
+    return {n: write_video(r["frames"], out / f"video_{_slug(n)}.mp4", fps=fps).name for n, r in runs.items()}
 
 
 def _figures(runs: dict, out: Path) -> None:
@@ -124,7 +147,20 @@ def _figures(runs: dict, out: Path) -> None:
     plt.close(fig)
 
 
-def run_demo(out_dir="runs/demo", *, episodes: int = 5, progress: bool = True) -> dict:
+def run_demo(
+    out_dir="runs/demo",
+    *,
+    episodes: int = 5,
+    progress: bool = True,
+    video: bool = False,
+    config: dict | None = None,
+    video_frame_s: float = VIDEO_FRAME_S,
+    video_fps: float = VIDEO_FPS,
+) -> dict:
+    """Evaluate the demo's policies, draw the figures, write ``report.md`` and ``metrics.json``;
+    with ``video`` also one video per policy of its shown episode (``video_<policy>.mp4``: a frame
+    every ``video_frame_s`` s of simulated time, played at ``video_fps``). ``config``: env
+    overrides for every run (e.g. a shorter episode)."""
     from tqdm.auto import tqdm
 
     out = Path(out_dir)
@@ -136,17 +172,23 @@ def run_demo(out_dir="runs/demo", *, episodes: int = 5, progress: bool = True) -
     results, runs = {}, {}
     for name, path in tqdm(list(policies.items()), desc="demo: policies", disable=not progress):
         results[name] = evaluate(
-            "sugiyama22", str(path) if path else name, episodes=episodes, progress=False, lengths=PROTOCOL["sugiyama22"]
+            "sugiyama22",
+            str(path) if path else name,
+            episodes=episodes,
+            progress=False,
+            lengths=PROTOCOL["sugiyama22"],
+            config=config,
         )
-        runs[name] = _episode(name, path)
+        runs[name] = _episode(name, path, config=config, video_frame_s=video_frame_s if video else None)
     _figures(runs, out)
+    videos = _videos(runs, out, video_fps) if video else {}
     metrics = {n: {"aggregate": r["aggregate"], "by_length": r["by_length"]} for n, r in results.items()}
     write_json_atomic(out / "metrics.json", metrics)
-    _report(results, out, ppo)
+    _report(results, out, ppo, videos, video_frame_s, video_fps)
     return metrics
 
 
-def _report(results: dict, out: Path, ppo) -> None:
+def _report(results: dict, out: Path, ppo, videos: dict | None = None, frame_s: float = 1.0, fps: float = 10) -> None:
     f = lambda m: "n/a" if m is None or m.get("mean") is None else f"{m['mean']:.2f} ± {m['ci95']:.2f}"  # noqa: E731
     cols = [
         ("mean_speed_mps", "mean speed (m/s)"),
@@ -188,4 +230,14 @@ def _report(results: dict, out: Path, ppo) -> None:
     if ppo is None:
         lines += ["(No committed PPO policy found at models/ppo_sugiyama22.)", ""]
     lines += ["![space-time](space_time.png)", "", "![FD scatter](fd_scatter.png)", "", "![ring](ring.png)"]
+    if videos:
+        lines += [
+            "",
+            f"Videos of the shown episode ({SHOW_LENGTH_M:.0f} m ring, seed 7): the ring (left) and its space-time "
+            f"diagram filling up (right), one frame every {frame_s:g} s of simulated time played at {fps:g} "
+            "frames/s:",
+            "",
+        ]
+        for n, f in videos.items():
+            lines.append(f"- [{n}]({f})" if f.endswith(".mp4") else f"- {n}: ![{n}]({f})")
     write_text_atomic(out / "report.md", "\n".join(lines) + "\n")

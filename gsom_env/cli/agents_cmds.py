@@ -236,13 +236,25 @@ def _submit(a: argparse.Namespace) -> int:
 def _demo_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", type=Path, default=Path("runs/demo"), help="output folder")
     p.add_argument("--quick", action="store_true", help="a smaller run")
+    p.add_argument(
+        "--video",
+        action="store_true",
+        help="also write a video per policy of the shown episode (video_<policy>.mp4: the ring and its "
+        "space-time diagram), linked from report.md",
+    )
+    p.add_argument(
+        "--config",
+        type=json_object,
+        default={},
+        help="env config overrides for every run as JSON, e.g. '{\"control_steps\": 600}' (a shorter demo)",
+    )
 
 
 @command("demo", "the main job on its embedded default (no data files needed)", _demo_args)
 def _demo(a: argparse.Namespace) -> int:
     from agents.demo import run_demo
 
-    metrics = run_demo(a.out, episodes=2 if a.quick else 5)
+    metrics = run_demo(a.out, episodes=2 if a.quick else 5, video=a.video, config=a.config or None)
     print(
         json.dumps(
             {
