@@ -66,7 +66,7 @@ IMPACT = (
     ("fd_spread_vph", "FD spread (veh/h)"),
     ("wave_growth_per_s", "measured wave growth (1/s)"),
 )
-FIGURE_CAPS = {"lengths": 4, "policies": 6, "spreads": 4, "shares": 8}
+FIGURE_CAPS = {"lengths": 4, "policies": 6, "spreads": 6, "shares": 8}
 _OUTPUTS = ("study.json", "study.md")
 
 
@@ -324,13 +324,10 @@ def _grid_plot(result, h, shown, path, rows, series, metrics, title, ylabel_suff
     """Rows of panels (one per ring length in ``rows``), one column per metric; ``series(pol, L,
     key)`` gives (x, y, err) of one line."""
     plt = _plt()
-    fig, axes = plt.subplots(
-        len(rows),
-        len(metrics),
-        figsize=(2.9 * len(metrics), 2.4 * len(rows) + 0.8),
-        squeeze=False,
-        layout="constrained",
-    )
+    height = 2.4 * len(rows) + 1.0
+    fig, axes = plt.subplots(len(rows), len(metrics), figsize=(2.9 * len(metrics), height), squeeze=False)
+    # a fixed layout (constrained layout costs twice the drawing time on a grid of panels)
+    fig.subplots_adjust(left=0.06, right=0.99, top=1 - 0.55 / height, bottom=0.75 / height, wspace=0.38, hspace=0.42)
     for r, L in enumerate(rows):
         for c, (key, label) in enumerate(metrics):
             ax = axes[r, c]
@@ -359,7 +356,7 @@ def _grid_plot(result, h, shown, path, rows, series, metrics, title, ylabel_suff
             ax.tick_params(labelsize=7)
     handles, labels = axes[0, 0].get_legend_handles_labels()
     if handles:
-        fig.legend(handles, labels, loc="outside lower center", ncol=min(len(labels), 6), fontsize=8)
+        fig.legend(handles, labels, loc="lower center", ncol=min(len(labels), 6), fontsize=8, frameon=False)
     where = "the task's humans" if h is None else f"human spread {h:g}"
     fig.suptitle(f"{result['task']}, {where}: {title}", fontsize=10)
     _save(fig, path)

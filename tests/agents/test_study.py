@@ -567,7 +567,7 @@ def test_figures_are_capped_and_the_rest_is_said_to_be_in_the_json():
         "protocol_version": "v",
         "grid": {
             "av_share": [0.0, 0.05, 0.1, 0.15, 0.2, 0.25, 0.3, 0.35, 0.4, 0.5],
-            "human_spread": [0, 0.5, 1, 1.5, 2],
+            "human_spread": [0, 0.25, 0.5, 0.75, 1, 1.25, 1.5, 2],
             "policies": pols,
             "lengths": lengths,
             "episodes": 2,
@@ -594,3 +594,20 @@ def test_figures_are_capped_and_the_rest_is_said_to_be_in_the_json():
     )
     text = markdown(result)
     assert "left out of them (in study.json and the tables above only)" in text and "lengths [210.0" in text
+
+
+def test_the_issue_command_on_a_shipped_population(tmp_path, capsys):
+    """Issue 21's check, exactly as written: a shipped population by name, nothing fetched, paired items."""
+    pytest.importorskip("gsom_env.populations", reason="the shipped populations (gsom_env/populations) are not merged")
+    out = tmp_path / "DIR"
+    argv = "study --task sugiyama22 --drivers ngsim_i80 --av-share 0.05 --policy human,pi_saturation --lengths 230,260 --episodes 5 --out".split()
+    assert main([*argv, str(out), "--no-progress"]) == 0
+    res = json.loads((out / "study.json").read_text())
+    assert res["populations"]["humans"]["source"] == "ngsim_i80" and res["populations"]["humans"]["rows"] > 0
+    assert res["paired"] and all(
+        {"policy", "reference", "ring_length_m", "diff", "ci95"} <= set(q) for q in res["paired"]
+    )
+    assert {q["ring_length_m"] for q in res["paired"]} == {230.0, 260.0}
+    assert {(q["policy"], q["reference"]) for q in res["paired"]} == {("pi_saturation", "human")}
+    score = [q for q in res["paired"] if q["metric"] == "score"]
+    assert len(score) == 2 and all(q["n"] == 5 and q["ci95"] is not None for q in score)
