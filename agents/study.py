@@ -60,6 +60,12 @@ ci95 <= the target (``stopping.stopped = "target_reached"``) or ``max_episodes``
 (``"max_episodes"``). The intervals are computed as for a fixed n (stopping on the observed width,
 not on the estimate).
 
+**Refused draws.** A draw the env refuses to start (the drivers' jam gaps and lengths exceed the
+ring, or the warm-up collides: e.g. ``ngsim_i80`` drivers on a 230 m ring of 22) is kept as a
+record with ``refused`` (the env's reason) and every metric None: it counts in no interval (``n``
+is the started episodes; a point's ``refused`` counts the others). Feasibility depends only on the
+seed's traffic, so under CRN a draw is refused under every policy and pairs stay aligned.
+
 **Execution.** A job is every episode sharing one env config and policy: (policy, spread)
 with all its shares, lengths and seeds, run in ONE batched :class:`RingCore` (the AV count and
 ring length are reset options per env; the policy is called once per step for the batch), once per
@@ -87,6 +93,7 @@ from __future__ import annotations
 import hashlib
 import io
 import math
+import re
 import tempfile
 import time
 from dataclasses import dataclass, field, replace
@@ -512,29 +519,81 @@ def run_job(job: Job) -> dict:
     if job.avs is not None:
         over["av_drivers_csv"] = materialise(job.avs)
     cfg = make_env_config(over, job.task)
-    E = len(job.episodes)
     probe = RingCore(1, cfg)
     policy = load_policy(job.runner, cfg.as_dict(), probe.obs_dim, probe.slots, task=job.task)
     extra = {k: v for k, v in (getattr(policy, "env_overrides", {}) or {}).items() if over.get(k) != v}
     if extra:
         cfg = make_env_config({**over, **extra}, job.task)
-    core = RingCore(E, cfg)
     seeds = [e[3] for e in job.episodes]
     options = [{"num_avs": e[1], **({} if e[2] is None else {"ring_length_m": float(e[2])})} for e in job.episodes]
-    try:
-        _reset(core, range(E), seeds, options)
-    except GsomError as err:
-        raise GsomError(f"study point (policy {job.runner}, human spread {job.spread}): {err}") from None
-    policy.reset()
-    ends = _simulate(core, policy, seeds, options)
+    core, ok, refused = _start(lambda n: RingCore(n, cfg), seeds, options, job)
+    ends: dict = {}
+    if ok:
+        policy.reset()
+        ends = dict(zip(ok, _simulate(core, policy, [seeds[i] for i in ok], [options[i] for i in ok])))
     records = []
     scatter: dict[str, list[np.ndarray]] = {}
     for e, (share, a, L, seed) in enumerate(job.episodes):
+        if e in refused:
+            records.append(_refused_record(refused[e], share, a, L, seed, job))
+            continue
         summary, extra_metrics, pts = ends[e]
         records.append(_record(summary, extra_metrics, share, a, L, seed, job))
         if seed in job.scatter_seeds:
             scatter.setdefault(_scatter_key(share, L), []).append(pts)
     return {"records": records, "scatter": {k: np.concatenate(v) for k, v in scatter.items()}, "code": code_hash()}
+
+
+# the env's refusals of a start that a draw, not the study, causes (gsom_env.envs.core: reset)
+REFUSALS = ("no room to move", "warm-up on a")
+
+
+def _start(make_core, seeds, options, job: Job) -> tuple:
+    """A core with every episode started: (core, episode indices in it, {index: reason refused}).
+
+    One batched reset first; when the env refuses a start, each episode is tried on its own, the
+    ones whose draw the env refuses (:data:`REFUSALS`: the drivers' jam gaps and lengths do not fit
+    the ring, or the warm-up collides) are left out, and the rest start in a new batch. Any other
+    error stops the study with the point named."""
+    E = len(seeds)
+    where = f"study point (policy {job.runner}, human spread {job.spread})"
+    core = make_core(E)
+    try:
+        _reset(core, range(E), seeds, options)
+        return core, list(range(E)), {}
+    except GsomError as err:
+        if not any(r in str(err) for r in REFUSALS):
+            raise GsomError(f"{where}: {err}") from None
+    refused = {}
+    for i in range(E):
+        try:
+            _reset(core, [i], seeds, options)
+        except GsomError as err:
+            if not any(r in str(err) for r in REFUSALS):
+                raise GsomError(f"{where}: {err}") from None
+            refused[i] = re.sub(r"^env \d+: ", "", str(err))
+    ok = [i for i in range(E) if i not in refused]
+    if not ok:
+        return None, [], refused
+    core = make_core(len(ok))  # the refused episodes leave the batch (no episode depends on its batch)
+    _reset(core, range(len(ok)), [seeds[i] for i in ok], [options[i] for i in ok])
+    return core, ok, refused
+
+
+def _refused_record(reason: str, share, a, L, seed, job: Job) -> dict:
+    rec = {
+        "seed": int(seed),
+        "av_share": float(share),
+        "num_avs": int(a),
+        "human_spread": job.spread,
+        "ring_length_m": None if L is None else float(L),
+        "length_drawn": L is None,
+        "runner": job.runner,
+        "steps": 0,
+        "refused": reason,
+    }
+    rec.update({m: None for m in METRICS})
+    return rec
 
 
 def _scatter_key(share, L) -> str:
@@ -598,6 +657,7 @@ def _record(s: dict, extra: dict, share, a, L, seed, job: Job) -> dict:
         "length_drawn": L is None,
         "runner": job.runner,
         "steps": s["steps"],
+        "refused": None,
         "collision": float(s["collision"]),
         "score": episode_score(s["mean_speed_mps"], s["speed_std_mps"], s["equilibrium_speed_mps"]),
     }
@@ -699,6 +759,7 @@ def assemble(spec: StudySpec, records: list[dict], episodes: int | None = None) 
                             "human_spread": h,
                             "ring_length_m": None if L is None else float(L),
                             "uncontrolled": _runner(p, s) == UNCONTROLLED,
+                            "refused": sum(1 for e in eps if e.get("refused")),
                             "metrics": {m: interval([e.get(m) for e in eps]) for m in METRICS},
                             "episodes": eps,
                         }

@@ -224,6 +224,14 @@ def markdown(result: dict) -> str:
             )
     if result["config"]:
         lines.append(f"- env overrides: `{result['config']}`")
+    refused = sum(p.get("refused", 0) for p in result["points"])
+    if refused:
+        total = sum(len(p["episodes"]) for p in result["points"])
+        lines.append(
+            f"- refused draws: {refused} of {total} point-episodes did not start (the env refused the draw: its "
+            "drivers' jam gaps and lengths exceed the ring, or the warm-up collided); they count in no interval, "
+            "and the same seeds are refused under every policy (column `refused`; reasons in study.json)"
+        )
     lines.append("")
     paired_lengths = [("drawn" if L is None else L) for L in _lengths(result)]
     if g.get("pool_lengths"):
@@ -267,7 +275,7 @@ def markdown(result: dict) -> str:
                         )
                 lines.append("")
     lines += ["## Means per ring length", "", "Mean ± 95 % half-width over the episodes (t-interval).", ""]
-    head = "| policy | AV share (AVs) | " + " | ".join(c for _, c, _ in COLUMNS) + " |"
+    head = "| policy | AV share (AVs) | n | refused | " + " | ".join(c for _, c, _ in COLUMNS) + " |"
     for h in g["human_spread"]:
         for L in _lengths(result):
             where = "the task's humans" if h is None else f"human spread {h:g}"
@@ -275,14 +283,13 @@ def markdown(result: dict) -> str:
                 f"### {where}, ring length {_length_name(L)}",
                 "",
                 head,
-                "|---|---|" + "---|" * len(COLUMNS),
+                "|---|---|---|---|" + "---|" * len(COLUMNS),
             ]
             for p in _points(result, human_spread=h, ring_length_m=L):
                 avs = "no AV" if p["num_avs"] == 0 else f"{p['num_avs']} AVs"
                 lines.append(
-                    f"| {p['policy']} | {p['av_share']:g} ({avs}) | "
-                    + " | ".join(_fmt(p["metrics"][k], d) for k, _, d in COLUMNS)
-                    + " |"
+                    f"| {p['policy']} | {p['av_share']:g} ({avs}) | {p['metrics']['score']['n']} | "
+                    f"{p.get('refused', 0)} | " + " | ".join(_fmt(p["metrics"][k], d) for k, _, d in COLUMNS) + " |"
                 )
             lines.append("")
     plan = result.get("figures") or figure_plan(result)

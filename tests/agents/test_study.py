@@ -347,7 +347,8 @@ def test_cli_writes_the_study_and_refuses_bad_grids(tmp_path, capsys):
         (["--av-share", "0.1,0.1"], "lists a value twice"),
         (["--policy", "pi_saturation,nope"], "unknown policy 'nope'"),
         (["--human-spread", "9"], "outside the model's domain"),
-        (["--drivers", str(tmp_path / "missing.csv")], "does not exist"),
+        (["--drivers", str(tmp_path / "missing.csv")], "is neither"),
+        (["--drivers", "no_such_population"], "is neither"),
         (["--reference", "acc"], "--reference 'acc' is not one of the study's policies"),
         (["--pool-lengths", "", "--lengths", "drawn"], "--pool-lengths needs fixed --lengths"),
         (["--target-ci95", "0.05"], "--target-ci95 needs at least two policies"),
@@ -597,17 +598,30 @@ def test_figures_are_capped_and_the_rest_is_said_to_be_in_the_json():
 
 
 def test_the_issue_command_on_a_shipped_population(tmp_path, capsys):
-    """Issue 21's check, exactly as written: a shipped population by name, nothing fetched, paired items."""
-    pytest.importorskip("gsom_env.populations", reason="the shipped populations (gsom_env/populations) are not merged")
+    """Issue 21's check, exactly as written: a shipped population by name, nothing fetched, paired items.
+    Most ngsim_i80 draws do not fit a 230 m ring of 22 (jam gaps + lengths > 230 m): those are kept as
+    refused records, the same seeds under both policies, and counted in no interval."""
     out = tmp_path / "DIR"
     argv = "study --task sugiyama22 --drivers ngsim_i80 --av-share 0.05 --policy human,pi_saturation --lengths 230,260 --episodes 5 --out".split()
     assert main([*argv, str(out), "--no-progress"]) == 0
     res = json.loads((out / "study.json").read_text())
-    assert res["populations"]["humans"]["source"] == "ngsim_i80" and res["populations"]["humans"]["rows"] > 0
+    assert res["populations"]["humans"]["source"] == "ngsim_i80" and res["populations"]["humans"]["rows"] > 100
     assert res["paired"] and all(
         {"policy", "reference", "ring_length_m", "diff", "ci95"} <= set(q) for q in res["paired"]
     )
     assert {q["ring_length_m"] for q in res["paired"]} == {230.0, 260.0}
     assert {(q["policy"], q["reference"]) for q in res["paired"]} == {("pi_saturation", "human")}
-    score = [q for q in res["paired"] if q["metric"] == "score"]
-    assert len(score) == 2 and all(q["n"] == 5 and q["ci95"] is not None for q in score)
+    pts = {(p["policy"], p["ring_length_m"]): p for p in res["points"]}
+    for L in (230.0, 260.0):
+        h, c = pts[("human", L)], pts[("pi_saturation", L)]
+        refused = [e["seed"] for e in h["episodes"] if e["refused"]]
+        assert refused == [e["seed"] for e in c["episodes"] if e["refused"]] and h["refused"] == len(refused)
+        for e in h["episodes"]:
+            assert (e["score"] is None) == bool(e["refused"])
+            if e["refused"]:
+                assert "no room to move" in e["refused"] or "warm-up" in e["refused"]
+        (score,) = [q for q in res["paired"] if q["metric"] == "score" and q["ring_length_m"] == L]
+        assert score["n"] == 5 - len(refused) == h["metrics"]["score"]["n"]
+        assert sorted(set(DEV_SEEDS[:5]) - set(refused)) == score["seeds"]
+    assert pts[("human", 230.0)]["refused"] > pts[("human", 260.0)]["refused"]  # a shorter ring fits fewer draws
+    assert "refused" in (out / "study.md").read_text()
