@@ -86,17 +86,18 @@ def test_write_video_mp4_and_the_gif_fallback(tmp_path, monkeypatch):
         write_video([], tmp_path / "c.mp4")
 
 
-def test_demo_video_writes_one_video_per_policy_linked_from_the_report(tmp_path, capsys):
+def test_demo_video_writes_one_video_per_policy_linked_from_the_report(tmp_path, capsys, monkeypatch):
+    import agents.demo as demo
     from gsom_env.cli import main
 
+    # two of the demo's policies keep it short: a controller and the committed PPO (one step() = 1 s)
+    monkeypatch.setattr(demo, "POLICIES", ("pi_saturation",))
     out = tmp_path / "demo"
     cfg = json.dumps({"control_steps": 100, "warmup_s": 10.0})
     assert main(["demo", "--out", str(out), "--quick", "--video", "--config", cfg]) == 0
     report = (out / "report.md").read_text()
     videos = sorted(out.glob("video_*.mp4"))
-    assert [v.name for v in videos] == sorted(
-        ["video_human.mp4", "video_followerstopper.mp4", "video_pi_saturation.mp4", "video_ppo_committed.mp4"]
-    )
+    assert [v.name for v in videos] == ["video_pi_saturation.mp4", "video_ppo_committed.mp4"]
     for v in videos:
         assert f"]({v.name})" in report and v.stat().st_size > 5000
         frames = imageio.mimread(v, memtest=False)
