@@ -32,8 +32,14 @@ Baselines (:data:`BASELINES`), the protocol's reference points:
   failsafe: the evaluation runs the env with ``av_policy="human"``, so the result is the
   all-human ring's. (An observation-based OVM controller cannot be that: the failsafe and the
   observation's rounding would change it.)
-- ``zero``: action 0 (zero acceleration in the default action mode), behind the failsafe;
-- ``random``: uniform actions in [-1, 1], seeded, behind the failsafe.
+- ``zero``: action 0 (zero acceleration, the ``accel`` action mode), behind the failsafe;
+- ``random``: uniform actions in [-1, 1] (``accel``), seeded, behind the failsafe;
+- ``failsafe_only``: constant full throttle (action +1, ``accel``): what the safety layer alone
+  scores; the protocol's safety classes must rank it below every controller that keeps its own gaps.
+
+Every controller declares its ``interface`` (the env keys of how it reads observations and how
+its actions are read): the classic ones act in the ``accel`` action mode, whatever the env's
+default (``speed_offset``).
 
 Registry: :data:`CONTROLLERS` (``make_controller(name, config)``); :func:`register_controller`
 adds one without editing this file (the evaluation also takes ``module:callable``).
@@ -65,15 +71,21 @@ __all__ = [
     "ZeroPolicy",
     "RandomPolicy",
     "HumanBaseline",
+    "FullThrottle",
+    "controller_interface",
 ]
 
 
 class Controller:
-    """Base: decode local observations, compute accelerations, encode actions."""
+    """Base: decode local observations, compute accelerations, encode actions.
+
+    ``interface``: the env interface keys the controller needs (gsom_env.envs.tasks.INTERFACE_KEYS):
+    classic controllers compute accelerations, so they act in the ``accel`` action mode."""
 
     stateful = False
     s_min_m = 2.0
     env_overrides: dict = {}
+    interface: dict = {"action_mode": "accel"}
 
     def __init__(self, config, *, failsafe: bool = True):
         cfg = config if isinstance(config, EnvConfig) else make_env_config(config)
@@ -233,7 +245,7 @@ class ACC(Controller):
 
 
 class ZeroPolicy(Controller):
-    """Action 0 for every AV (zero acceleration in the default action mode)."""
+    """Action 0 for every AV: zero acceleration (the ``accel`` action mode), behind the failsafe."""
 
     def __call__(self, obs):
         o = np.asarray(obs)
@@ -259,6 +271,15 @@ class RandomPolicy(Controller):
         return self.rng.uniform(-1.0, 1.0, o.shape[:-1] + (self.slots,)).astype(np.float32)
 
 
+class FullThrottle(Controller):
+    """Action +1 for every AV: full throttle (``accel``: max_accel_mps2), safe only because the env's
+    failsafe caps it (the ``failsafe_only`` baseline: what the safety layer alone scores)."""
+
+    def __call__(self, obs):
+        o = np.asarray(obs)
+        return np.ones(o.shape[:-1] + (self.slots,), dtype=np.float32)
+
+
 class HumanBaseline(ZeroPolicy):
     """Uncontrolled traffic: the evaluation runs the env with ``av_policy="human"``, so the AV
     slots drive as their own humans (the actions, zeros, are ignored)."""
@@ -274,6 +295,7 @@ def _ovm_type(name):
 CONTROLLERS: dict[str, Callable] = {
     "human": lambda cfg: HumanBaseline(cfg),
     "zero": lambda cfg: ZeroPolicy(cfg),
+    "failsafe_only": lambda cfg: FullThrottle(cfg),
     "random": lambda cfg: RandomPolicy(cfg),
     "followerstopper": lambda cfg: FollowerStopper(cfg),
     "pi_saturation": lambda cfg: PISaturation(cfg),
@@ -281,7 +303,7 @@ CONTROLLERS: dict[str, Callable] = {
     "av2": lambda cfg: OVMController(cfg, _ovm_type("AV2")),
     "acc": lambda cfg: ACC(cfg),
 }
-BASELINES = ("human", "zero", "random")
+BASELINES = ("human", "zero", "random", "failsafe_only")
 
 
 def register_controller(name: str, factory: Callable) -> None:
@@ -289,6 +311,13 @@ def register_controller(name: str, factory: Callable) -> None:
     if name in CONTROLLERS:
         raise ValueError(f"controller {name!r} is already registered")
     CONTROLLERS[name] = factory
+
+
+def controller_interface(name: str) -> dict:
+    """The interface keys a registered controller declares (its ``interface`` attribute; {} if none)."""
+    if name not in CONTROLLERS:
+        raise ValueError(f"unknown controller {name!r}; registered: {', '.join(CONTROLLERS)}")
+    return dict(getattr(CONTROLLERS[name](make_env_config()), "interface", {}) or {})
 
 
 def make_controller(name: str, config, *, env=None, slots: int | None = None, obs_dim: int | None = None):

@@ -23,7 +23,18 @@ from gsom_env.envs.metrics import fuel_rate_mlps
 from gsom_env.errors import GsomError
 
 from .policies import load_policy, policy_budget, policy_interface
-from .protocol import DEV_SEEDS, FORCED_CONFIG, LENGTHS, METRICS, PROTOCOL_VERSION, TEST_SEEDS, aggregate, episode_score
+from .protocol import (
+    DEV_SEEDS,
+    FORCED_CONFIG,
+    LENGTHS,
+    METRICS,
+    PROTOCOL_VERSION,
+    TEST_SEEDS,
+    aggregate,
+    entry_safety,
+    episode_score,
+    safety_class,
+)
 
 __all__ = [
     "evaluate",
@@ -39,6 +50,7 @@ __all__ = [
 ]
 
 PROTOCOL = LENGTHS  # kept name: per-task ring lengths
+TIME_GAP_HIST_KEY = "_time_gap_hist"
 EVAL_SEEDS = TEST_SEEDS
 
 
@@ -80,14 +92,17 @@ def _episode_record(s: dict, seed: int, kind: str) -> dict:
         "fuel_l_per_100km",
         "wave_std_mps",
         "omega_spread",
+        "driver_heterogeneity_mps",
         "fd_spread_vph",
         "recon_error",
         "recon_error_1d",
+        "recon_error_oracle",
         "equilibrium_speed_mps",
         "failsafe_mean_mps2",
         "num_avs",
     ):
         rec[k] = s[k]
+    rec.update(s["safety"])  # failsafe intervention share, time gaps, TTC, and their step counts
     rec["score"] = episode_score(s["mean_speed_mps"], s["speed_std_mps"], s["equilibrium_speed_mps"])
     return rec
 
@@ -104,12 +119,14 @@ def run_episodes(
     isolate: bool = True,
     limits=None,
     order=None,
+    with_hists: bool = False,
 ) -> list[dict]:
     """One episode per (range kind, ring length, seed) job, all in one batched core.
 
     A Python controller runs in its own process (``isolate``, :mod:`agents.isolation`, with
     ``limits``) and its episodes in a batch order drawn from OS entropy; ``order`` (env row j
-    runs ``jobs[order[j]]``) fixes it. The records come back in the order of ``jobs``."""
+    runs ``jobs[order[j]]``) fixes it. The records come back in the order of ``jobs``; with
+    ``with_hists`` each keeps its AV time-gap histogram under ``TIME_GAP_HIST_KEY``."""
     from .isolation import batch_order
 
     lengths = [L for _, L, _ in jobs]
@@ -146,6 +163,9 @@ def run_episodes(
     out: list = [None] * len(jobs)
     for j, i in enumerate(order):
         out[i] = records[j]
+    if not with_hists:
+        for r in out:
+            r.pop(TIME_GAP_HIST_KEY, None)
     return out
 
 
@@ -163,12 +183,14 @@ def _run_batch(probe, jobs: list[tuple[str, float, int]], cfg, task: str) -> lis
     probe.reset()
     done = np.zeros(E, dtype=bool)
     summaries: list = [None] * E
+    hists: list = [None] * E
     for _ in range(-(-cfg.control_steps // cfg.action_repeat)):
         actions = np.asarray(probe(core.obs), dtype=np.float64).reshape(E, core.slots)
         core.step(np.where(done[:, None], 0.0, actions))
         ended = (core.terminated | core.truncated) & ~done
         for e in np.flatnonzero(ended):
             summaries[e] = core.episode_summary(int(e))
+            hists[e] = core.episode.time_gap_hist[e].copy()
         done |= ended
         if done.all():
             break
@@ -176,7 +198,20 @@ def _run_batch(probe, jobs: list[tuple[str, float, int]], cfg, task: str) -> lis
             gone = np.flatnonzero(ended)
             for L in sorted({jobs[e][1] for e in gone}):
                 core.reset([e for e in gone if jobs[e][1] == L], {"ring_length_m": float(L)})
-    return [_episode_record(summaries[e], jobs[e][2], jobs[e][0]) for e in range(E)]
+    records = [_episode_record(summaries[e], jobs[e][2], jobs[e][0]) for e in range(E)]
+    for rec, h in zip(records, hists):
+        rec[TIME_GAP_HIST_KEY] = h  # pooled into the entry's time-gap percentile by evaluate()
+    return records
+
+
+def physics_overrides(task: str, config: dict) -> dict:
+    """The physical keys of ``config`` (gsom_env.envs.tasks.PHYSICAL_KEYS) whose values differ from the
+    task's: a result with any is not a protocol result (research variants, tests' short episodes)."""
+    from gsom_env.envs.tasks import PHYSICAL_KEYS
+
+    want = make_env_config(None, task).as_dict()
+    got = make_env_config({k: v for k, v in config.items() if k in PHYSICAL_KEYS}, task).as_dict()
+    return {k: got[k] for k in PHYSICAL_KEYS if k in config and got[k] != want[k]}
 
 
 def evaluate(
@@ -195,6 +230,10 @@ def evaluate(
     limits=None,
 ) -> dict:
     """Run the protocol; return the JSON-ready result (``episodes``, ``aggregate``, ...).
+
+    The task owns the physics; ``config`` is meant for interface keys. Physical keys in it are
+    applied but listed in the result's ``physics_overrides`` (then it is not a protocol result;
+    ``gsom-env evaluate`` refuses them, the leaderboard never passes any).
 
     ``seeds`` defaults to the first ``episodes`` development seeds (for tuning and model
     selection); ``test_seeds=True`` takes the first ``episodes`` test seeds instead (report
@@ -217,7 +256,9 @@ def evaluate(
         "custom",
     )
     plan = lengths or LENGTHS[task]
-    cfg_over = {**policy_interface(policy, task), **(config or {}), **FORCED_CONFIG}
+    own = {**(config or {}), **FORCED_CONFIG}
+    cfg_over = {**policy_interface(policy, task, physics=own), **own}
+    overrides = physics_overrides(task, cfg_over)
     jobs = [(kind, float(L), s) for kind, ls in plan.items() for L in ls for s in seeds]
     if progress:
         print(
@@ -235,6 +276,7 @@ def evaluate(
         trust_pickle=trust_pickle,
         isolate=isolate,
         limits=limits,
+        with_hists=True,
     )
     by_length = {
         str(L): aggregate([e for e in eps if e["ring_length_m"] == L])
@@ -244,6 +286,9 @@ def evaluate(
     agg_in = aggregate(split["in_range"]) if split["in_range"] else {}
     agg_out = aggregate(split["out_of_range"]) if split["out_of_range"] else {}
     collisions = int(sum(e["collision"] for e in eps))
+    hist = np.sum([e.pop(TIME_GAP_HIST_KEY) for e in eps if e.get(TIME_GAP_HIST_KEY) is not None], axis=0)
+    safety = entry_safety(eps, hist if np.ndim(hist) else None)
+    cls = safety_class(collisions, safety)
     return {
         "protocol_version": PROTOCOL_VERSION,
         "task": task,
@@ -259,7 +304,10 @@ def evaluate(
         "in_range": agg_in,
         "out_of_range": agg_out,
         "collision_episodes": collisions,
-        "safe": collisions == 0,
+        "safe": cls == "safe",
+        "safety_class": cls,
+        "safety": safety,
+        "physics_overrides": overrides,
         "primary_score": agg_in.get("score", {}).get("mean") if agg_in else aggregate(eps)["score"]["mean"],
         "generalization_score": agg_out.get("score", {}).get("mean") if agg_out else None,
         "budget": policy_budget(policy),

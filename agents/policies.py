@@ -23,11 +23,14 @@ their base controller as in training.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from pathlib import Path
 
 import numpy as np
 
+from gsom_env.envs.config import EnvConfig as EnvConfigT
+from gsom_env.envs.tasks import INTERFACE_KEYS as TASK_INTERFACE_KEYS
 from gsom_env.errors import FileFormatError, GsomError
 
 from .controllers import CONTROLLERS, make_controller
@@ -36,25 +39,12 @@ from .python_policy import PythonPolicy, make_python_policy
 
 __all__ = ["load_policy", "policy_interface", "PythonPolicy", "INTERFACE_KEYS", "policy_kind", "policy_budget"]
 
-# env keys that define a trained policy's interface (what it observes, what its action means, how
-# many AVs it drives): taken from its config.json so it is evaluated as it was trained. The
-# physics and the protocol (ring lengths, seeds, humans) stay the task's.
-INTERFACE_KEYS = (
-    "obs",
-    "macro_cells",
-    "obs_mean_speed_s",
-    "max_speed_mps",
-    "gap_scale_m",
-    "action_mode",
-    "action_repeat",
-    "speed_tracking_s",
-    "speed_offset_mps",
-    "max_accel_mps2",
-    "max_decel_mps2",
-    "failsafe_min_gap_m",
-    "num_avs",
-    "av_share",
-)
+# env keys that define a policy's interface (what it observes, how its action is read); the task
+# owns everything else (gsom_env.envs.tasks)
+INTERFACE_KEYS = TASK_INTERFACE_KEYS
+PYTHON_INTERFACE = {
+    "action_mode": "accel"
+}  # a Python controller's actions are accelerations (a / max_accel, a / max_decel)
 
 
 def policy_kind(spec: str) -> str:
@@ -103,19 +93,30 @@ def _meta(spec: str) -> dict:
     return meta if isinstance(meta, dict) else {}
 
 
-def policy_interface(spec: str, task: str | None = None) -> dict:
-    """The :data:`INTERFACE_KEYS` a trained policy was trained with ({} for controllers and Python
-    policies). On a ``task`` other than its own, the AV count stays the task's."""
-    if policy_kind(spec) not in ("trained", "sb3-zip", "rllib"):
+def policy_interface(spec: str, task: str | None = None, physics: dict | None = None) -> dict:
+    """The interface keys (:data:`INTERFACE_KEYS`) a policy declares: a controller's ``interface``
+    (classic controllers: the ``accel`` action mode), a trained policy's from its ``config.json``
+    (a Python controller: :data:`PYTHON_INTERFACE`, accelerations as the classic controllers';
+    ``evaluate``'s ``--env.<key>`` interface flags change it). A trained policy's folder must not declare physics other than its task's: on its own
+    ``task``, a physical key (:data:`gsom_env.envs.tasks.PHYSICAL_KEYS`) of its ``env_config`` that
+    differs from the task's (with the caller's own ``physics`` overrides, if any) is refused, naming
+    the key and the task's value; on another task (``--allow-task-mismatch``) only its interface is taken."""
+    kind = policy_kind(spec)
+    if kind == "controller":
+        from .controllers import controller_interface
+
+        return controller_interface(spec)
+    if kind == "python":
+        return dict(PYTHON_INTERFACE)
+    if kind not in ("trained", "sb3-zip", "rllib"):
         return {}
     meta = _meta(spec)
     env_cfg = meta.get("env_config", {}) if isinstance(meta.get("env_config"), dict) else {}
-    keys = (
-        INTERFACE_KEYS
-        if task in (None, meta.get("task"))
-        else tuple(k for k in INTERFACE_KEYS if k not in ("num_avs", "av_share"))
-    )
-    out = {k: env_cfg[k] for k in keys if k in env_cfg}
+    if task is not None and task == meta.get("task"):
+        from gsom_env.envs.tasks import check_physics
+
+        check_physics(task, env_cfg, where=f"{_folder(spec) / 'config.json'} (env_config)", base=physics)
+    out = {k: env_cfg[k] for k in INTERFACE_KEYS if k in env_cfg}
     if out.get("gap_scale_m") is None and "ring_length_m" in env_cfg:
         out["gap_scale_m"] = float(max(np.atleast_1d(env_cfg["ring_length_m"])))  # the training scaling
     return out
@@ -149,7 +150,7 @@ def policy_budget(spec: str) -> dict:
         raise FileFormatError(f"{summ} is not valid JSON ({err})") from None
     decisions = int(s.get("timesteps", tc.get("timesteps", 0)) or 0)
     repeat = int(env.get("action_repeat", tc.get("env_config", {}).get("action_repeat", 1)) or 1)
-    agents = max(int(env.get("num_avs") or 1), 1) if tc.get("multi_agent") else 1
+    agents = _entries_per_ring(meta, env) if tc.get("multi_agent") else 1
     return {
         "simulator_steps": decisions // agents * repeat,
         "decisions": decisions,
@@ -159,6 +160,18 @@ def policy_budget(spec: str) -> dict:
         "seeds": [tc.get("seed")] if "seed" in tc else [],
         "kind": "trained",
     }
+
+
+def _entries_per_ring(meta: dict, env: dict) -> int:
+    """Entries per ring of a shared per-AV training run: its AV slots (the largest AV count)."""
+    from gsom_env.envs.config import ConfigError, make_env_config
+
+    try:
+        names = {f.name for f in dataclasses.fields(EnvConfigT)}
+        known = {k: v for k, v in env.items() if k in names}
+        return make_env_config({**known, "task": None}, meta.get("task")).slots
+    except (ConfigError, TypeError, ValueError):
+        return max(int(env.get("num_avs") or 1), 1)
 
 
 def _sb3_zip(spec: str, slots: int, trust_pickle: bool) -> LoadedPolicy:
@@ -237,7 +250,10 @@ def load_policy(
                 f"with the config it was trained with ({_folder(spec) / 'config.json'})"
             )
         if n_act != slots:
-            raise GsomError(f"{spec} outputs {n_act} actions; the env has {slots} AV slots")
+            raise GsomError(
+                f"{spec} outputs {n_act} actions but the task drives {slots} AV slot(s): a policy acts per AV "
+                "(a shared per-AV policy, gsom-env train --multi-agent) or for exactly the task's AV count"
+            )
     tc = meta.get("train_config", {})
     if tc.get("residual_on"):
         from .residual import ResidualPolicy, make_base

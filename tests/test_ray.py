@@ -18,6 +18,7 @@ import pytest
 
 from agents.ray_backend import map_jobs, ray_session
 from gsom_env.cli import main
+from gsom_env.envs.config import make_env_config
 from gsom_env.errors import GsomError
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -172,12 +173,12 @@ def test_leaderboard_ray_backend_gives_the_local_entries(ray_local, tmp_path):
     reg = tmp_path / "none.json"
     local = run_leaderboard(tmp_path / "L", registry=reg, episodes=1, tasks=["sugiyama22"], progress=False)
     remote = run_leaderboard(tmp_path / "R", registry=reg, episodes=1, tasks=["sugiyama22"], backend="ray")
-    assert len(list((tmp_path / "R" / ".cache").rglob("*.json"))) == 8  # the workers filled their cache
+    assert len(list((tmp_path / "R" / ".cache").rglob("*.json"))) == 9  # the workers filled their cache
 
     def results(entries):  # everything but the code stamps (taken when each entry ran: a tree being edited moves them)
         return [{k: v for k, v in e.items() if k not in ("code_version", "code_hash")} for e in entries]
 
-    assert len(local) == 8 and all("metrics" in e and e["code_hash"] for e in local + remote)
+    assert len(local) == 9 and all("metrics" in e and e["code_hash"] for e in local + remote)
     assert results(local) == results(remote)
     assert results(json.loads((tmp_path / "L" / "leaderboard.json").read_text())) == results(
         json.loads((tmp_path / "R" / "leaderboard.json").read_text())
@@ -272,11 +273,12 @@ def test_rllib_training_exports_a_policy_that_matches_the_rlmodule_and_drives(ra
         res = algo.train()
         assert res["num_env_steps_sampled_lifetime"] >= 200
         module = algo.get_module("shared")
+        dim = make_env_config(RL_ENV, "paper600").slot_dim
         export_policy(
-            module, tmp_path / "policy_shared", policy_id="shared", agents=["av_0", "av_1"], obs_dim=21, meta={}
+            module, tmp_path / "policy_shared", policy_id="shared", agents=["av_0", "av_1"], obs_dim=dim, meta={}
         )
         pol = RLlibPolicy.load(tmp_path)
-        obs = np.random.default_rng(0).uniform(-1, 1, (64, 21)).astype(np.float32)
+        obs = np.random.default_rng(0).uniform(-1, 1, (64, dim)).astype(np.float32)
         with torch.no_grad():
             ref = module.forward_inference({"obs": torch.from_numpy(obs)})["action_dist_inputs"][:, 0].numpy()
         ours = np.stack([pol.act("av_0", o)[0] for o in obs])

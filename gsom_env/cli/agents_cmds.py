@@ -10,6 +10,7 @@ from pathlib import Path
 
 from . import command
 from ._common import guard, json_object, positive_float, positive_int
+from .env_flags import env_flag_overrides
 
 
 def _tasks():
@@ -41,6 +42,9 @@ def _train_args(p: argparse.ArgumentParser) -> None:
         "run wrote); the SB3 checkpoints are safetensors and need no opt-in",
     )
     p.add_argument("--multi-agent", action="store_true", help="shared policy over every AV of every ring")
+    from .env_flags import add_env_flags
+
+    add_env_flags(p)
     p.add_argument(
         "--config", type=json_object, default={}, help="env config overrides as JSON, e.g. '{\"num_avs\": 2}'"
     )
@@ -85,7 +89,7 @@ def _train(a: argparse.Namespace) -> int:
         "seed": a.seed,
         "num_envs": a.num_envs,
         "multi_agent": a.multi_agent,
-        "env_config": a.config,
+        "env_config": {**a.config, **env_flag_overrides(a)},
     }
     cfg = dataclass_from_flags(TrainConfig, a, base, where="--train-config")
     print(json.dumps(train(cfg, a.out, resume=a.resume, progress=not a.no_progress)))
@@ -138,7 +142,16 @@ def _evaluate_args(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--json", type=Path, default=None, dest="json_out", help="write the full result (every episode) here"
     )
-    p.add_argument("--config", type=json_object, default={}, help="env config overrides as JSON")
+    p.add_argument(
+        "--config", type=json_object, default={}, help="env interface overrides as JSON (the task owns the physics)"
+    )
+    from gsom_env.envs.tasks import INTERFACE_KEYS
+
+    from .env_flags import add_env_flags
+
+    add_env_flags(
+        p, only=INTERFACE_KEYS, title="the policy's interface (EnvConfig fields it may set; the task owns the rest)"
+    )
     p.add_argument("--allow-task-mismatch", action="store_true")
     p.add_argument("--trust-pickle", action="store_true", help="allow a pickled policy (SB3 model.zip from elsewhere)")
     _limit_flags(p)
@@ -172,6 +185,9 @@ def _evaluate(a: argparse.Namespace) -> int:
 
     if a.json_out is not None:
         guard([a.json_out], [a.policy if Path(a.policy).exists() else None])
+    from ..envs.tasks import check_physics
+
+    check_physics(a.task, {**a.config, **env_flag_overrides(a)}, where="--config / --env")
     pool, which = (TEST_SEEDS, "test") if a.test_seeds else (DEV_SEEDS, "development")
     if a.episodes > len(pool):
         raise GsomError(f"--episodes {a.episodes}: there are {len(pool)} {which} seeds")
@@ -188,7 +204,7 @@ def _evaluate(a: argparse.Namespace) -> int:
         a.task,
         a.policy,
         episodes=a.episodes,
-        config=a.config,
+        config={**a.config, **env_flag_overrides(a)},
         allow_task_mismatch=a.allow_task_mismatch,
         trust_pickle=a.trust_pickle,
         seeds=pool[: a.episodes],

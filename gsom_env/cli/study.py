@@ -16,6 +16,7 @@ from pathlib import Path
 
 from . import command
 from ._common import guard, json_object, positive_float, positive_int
+from .env_flags import env_flag_overrides
 
 
 def _tasks():
@@ -153,6 +154,9 @@ def _study_args(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument("--force", action="store_true", help="replace an existing study in --out")
     p.add_argument("--no-progress", action="store_true")
+    from .env_flags import add_env_flags
+
+    add_env_flags(p)
 
 
 @command("study", "heterogeneity sweep: AV share x human spread x policy x ring length", _study_args)
@@ -174,7 +178,7 @@ def _study(a: argparse.Namespace) -> int:
         lengths=a.lengths,
         drivers=a.drivers,
         av_drivers=a.av_drivers,
-        config=a.config,
+        config={**a.config, **env_flag_overrides(a)},
         reference=a.reference,
         pool_lengths=a.pool_lengths,
         target_ci95=a.target_ci95,

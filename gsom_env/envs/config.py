@@ -177,7 +177,7 @@ class EnvConfig:
     )
     # AV action
     action_mode: str = field(
-        default="accel",
+        default="speed_offset",
         metadata=_h(
             "'accel': action -> acceleration; 'speed': target speed "
             "(a + 1) / 2 x speed_scale; 'speed_offset': own mean speed "
@@ -207,7 +207,7 @@ class EnvConfig:
     )
     macro_cells: int = field(default=3, metadata=_h("K cells downstream and K upstream of each AV"))
     obs_mean_speed_s: float = field(
-        default=0.0,
+        default=38.0,
         metadata=_h(
             "> 0: one more value per AV, its own mean speed over "
             "the last obs_mean_speed_s (s; over the speeds seen so "

@@ -547,6 +547,7 @@ class RingCore:
         p.accel_prev[ids] = np.take_along_axis(self.ring.accel_mps2[ids], np.maximum(p.av_idx[ids], 0), axis=1)
         if self.config.mem_steps:
             self._start_mean_speed(ids, v0)
+            self._observe(ids)  # the first observation shows the started window, not the last episode's
         self._started[ids] = True
         self._ended[ids] = False
 
@@ -888,6 +889,8 @@ class RingCore:
             "time_gap_p5_s": p5,
             "time_gap_below_0_8s_share": float(st[EP.time_gap_below] / n_tg) if n_tg > 0 else 0.0,
             "min_ttc_s": float(st[EP.ttc_min]) if np.isfinite(st[EP.ttc_min]) else None,
+            "av_steps": int(st[EP.av_steps]),
+            "time_gap_steps": int(n_tg),
         }
 
     def episode_summary(self, e: int) -> dict:

@@ -29,9 +29,9 @@ from .sb3 import CoreEnvView, CoreVecEnvMixin
 __all__ = ["RingMultiAgentEnv", "SharedPolicyVecEnv", "agent_rewards"]
 
 
-def _config(config, task, kwargs):
+def _config(config, task, kwargs, *, variable_avs: bool = False):
     cfg = make_env_config(config, task, **kwargs)
-    if cfg.av_share is not None:
+    if cfg.av_share is not None and not variable_avs:
         raise ConfigError("the multi-agent env needs a fixed number of AVs: set num_avs (and av_share=None)")
     if cfg.max_avs < 1 or cfg.av_policy != "external":
         raise ConfigError("the multi-agent env needs num_avs >= 1 and av_policy='external'")
@@ -133,15 +133,18 @@ class _RingEntryView(CoreEnvView):
 
 
 class SharedPolicyVecEnv(CoreVecEnvMixin, VecEnv):
-    """SB3 VecEnv with one entry per AV of every ring: ``num_rings x num_avs`` entries, each with
+    """SB3 VecEnv with one entry per AV slot of every ring: ``num_rings x slots`` entries, each with
     the AV's slot observation and its own reward (``agent_rewards``). A ring that ends resets in
     the same step; all its AVs' entries are done, with ``terminal_observation`` and
-    ``TimeLimit.truncated`` in their infos. One policy drives all AVs of all rings."""
+    ``TimeLimit.truncated`` in their infos. One policy drives all AVs of all rings. With an AV
+    share drawn per episode (``av_share``, the ``hetero`` task) a ring has up to ``slots`` AVs: an
+    empty slot's entry observes zeros with its "present" value 0, gets reward 0 and its action is
+    ignored, so the shared policy trains on the task's own AV counts."""
 
     def __init__(
         self, num_rings: int = 1, config: dict | None = None, task: str | None = None, seed: int | None = 0, **kwargs
     ):
-        self.config = _config(config, task, kwargs)
+        self.config = _config(config, task, kwargs, variable_avs=True)
         self.core = RingCore(num_rings, self.config)
         self.A = self.core.slots
         d = self.core.slot_dim

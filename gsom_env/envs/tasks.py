@@ -19,9 +19,10 @@ Tasks (uniform-flow speeds v* at the protocol's lengths in ``docs/env.md``):
   string-unstable (margin 0.8 1/s), so uncontrolled traffic develops stop-and-go waves.
 - ``paper600``: the Appendix C ring: 600 m, paper HV parameters (tau 1.7, beta 0.9, s0 15, T 0.5,
   V_f 40), N = 24 (unstable range 16-29), 2 AVs.
-- ``hetero``: every human with its own OVM parameters drawn each episode
-  (:class:`gsom_env.micro.population.DriverDistribution`) with per-driver acceleration noise; AV
-  share drawn per episode from [5 %, 50 %].
+- ``hetero``: 30 vehicles on [400, 480] m, every human with its own OVM parameters drawn each
+  episode (:class:`gsom_env.micro.population.DriverDistribution`: tau 0.8-1.6 s, beta 0.3-0.7 1/s,
+  s0 3-7 m, T 0.5-1.0 s, V_f 15-25 m/s, noise std 0.05-0.3 m/s^2); AV share drawn per episode from
+  [5 %, 50 %]. Redesigned in protocol v2 (beta was 0.6-1.0: almost no waves).
 - ``flow_ring22``: Flow's ring (Wu et al.; Kreidieh et al. 2018): 22 vehicles of which 1 AV on
   [220, 270] m, IDM humans v0 30 m/s, T 1 s, a 1 m/s^2, b 1.5 m/s^2, delta 4, s0 2 m, 5 m
   vehicles, Gaussian acceleration noise of std 0.2 m/s^2 per 0.1 s step (Flow's ``noise=0.2`` of
@@ -116,6 +117,17 @@ class Task:
         return self.in_range_m + self.out_of_range_m
 
 
+# hetero's humans: DriverDistribution's ranges with a weaker relative-speed gain beta (0.3-0.7 1/s
+# instead of 0.6-1.0): with the default ranges uncontrolled traffic barely waved (speed std
+# 0.03 v*, and constant zero acceleration outranked human); with these, 1.1 v* on the dev seeds
+HETERO_DRIVERS = {
+    "tau_s": [0.8, 1.6],
+    "beta_per_s": [0.3, 0.7],
+    "s0_m": [3.0, 7.0],
+    "time_gap_s": [0.5, 1.0],
+    "v_free_mps": [15.0, 25.0],
+    "accel_noise_mps2": [0.05, 0.3],
+}
 FLOW_IDM = {"v_free_mps": 30.0, "time_gap_s": 1.0, "s0_m": 2.0, "a_mps2": 1.0, "b_mps2": 1.5, "delta": 4.0}
 
 TASK_REGISTRY: dict[str, Task] = {
@@ -146,13 +158,13 @@ TASK_REGISTRY: dict[str, Task] = {
         ),
         Task(
             "hetero",
-            "30 heterogeneous OVM humans drawn per episode with their own noise, AV share 5-50 %",
+            "30 heterogeneous OVM humans drawn per episode (weak relative-speed gain: stop-and-go), AV share 5-50 %",
             {
                 "ring_length_m": [400.0, 480.0],
                 "num_vehicles": 30,
                 "num_avs": None,
                 "av_share": [0.05, 0.5],
-                "human_distribution": "default",
+                "human_distribution": dict(HETERO_DRIVERS),
             },
             (400.0, 440.0, 480.0),
             (360.0, 520.0),
@@ -199,17 +211,46 @@ def get_task(name: str) -> Task:
     return TASK_REGISTRY[name]
 
 
-def check_physics(task: str, declared: dict[str, Any], *, where: str) -> None:
-    """Refuse a physical key in ``declared`` (a policy's or controller's env config) that differs
-    from the task's, naming the key and the task's value."""
+def _plain(v):
+    """A config value in a comparable form: tuples as lists, numbers as floats (JSON round trip)."""
+    if isinstance(v, (list, tuple)):
+        return [_plain(x) for x in v]
+    if isinstance(v, dict):
+        return {k: _plain(x) for k, x in v.items()}
+    if isinstance(v, bool) or v is None or isinstance(v, str):
+        return v
+    try:
+        return float(v)
+    except (TypeError, ValueError):
+        return v
+
+
+def check_physics(task: str, declared: dict[str, Any], *, where: str, base: dict[str, Any] | None = None) -> None:
+    """Refuse a physical key in ``declared`` (a policy's or a controller's env config) whose value is
+    neither the task's nor (when the caller runs a variant: ``base``, the caller's own physical
+    overrides) the variant's, naming the key and the task's value. Values compare as written and as
+    validated (so ``num_avs`` 15 next to the task's ``av_share`` is refused, although validation
+    would drop it), a derived default by its value (a declared ``max_speed_mps`` 15 equals a task
+    whose speed scale is 15)."""
     from .config import ConfigError, make_env_config
 
-    cfg = make_env_config(None, task)
-    want = cfg.as_dict()
-    given = make_env_config({k: v for k, v in declared.items() if k in PHYSICAL_KEYS}, task).as_dict()
-    for k in PHYSICAL_KEYS:
-        if k in declared and given[k] != want[k]:
+    phys = {k: v for k, v in declared.items() if k in PHYSICAL_KEYS}
+    if not phys:
+        return
+    own = {k: v for k, v in (base or {}).items() if k in PHYSICAL_KEYS}
+    runs = [make_env_config(None, task)] + ([make_env_config(own, task)] if own else [])
+    try:
+        mine = make_env_config({**own, **phys}, task)
+    except ConfigError as err:
+        raise ConfigError(f"{where}: {err}") from None
+
+    def value(cfg, k):
+        return cfg.speed_scale if k == "max_speed_mps" else _plain(cfg.as_dict()[k])
+
+    for k, raw in phys.items():
+        written = value(mine, k) if k == "max_speed_mps" else _plain(raw)
+        if all(value(mine, k) != value(run, k) or written != value(run, k) for run in runs):
             raise ConfigError(
-                f"{where} sets {k} = {declared[k]!r}, but task {task!r} fixes {k} = {want[k]!r}: the task owns the "
-                "physics (gsom_env.envs.tasks.PHYSICAL_KEYS); remove the key or set the task's value"
+                f"{where} sets {k} = {raw!r}, but task {task!r} fixes {k} = {value(runs[0], k)!r}: the task owns "
+                "the physics (gsom_env.envs.tasks.PHYSICAL_KEYS); remove the key or set the task's value"
             )

@@ -7,7 +7,7 @@ import torch
 from agents.controllers import CONTROLLERS, FollowerStopper, make_controller
 from agents.evaluate import aggregate, evaluate, fuel_rate_mlps
 from agents.policies import load_policy
-from gsom_env.envs.config import make_config
+from gsom_env.envs.config import make_config, make_env_config
 
 
 @pytest.fixture(autouse=True)
@@ -16,7 +16,17 @@ def _one_thread():
 
 
 def test_registry_names_and_unknown_controller():
-    assert set(CONTROLLERS) == {"human", "zero", "random", "followerstopper", "pi_saturation", "av1", "av2", "acc"}
+    assert set(CONTROLLERS) == {
+        "human",
+        "zero",
+        "random",
+        "failsafe_only",
+        "followerstopper",
+        "pi_saturation",
+        "av1",
+        "av2",
+        "acc",
+    }
     with pytest.raises(ValueError, match="unknown controller 'bang_bang'; registered"):
         make_controller("bang_bang", make_config())
 
@@ -166,20 +176,33 @@ def test_bad_policy_files_give_clear_errors(tmp_path):
     _tiny_ppo(tmp_path, obs="local")
     run = str(tmp_path / "run")
     cfg = make_config({"obs": "local+macro"})
-    with pytest.raises(ValueError, match="expects observations of shape \\(3,\\)"):
+    local = make_env_config({"obs": "local"}).obs_dim  # speed, relative speed, gap, own mean speed
+    with pytest.raises(ValueError, match=f"expects observations of shape \\({local},\\)"):
         load_policy(run, cfg, obs_dim=21, slots=1)
     with pytest.raises(ValueError, match="trained on task 'sugiyama22', not 'hetero'"):
-        load_policy(run, cfg, obs_dim=3, slots=1, task="hetero")
+        load_policy(run, cfg, obs_dim=local, slots=1, task="hetero")
     with pytest.raises(ValueError, match="unknown policy"):
-        load_policy(str(tmp_path / "nothing"), cfg, obs_dim=3, slots=1)
+        load_policy(str(tmp_path / "nothing"), cfg, obs_dim=local, slots=1)
     # evaluate() takes the policy's own interface (obs "local" here) from its config.json ...
     one = {"in_range": (230.0,), "out_of_range": ()}
-    res = evaluate("sugiyama22", run, episodes=1, lengths=one, progress=False, config={"control_steps": 50})
+    res = evaluate(
+        "sugiyama22", run, episodes=1, lengths=one, progress=False, config={"control_steps": 200, "warmup_s": 10.0}
+    )
     assert res["config"]["obs"] == "local" and res["config"]["gap_scale_m"] == 270.0
     assert len(res["episodes"]) == 1 and np.isfinite(res["aggregate"]["mean_speed_mps"]["mean"])
     # ... and an explicit override of it still meets the clear error
     with pytest.raises(ValueError, match="expects observations of shape"):
-        evaluate("sugiyama22", run, episodes=1, lengths=one, progress=False, config={"obs": "local+macro"})
+        evaluate(
+            "sugiyama22",
+            run,
+            episodes=1,
+            lengths=one,
+            progress=False,
+            config={"obs": "local+macro", "control_steps": 200, "warmup_s": 10.0},
+        )
+    # a policy folder that declares physics other than the task's is refused, naming the key
+    with pytest.raises(ValueError, match="sets warmup_s = 10.0, but task 'sugiyama22' fixes warmup_s = 75.0"):
+        evaluate("sugiyama22", run, episodes=1, lengths=one, progress=False)
 
 
 def test_learning_sanity_tiny_ppo_improves_return():
@@ -275,12 +298,13 @@ def test_residual_on_pi_zero_residual_is_pi_and_trained_residual_evaluates(tmp_p
         episodes=1,
         progress=False,
         lengths={"in_range": (240.0,), "out_of_range": ()},
-        config={"control_steps": 120},
+        config={"control_steps": 120, "warmup_s": 10.0},  # the physics it was trained on (a research variant)
     )
-    assert res["aggregate"]["collision"]["mean"] == 0.0
+    assert res["aggregate"]["collision"]["mean"] == 0.0 and res["physics_overrides"]
     from agents.residual import ResidualPolicy
 
-    pol = load_policy(str(tmp_path / "res"), make_config({"control_steps": 120}), obs_dim=21, slots=1)
+    dim = make_env_config(short).obs_dim
+    pol = load_policy(str(tmp_path / "res"), make_config(short), obs_dim=dim, slots=1)
     assert isinstance(pol, ResidualPolicy)
     with pytest.raises(ValueError, match="residual policies are built on"):
         ResidualVecEnv(RingMixedSB3VecEnv(1, config=short), cfg, base="followerstopper")
@@ -353,7 +377,7 @@ def test_committed_policies_load_and_drive_through_the_protocol():
 
     root = Path(__file__).resolve().parents[2]
     registry = json.loads((root / "results" / "policies.json").read_text())
-    assert {"ppo_sugiyama22", "ppo_sugiyama22_2av"} <= {e["name"] for e in registry}
+    assert {"ppo_sugiyama22", "ppo_paper600", "ppo_hetero"} <= {e["name"] for e in registry}
     for e in registry:
         res = evaluate(
             e["task"],

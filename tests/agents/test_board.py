@@ -72,7 +72,7 @@ def test_a_hand_edited_cache_entry_is_not_published_and_errors_are_not_cached(
     entries = run_leaderboard(out, **kw)
     zero = next(e for e in entries if e["name"] == "zero")
     files = _cache_files(out)
-    assert len(files) == 8
+    assert len(files) == 9  # the 9 built-ins (baselines with failsafe_only, classic controllers)
     path = next(f for f in files if f.name.startswith("sugiyama22-zero-"))
     blob = json.loads(path.read_text())
     blob["entry"]["primary_score"] = 999.0
@@ -112,7 +112,7 @@ def test_other_episode_counts_are_unranked_previews(tmp_path, tiny_protocol):
     board = _board(out)
     assert board[("sugiyama22", "full")]["rank"] is not None and board[("sugiyama22", "quick")]["rank"] is None
     ranked = sorted(e["rank"] for e in board.values() if e["rank"] is not None)
-    assert ranked == list(range(1, 10))  # 8 built-ins + full; the preview is not among them
+    assert ranked == list(range(1, 11))  # 9 built-ins + full; the preview is not among them
     md = (out / "leaderboard.md").read_text()
     assert "Unranked previews (1 episode(s) per length, not the protocol's 2)" in md
     assert "| entry | episodes per length |" in md and " ± " in md.split("Per ring length")[1]

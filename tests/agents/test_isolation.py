@@ -245,7 +245,7 @@ def test_failing_controllers_become_error_entries_and_the_leaderboard_goes_on(tm
         assert cause in board[name]["error"] and "metrics" not in board[name] and board[name]["rank"] is None, name
         assert board[name]["isolation"]["process"] is True
     ranked = sorted(e["rank"] for e in board.values() if e["rank"] is not None)
-    assert ranked == list(range(1, 10)) and board["zero_py"]["primary_score"] == board["zero"]["primary_score"]
+    assert ranked == list(range(1, 11)) and board["zero_py"]["primary_score"] == board["zero"]["primary_score"]
     md = (out / "leaderboard.md").read_text()
     assert "| - | exits3 | python | - | not evaluable here: exited with code 3 at step 0" in md
     # one submission that fails: exit 2 and one line naming the cause; nothing is added

@@ -1,4 +1,4 @@
-"""Protocol v1: the baselines are what they claim, a Python controller is submitted with one
+"""Protocol v2: the baselines are what they claim, a Python controller is submitted with one
 command and appears ranked, checkpoints evaluate with their normalisation."""
 
 import json
@@ -10,7 +10,7 @@ import pytest
 from agents.evaluate import evaluate, run_episodes
 from agents.protocol import LENGTHS, PROTOCOL_VERSION, episode_score
 from gsom_env.cli import main
-from gsom_env.envs.config import make_config
+from gsom_env.envs.config import make_config, make_env_config
 from gsom_env.envs.core import RingCore
 
 SHORT = {"control_steps": 300}
@@ -21,7 +21,8 @@ def test_human_is_the_all_human_ring_and_never_collides(task):
     L = LENGTHS[task]["in_range"][0]
     res = evaluate(task, "human", episodes=2, lengths={"in_range": (L,)}, config=SHORT, progress=False, test_seeds=True)
     assert res["seeds"] == [1000, 1001] and res["seed_set"] == "test"
-    assert res["safe"] and res["aggregate"]["collision"]["mean"] == 0.0
+    assert res["collision_episodes"] == 0 and res["aggregate"]["collision"]["mean"] == 0.0
+    assert res["safety_class"] in ("safe", "relies_on_failsafe")  # OVM humans lean on their emergency brake
     hi = make_config({}, task)["ring_length_m"]
     cap = max(L, float(np.max(hi)))
     core = RingCore(2, make_config({**SHORT, "av_policy": "human", "max_ring_length_m": cap}, task))
@@ -40,9 +41,10 @@ def test_zero_and_random_baselines_are_safe_and_seeded():
     one = {"in_range": (245.0,)}
     r1 = evaluate("sugiyama22", "random", episodes=2, lengths=one, config=SHORT, progress=False)
     r2 = evaluate("sugiyama22", "random", episodes=2, lengths=one, config=SHORT, progress=False)
-    assert r1["episodes"] == r2["episodes"] and r1["safe"]
+    assert r1["episodes"] == r2["episodes"] and r1["collision_episodes"] == 0
     z = evaluate("sugiyama22", "zero", episodes=1, lengths=one, config=SHORT, progress=False)
-    assert z["safe"] and z["protocol_version"] == PROTOCOL_VERSION
+    assert z["collision_episodes"] == 0 and z["safety_class"] != "unsafe" and z["protocol_version"] == PROTOCOL_VERSION
+    assert z["physics_overrides"] == {"control_steps": 300}  # a short research variant, said so
 
 
 CONTROLLER = '''
@@ -119,14 +121,15 @@ def test_checkpoints_evaluate_with_their_normalisation_or_are_refused(tmp_path):
     train(cfg, tmp_path / "run", progress=False)
     ckpt = sorted((tmp_path / "run" / "checkpoints").glob("step_*"))[-1]
     env_cfg = make_config({"obs": "local"})
-    pol = load_policy(str(ckpt), env_cfg, obs_dim=3, slots=1)
+    dim = make_env_config({"obs": "local"}).obs_dim  # speed, relative speed, gap, own mean speed
+    pol = load_policy(str(ckpt), env_cfg, obs_dim=dim, slots=1)
     assert pol.norm is not None and np.allclose(
         pol.norm.mean, json.loads((ckpt / "normalization.json").read_text())["obs_mean"]
     )
     for folder in (ckpt, tmp_path / "run" / "best"):
         (folder / "normalization.json").unlink()
         with pytest.raises(ValueError, match="normalization.json is missing"):
-            load_policy(str(folder), env_cfg, obs_dim=3, slots=1)
+            load_policy(str(folder), env_cfg, obs_dim=dim, slots=1)
     jobs = [("in_range", 230.0, 1000)]
     eps = run_episodes("sugiyama22", str(tmp_path / "run"), jobs, {"obs": "local", "control_steps": 50})
     assert eps[0]["steps"] == 50

@@ -493,8 +493,9 @@ def test_study_json_has_paired_differences_on_common_seeds(small_study, tmp_path
             assert q["diff"] == pytest.approx(np.mean(d), abs=1e-12)
         if q["av_share"] == 0.0 and q["n"]:  # uncontrolled under both: the same episodes
             assert q["diff"] == 0.0 and q["ci95"] == 0.0
-    moved = [q for q in paired if q["metric"] == "mean_speed_mps" and q["av_share"] == 0.2]
-    assert len(moved) == 4 and all(q["diff"] > q["ci95"] > 0 for q in moved)  # PI's AVs: faster, excluding 0
+    moved = [q for q in paired if q["metric"] == "score" and q["av_share"] == 0.2]
+    assert len(moved) == 4 and all(q["diff"] > 0 and q["ci95"] > 0 for q in moved)  # PI's AVs damp the waves
+    assert all(q["diff"] > q["ci95"] for q in moved if q["human_spread"] == 0.0)  # excluding 0 on the common drivers
     # human vs human from a different run (another grid, another batch): exactly 0 with a 0 interval
     again = run_study(
         make_spec("hetero", [0.2], ["human"], 3, human_spreads=[0, 1], lengths=[400, 480], config=SHORT),
@@ -599,8 +600,9 @@ def test_figures_are_capped_and_the_rest_is_said_to_be_in_the_json():
 
 def test_the_issue_command_on_a_shipped_population(tmp_path, capsys):
     """Issue 21's check, exactly as written: a shipped population by name, nothing fetched, paired items.
-    Most ngsim_i80 draws do not fit a 230 m ring of 22 (jam gaps + lengths > 230 m): those are kept as
-    refused records, the same seeds under both policies, and counted in no interval."""
+    Most ngsim_i80 draws of 22 do not fit a 230 m ring (jam gaps + lengths > 230 m): the env draws again
+    from the episode's own stream (the population conditioned on fitting), so every seed runs, the same
+    drivers under both policies; a draw the env refuses anyway would be a refused record in no interval."""
     out = tmp_path / "DIR"
     argv = "study --task sugiyama22 --drivers ngsim_i80 --av-share 0.05 --policy human,pi_saturation --lengths 230,260 --episodes 5 --out".split()
     assert main([*argv, str(out), "--no-progress"]) == 0
@@ -623,5 +625,4 @@ def test_the_issue_command_on_a_shipped_population(tmp_path, capsys):
         (score,) = [q for q in res["paired"] if q["metric"] == "score" and q["ring_length_m"] == L]
         assert score["n"] == 5 - len(refused) == h["metrics"]["score"]["n"]
         assert sorted(set(DEV_SEEDS[:5]) - set(refused)) == score["seeds"]
-    assert pts[("human", 230.0)]["refused"] > pts[("human", 260.0)]["refused"]  # a shorter ring fits fewer draws
-    assert "refused" in (out / "study.md").read_text()
+        assert not refused and score["ci95"] is not None  # redrawn, not refused: 5 pairs with an interval

@@ -4,6 +4,7 @@ from pettingzoo.test import parallel_api_test
 
 from gsom_env.envs.config import ConfigError
 from gsom_env.envs.multiagent import RingMultiAgentEnv, SharedPolicyVecEnv, agent_rewards
+from gsom_env.envs.reward import REWARD_TERMS
 
 CFG = {"num_avs": 2, "control_steps": 60, "warmup_s": 10.0}
 
@@ -17,12 +18,13 @@ def test_per_agent_reward_is_shared_plus_own_and_placement():
     obs, _ = env.reset(seed=0, options={"av_positions": [3, 14]})
     assert env.agents == ["av_0", "av_1"] and list(env.core.av_indices(0)) == [3, 14]
     assert env.core.av.controlled[0].sum() == 2
-    obs, rew, term, trunc, info = env.step({"av_0": np.array([0.5], np.float32), "av_1": np.array([-0.5], np.float32)})
+    obs, rew, term, trunc, info = env.step({"av_0": np.array([0.5], np.float32), "av_1": np.array([-0.2], np.float32)})
     c = env.core
-    shared = c.reward[0] - c.terms[0, 3]
+    k = REWARD_TERMS.index("accel")
+    shared = c.reward[0] - c.terms[0, k]
     accel = c.vehicle_state(0)["accel_mps2"]
     for i, j in enumerate((3, 14)):
-        own = -c.spec.weights[3] * (accel[j] / c.config.max_decel_mps2) ** 2
+        own = -c.spec.weights[k] * (accel[j] / c.config.max_decel_mps2) ** 2
         assert rew[f"av_{i}"] == pytest.approx(shared + own)
     assert rew["av_0"] != rew["av_1"]
     with pytest.raises(ValueError, match="distinct vehicle indices"):

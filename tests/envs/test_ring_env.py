@@ -202,7 +202,7 @@ def test_speed_action_modes_track_their_target_speed(mode):
         history.append(speed[rows, av].copy())
     np.testing.assert_allclose(core.av.mem_mean[:, 0], np.mean(history[-20:], axis=0), rtol=1e-12)
     with pytest.raises(ConfigError, match="set obs_mean_speed_s > 0"):
-        make_config({"action_mode": "speed_offset"})
+        make_config({"action_mode": "speed_offset", "obs_mean_speed_s": 0.0})
 
 
 def test_pi_residual_is_pi_with_saturation_plus_the_offset():
