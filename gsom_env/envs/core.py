@@ -403,7 +403,7 @@ class RingCore:
                         f"env {e}: {self.MAX_DRAWS} draws of {self.N} drivers from the population all needed more than "
                         f"the {L:g} m ring (jam gaps plus lengths): use a longer ring_length_m or fewer vehicles"
                     )
-            d.kp[ids] = kernel_params(p.take(ids))
+            d.kp[:, :, ids] = kernel_params(p.take(ids))
             d.length_ext[ids, : self.N] = p.length_m[ids]
             d.length_ext[ids, self.N] = p.length_m[ids, 0]
             self._noise_mode = NOISE_COUNTER if np.any(d.noise_std_mps2 > 0) else NOISE_NONE
@@ -411,7 +411,7 @@ class RingCore:
             {k: getattr(p, k)[ids].mean(axis=1, keepdims=True) for k in names},
             p.length_m[ids].mean(axis=1, keepdims=True),
         )
-        self.recon.ep_kp[ids] = kernel_params(mean)
+        self.recon.ep_kp[:, :, ids] = kernel_params(mean)
         self.recon.ep_length_m[ids] = p.length_m[ids].mean(axis=1)
 
     def _initial_state(self, ids) -> None:
@@ -423,7 +423,7 @@ class RingCore:
         ring_equilibrium_kernel(
             self.law.code,
             c(r.ring_length_m[ids]),
-            np.asfortranarray(self.drivers.kp[ids]),
+            np.ascontiguousarray(self.drivers.kp[:, :, ids]),
             c(p.length_m[ids]),
             v_star,
             gaps,

@@ -39,7 +39,7 @@ import functools
 
 from numba import njit, prange
 
-from ..micro.ring import step_ring_block
+from ..micro.ring import _FASTMATH, step_ring_block
 from ..recon.streaming import clear_row_env, complete_row_env, finish_row_env, start_stream_env, stream_block
 from .actions import av_accelerations_block
 from .observe import observe_block
@@ -101,7 +101,12 @@ def run_block(law, noise_mode, use_brake, ids, lo, hi, n_steps, phase, control, 
     min_gap, clock, warmup_collided, step_in_row = r.min_gap_m, ep.clock, ep.warmup_collided, rec.step_in_row
     terminated, truncated, acc = out.terminated, out.truncated, ep.scratch
     use_ctrl = control and sp.external
-    contiguous = ids[hi - 1] - ids[lo] == hi - 1 - lo
+    # the ring step runs over the contiguous env range ids[lo] .. ids[hi - 1] (one vector loop):
+    # envs of the range that are not in ids[lo:hi] are masked (live False) and keep their state
+    start, stop = ids[lo], ids[hi - 1] + 1
+    if stop - start != hi - lo:
+        for e in range(start, stop):
+            live[e] = False
     for t in range(lo, hi):
         e = ids[t]
         live[e] = pending[e] if phase == PHASE_FINISH else True
@@ -117,9 +122,6 @@ def run_block(law, noise_mode, use_brake, ids, lo, hi, n_steps, phase, control, 
         else:
             observe_block(ids, lo, hi, live, r, av, rec, out.obs, sp, rsp.dx_m)
         return
-    # contiguous (the common case): envs ids[lo] .. ids[lo] + hi - lo - 1 by plain range, so the
-    # ring step's inner loop runs over consecutive envs; else through ids[lo:hi]
-    start, stop = (ids[lo], ids[lo] + hi - lo) if contiguous else (lo, hi)
     for s in range(n_steps):
         n_live = 0
         for t in range(lo, hi):
@@ -134,13 +136,13 @@ def run_block(law, noise_mode, use_brake, ids, lo, hi, n_steps, phase, control, 
         if use_ctrl:
             av_accelerations_block(ids, lo, hi, live, r, av, sp)
             step_ring_block(
-                law, noise_mode, True, use_brake, True, ids, start, stop, not contiguous, r, d, av.ext_accel,
-                av.controlled, live, ep.episode, clock, rp,
+                law, noise_mode, True, use_brake, True, start, stop, r, d, av.ext_accel, av.controlled, live,
+                ep.episode, clock, rp,
             )  # fmt: skip
         else:
             step_ring_block(
-                law, noise_mode, False, use_brake, True, ids, start, stop, not contiguous, r, d, av.ext_accel,
-                av.controlled, live, ep.episode, clock, rp,
+                law, noise_mode, False, use_brake, True, start, stop, r, d, av.ext_accel, av.controlled, live,
+                ep.episode, clock, rp,
             )  # fmt: skip
         for t in range(lo, hi):
             e = ids[t]
@@ -180,13 +182,13 @@ def kernels(law: int, noise_mode: int, use_brake: bool):
     ``run(ids, n_steps, phase, control, record, stream_from, st)`` over the envs ``ids`` (ascending,
     distinct), block by block."""
 
-    @njit(cache=True, error_model="numpy")
+    @njit(cache=True, fastmath=_FASTMATH, error_model="numpy")
     def run_serial(ids, n_steps, phase, control, record, stream_from, st):  # pragma: no cover - compiled
         for lo in range(0, ids.size, BLOCK):
             hi = min(ids.size, lo + BLOCK)
             run_block(law, noise_mode, use_brake, ids, lo, hi, n_steps, phase, control, record, stream_from, st)
 
-    @njit(cache=True, parallel=True, error_model="numpy")
+    @njit(cache=True, parallel=True, fastmath=_FASTMATH, error_model="numpy")
     def run_parallel(ids, n_steps, phase, control, record, stream_from, st):  # pragma: no cover - compiled
         n_blocks = (ids.size + BLOCK - 1) // BLOCK
         for b in prange(n_blocks):

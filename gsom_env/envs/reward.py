@@ -169,7 +169,7 @@ T = NamedTuple("TermIndex", [(n, int) for n in REWARD_TERMS])(*range(len(REWARD_
 @njit(cache=True, error_model="numpy")
 def reward_block(ids, lo, hi, live, r, av, rec, ep, out, sp, acc):  # pragma: no cover - compiled
     """Reward terms, per-AV rewards and running episode statistics of the envs ``ids[lo:hi]``
-    (ascending) with ``live[e]`` after their step. ``acc`` is (E, 4) scratch."""
+    (ascending) with ``live[e]`` after their step. ``acc`` is (4, E) scratch."""
     speed, accel, gap = r.speed_mps, r.accel_mps2, r.gap_m
     min_gap_now, step_distance = r.min_gap_m, r.step_distance_m
     av_idx, commanded, ext_accel, braking_state, actions, a_prev = (
@@ -186,29 +186,31 @@ def reward_block(ids, lo, hi, live, r, av, rec, ep, out, sp, acc):  # pragma: no
     w = sp.weights
     n_veh = speed.shape[1]
     dt = sp.dt
-    contiguous = ids[hi - 1] - ids[lo] == hi - 1 - lo
-    e0 = ids[lo]
-    # per-vehicle sums column by column (vehicle k of every env: contiguous, vectorised)
-    for t in range(lo, hi):
-        e = e0 + t - lo if contiguous else ids[t]
-        for j in range(4):
-            acc[e, j] = 0.0
+    # per-vehicle sums column by column over the env range ids[lo] .. ids[hi - 1] (contiguous 1-D
+    # views: vectorised; envs of the range not in ids are summed too and never read)
+    start, stop = ids[lo], ids[hi - 1] + 1
+    S, S2, D2, FU = acc[0], acc[1], acc[2], acc[3]
+    for e in range(start, stop):
+        S[e] = 0.0
+        S2[e] = 0.0
+        D2[e] = 0.0
+        FU[e] = 0.0
     for k in range(n_veh):
-        for t in range(lo, hi):
-            e = e0 + t - lo if contiguous else ids[t]
-            v = speed[e, k]
-            d = v - v_eq[e]
-            acc[e, 0] += v
-            acc[e, 1] += v * v
-            acc[e, 2] += d * d
-            acc[e, 3] += fuel_rate_scalar(v, accel[e, k])
+        V, AC = speed[:, k], accel[:, k]
+        for e in range(start, stop):
+            v = V[e]
+            dv = v - v_eq[e]
+            S[e] += v
+            S2[e] += v * v
+            D2[e] += dv * dv
+            FU[e] += fuel_rate_scalar(v, AC[e])
     n_slot = av_idx.shape[1]
     for t in range(lo, hi):
         e = ids[t]
         if not live[e]:
             continue
-        mean_v = acc[e, 0] / n_veh
-        std = np.sqrt(max(acc[e, 1] / n_veh - mean_v * mean_v, 0.0))
+        mean_v = S[e] / n_veh
+        std = np.sqrt(max(S2[e] / n_veh - mean_v * mean_v, 0.0))
         ve = v_eq[e]
         na = 0
         pen = 0.0
@@ -262,7 +264,7 @@ def reward_block(ids, lo, hi, live, r, av, rec, ep, out, sp, acc):  # pragma: no
             act /= na
         vn = ve if sp.norm_by_equilibrium and ve > 0.0 else sp.v_scale
         norm = np.sqrt(n_veh) * ve
-        uni = max(norm - np.sqrt(acc[e, 2]), 0.0) / norm if norm > 0 else 0.0
+        uni = max(norm - np.sqrt(D2[e]), 0.0) / norm if norm > 0 else 0.0
         c = TermInputs(
             step_distance[e] / (n_veh * dt),
             std,
@@ -299,7 +301,7 @@ def reward_block(ids, lo, hi, live, r, av, rec, ep, out, sp, acc):  # pragma: no
             stats[e, EP.min_gap] = min_gap_now[e]
         stats[e, EP.av_abs_accel_sum] += aa
         stats[e, EP.av_abs_jerk_sum] += jj
-        stats[e, EP.fuel_ml] += acc[e, 3] * dt
+        stats[e, EP.fuel_ml] += FU[e] * dt
         stats[e, EP.av_braking_events] += brakes
         stats[e, EP.failsafe_sum] += fs
         stats[e, EP.wave_sum] += c.wave_std_mps

@@ -104,7 +104,7 @@ class EpisodeArrays(NamedTuple):
     episode: np.ndarray  # (E,) int64 episodes this env has started (noise counter)
     v_eq: np.ndarray  # (E,) uniform-flow speed of the ring (m/s)
     warmup_collided: np.ndarray  # (E,) bool
-    scratch: np.ndarray  # (E, 4) per-env sums of the statistics pass
+    scratch: np.ndarray  # (4, E) per-env sums of the statistics pass (speed, speed^2, deviation^2 from v*, fuel)
 
 
 class StepOutputs(NamedTuple):
@@ -175,7 +175,7 @@ def new_episode_arrays(E: int) -> EpisodeArrays:
         np.zeros(E, dtype=np.int64),
         np.zeros(E),
         np.zeros(E, dtype=np.bool_),
-        np.zeros((E, 4)),
+        np.zeros((4, E)),
     )
 
 

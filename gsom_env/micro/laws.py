@@ -21,15 +21,20 @@ equilibrium speed at gap s: the root of s_e(v) = s (0 for s <= s0), found by bis
 The gap s is clamped below at 1 mm in the acceleration (as Flow does), so a touching pair brakes
 hard instead of dividing by zero.
 
-Kernel form: a law's parameters of every vehicle are one (E, N, P) float64 array ``kp`` in Fortran
-order (:func:`kernel_params`; column (k, p) of all envs contiguous, the ring step's inner loop),
-holding the fields in the law's order followed by derived values the step uses (reciprocals).
+Kernel form: a law's parameters of every vehicle are one (N, P, E) float64 array ``kp``, C order
+(:func:`kernel_params`): ``kp[k]`` is vehicle k's (P, E) block and ``kp[k, p]`` one contiguous
+vector over the envs (the ring step's inner loop), holding the fields in the law's order followed
+by derived values the step uses (reciprocals). Compiled functions take ``kpk = kp[k]`` and the env
+index e.
 The slot of every value has a name (:data:`OVM_SLOTS`, :data:`IDM_SLOTS`; module constants such
 as ``OVM_INV_TAU`` that numba freezes at compile time). Compiled functions take the law code as
 their first argument: a kernel called with a literal code (``numba.literally``) compiles the one
 branch it uses.
 
-``tests/micro/test_laws.py`` holds every compiled form equal to its numpy form and to the
+The compiled functions are left to LLVM to inline (numba's own IR inlining of them kept the ring
+step's loop from vectorising: 1.6x slower, measured), so a literal law code folds their branch.
+
+``tests/micro/test_law_seam.py`` holds every compiled form equal to its numpy form and to the
 definitions above.
 """
 
@@ -219,93 +224,95 @@ def params_of_law(law: Law | str, values: dict, length_m=5.0):
     return (law_by_name(law) if isinstance(law, str) else law).make_params(values, length_m)
 
 
-def kernel_params(params, out=None) -> np.ndarray:
-    """The (..., KERNEL_SLOTS) kernel form of a parameter object (module doc), Fortran order.
-
-    ``out`` (same shape, Fortran order) is filled in place when given (e.g. one env's rows at a reset)."""
+def kernel_params(params) -> np.ndarray:
+    """The (N, KERNEL_SLOTS, E) kernel form (module doc, C order) of an (E, N) parameter object."""
     law = law_of_params(params)
-    shape = params.shape
-    kp = np.zeros(shape + (KERNEL_SLOTS,), order="F") if out is None else out
+    E, N = params.shape
+    kp = np.zeros((N, KERNEL_SLOTS, E))
+
+    def put(slot, values):
+        kp[:, slot, :] = np.asarray(values, dtype=np.float64).T
+
     if law.code == OVM:
-        kp[..., OVM_INV_TAU] = 1.0 / params.tau_s
-        kp[..., OVM_BETA] = params.beta_per_s
-        kp[..., OVM_S0] = params.s0_m
-        kp[..., OVM_INV_T] = 1.0 / params.time_gap_s
-        kp[..., OVM_VF] = params.v_free_mps
+        put(OVM_INV_TAU, 1.0 / params.tau_s)
+        put(OVM_BETA, params.beta_per_s)
+        put(OVM_S0, params.s0_m)
+        put(OVM_INV_T, 1.0 / params.time_gap_s)
+        put(OVM_VF, params.v_free_mps)
     else:
-        kp[..., IDM_V0] = params.v_free_mps
-        kp[..., IDM_INV_V0] = 1.0 / params.v_free_mps
-        kp[..., IDM_T] = params.time_gap_s
-        kp[..., IDM_S0] = params.s0_m
-        kp[..., IDM_A] = params.a_mps2
-        kp[..., IDM_INV_2SQRT_AB] = 0.5 / np.sqrt(params.a_mps2 * params.b_mps2)
-        kp[..., IDM_DELTA] = params.delta
+        put(IDM_V0, params.v_free_mps)
+        put(IDM_INV_V0, 1.0 / params.v_free_mps)
+        put(IDM_T, params.time_gap_s)
+        put(IDM_S0, params.s0_m)
+        put(IDM_A, params.a_mps2)
+        put(IDM_INV_2SQRT_AB, 0.5 / np.sqrt(params.a_mps2 * params.b_mps2))
+        put(IDM_DELTA, params.delta)
     return kp
 
 
 # ------------------------------------------------------------------------------- compiled forms
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _idm_pow(r, delta):  # pragma: no cover - compiled
     """r^delta for r >= 0, with delta = 4 (the usual exponent) as two multiplications."""
     r2 = r * r
     return r2 * r2 if delta == 4.0 else r**delta
 
 
-@njit(cache=True, inline="always")
-def law_accel(law, gap_m, speed_mps, leader_speed_mps, kp, e, k):  # pragma: no cover - compiled
-    """Acceleration (m/s^2) of vehicle (e, k) by ``law`` (module doc), parameters from ``kp[e, k]``."""
+@njit(cache=True)
+def law_accel(law, gap_m, speed_mps, leader_speed_mps, kpk, e):  # pragma: no cover - compiled
+    """Acceleration (m/s^2) of vehicle k of env e by ``law`` (module doc), its parameters ``kpk = kp[k]``."""
     if law == OVM:
-        vo = min(max((gap_m - kp[e, k, OVM_S0]) * kp[e, k, OVM_INV_T], 0.0), kp[e, k, OVM_VF])
-        return (vo - speed_mps) * kp[e, k, OVM_INV_TAU] + kp[e, k, OVM_BETA] * (leader_speed_mps - speed_mps)
+        vo = min(max((gap_m - kpk[OVM_S0, e]) * kpk[OVM_INV_T, e], 0.0), kpk[OVM_VF, e])
+        return (vo - speed_mps) * kpk[OVM_INV_TAU, e] + kpk[OVM_BETA, e] * (leader_speed_mps - speed_mps)
     v = speed_mps
-    s_star = kp[e, k, IDM_S0] + max(0.0, v * kp[e, k, IDM_T] + v * (v - leader_speed_mps) * kp[e, k, IDM_INV_2SQRT_AB])
+    s_star = kpk[IDM_S0, e] + max(0.0, v * kpk[IDM_T, e] + v * (v - leader_speed_mps) * kpk[IDM_INV_2SQRT_AB, e])
     h = max(gap_m, IDM_MIN_GAP_M)
     q = s_star / h
-    return kp[e, k, IDM_A] * (1.0 - _idm_pow(max(v, 0.0) * kp[e, k, IDM_INV_V0], kp[e, k, IDM_DELTA]) - q * q)
-
-
-@njit(cache=True, inline="always")
-def free_speed(law, kp, e, k):  # pragma: no cover - compiled
-    """The law's free-flow speed of vehicle (e, k): V_f (OVM) or v0 (IDM), m/s."""
-    return kp[e, k, OVM_VF] if law == OVM else kp[e, k, IDM_V0]
-
-
-@njit(cache=True, inline="always")
-def equilibrium_gap(law, speed_mps, kp, e, k):  # pragma: no cover - compiled
-    """Gap (m) at which vehicle (e, k) is in equilibrium at ``speed_mps`` (below its free speed)."""
-    v = max(speed_mps, 0.0)
-    if law == OVM:
-        return kp[e, k, OVM_S0] + v / kp[e, k, OVM_INV_T]
-    r = 1.0 - _idm_pow(v * kp[e, k, IDM_INV_V0], kp[e, k, IDM_DELTA])
-    if r <= 0.0:
-        return np.inf
-    return (kp[e, k, IDM_S0] + v * kp[e, k, IDM_T]) / math.sqrt(r)
+    return kpk[IDM_A, e] * (1.0 - _idm_pow(max(v, 0.0) * kpk[IDM_INV_V0, e], kpk[IDM_DELTA, e]) - q * q)
 
 
 @njit(cache=True)
-def _idm_equilibrium_speed(gap_m, kp, e, k):  # pragma: no cover - compiled
-    s0 = kp[e, k, IDM_S0]
+def free_speed(law, kpk, e):  # pragma: no cover - compiled
+    """The law's free-flow speed of env e's vehicle (``kpk = kp[k]``): V_f (OVM) or v0 (IDM), m/s."""
+    return kpk[OVM_VF, e] if law == OVM else kpk[IDM_V0, e]
+
+
+@njit(cache=True)
+def equilibrium_gap(law, speed_mps, kpk, e):  # pragma: no cover - compiled
+    """Gap (m) at which env e's vehicle (``kpk = kp[k]``) is in equilibrium at ``speed_mps`` (below its free speed)."""
+    v = max(speed_mps, 0.0)
+    if law == OVM:
+        return kpk[OVM_S0, e] + v / kpk[OVM_INV_T, e]
+    r = 1.0 - _idm_pow(v * kpk[IDM_INV_V0, e], kpk[IDM_DELTA, e])
+    if r <= 0.0:
+        return np.inf
+    return (kpk[IDM_S0, e] + v * kpk[IDM_T, e]) / math.sqrt(r)
+
+
+@njit(cache=True)
+def _idm_equilibrium_speed(gap_m, kpk, e):  # pragma: no cover - compiled
+    s0 = kpk[IDM_S0, e]
     if not gap_m > s0:
         return 0.0
     lo = 0.0
-    hi = kp[e, k, IDM_V0]
+    hi = kpk[IDM_V0, e]
     for _ in range(200):  # bisection on the increasing s_e(v): to round-off (about 60 halvings)
         mid = 0.5 * (lo + hi)
         if mid <= lo or mid >= hi:
             break
-        if equilibrium_gap(IDM, mid, kp, e, k) < gap_m:
+        if equilibrium_gap(IDM, mid, kpk, e) < gap_m:
             lo = mid
         else:
             hi = mid
     return 0.5 * (lo + hi)
 
 
-@njit(cache=True, inline="always")
-def equilibrium_speed(law, gap_m, kp, e, k):  # pragma: no cover - compiled
-    """Uniform-flow speed (m/s) of vehicle (e, k) at gap ``gap_m``: V_e(s) (module doc)."""
+@njit(cache=True)
+def equilibrium_speed(law, gap_m, kpk, e):  # pragma: no cover - compiled
+    """Uniform-flow speed (m/s) of env e's vehicle (``kpk = kp[k]``) at gap ``gap_m``: V_e(s) (module doc)."""
     if law == OVM:
-        return min(max((gap_m - kp[e, k, OVM_S0]) * kp[e, k, OVM_INV_T], 0.0), kp[e, k, OVM_VF])
-    return _idm_equilibrium_speed(gap_m, kp, e, k)
+        return min(max((gap_m - kpk[OVM_S0, e]) * kpk[OVM_INV_T, e], 0.0), kpk[OVM_VF, e])
+    return _idm_equilibrium_speed(gap_m, kpk, e)
 
 
 @njit(cache=True)
@@ -325,21 +332,22 @@ def ring_equilibrium_kernel(law, ring_length_m, kp, length_m, v_star, gaps_m):  
         sum_t = 0.0
         vf_min = np.inf
         for k in range(n_veh):
+            kpk = kp[k]
             total_len += length_m[e, k]
             if law == OVM:
-                sum_s0 += kp[e, k, OVM_S0]
-                sum_t += 1.0 / kp[e, k, OVM_INV_T]
-                vf_min = min(vf_min, kp[e, k, OVM_VF])
+                sum_s0 += kpk[OVM_S0, e]
+                sum_t += 1.0 / kpk[OVM_INV_T, e]
+                vf_min = min(vf_min, kpk[OVM_VF, e])
             else:
-                sum_s0 += kp[e, k, IDM_S0]
-                vf_min = min(vf_min, kp[e, k, IDM_V0])
+                sum_s0 += kpk[IDM_S0, e]
+                vf_min = min(vf_min, kpk[IDM_V0, e])
         free = ring_length_m[e] - total_len
         if free <= 0.0:
             return e
         if free <= sum_s0:  # jammed (both laws): no speed > 0 fits
             v_star[e] = 0.0
             for k in range(n_veh):
-                s0k = kp[e, k, OVM_S0] if law == OVM else kp[e, k, IDM_S0]
+                s0k = kp[k][OVM_S0, e] if law == OVM else kp[k][IDM_S0, e]
                 gaps_m[e, k] = s0k * free / sum_s0 if sum_s0 > 0.0 else free / n_veh
             continue
         if law == OVM:
@@ -353,7 +361,7 @@ def ring_equilibrium_kernel(law, ring_length_m, kp, length_m, v_star, gaps_m):  
                     break
                 need = 0.0
                 for k in range(n_veh):
-                    need += equilibrium_gap(IDM, mid, kp, e, k)
+                    need += equilibrium_gap(IDM, mid, kp[k], e)
                 if need < free:
                     lo = mid
                 else:
@@ -362,7 +370,7 @@ def ring_equilibrium_kernel(law, ring_length_m, kp, length_m, v_star, gaps_m):  
         v_star[e] = v
         sum_g = 0.0
         for k in range(n_veh):
-            g = equilibrium_gap(law, v, kp, e, k)
+            g = equilibrium_gap(law, v, kp[k], e)
             gaps_m[e, k] = g
             sum_g += g
         extra = (free - sum_g) / n_veh
@@ -376,21 +384,21 @@ def ring_equilibrium_kernel(law, ring_length_m, kp, length_m, v_star, gaps_m):  
 def _accel_all(law, gap, v, vl, kp, out):  # pragma: no cover - compiled
     for e in range(gap.shape[0]):
         for k in range(gap.shape[1]):
-            out[e, k] = law_accel(law, gap[e, k], v[e, k], vl[e, k], kp, e, k)
+            out[e, k] = law_accel(law, gap[e, k], v[e, k], vl[e, k], kp[k], e)
 
 
 @njit(cache=True)
 def _eq_speed_all(law, gap, kp, out):  # pragma: no cover - compiled
     for e in range(gap.shape[0]):
         for k in range(gap.shape[1]):
-            out[e, k] = equilibrium_speed(law, gap[e, k], kp, e, k)
+            out[e, k] = equilibrium_speed(law, gap[e, k], kp[k], e)
 
 
 @njit(cache=True)
 def _eq_gap_all(law, v, kp, out):  # pragma: no cover - compiled
     for e in range(v.shape[0]):
         for k in range(v.shape[1]):
-            out[e, k] = equilibrium_gap(law, v[e, k], kp, e, k)
+            out[e, k] = equilibrium_gap(law, v[e, k], kp[k], e)
 
 
 def _as2d(params, *arrays):
@@ -398,9 +406,14 @@ def _as2d(params, *arrays):
     shape = np.broadcast_shapes(params.shape, *(np.shape(a) for a in arrays))
     p = params.broadcast(shape) if params.shape != shape else params
     flat = (int(np.prod(shape[:-1])) if len(shape) > 1 else 1, shape[-1] if shape else 1)
-    kp = np.asfortranarray(kernel_params(p).reshape(flat + (KERNEL_SLOTS,)))
+    kp = kernel_params(p if len(shape) == 2 else _reshape(p, flat))
     out = [np.ascontiguousarray(np.broadcast_to(np.asarray(a, np.float64), shape)).reshape(flat) for a in arrays]
     return out, kp, shape
+
+
+def _reshape(params, shape):
+    law = law_of_params(params)
+    return law.make_params({f: getattr(params, f).reshape(shape) for f in law.fields}, params.length_m.reshape(shape))
 
 
 def law_accel_np(gap_m, speed_mps, leader_speed_mps, params) -> np.ndarray:
@@ -436,7 +449,7 @@ def ring_equilibrium_law(ring_length_m: float, params):
     vehicles do not fit."""
     law = law_of_params(params)
     p = params.broadcast((1, params.shape[-1])) if len(params.shape) <= 1 else params
-    kp = np.asfortranarray(kernel_params(p))
+    kp = kernel_params(p)
     length = np.ascontiguousarray(p.length_m, dtype=np.float64)
     v = np.zeros(1)
     gaps = np.zeros(length.shape)

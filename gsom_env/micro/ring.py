@@ -152,7 +152,7 @@ class RingArrays(NamedTuple):
 
 
 class DriverArrays(NamedTuple):
-    """Per-vehicle law parameters as the kernels use them: ``kp`` (E, N, KERNEL_SLOTS) in the law's
+    """Per-vehicle law parameters as the kernels use them: ``kp`` (N, KERNEL_SLOTS, E) in the law's
     kernel form (:func:`gsom_env.micro.laws.kernel_params`), lengths with the ghost column
     (``length_ext`` (E, N + 1), ``length_m`` its first N columns), the std of each human's
     acceleration noise (E, N) and each env's noise key (E,)."""
@@ -208,25 +208,10 @@ def driver_arrays(params, noise_std_mps2=0.0, noise_key=None) -> DriverArrays:
 
 @njit(inline="always", fastmath=_FASTMATH, error_model="numpy")
 def step_ring_block(
-    law,
-    noise_mode,
-    use_ctrl,
-    use_brake,
-    save_prev,
-    ids,
-    lo,
-    hi,
-    use_ids,
-    r,
-    d,
-    ext,
-    controlled,
-    live,
-    episode,
-    clock,
-    p,
+    law, noise_mode, use_ctrl, use_brake, save_prev, lo, hi, r, d, ext, controlled, live, episode, clock, p
 ):  # pragma: no cover - compiled
-    """One step (module doc) of the envs ``ids[lo:hi]`` (``use_ids``) or lo..hi-1, in place.
+    """One step (module doc) of the envs lo..hi-1 with ``live[e]``, in place (the others keep their
+    state: the loop runs over the whole range and selects, so it stays one contiguous vector loop).
 
     Literal flags (callers pass constants, so each combination compiles its own loop): ``law``
     (:data:`gsom_env.micro.laws.OVM` / ``IDM``); ``noise_mode`` NOISE_NONE, NOISE_GIVEN (the caller
@@ -237,74 +222,73 @@ def step_ring_block(
     stopping point (both braking at up to -accel_min; it binds only where the law's own braking
     would not suffice); ``save_prev``: keep the positions before the step in
     ``r.position_prev_m`` (the streaming reconstruction interpolates edge crossings with them).
-    Envs with ``live[e]`` False keep their state. Fills ``r.gap_m``, ``r.min_gap_m`` and
-    ``r.step_distance_m``.
+    Fills ``r.gap_m``, ``r.min_gap_m`` and (live envs) ``r.step_distance_m``.
 
     Column by column (vehicle k of every env, then k + 1): vehicle k reads its leader k + 1
-    before that one moves; the last one reads the ghost column (vehicle 0's old state)."""
-    pos, speed, accel, gap, prev = r.position_m, r.speed_mps, r.accel_mps2, r.gap_m, r.position_prev_m
-    pos_x, speed_x, ring, min_gap, dist, nz = (
-        r.position_ext,
-        r.speed_ext,
-        r.ring_length_m,
-        r.min_gap_m,
-        r.step_distance_m,
-        r.scratch_noise,
-    )
-    kp, len_x, noise_std, keys, capped = d.kp, d.length_ext, d.noise_std_mps2, d.noise_key, r.capped
+    before that one moves; the last one reads the ghost column (vehicle 0's old state). The inner
+    loop runs over one column's contiguous 1-D views with every scalar in a local (the compiler
+    then sees plain vectors and vectorises; 2-D indexing or scalars read through a tuple inside
+    the loop measured 2-9x slower)."""
+    pos_x, speed_x, accel, gap, prev = r.position_ext, r.speed_ext, r.accel_mps2, r.gap_m, r.position_prev_m
+    ring, min_gap, dist, nz, capped = r.ring_length_m, r.min_gap_m, r.step_distance_m, r.scratch_noise, r.capped
+    kp, len_x, noise_std, keys = d.kp, d.length_ext, d.noise_std_mps2, d.noise_key
     amin, amax, dt, hgap = p.accel_min_mps2, p.accel_max_mps2, p.dt_s, p.human_min_gap_m
     b = -amin
-    n = pos.shape[1]
-    for t in range(lo, hi):
-        e = ids[t] if use_ids else t
-        pos_x[e, n] = pos[e, 0] + ring[e]
-        speed_x[e, n] = speed[e, 0]
-        dist[e] = 0.0
+    n = accel.shape[1]
+    for e in range(lo, hi):
+        pos_x[e, n] = pos_x[e, 0] + ring[e]
+        speed_x[e, n] = speed_x[e, 0]
+        dist[e] = 0.0 if live[e] else dist[e]
     if noise_mode == NOISE_COUNTER:
         for k in range(n):
-            for t in range(lo, hi):
-                e = ids[t] if use_ids else t
+            for e in range(lo, hi):
                 std = noise_std[e, k]
-                nz[e, k] = std * normal_draw(keys[e], episode[e], clock[e], k) if std > 0.0 else 0.0
-    # positions and speeds are read and written through the ghost-column arrays only (one base
-    # pointer each), so the compiler sees that column k + 1 never aliases column k and vectorises
+                nz[e, k] = std * normal_draw(keys[e], episode[e], clock[e], k) if std > 0.0 and live[e] else 0.0
     for k in range(n):
-        for t in range(lo, hi):
-            e = ids[t] if use_ids else t
-            x = pos_x[e, k]
-            v = speed_x[e, k]
-            vl = speed_x[e, k + 1]
-            g = pos_x[e, k + 1] - x - len_x[e, k + 1]
-            a = law_accel(law, g, v, vl, kp, e, k)
+        X, V, XL, VL, LL = pos_x[:, k], speed_x[:, k], pos_x[:, k + 1], speed_x[:, k + 1], len_x[:, k + 1]
+        A, PR, NZ, CT, EXT, CAP, KP = (
+            accel[:, k],
+            prev[:, k],
+            nz[:, k],
+            controlled[:, k],
+            ext[:, k],
+            capped[:, k],
+            kp[k],
+        )
+        for e in range(lo, hi):
+            x = X[e]
+            v = V[e]
+            vl = VL[e]
+            g = XL[e] - x - LL[e]
+            a = law_accel(law, g, v, vl, KP, e)
             if noise_mode != NOISE_NONE:
-                a += nz[e, k]
+                a += NZ[e]
             top = amax
             if use_brake:
                 us = safe_speed_scalar(g, v, vl, b, b, hgap, dt, np.inf)
                 top = max(min(amax, (us - v) / dt), amin)
-                capped[e, k] = a > top
+                CAP[e] = a > top
             if use_ctrl:
-                c = controlled[e, k]
-                a = ext[e, k] if c else a
+                c = CT[e]
+                a = EXT[e] if c else a
                 top = amax if c else top
             xn, vn, an = ballistic_step(x, v, min(max(a, amin), top), dt)
             keep = not live[e]  # selects, not branches: the loop stays vectorisable
             if save_prev:
-                prev[e, k] = x
-            pos_x[e, k] = x if keep else xn
-            speed_x[e, k] = v if keep else vn
-            accel[e, k] = accel[e, k] if keep else an
+                PR[e] = x
+            X[e] = x if keep else xn
+            V[e] = v if keep else vn
+            A[e] = A[e] if keep else an
             dist[e] += 0.0 if keep else xn - x
-    for t in range(lo, hi):
-        e = ids[t] if use_ids else t
-        pos_x[e, n] = pos[e, 0] + ring[e]
-        speed_x[e, n] = speed[e, 0]
+    for e in range(lo, hi):
+        pos_x[e, n] = pos_x[e, 0] + ring[e]
+        speed_x[e, n] = speed_x[e, 0]
         min_gap[e] = np.inf
     for k in range(n):
-        for t in range(lo, hi):
-            e = ids[t] if use_ids else t
-            g = pos_x[e, k + 1] - pos[e, k] - len_x[e, k + 1]
-            gap[e, k] = g
+        X, XL, LL, G = pos_x[:, k], pos_x[:, k + 1], len_x[:, k + 1], gap[:, k]
+        for e in range(lo, hi):
+            g = XL[e] - X[e] - LL[e]
+            G[e] = g
             min_gap[e] = min(min_gap[e], g)
 
 
@@ -315,17 +299,15 @@ def ring_kernels(law: int, noise_mode: int, use_ctrl: bool, use_brake: bool):
     (compiled once, cached on disk). Returns ``(step_all, simulate_loop)``."""
 
     @njit(cache=True, fastmath=_FASTMATH, error_model="numpy")
-    def step_all(ids, r, d, ext, controlled, live, clock, p):  # pragma: no cover - compiled
+    def step_all(r, d, ext, controlled, live, clock, p):  # pragma: no cover - compiled
         step_ring_block(
             law,
             noise_mode,
             use_ctrl,
             use_brake,
             False,
-            ids,
             0,
             r.position_m.shape[0],
-            False,
             r,
             d,
             ext,
@@ -340,7 +322,6 @@ def ring_kernels(law: int, noise_mode: int, use_ctrl: bool, use_brake: bool):
     def simulate_loop(r, d, ext, controlled, p, n_steps, record_every, noise, rec, collided, min_gap, first):
         # pragma: no cover - compiled
         n_env = r.position_m.shape[0]
-        ids = np.zeros(1, dtype=np.int64)
         live = np.ones(n_env, dtype=np.bool_)
         clock = np.zeros(n_env, dtype=np.int64)
         rec[0][0] = r.position_m
@@ -356,10 +337,8 @@ def ring_kernels(law: int, noise_mode: int, use_ctrl: bool, use_brake: bool):
                 use_ctrl,
                 use_brake,
                 False,
-                ids,
                 0,
                 n_env,
-                False,
                 r,
                 d,
                 ext,
@@ -420,7 +399,6 @@ class RingBuffers:
         self.min_gap_m = self.arrays.min_gap_m
         self.gap_m = self.arrays.gap_m
         self._live = np.ones(n_env, dtype=np.bool_)
-        self._ids = np.zeros(1, dtype=np.int64)
         self._clock = np.zeros(n_env, dtype=np.int64)
 
     def new_state(self) -> RingState:
@@ -442,7 +420,6 @@ class RingBuffers:
             self.law.code, NOISE_GIVEN if self.use_noise else NOISE_NONE, self.use_control, False
         )
         step_all(
-            self._ids,
             r,
             self.drivers,
             self.external_accel_mps2,

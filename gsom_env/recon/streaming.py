@@ -129,7 +129,7 @@ class ReconArrays(NamedTuple):
     row_stats: np.ndarray  # (E, len(ROW_FIELDS)) the latest row's statistics
     ep_rows: np.ndarray  # (E, len(EP_ROW_FIELDS))
     w_l: np.ndarray  # (E, N) exp(-omega^L)
-    ep_kp: np.ndarray  # (E, 1, KERNEL_SLOTS) kernel parameters of the episode drivers' mean (the oracle FD)
+    ep_kp: np.ndarray  # (1, KERNEL_SLOTS, E) kernel parameters of the episode drivers' mean (the oracle FD)
     ep_length_m: np.ndarray  # (E,) their mean length
     pop_fd: np.ndarray  # (G,) V_pop on the density grid [0, pop_rho_max] (m/s)
 
@@ -179,7 +179,7 @@ def new_recon_arrays(
         z((n_env, len(ROW_FIELDS))),
         z((n_env, len(EP_ROW_FIELDS))),
         np.ones((n_env, n_veh), order="F"),
-        z((n_env, 1, KERNEL_SLOTS), order="F"),
+        z((1, KERNEL_SLOTS, n_env)),
         np.full(n_env, 5.0),
         z(n_grid),
     )
@@ -367,12 +367,12 @@ def complete_row_env(e, rec, pos, ring_length, kp, length, controlled, sp):  # p
         for k in range(n_veh):
             t = veh_t[e, k, i]
             if t > 0.0:
-                ve = equilibrium_speed(law, 1.0 / rho - length[e, k], kp, e, k)
+                ve = equilibrium_speed(law, 1.0 / rho - length[e, k], kp[k], e)
                 s_pred += t * (v_pop if controlled[e, k] else ve)
                 if sp.oracle:
                     w = w_l[e, k]
                     cnt += 1.0
-                    s_vf += free_speed(law, kp, e, k)
+                    s_vf += free_speed(law, kp[k], e)
                     s_w += w
                     s_dev += w * (veh_x[e, k, i] / t - ve)
         row_pred[e, i] = vf_pop + s_pred / T - v_pop
@@ -399,7 +399,8 @@ def finish_row_env(e, rec, record, sp):  # pragma: no cover - compiled
     n_x = row_rho.shape[1]
     rows_max = hist.shape[1]
     vf_pop = rec.pop_fd[0]
-    vf_ep = free_speed(law, rec.ep_kp, e, 0)
+    ep_kp = rec.ep_kp[0]
+    vf_ep = free_speed(law, ep_kp, e)
     l_ep = rec.ep_length_m[e]
     n = 0.0
     sv = 0.0
@@ -421,7 +422,7 @@ def finish_row_env(e, rec, record, sp):  # pragma: no cover - compiled
             v1 = _pop_fd(rho, rec.pop_fd, sp.pop_rho_max)
             dev2 += (v - v1) * (v - v1)
             v_pred = max(v1 + row_pred[e, i] - vf_pop, 0.0)
-            v_ep = equilibrium_speed(law, 1.0 / rho - l_ep, rec.ep_kp, e, 0)
+            v_ep = equilibrium_speed(law, 1.0 / rho - l_ep, ep_kp, e)
             v_or = o * v_ep if sp.data_driven else max(v_ep + o - vf_ep, 0.0)
             efd_accumulate(v_pred, v, min_speed, row_err, ERR.pred_sq)
             efd_accumulate(v1, v, min_speed, row_err, ERR.fd1_sq)
