@@ -14,8 +14,8 @@ averages over their duration, so the comparison is like for like).
 
 Errors on rows 1 .. n_t - 1 (row 0 is the initial condition), on the cells the data occupies
 with an observed speed of at least 0.5 m/s (:mod:`.metrics`): the relative L2 error
-||pred - obs|| / ||obs|| x 100 % and the paper's mean of pointwise relative errors E_Y, for
-density, speed and flow.
+||pred - obs|| / ||obs|| x 100 %, the paper's E_Y (root mean square of the pointwise relative
+errors) and the mean absolute relative error, for density, speed and flow.
 
 Trivial predictors on the same grid, for the models to beat: :func:`constant_prediction` (row 0's
 ring means in every cell and row: on a ring the mean density is conserved, so this is the uniform
@@ -216,11 +216,13 @@ def persistence_prediction(fields: CellFields, row: int = 0) -> CellFields:
 
 def macro_errors(observed: CellFields, predicted: CellFields, rows=slice(1, None)) -> dict:
     """Errors (%) of density, speed and flow on the scored cells of ``rows`` (:mod:`.metrics`):
-    ``{field}_pct`` the relative L2 error, ``{field}_EY_pct`` the paper's mean pointwise relative
-    error; ``cells`` scored, ``cells_below_speed_floor`` left out."""
+    ``{field}_pct`` the relative L2 error, ``{field}_EY_pct`` the paper's E_Y (root mean square of
+    the pointwise relative errors), ``{field}_mean_abs_pct`` their mean absolute value; ``cells``
+    scored, ``cells_below_speed_floor`` left out."""
     e = field_errors(observed, predicted, rows)
     out = {f"{k}_pct": e[k]["rel_l2_pct"] for k in FIELDS}
     out.update({f"{k}_EY_pct": e[k]["E_Y_pct"] for k in FIELDS})
+    out.update({f"{k}_mean_abs_pct": e[k]["mean_abs_pct"] for k in FIELDS})
     out["cells"] = e["cells"]
     out["cells_below_speed_floor"] = e["cells_below_speed_floor"]
     return out

@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 
 from gsom_env.macro.compare import CellFields, constant_prediction, macro_errors, persistence_prediction
-from gsom_env.macro.metrics import field_errors, pointwise_relative_error_pct, scored_cells
+from gsom_env.macro.metrics import field_errors, pointwise_relative_error_pct, rms_relative_error_pct, scored_cells
 from gsom_env.recon.fd import relative_l2_pct
 
 
@@ -23,6 +23,21 @@ def test_pointwise_relative_error_is_the_mean_of_cell_errors():
     assert np.isnan(pointwise_relative_error_pct([], []))
 
 
+def test_the_papers_rms_e_y_beside_the_mean_absolute_one_on_hand_made_numbers():
+    # relative errors +30 %, -10 %, 0 %, +20 %: mean |.| = 15 %, RMS = sqrt((0.09 + 0.01 + 0 + 0.04) / 4)
+    p, o = [1.3, 1.8, 5.0, 12.0], [1.0, 2.0, 5.0, 10.0]
+    assert pointwise_relative_error_pct(p, o) == pytest.approx(15.0)
+    assert rms_relative_error_pct(p, o) == pytest.approx(100 * np.sqrt(0.14 / 4))
+    # equal when every cell has the same relative error, the RMS larger otherwise
+    assert rms_relative_error_pct([1.1, 2.2], [1.0, 2.0]) == pytest.approx(
+        pointwise_relative_error_pct([1.1, 2.2], [1.0, 2.0])
+    )
+    assert rms_relative_error_pct(p, o) > pointwise_relative_error_pct(p, o)
+    with pytest.raises(ValueError, match="non-zero"):
+        rms_relative_error_pct([1.0], [0.0])
+    assert np.isnan(rms_relative_error_pct([], []))
+
+
 def test_scored_cells_leave_out_row_0_empty_and_slow_cells():
     rho = np.array([[0.05, 0.05, 0.05], [0.05, 0.0, 0.05], [0.05, 0.05, 0.05]])
     v = np.array([[10.0, 10.0, 10.0], [10.0, np.nan, 0.2], [10.0, 10.0, 10.0]])
@@ -33,19 +48,21 @@ def test_scored_cells_leave_out_row_0_empty_and_slow_cells():
     e = field_errors(obs, obs)
     assert e["cells"] == 4 and e["cells_below_speed_floor"] == 1
     for k in ("density", "speed", "flow"):
-        assert e[k]["E_Y_pct"] == 0.0 and e[k]["rel_l2_pct"] == 0.0
+        assert e[k]["E_Y_pct"] == 0.0 and e[k]["mean_abs_pct"] == 0.0 and e[k]["rel_l2_pct"] == 0.0
 
 
 def test_errors_of_a_known_prediction():
     obs = _fields(np.full((2, 2), 0.05), [[10.0, 10.0], [10.0, 20.0]])
     pred = _fields(np.full((2, 2), 0.05), [[10.0, 10.0], [12.0, 18.0]])
     e = macro_errors(obs, pred)
-    assert e["speed_EY_pct"] == pytest.approx(100 * (0.2 + 0.1) / 2)
+    assert e["speed_EY_pct"] == pytest.approx(100 * np.sqrt((0.2**2 + 0.1**2) / 2))  # the paper's RMS
+    assert e["speed_mean_abs_pct"] == pytest.approx(100 * (0.2 + 0.1) / 2)
     assert e["speed_pct"] == pytest.approx(relative_l2_pct([12.0, 18.0], [10.0, 20.0]))
     assert e["density_pct"] == 0.0 and e["cells"] == 2
     # a cell the model leaves empty (NaN speed) counts as speed 0, not as a skipped cell
     pred2 = _fields(np.array([[0.05, 0.05], [0.05, 0.0]]), [[10.0, 10.0], [10.0, np.nan]])
-    assert macro_errors(obs, pred2)["speed_EY_pct"] == pytest.approx(50.0)
+    assert macro_errors(obs, pred2)["speed_mean_abs_pct"] == pytest.approx(50.0)
+    assert macro_errors(obs, pred2)["speed_EY_pct"] == pytest.approx(100 * np.sqrt(0.5))
 
 
 def test_constant_and_persistence_predictors_are_what_they_claim():
