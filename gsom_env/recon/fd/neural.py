@@ -27,8 +27,6 @@ from pathlib import Path
 
 import numpy as np
 
-from .error import fd_error_pct
-
 __all__ = [
     "NeuralFD",
     "NeuralFDConfig",
@@ -181,16 +179,59 @@ class NeuralFD:
         return save_neural(self, path)
 
 
+def _tanh_mlp_layers(model):
+    """The (Linear, Tanh, ..., Linear) layers of a network built by :func:`mlp`, else None."""
+    torch = _torch()
+    if not isinstance(model, torch.nn.Sequential):
+        return None
+    layers = list(model)
+    if len(layers) % 2 != 1 or not isinstance(layers[-1], torch.nn.Linear):
+        return None
+    for i, layer in enumerate(layers[:-1]):
+        if not isinstance(layer, torch.nn.Linear if i % 2 == 0 else torch.nn.Tanh):
+            return None
+    return layers
+
+
+def _taylor_rho(layers, x, torch):
+    """(V, dV/dx_rho, d2V/dx_rho^2) of a tanh MLP at inputs x, by forward propagation of the first
+    and second derivative along the rho input (column 0).
+
+    For a layer h = tanh(a), a = W z + b, with z' and z'' the derivatives of its input:
+    a' = W z', a'' = W z'', h' = (1 - h^2) a', h'' = (1 - h^2) a'' - 2 h (1 - h^2) a'^2.
+    Three passes of the same size as the forward one, instead of differentiating the backward
+    graph twice; equal to the autograd derivatives (tests/recon/test_fd.py)."""
+    first = layers[0]
+    z = first(x)
+    dz = first.weight[:, 0].expand_as(z)  # d(W x + b)/d x_rho: column 0 of W
+    d2z = None  # the first pre-activation is linear in x
+    for k in range(1, len(layers), 2):
+        h = torch.tanh(z)
+        s = 1.0 - h * h
+        d2h = s * (d2z if d2z is not None else 0.0) - 2.0 * h * s * dz * dz
+        dh = s * dz
+        lin = layers[k + 1]
+        z = lin(h)
+        dz = dh @ lin.weight.T
+        d2z = d2h @ lin.weight.T
+    return z, dz, d2z
+
+
 def _penalty_terms(model, x, rho_over_d, torch):
     """(mean min(0,V)^2, mean max(0, 2 V_x + (rho / D) V_xx)^2) at normalised inputs x (rho first)."""
-    x = x.clone().requires_grad_(True)
-    y = model(x)
-    g = torch.autograd.grad(y.sum(), x, create_graph=True)[0][:, :1]
-    if g.requires_grad:
-        gg = torch.autograd.grad(g.sum(), x, create_graph=True, allow_unused=True)[0]
-        gg = torch.zeros_like(g) if gg is None else gg[:, :1]
-    else:  # V linear in rho: no second derivative
-        gg = torch.zeros_like(g)
+    layers = _tanh_mlp_layers(model)
+    if layers is not None:
+        y, g, gg = _taylor_rho(layers, x.to(layers[0].weight.dtype), torch)
+        rho_over_d = rho_over_d.to(y.dtype)
+    else:
+        x = x.clone().requires_grad_(True)
+        y = model(x)
+        g = torch.autograd.grad(y.sum(), x, create_graph=True)[0][:, :1]
+        if g.requires_grad:
+            gg = torch.autograd.grad(g.sum(), x, create_graph=True, allow_unused=True)[0]
+            gg = torch.zeros_like(g) if gg is None else gg[:, :1]
+        else:  # V linear in rho: no second derivative
+            gg = torch.zeros_like(g)
     c = 2.0 * g + rho_over_d * gg
     return torch.clamp(y, max=0.0).pow(2).mean(), torch.clamp(c, min=0.0).pow(2).mean(), y, c
 
@@ -202,15 +243,6 @@ def _penalty_domain(norm: dict) -> tuple[float, float, float]:
 
 
 EDGE_POINTS = 20
-
-
-def _sample_penalty_points(n, inputs, norm, gen, torch):
-    """``n`` uniform points in the penalty domain plus ``EDGE_POINTS`` on its jam edge rho = rho_max."""
-    a, b, off = _penalty_domain(norm)
-    u = torch.rand((n + EDGE_POINTS, inputs), generator=gen)
-    u[:n, 0] = a + (b - a) * u[:n, 0]
-    u[n:, 0] = b
-    return u, u[:, :1] + off
 
 
 def constraint_penalties(fn, rho_norm, rho_over_d=None) -> tuple[float, float]:
@@ -256,73 +288,8 @@ def fit_neural_fd(
     """Train a physics-constrained neural FD on cells (rho veh/m, v m/s, omega).
 
     ``train_mask`` overrides the random ``train_fraction`` split (e.g. a density or time split).
+    Several FDs at once: :func:`gsom_env.recon.fd.batch.fit_neural_fds` (the same training).
     """
-    torch = _torch()
-    from tqdm.auto import tqdm
+    from .batch import FDJob, fit_neural_fds
 
-    cfg = cfg or NeuralFDConfig()
-    if cfg.inputs not in (1, 2):
-        raise ValueError(f"inputs must be 1 (V(rho)) or 2 (V(rho, omega)), got {cfg.inputs}")
-    rho, v, omega = validate_fd_data(rho, v, omega, inputs=cfg.inputs)
-    rng = np.random.default_rng(cfg.seed)
-    torch.manual_seed(cfg.seed)
-    if train_mask is None:
-        train_mask = np.zeros(rho.size, dtype=bool)
-        train_mask[rng.permutation(rho.size)[: max(2, int(round(cfg.train_fraction * rho.size)))]] = True
-    train_mask = np.asarray(train_mask, dtype=bool)
-    if train_mask.sum() < 2:
-        raise ValueError("fewer than 2 training cells")
-    norm = {
-        "rho_lo": float(rho.min()),
-        "rho_hi": float(rho.max()),
-        "rho_max": float(cfg.rho_max_vpm or rho.max()),
-        "v_scale": float(max(v.max(), 1e-3)),
-        "omega_min": float(omega.min()) if omega is not None else 0.0,
-        "omega_max": float(omega.max()) if omega is not None else 1.0,
-    }
-    model = mlp(cfg.inputs, cfg.hidden_layers, cfg.width)
-    fd = NeuralFD(model, cfg, norm)
-    x_all = fd._x(rho, omega)
-    y_all = torch.as_tensor(v / norm["v_scale"], dtype=torch.float32)[:, None]
-    xt, yt = x_all[torch.as_tensor(train_mask)], y_all[torch.as_tensor(train_mask)]
-    opt = torch.optim.Adam(model.parameters(), lr=cfg.learning_rate)
-    sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda e: cfg.learning_rate_final_factor ** (e / max(1, cfg.epochs)))
-    gen = torch.Generator().manual_seed(cfg.seed)
-    history = []
-    bar = tqdm(
-        range(cfg.epochs), desc=f"neural FD ({cfg.inputs} input)", disable=not progress, leave=False, mininterval=1.0
-    )
-    for epoch in bar:
-        opt.zero_grad()
-        l_d = torch.mean((model(xt) - yt) ** 2)
-        xp, r_over_d = _sample_penalty_points(cfg.penalty_points, cfg.inputs, norm, gen, torch)
-        p_neg, p_cc, _, _ = _penalty_terms(model, xp, r_over_d, torch)
-        loss = l_d + cfg.penalty_weight * (p_neg + p_cc)
-        loss.backward()
-        opt.step()
-        sched.step()
-        if epoch % max(1, cfg.epochs // 200) == 0 or epoch == cfg.epochs - 1:
-            history.append((epoch, float(l_d.detach()), float((p_neg + p_cc).detach())))
-    rep = FitReport(
-        n_train=int(train_mask.sum()),
-        n_test=int((~train_mask).sum()),
-        final_data_loss=history[-1][1] if history else float("nan"),
-        final_penalty=history[-1][2] if history else float("nan"),
-        loss_history=history,
-    )
-    om = omega if omega is not None else None
-    rep.train_error_pct, _ = fd_error_pct(fd, rho[train_mask], v[train_mask], None if om is None else om[train_mask])
-    if (~train_mask).any():
-        rep.test_error_pct, _ = fd_error_pct(
-            fd, rho[~train_mask], v[~train_mask], None if om is None else om[~train_mask]
-        )
-    rep.neg_speed_fraction, rep.nonconcave_fraction = constraint_check(fd)
-    rep.ok = rep.neg_speed_fraction == 0.0 and rep.nonconcave_fraction < 0.01
-    rep.message = (
-        "constraints hold"
-        if rep.ok
-        else f"training FAILED the constraint check: V < 0 on {100 * rep.neg_speed_fraction:.2f} % and "
-        f"non-concave flow on {100 * rep.nonconcave_fraction:.2f} % of the grid (must be 0 % and < 1 %)"
-    )
-    fd.report = rep
-    return fd
+    return fit_neural_fds([FDJob(rho, v, omega, cfg, train_mask)], progress=progress)[0]
