@@ -50,3 +50,29 @@ def lwr_riemann_exact(x_over_t, rho_l, rho_r, flux, dflux, dflux_inv):
     a_l, a_r = dflux(rho_l), dflux(rho_r)  # rarefaction: a_l < a_r
     inside = dflux_inv(np.clip(xi, a_l, a_r))
     return np.where(xi <= a_l, rho_l, np.where(xi >= a_r, rho_r, inside))
+
+
+def multiclass_direct(rho_c, a_c, t_c, v_max, dx, t_end, cfl=0.9):
+    """Multi-class LWR with spacing additivity (gsom_env.macro.multiclass), written from its
+    formulas with numpy: per cell A = sum f a, B = sum f T, V = clip((1/rho - A) / B, 0, v_max);
+    Godunov flux min(D(rho_i; A_i, B_i), S) with the intermediate state at the upstream composition
+    and the downstream speed; class flux = upstream fraction x F. Every cell must be occupied."""
+    rc = np.array(rho_c, float)
+    a_c, t_c = np.asarray(a_c, float), np.asarray(t_c, float)
+    t = 0.0
+    while t < t_end - 1e-15:
+        rho = rc.sum(axis=0)
+        f = rc / rho
+        A, B = a_c @ f, t_c @ f
+        v = np.clip((1.0 / rho - A) / B, 0.0, v_max)
+        dt = min(cfl * dx / np.max(np.maximum(v, A / B)), t_end - t)
+        rcrit = 1.0 / (A + B * v_max)
+        r1 = np.minimum(rho, rcrit)
+        demand = np.where(r1 < rcrit, r1 * v_max, (1.0 - A * r1) / B)
+        v_down = np.roll(v, -1)
+        supply = np.where(v_down >= v_max, rcrit * v_max, v_down / (A + B * v_down))
+        F = np.maximum(0.0, np.minimum(demand, supply))
+        Fc = f * F
+        rc = rc - dt / dx * (Fc - np.roll(Fc, 1, axis=1))
+        t += dt
+    return rc
