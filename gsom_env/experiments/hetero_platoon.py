@@ -23,6 +23,9 @@ vehicles: the density keeps a driver-attached pattern. A first-order model with 
 sees a uniform density at the start and predicts almost nothing; a model whose attribute rides
 with the vehicles (GSOM's omega, ARZ's w) can follow. :func:`heterogeneity_share` measures how much
 of the cells' density variance the drivers' own equilibrium spacing explains.
+``gap_perturbation`` > 0 multiplies the gaps by a sinusoid of that amplitude (phase
+``perturbation_phase_rad``, rescaled to close the ring), each vehicle at its own equilibrium speed
+for its gap: the held-out runs of the scenario set start from such perturbed states.
 
 Why one HV in four in platoon A: the cell attribute of DESIGN 2.5 compares each driver's speed
 with V_opt at the *cell's* mean gap; an HV (s0 = 15 m) among AVs (s0 = 5 m) sits 10 m from its own
@@ -75,6 +78,10 @@ class HeteroPlatoonConfig:
     noise_av_mps2: float = 0.01
     stable_platoons: bool = True  # require every platoon to be long-wave stable on its own (else the ring only)
     seed: int = 0
+    # optional perturbation of the start: gaps x (1 + a sin(2 pi i / N + phase)), rescaled to close the
+    # ring, each vehicle at its own equilibrium speed for its gap (a = 0: the platoons' equilibria)
+    gap_perturbation: float = 0.0
+    perturbation_phase_rad: float = 0.0
 
     def vehicle_types(self) -> list[str]:
         """Type of vehicle 0, 1, ... (vehicle k follows k + 1: index order is driving order)."""
@@ -131,6 +138,13 @@ def platoon_initial_state(cfg: HeteroPlatoonConfig) -> tuple[RingState, OVMParam
         gaps[m] = p.s0_m[m] + p.time_gap_s[m] * v
         speeds[m] = v
         per_platoon.append(v)
+    if cfg.gap_perturbation:
+        if not 0.0 < cfg.gap_perturbation < 1.0:
+            raise ValueError(f"gap_perturbation must be in [0, 1), got {cfg.gap_perturbation}")
+        room = L - float(np.sum(p.length_m))
+        gaps = gaps * (1.0 + cfg.gap_perturbation * np.sin(2 * np.pi * np.arange(n) / n + cfg.perturbation_phase_rad))
+        gaps *= room / float(np.sum(gaps))
+        speeds = np.clip((gaps - p.s0_m) / p.time_gap_s, 0.0, p.v_free_mps)
     # vehicle k's gap is to vehicle k + 1 (its leader); positions follow from the gaps
     pos = np.zeros(n)
     pos[1:] = np.cumsum(gaps[:-1] + p.length_m[1:])
