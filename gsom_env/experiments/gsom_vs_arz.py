@@ -1,364 +1,320 @@
-"""Wave propagation: GSOM vs ARZ vs LWR, and two trivial predictors, against trajectory data (paper
-Sec. 3 table, DESIGN 2.4).
+"""Wave propagation, GSOM vs ARZ vs LWR (paper Sec. 3, DESIGN 2.4) as a fair test: one
+calibration protocol for every model, held-out data, a pre-registered scenario set, win rates
+and paired differences with 95 % intervals.
 
-Datasets (:data:`DATASETS`):
+Data:
 
-- ``sim_ring``: the heterogeneous simulated ring (40 drivers, 800 m), 40 m x 20 s cells after the
-  300 s warm-up. Its drivers are string-unstable: stop-and-go waves that no first-order-in-speed
-  model started from one cell row can keep (see the constant predictor beside the models).
-- ``arizona_ring``: Stern et al. (2018) experiment A, cells of L / 5 = 52.02 m (they divide the
-  260.095 m ring) x 30 s, over the steady part of the recording
-  (:func:`gsom_env.experiments.ring_data.steady_window`: [30 s, 390 s], after the start-up whose
-  first rows crawl at 0.2-2.3 m/s against about 3 m/s later).
-- ``hetero_platoon_ring``: string-stable mixed platoons of HV / AV1 / AV2 released from a
-  non-uniform start (:mod:`gsom_env.experiments.hetero_platoon`), 75 m x 10 s cells: the case
-  where driver-attached heterogeneity persists and dominates the density variance, so a model
-  whose attribute rides with the vehicles has something to predict.
+- the pre-registered ring scenarios of :mod:`gsom_env.experiments.ring_scenarios` (the committed
+  ``ring_scenarios.json``; ``--quick`` runs its ``quick`` subset): each has a training run and a
+  held-out test run with the same drivers (independent noise and start);
+- the Arizona ring recording (Stern et al. 2018, experiment A), one run: a split blocked by time,
+  the first ``arizona_train_rows`` rows of its steady part (:func:`gsom_env.experiments.ring_data.steady_window`)
+  for calibration, the rest predicted from the last training row.
 
-For each dataset, from the same Edie cells (per-vehicle X, T):
+Protocol (:mod:`gsom_env.experiments.macro_protocol`): every model (``gsom``, ``gsom_inverted``,
+``arz``, ``arz_sim``, ``arz_neural``, ``lwr``, ``lwr_multiclass``, ``constant``,
+``persistence``) is calibrated on the training data only and predicts the test data from its
+first row; errors on the later test rows. Metric (:mod:`gsom_env.macro.metrics`): the paper's
+E_Y, the root mean square of the cells' relative errors (``test_{field}_pct``), beside the mean
+absolute relative error (``test_{field}_mean_abs_pct``) and the relative L2 error, for density,
+speed and flow.
 
-- GSOM (headline, the paper's initial condition): a neural V(rho, omega) fitted on all cells with
-  the cell omega from driver attributes (DESIGN 2.5); the run starts from the observed omega of
-  row 0. Driver attributes: calibrated OVM (V_f, s0, T; DESIGN 2.2) and jerk omega^L on the two
-  recordings; on the platoon ring the simulation's own attributes with the jerk omega^L (V_f is
-  not identifiable there: no vehicle comes near its free speed). Variant ``gsom_inverted``:
-  omega inverted from the FD so that V(rho, omega) is row 0's observed speed;
-- ARZ: V = w - p(rho), p = v_ref (rho / rho_m)^gamma fitted to the cells inside physical bounds
-  (``gsom_env.macro.models.fit_arz_pressure``; fit and active bounds reported), w = v + p(rho);
-- LWR: neural V(rho) fitted on all cells;
-- ``constant``: row 0's ring means everywhere; ``persistence``: row 0 held
-  (``gsom_env.macro.compare``).
+Statistics over the scenarios (:mod:`gsom_env.experiments.stats`): for every pair of models the
+win rate on the test speed E_Y (ties half) with Wilson's 95 % interval, and the paired difference
+of the errors with t and bootstrap 95 % intervals; a scenario that could not be scored stays in
+the list with its ``status`` and counts as missing.
 
-Every model starts at the mid-time of row 0 and predicts all later rows on the same grid (4
-solver cells per Edie cell, Godunov, CFL 0.9). Errors on rows 1.. (:mod:`gsom_env.macro.metrics`):
-the paper's mean of pointwise relative errors E_Y and the relative L2 error, for density, speed
-and flow; rolling-origin errors (restart from every row, predict H rows) beside them.
-
-Writes ``DIR/errors.json`` (or ``--json``): ``{dataset: {model: {"density", "speed", "flow"
-(E_Y, %), "density_rel_l2", "speed_rel_l2", "flow_rel_l2" (%)}}}`` for the models ``gsom``,
-``gsom_inverted``, ``arz``, ``lwr``, ``constant``, ``persistence``; ``DIR/details.json``
-(fits, windows, rolling errors, the verdicts), ``DIR/table.md``, ``DIR/errors.png`` and
-``DIR/space_time_{dataset}_{model}.png``, all written atomically.
+Writes the JSON (``--json``; DESIGN 4 contract): ``scenarios`` [{``name``, ``status``, per model
+{``test_speed_pct``, ``test_speed_mean_abs_pct``, ``test_speed_rel_l2_pct``, the same for
+density and flow, ``scored_cells``}, ``fits``, ``arz_admissible_spread``, ``facts``, ...}],
+``win_rate`` {``A_vs_B``: {``rate``, ``ci95``, ``wins``, ``losses``, ``ties``, ``n``}} (speed),
+``paired_difference`` (speed), ``pairwise`` (all three fields), ``calibration`` (how each model
+was fitted, the settings, which bounds bound where), ``metric``, ``scenario_file``, and per
+dataset ``sim_ring``, ``hetero_platoon_ring``, ``arizona_ring`` {model: {``density``, ``speed``,
+``flow`` (E_Y, RMS, %), ``*_mean_abs``, ``*_rel_l2``}}; ``DIR/table.md``, ``DIR/errors.png``,
+``DIR/win_rate.png`` and space-time PNGs of the platoon ring and the Arizona ring, atomically.
 """
 
 from __future__ import annotations
 
+import hashlib
+import importlib
+import os
 import time
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-import pandas as pd
 from tqdm.auto import tqdm
 
 from ..fileio import atomic_path, write_json_atomic, write_text_atomic
-from ..macro.compare import (
-    CellFields,
-    constant_prediction,
-    persistence_prediction,
-    plot_space_time,
-    predict_fields,
+from ..macro.compare import plot_space_time
+from ..macro.metrics import FIELDS
+from .macro_protocol import (
+    HOW,
+    MODELS,
+    ProtocolConfig,
+    TrainingSet,
+    arz_admissible_spread,
+    calibrate_models,
+    macro_data,
+    predict_models,
+    score_predictions,
+    split_recording,
 )
-from ..macro.metrics import FIELDS, field_errors
-from ..macro.models import arz_model, fit_arz_pressure, gsom_model, lwr_model
-from ..recon.attribute import DriverTable, cell_omega
-from ..recon.edie import reconstruct
-from ..recon.fd import NeuralFDConfig, fit_neural_fd
-from .hetero_platoon import (
-    HeteroPlatoonConfig,
-    heterogeneity_share,
-    simulate_hetero_platoon,
-)
-from .hetero_ring import HeteroRingConfig, simulate_hetero_ring
 from .ring_data import load_ring, ring_cell_width, steady_window, whole_rows_end
-from .runtime import pin_torch_threads
+from .ring_scenarios import RingScenario, ScenarioSet, load_scenarios, simulate_scenario
+from .stats import pairwise_table
 
 __all__ = [
-    "DATASETS",
+    "DATASET_KEYS",
     "MODELS",
     "PAPER",
     "GsomArzConfig",
-    "MacroCase",
-    "evaluate_case",
-    "prepare_case",
-    "rolling_errors",
+    "evaluate_recording",
+    "evaluate_scenario",
     "run_gsom_vs_arz",
 ]
 
 PAPER = {"arz": (30.86, 30.18, 15.06), "gsom": (25.77, 24.36, 14.09), "improvement": (17.5, 19.3, 6.4)}
-MODELS = ("gsom", "gsom_inverted", "arz", "lwr", "constant", "persistence")
-MACRO = ("gsom", "gsom_inverted", "arz", "lwr")
-DATASETS = ("sim_ring", "arizona_ring", "hetero_platoon_ring")
+DATASET_KEYS = ("sim_ring", "hetero_platoon_ring", "arizona_ring")
+PLOT_MODELS = ("gsom", "arz", "lwr_multiclass", "constant")
 
 
 @dataclass
 class GsomArzConfig:
-    fd_epochs: int = 50_000
-    fd_learning_rate_final_factor: float = 0.03  # NeuralFDConfig default (tuned for 50 000 epochs)
-    # the platoon ring's V(rho, omega) has three clusters of omega with their own slopes; its GSOM
-    # speed error falls with training (measured, E_Y / rel. L2 %: 3000 epochs 10.1 / 12.1, 4000
-    # 7.9 / 10.5, 6000 5.4 / 7.7, 8000 4.0 / 6.3, 12 000 3.0 / 5.1; the constant predictor 10.5 / 11.9)
-    platoon_fd_epochs: int = 50_000
-    generations: int = 500
-    sub_cells: int = 4
-    sim_cell_dx_m: float = 40.0
-    sim_cell_dt_s: float = 20.0
+    """``subset``: ``all`` scenarios of the file or its ``quick`` subset; ``scenarios`` (names)
+    overrides both. ``population_files`` maps population names to drivers tables (default: the
+    shipped populations by name)."""
+
+    protocol: ProtocolConfig = field(default_factory=ProtocolConfig)
+    subset: str = "all"
+    scenarios: tuple[str, ...] | None = None
+    scenario_file: str | None = None
+    population_files: dict = field(default_factory=dict)
+    arizona: bool = True
     arizona_cells: int = 5
     arizona_cell_dt_s: float = 30.0
-    platoon: HeteroPlatoonConfig = field(default_factory=HeteroPlatoonConfig)
-    platoon_cell_dx_m: float = 75.0
-    platoon_cell_dt_s: float = 10.0
-    horizons: tuple[int, ...] = (1, 3)
-    datasets: tuple[str, ...] = DATASETS
-    seed: int = 0
+    arizona_train_rows: int = 6
+    plots: bool = True
 
     @classmethod
     def quick(cls) -> GsomArzConfig:
-        return cls(fd_epochs=3000, fd_learning_rate_final_factor=0.3, platoon_fd_epochs=8000, generations=100)
-
-
-@dataclass
-class MacroCase:
-    """One dataset ready for the models: observed fields with the attribute omega, cells, facts."""
-
-    name: str
-    obs: CellFields
-    cells: Any  # recon.edie.Cells (per_vehicle=True)
-    drivers: pd.DataFrame
-    facts: dict
-
-
-def _drivers_calibrated(table, cfg: GsomArzConfig, progress: bool) -> tuple[pd.DataFrame, dict]:
-    from ..recon.calibrate import CalibrationConfig
-    from ..recon.drivers import driver_attributes
-
-    drivers = driver_attributes(
-        table,
-        calibration=CalibrationConfig(generations=cfg.generations, seed=cfg.seed),
-        resample_dt_s=0.1,
-        progress=progress,
-    )
-    has = np.isfinite(drivers["v_free_mps"].to_numpy(float)) & np.isfinite(drivers["omega_L"].to_numpy(float))
-    return drivers, {
-        "source": f"calibrated OVM ({cfg.generations} generations) + jerk omega^L",
-        "drivers": len(drivers),
-        "drivers_with_attributes": int(has.sum()),
-        "calib_status": {str(k): int(v) for k, v in drivers["calib_status"].value_counts().items()},
-        "median_E_s_pct": float(drivers.loc[has, "E_s_pct"].median()) if has.any() else float("nan"),
-    }
-
-
-def prepare_case(name: str, cfg: GsomArzConfig, data_dir=None, *, progress: bool = False) -> MacroCase:
-    """Trajectories -> driver attributes -> Edie cells with the cell omega (DESIGN 2.5)."""
-    ring: Any = None  # the simulated ring (HeteroRing or HeteroPlatoonRing), where there is one
-    from ..recon.jerk import jerk_attributes
-
-    facts: dict = {}
-    if name == "sim_ring":
-        ring = simulate_hetero_ring(HeteroRingConfig())
-        table = ring.table[ring.table["time_s"] >= ring.config.warmup_s].reset_index(drop=True)
-        table.attrs = dict(ring.table.attrs)
-        L = float(ring.config.ring_length_m)
-        dx, dt = ring_cell_width(L, cfg.sim_cell_dx_m), cfg.sim_cell_dt_s
-        t0 = float(table["time_s"].min())
-        t1 = whole_rows_end(t0, float(table["time_s"].max()), dt)
-        drivers, facts["drivers"] = _drivers_calibrated(table, cfg, progress)
-        facts["window_s"] = [t0, t1]
-        facts["window_reason"] = f"after the {ring.config.warmup_s:g} s warm-up"
-    elif name == "arizona_ring":
-        table, L, facts["loader"] = load_ring("arizona_ring", data_dir)
-        start, stop = steady_window(table)
-        dx, dt = L / cfg.arizona_cells, cfg.arizona_cell_dt_s
-        t0, t1 = start, whole_rows_end(start, stop, dt)
-        table = table[(table["time_s"] >= t0) & (table["time_s"] <= t1)].reset_index(drop=True)
-        table.attrs["ring_length_m"] = L
-        drivers, facts["drivers"] = _drivers_calibrated(table, cfg, progress)
-        facts["window_s"] = [t0, t1]
-        facts["window_reason"] = (
-            f"steady part [{start:g}, {stop:g}] s (ring-mean speed >= 90 % of its median in 10 s "
-            f"windows: start-up and final stop excluded), whole {dt:g} s rows"
+        """The ``--quick`` run: the file's quick subset, 1500 FD epochs, 100 calibration generations."""
+        return cls(
+            protocol=ProtocolConfig(fd_epochs=1500, generations=100, fd_learning_rate_final_factor=0.1), subset="quick"
         )
-    elif name == "hetero_platoon_ring":
-        ring = simulate_hetero_platoon(cfg.platoon)
-        table, L = ring.table, float(cfg.platoon.ring_length_m)
-        dx, dt = ring_cell_width(L, cfg.platoon_cell_dx_m), cfg.platoon_cell_dt_s
-        t0 = float(table["time_s"].min())
-        t1 = whole_rows_end(t0, float(table["time_s"].max()), dt)
-        jerk = jerk_attributes(table)
-        drivers = ring.drivers.merge(jerk[["vehicle_id", "omega_L", "jerk_status"]], on="vehicle_id", how="left")
-        facts["drivers"] = {
-            "source": "the simulation's V_f, s0, T, length + jerk omega^L",
-            "jerk_ok": int((drivers["jerk_status"] == "ok").sum()),
-            "drivers": len(drivers),
-        }
-        facts["window_s"] = [t0, t1]
-        facts["window_reason"] = "from the release"
-        facts["platoon_ring"] = {
-            "v_star_mps": ring.v_star_mps,
-            "initial_platoon_speeds_mps": list(ring.initial_speeds_mps),
-            "long_wave_growth_ring": ring.ring_growth,
-            "long_wave_growth_platoons": list(ring.platoon_growth),
-            "config": asdict(cfg.platoon),
-        }
-    else:
-        raise ValueError(f"unknown dataset {name!r}; known: {list(DATASETS)}")
-    cells = reconstruct(table, dx_m=dx, dt_s=dt, t0_s=t0, t1_s=t1, ring_length_m=L, per_vehicle=True)
-    if abs(cells.grid.shape[1] * dx - L) > 1e-6 * L:
-        raise RuntimeError(f"{name}: the cell width {dx} m does not divide the ring {L} m")
-    assert cells.per_vehicle is not None  # reconstructed per vehicle above
-    om = cell_omega(cells, DriverTable.from_frame(drivers, cells.per_vehicle.vehicle_ids)).omega
-    obs = CellFields(cells.density_vpm, cells.speed_mps, cells.flow_vps, cells.grid.t_edges_s, L, om)
-    facts.update(
-        {
-            "grid": list(cells.grid.shape),
-            "cell_dx_m": dx,
-            "cell_dt_s": dt,
-            "ring_length_m": L,
-            "cells": int((cells.total_time_s > 0).sum()),
-            "cells_with_omega": int(np.isfinite(om).sum()),
-        }
-    )
-    if name == "hetero_platoon_ring":
-        facts["heterogeneity"] = heterogeneity_share(cells, drivers, ring.v_star_mps)
-    return MacroCase(name, obs, cells, drivers, facts)
 
 
-def _errors(obs: CellFields, pred: CellFields, rows=slice(1, None)) -> dict:
-    e = field_errors(obs, pred, rows)
-    out = {k: e[k]["E_Y_pct"] for k in FIELDS}
-    out.update({f"{k}_rel_l2": e[k]["rel_l2_pct"] for k in FIELDS})
+def _whole_rows(table, dt_s: float) -> tuple[float, float]:
+    t0 = float(table["time_s"].min())
+    return t0, whole_rows_end(t0, float(table["time_s"].max()), dt_s)
+
+
+def _errors_entry(errors: dict) -> dict:
+    """{density, speed, flow, *_mean_abs, *_rel_l2} of one model (the per-dataset contract)."""
+    out = {}
+    for k in FIELDS:
+        out[k] = errors[f"test_{k}_pct"]
+        out[f"{k}_mean_abs"] = errors[f"test_{k}_mean_abs_pct"]
+        out[f"{k}_rel_l2"] = errors[f"test_{k}_rel_l2_pct"]
     return out
 
 
-def _slice(f: CellFields, j: int, h: int) -> CellFields:
-    sl = slice(j, j + h + 1)
-    return CellFields(
-        f.density_vpm[sl],
-        f.speed_mps[sl],
-        f.flow_vps[sl],
-        f.t_edges_s[j : j + h + 2],
-        f.ring_length_m,
-        None if f.omega is None else f.omega[sl],
-    )
+def _nan_models() -> dict:
+    nan = float("nan")
+    return {m: {f"test_{k}_{s}": nan for k in FIELDS for s in ("pct", "mean_abs_pct", "rel_l2_pct")} for m in MODELS}
 
 
-def rolling_errors(predict, obs: CellFields, horizon: int) -> dict:
-    """Mean over start rows j of the errors predicting rows j+1..j+horizon from row j;
-    ``predict(part) -> CellFields`` runs one model on the sliced fields."""
-    acc: dict[str, list[float]] = {
-        k: [] for k in ("density", "speed", "flow", "density_rel_l2", "speed_rel_l2", "flow_rel_l2")
-    }
-    for j in range(obs.shape[0] - horizon):
-        part = _slice(obs, j, horizon)
-        e = _errors(part, predict(part))
-        for k, values in acc.items():
-            values.append(e[k])
-    return {k: float(np.mean(v)) for k, v in acc.items()}
+def evaluate_scenario(sc: RingScenario, cfg: GsomArzConfig, out: Path | None = None, *, progress: bool = False) -> dict:
+    """Simulate the scenario's two runs, calibrate on the training run, score on the test run."""
+    w0, c0 = time.perf_counter(), time.process_time()
+    item: dict[str, Any] = {"name": sc.name, "kind": sc.kind, "description": sc.description, "spec": asdict(sc)}
+    runs = {r: simulate_scenario(sc, r, files=cfg.population_files) for r in ("train", "test")}
+    item["facts"] = {r: run.facts for r, run in runs.items()}
+    if any(run.facts.get("collided") for run in runs.values()):
+        item.update(status="collided", **_nan_models())
+        return item
+    L = float(sc.ring_length_m)
+    dx = ring_cell_width(L, sc.cell_dx_m)
+    data = {}
+    for r, run in runs.items():
+        t0, t1 = _whole_rows(run.table, sc.cell_dt_s)
+        data[r] = macro_data(
+            run.table, L, dx_m=dx, dt_s=sc.cell_dt_s, t0_s=t0, t1_s=t1, classes=dict(enumerate(run.classes))
+        )
+    train = TrainingSet((data["train"],), (runs["train"].table,))
+    cal = calibrate_models(train, cfg.protocol, progress=progress)
+    preds = predict_models(cal, data["test"], cfg.protocol)
+    scores = score_predictions(data["test"], preds)
+    item.update(status="ok", **scores)
+    item["scored_cells"] = scores["constant"]["scored_cells"]
+    item["grid"] = list(data["test"].fields.shape)
+    item["cell_dx_m"] = dx
+    item["fits"] = cal.reports
+    item["arz_admissible_spread"] = arz_admissible_spread(cal, train, data["test"], cfg.protocol)
+    if sc.kind == "hetero_platoon":
+        from .hetero_platoon import heterogeneity_share
+
+        true = runs["test"].true_params.rename(columns={"time_gap_s": "T_s"})
+        item["heterogeneity"] = heterogeneity_share(data["test"].cells, true, runs["test"].facts["v_star_mps"])
+    if out is not None and cfg.plots and sc.name == "hetero_platoon_ring":
+        for m in PLOT_MODELS:
+            plot_space_time(
+                data["test"].fields, preds[m], out / f"space_time_{sc.name}_{m}.png", title=f"{sc.name} (test run): {m}"
+            )
+    item["timing"] = {"wall_s": time.perf_counter() - w0, "cpu_s": time.process_time() - c0}
+    return item
 
 
-def evaluate_case(
-    case: MacroCase, cfg: GsomArzConfig, out: Path | None = None, *, progress: bool = False
-) -> tuple[dict, dict]:
-    """Fit the FDs and the pressure, run every model; (errors per model, details)."""
-    obs, cells = case.obs, case.cells
-    occ = cells.total_time_s > 0
-    assert obs.omega is not None  # prepare_case sets the attribute omega
-    ok = occ & np.isfinite(obs.omega)
-    rho, v, om = cells.density_vpm[ok], cells.speed_mps[ok], obs.omega[ok]
-    epochs = cfg.platoon_fd_epochs if case.name == "hetero_platoon_ring" else cfg.fd_epochs
-    fd_cfg = NeuralFDConfig(
-        epochs=epochs, seed=cfg.seed, train_fraction=1.0, learning_rate_final_factor=cfg.fd_learning_rate_final_factor
-    )
-    pin_torch_threads()  # after a calibration numba's OpenMP pool has reset it (see .runtime)
-    fd2 = fit_neural_fd(rho, v, om, replace(fd_cfg, inputs=2), progress=progress)
-    fd1 = fit_neural_fd(
-        cells.density_vpm[occ], cells.speed_mps[occ], None, replace(fd_cfg, inputs=1), progress=progress
-    )
-    pres, pres_report = fit_arz_pressure(cells.density_vpm[occ], cells.speed_mps[occ])
-    w_arz = cells.speed_mps[occ] + pres(cells.density_vpm[occ])
-    models = {
-        "gsom": gsom_model(fd2),
-        "arz": arz_model(pres, (float(w_arz.min()), float(w_arz.max()))),
-        "lwr": lwr_model(fd1),
+def evaluate_recording(cfg: GsomArzConfig, data_dir, out: Path | None = None, *, progress: bool = False) -> dict:
+    """The Arizona ring: calibrate on the first rows of its steady part, predict the rest."""
+    w0, c0 = time.perf_counter(), time.process_time()
+    table, L, loader = load_ring("arizona_ring", data_dir)
+    start, stop = steady_window(table)
+    dt = cfg.arizona_cell_dt_s
+    dx = L / cfg.arizona_cells
+    t1 = whole_rows_end(start, stop, dt)
+    n_rows = round((t1 - start) / dt)
+    k = int(cfg.arizona_train_rows)
+    if not 2 <= k <= n_rows - 2:
+        raise ValueError(f"arizona_train_rows must leave at least 2 training and 2 test rows of {n_rows}")
+    types = table["vehicle_type"] if "vehicle_type" in table else ["HV"] * len(table)
+    classes = dict(zip(table["vehicle_id"], types))
+    train, test = split_recording(table, L, dx_m=dx, dt_s=dt, t0_s=start, t1_s=t1, train_rows=k, classes=classes)
+    cal = calibrate_models(train, replace(cfg.protocol, calibration_window_s=k * dt), progress=progress)
+    preds = predict_models(cal, test, cfg.protocol)
+    scores = score_predictions(test, preds)
+    if out is not None and cfg.plots:
+        for m in PLOT_MODELS:
+            plot_space_time(
+                test.fields, preds[m], out / f"space_time_arizona_ring_{m}.png", title=f"Arizona ring (test rows): {m}"
+            )
+    return {
+        "name": "arizona_ring",
+        "status": "ok",
+        **scores,
+        "scored_cells": scores["constant"]["scored_cells"],
+        "split": "time_blocked",
+        "window_s": [start, t1],
+        "train_rows": k,
+        "test_rows_scored": n_rows - k,
+        "grid_train": list(train.runs[0].fields.shape),
+        "grid_test": list(test.fields.shape),
+        "cell_dx_m": dx,
+        "cell_dt_s": dt,
+        "loader": loader,
+        "fits": cal.reports,
+        "arz_admissible_spread": arz_admissible_spread(cal, train, test, cfg.protocol),
+        "timing": {"wall_s": time.perf_counter() - w0, "cpu_s": time.process_time() - c0},
     }
-    sub = cfg.sub_cells
-    runners = {
-        "gsom": lambda f: predict_fields(models["gsom"], f, sub=sub, omega_init="attribute"),
-        "gsom_inverted": lambda f: predict_fields(models["gsom"], f, sub=sub, omega_init="inverted"),
-        "arz": lambda f: predict_fields(models["arz"], f, sub=sub),
-        "lwr": lambda f: predict_fields(models["lwr"], f, sub=sub),
-        "constant": constant_prediction,
-        "persistence": persistence_prediction,
+
+
+def _population_hashes(scenarios: list[RingScenario], files: dict) -> dict:
+    out = {}
+    names = {s.partition(":")[0] for sc in scenarios for s in (sc.humans, sc.avs) if s and sc.kind == "population"}
+    for name in sorted(n for n in names if n != "appendix_c"):
+        path = files.get(name)
+        if path is None:
+            try:  # the shipped populations (gsom_env.populations), where installed
+                path = importlib.import_module("gsom_env.populations").resolve_drivers(name)
+            except (ImportError, FileNotFoundError, KeyError):
+                path = name
+        p = Path(path)
+        out[name] = hashlib.sha256(p.read_bytes()).hexdigest() if p.is_file() else None
+    return out
+
+
+def _calibration_summary(items: list[dict], protocol: ProtocolConfig) -> dict:
+    ok = [it for it in items if it.get("status") == "ok"]
+
+    def bound(model):
+        return {it["name"]: it["fits"][model]["active_bounds"] for it in ok if it["fits"][model]["active_bounds"]}
+
+    fd_failed = {it["name"]: [m for m, r in it["fits"]["fd"].items() if not r["ok"]] for it in ok}
+    return {
+        "protocol": (
+            "every model is calibrated on the training data only (the scenario's training run; the recording's "
+            "first rows) and predicts the held-out data (the test run; the later rows) from its first row; no model "
+            "sees a test row beyond that initial condition"
+        ),
+        "models": HOW,
+        "settings": asdict(protocol),
+        "gsom_attributes": "calibrated (OVM by gsom_env.recon.drivers.driver_attributes, jerk omega^L), never the simulation's",
+        "arz_bounds_binding": bound("arz"),
+        "arz_sim_bounds_binding": bound("arz_sim"),
+        "lwr_multiclass_bounds_binding": bound("lwr_multiclass"),
+        "fd_constraint_check_failed": {k: v for k, v in fd_failed.items() if v},
     }
-    errors, preds = {}, {}
-    for m in MODELS:
-        preds[m] = runners[m](obs)
-        errors[m] = _errors(obs, preds[m])
-    scored = field_errors(obs, preds["constant"])
-    best = min(MACRO, key=lambda m: errors[m]["speed"])
-    best_l2 = min(MACRO, key=lambda m: errors[m]["speed_rel_l2"])
-    det = {
-        **case.facts,
-        "scored_cells": scored["cells"],
-        "cells_below_speed_floor": scored["cells_below_speed_floor"],
-        "fd": {
-            "V(rho,omega)": {**fd2.report.as_dict(), "epochs": epochs, "omega_range": list(fd2.omega_range or ())},
-            "V(rho)": {**fd1.report.as_dict(), "epochs": epochs},
-        },
-        "arz_pressure": pres_report,
-        "tabulation": {k: m.info.get("tabulation") for k, m in models.items() if "tabulation" in m.info},
-        "best_macro_speed": {
-            "E_Y": best,
-            "rel_l2": best_l2,
-            "ratio_to_constant_E_Y": errors[best]["speed"] / errors["constant"]["speed"],
-            "ratio_to_constant_rel_l2": errors[best_l2]["speed_rel_l2"] / errors["constant"]["speed_rel_l2"],
-        },
-        "gsom_vs_arz": {k: 100 * (1 - errors["gsom"][k] / errors["arz"][k]) for k in errors["gsom"]},
-        "rolling": {
-            f"H{h}": {m: rolling_errors(runners[m], obs, h) for m in MODELS if m != "constant"}
-            for h in tqdm(cfg.horizons, desc=f"{case.name}: rolling origin", disable=not progress, leave=False)
-        },
-    }
-    if out is not None:
-        for m in ("gsom", "arz", "lwr", "constant"):
-            plot_space_time(obs, preds[m], out / f"space_time_{case.name}_{m}.png", title=f"{case.name}: {m}")
-    return errors, det
 
 
 def run_gsom_vs_arz(
     out_dir, cfg: GsomArzConfig | None = None, *, json_out=None, data_dir=None, progress: bool = True
 ) -> dict:
-    """Run every dataset of ``cfg.datasets``; write the JSON, details, table and figures."""
+    """Run the scenarios (and the Arizona recording); write the JSON, table and figures; return the JSON."""
     cfg = cfg or GsomArzConfig()
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     json_out = Path(json_out) if json_out is not None else out / "errors.json"
-    unknown = [d for d in cfg.datasets if d not in DATASETS]
-    if unknown:
-        raise ValueError(f"unknown dataset(s) {unknown}; known: {list(DATASETS)}")
-    errors: dict[str, Any] = {}
-    details: dict[str, Any] = {"config": asdict(cfg), "data_dir": None if data_dir is None else str(data_dir)}
+    sset: ScenarioSet = load_scenarios(cfg.scenario_file)
+    if cfg.subset not in ("all", "quick"):
+        raise ValueError(f"subset must be 'all' or 'quick', got {cfg.subset!r}")
+    names = cfg.scenarios or (sset.quick if cfg.subset == "quick" else tuple(sset.names()))
+    chosen = sset.select(names)
+    load0 = os.getloadavg()
     wall0, cpu0 = time.perf_counter(), time.process_time()
-    for name in tqdm(cfg.datasets, desc="GSOM vs ARZ datasets", disable=not progress):
-        w, c = time.perf_counter(), time.process_time()
+    items = []
+    for sc in tqdm(chosen, desc="GSOM vs ARZ scenarios", disable=not progress):
+        items.append(evaluate_scenario(sc, cfg, out, progress=False))
+    res: dict[str, Any] = {"scenarios": items}
+    recording: dict | None = None
+    if cfg.arizona:
         try:
-            case = prepare_case(name, cfg, data_dir, progress=progress)
+            recording = evaluate_recording(cfg, data_dir, out, progress=False)
         except FileNotFoundError as err:
-            details[name] = {"skipped": str(err)}
-            continue
-        prep = {"wall_s": time.perf_counter() - w, "cpu_s": time.process_time() - c}
-        errors[name], details[name] = evaluate_case(case, cfg, out, progress=progress)
-        details[name]["timing"] = {
-            "prepare": prep,
-            "total": {"wall_s": time.perf_counter() - w, "cpu_s": time.process_time() - c},
-        }
-    details["timing"] = {"wall_s": time.perf_counter() - wall0, "cpu_s": time.process_time() - cpu0}
-    write_json_atomic(json_out, errors)
-    write_json_atomic(out / "details.json", details, default=_json_default)
-    _table(errors, details, out / "table.md")
-    _plot(errors, out / "errors.png")
-    return errors
+            recording = {"name": "arizona_ring", "status": f"skipped: {err}"}
+    errors = {m: [it[m]["test_speed_pct"] for it in items] for m in MODELS}
+    res["win_rate"] = {k: v["win_rate"] for k, v in pairwise_table(errors).items()}
+    res["paired_difference"] = {k: v["paired_difference_pct"] for k, v in pairwise_table(errors).items()}
+    res["pairwise"] = {f: pairwise_table({m: [it[m][f"test_{f}_pct"] for it in items] for m in MODELS}) for f in FIELDS}
+    res["calibration"] = _calibration_summary(items, cfg.protocol)
+    res["metric"] = {
+        "test_{field}_pct": "the paper's E_Y: sqrt(mean(((y_hat - y) / y)^2)) x 100 over the scored test cells",
+        "test_{field}_mean_abs_pct": "mean(|y_hat - y| / y) x 100 over the same cells",
+        "test_{field}_rel_l2_pct": "||y_hat - y|| / ||y|| x 100 over the same cells",
+        "scored_cells": "test rows after the initial one, occupied, observed speed >= 0.5 m/s",
+        "win_rate": "share of scenarios where the first model's test speed E_Y is below the second's (ties half), "
+        "Wilson 95 % interval",
+        "paired_difference": "mean over scenarios of (first - second) test speed E_Y, points; t and bootstrap 95 % intervals",
+    }
+    res["scenario_file"] = {
+        "path": sset.path,
+        "sha256": sset.sha256,
+        "version": sset.version,
+        "subset": list(names),
+        "populations_sha256_registered": sset.populations_sha256,
+        "populations_sha256_used": _population_hashes(chosen, cfg.population_files),
+    }
+    by_name = {it["name"]: it for it in items}
+    for key in DATASET_KEYS:
+        src = recording if key == "arizona_ring" else by_name.get(key)
+        if src is not None and src.get("status") == "ok":
+            res[key] = {m: _errors_entry(src[m]) for m in MODELS}
+    if recording is not None:
+        res["recording"] = recording
+    res["timing"] = {
+        "wall_s": time.perf_counter() - wall0,
+        "cpu_s": time.process_time() - cpu0,
+        "load_average_start": list(load0),
+        "load_average_end": list(os.getloadavg()),
+        "cpus": os.cpu_count(),
+    }
+    write_json_atomic(json_out, res, default=_json_default)
+    _table(res, out / "table.md")
+    if cfg.plots:
+        _plots(res, out)
+    return res
 
 
 def _json_default(x):
@@ -369,118 +325,179 @@ def _json_default(x):
     return str(x)
 
 
-def _triple(e: dict, suffix: str = "") -> str:
-    return " / ".join(f"{e[k + suffix]:.2f}" for k in FIELDS)
+# ------------------------------------------------------------------------------------------ report
+def _f(x, nd=2) -> str:
+    return "-" if x is None or not np.isfinite(x) else f"{x:.{nd}f}"
 
 
-def _table(errors: dict, details: dict, path: Path) -> None:
+def _ci(pair: dict) -> str:
+    w = pair
+    return f"{_f(100 * w['rate'], 0)} % [{_f(100 * w['ci95'][0], 0)}, {_f(100 * w['ci95'][1], 0)}] ({w['n']})"
+
+
+def _table(res: dict, path: Path) -> None:
+    items = res["scenarios"]
     lines = [
-        "# Wave propagation: GSOM vs ARZ vs LWR, and trivial predictors (paper Sec. 3)",
+        "# Wave propagation: GSOM vs ARZ vs LWR on pre-registered rings, held-out data (paper Sec. 3)",
+        "",
+        res["calibration"]["protocol"] + ".",
         "",
         (
-            "From the first cell row on, same grid. E_Y = mean of pointwise relative errors (the paper's metric), "
-            "rel. L2 = ||pred - obs|| / ||obs||; density / speed / flow, %, on occupied cells with an observed "
-            "speed >= 0.5 m/s. GSOM starts from the observed driver-attribute omega (the paper's initial "
-            "condition); gsom_inverted from omega inverted so that V(rho, omega) is row 0's speed. constant: row "
-            "0's ring means everywhere; persistence: row 0 held."
+            "E_Y = sqrt(mean(((y_hat - y) / y)^2)) x 100 (the paper's metric, root mean square of relative errors) on "
+            "the test rows after the initial one; mean |y_hat - y| / y in brackets where shown. Lower is better."
         ),
         "",
+        "## Test speed E_Y per scenario (%)",
+        "",
+        "| scenario | " + " | ".join(MODELS) + " | best |",
+        "|---|" + "---|" * (len(MODELS) + 1),
     ]
-    for name, by_model in errors.items():
-        d = details[name]
-        lines += [
-            f"## {name}",
-            "",
-            (
-                f"Grid {d['grid'][0]} rows x {d['grid'][1]} cells of {d['cell_dx_m']:.3f} m x {d['cell_dt_s']:g} s, "
-                f"window {d['window_s'][0]:g}-{d['window_s'][1]:g} s ({d['window_reason']}); drivers: "
-                f"{d['drivers']['source']}; {d['scored_cells']} scored cells."
-            ),
-            "",
-            "| model | E_Y density / speed / flow % | rel. L2 density / speed / flow % |",
-            "|---|---|---|",
-        ]
-        for m in MODELS:
-            lines.append(f"| {m} | {_triple(by_model[m])} | {_triple(by_model[m], '_rel_l2')} |")
-        g = d["gsom_vs_arz"]
-        b = d["best_macro_speed"]
-        p = d["arz_pressure"]
-        verdict = "beats" if by_model["gsom"]["speed"] < by_model["arz"]["speed"] else "does not beat"
-        lines += [
-            "",
-            (
-                f"GSOM vs ARZ (E_Y): {g['density']:.1f} / {g['speed']:.1f} / {g['flow']:.1f} % lower error "
-                f"(negative: higher); GSOM {verdict} ARZ on speed. Best macro model on speed: {b['E_Y']} "
-                f"({b['ratio_to_constant_E_Y']:.2f} x the constant predictor, E_Y; {b['rel_l2']} "
-                f"{b['ratio_to_constant_rel_l2']:.2f} x, rel. L2)."
-            ),
-            (
-                f"ARZ pressure p = v_ref (rho / rho_m)^gamma: v_ref = {p['v_ref_mps']:.2f} m/s, rho_m = "
-                f"{1000 * p['rho_m_vpm']:.1f} veh/km, gamma = {p['gamma']:.2f} (RMS residual "
-                f"{p['rms_residual_mps']:.3f} m/s; active bounds: {', '.join(p['active_bounds']) or 'none'}; "
-                f"unbounded fit: v_ref = {p['unbounded']['v_ref_mps']:.1f} m/s, gamma = "
-                f"{p['unbounded']['gamma']:.2f}, RMS {p['unbounded']['rms_residual_mps']:.3f} m/s)."
-            ),
-            (
-                f"FD fits: V(rho, omega) E_FD {d['fd']['V(rho,omega)']['train_error_pct']:.2f} %, V(rho) "
-                f"{d['fd']['V(rho)']['train_error_pct']:.2f} % on all cells ({d['fd']['V(rho)']['epochs']} epochs)."
-            ),
-        ]
-        if "heterogeneity" in d:
-            h = d["heterogeneity"]
+    for it in items:
+        if it.get("status") != "ok":
+            lines.append(f"| {it['name']} | {it.get('status')} |" + " |" * len(MODELS))
+            continue
+        vals = {m: it[m]["test_speed_pct"] for m in MODELS}
+        best = min(vals, key=lambda m: vals[m])
+        lines.append(f"| {it['name']} | " + " | ".join(_f(vals[m]) for m in MODELS) + f" | {best} |")
+    ok = [it for it in items if it.get("status") == "ok"]
+    if ok:
+        for f in FIELDS:
+            med = [np.median([it[m][f"test_{f}_pct"] for it in ok]) for m in MODELS]
+            mab = [np.median([it[m][f"test_{f}_mean_abs_pct"] for it in ok]) for m in MODELS]
             lines.append(
-                f"Drivers' equilibrium spacing explains {100 * h['explained_share']:.0f} % of the density "
-                f"variance (density CV {h['density_cv']:.3f})."
+                f"| median {f} (mean-abs) | " + " | ".join(f"{_f(a)} ({_f(b)})" for a, b in zip(med, mab)) + " | |"
             )
-        lines += [
-            "",
-            "Rolling origin (restart from every row, predict H rows), E_Y density / speed / flow %:",
-            "",
-            "| H | " + " | ".join(m for m in MODELS if m != "constant") + " |",
-            "|---|" + "---|" * (len(MODELS) - 1),
-        ]
-        for h, by in d["rolling"].items():
-            lines.append(f"| {h[1:]} | " + " | ".join(_triple(by[m]) for m in MODELS if m != "constant") + " |")
-        lines += ["", *(f"![{name} {m}](space_time_{name}_{m}.png)" for m in ("gsom", "arz", "lwr", "constant")), ""]
-    for name, d in details.items():
-        if isinstance(d, dict) and "skipped" in d:
-            lines.append(f"{name}: skipped ({d['skipped']})")
-    a, g, i = PAPER["arz"], PAPER["gsom"], PAPER["improvement"]
     lines += [
         "",
-        "Paper (Ring data, its error metric): ",
+        "## Win rates on the test speed E_Y (row model beats column model; share of scenarios, Wilson 95 % interval, n)",
         "",
-        "| model | density % | speed % | flow % |",
-        "|---|---|---|---|",
-        f"| ARZ | {a[0]} | {a[1]} | {a[2]} |",
-        f"| GSOM | {g[0]} | {g[1]} | {g[2]} |",
-        f"| improvement | {i[0]} % | {i[1]} % | {i[2]} % |",
+        "| | " + " | ".join(MODELS) + " |",
+        "|---|" + "---|" * len(MODELS),
+    ]
+    wr = res["win_rate"]
+    for a in MODELS:
+        row = []
+        for b in MODELS:
+            if a == b:
+                row.append("-")
+            elif f"{a}_vs_{b}" in wr:
+                row.append(_ci(wr[f"{a}_vs_{b}"]))
+            else:
+                w = wr[f"{b}_vs_{a}"]
+                flip = {"rate": 1 - w["rate"], "ci95": [1 - w["ci95"][1], 1 - w["ci95"][0]], "n": w["n"]}
+                row.append(_ci(flip))
+        lines.append(f"| {a} | " + " | ".join(row) + " |")
+    lines += [
         "",
-        "![errors](errors.png)",
+        "## Paired differences of the test speed E_Y (first minus second, points; negative: the first is better)",
+        "",
+        "| pair | mean | t 95 % | bootstrap 95 % | median | n |",
+        "|---|---|---|---|---|---|",
+    ]
+    for k, d in res["paired_difference"].items():
+        if k.split("_vs_")[0] in ("gsom", "arz", "lwr_multiclass") or k.endswith("constant"):
+            lines.append(
+                f"| {k} | {_f(d['mean'])} | [{_f(d['ci95'][0])}, {_f(d['ci95'][1])}] | "
+                f"[{_f(d['bootstrap_ci95'][0])}, {_f(d['bootstrap_ci95'][1])}] | {_f(d['median'])} | {d['n']} |"
+            )
+    lines += [
+        "",
+        "## Calibration per scenario",
+        "",
+        (
+            "ARZ fixed effects: p = c (rho / rho_ref)^gamma, within-vehicle R^2, the bounds that bind, the unbounded "
+            "fit's gamma and residual, the test speed E_Y over the admissible pressures; arz_sim: the same form by "
+            "simulation error; multi-class LWR: its speed residual on the training cells; V(rho, omega) / V(w) / "
+            "V(rho) training E_FD."
+        ),
+        "",
+        "| scenario | arz c, gamma | R^2 | arz bounds | unbounded gamma (RMS m/s) | arz spread % | arz_sim c, gamma (bounds) "
+        "| multiclass RMS m/s | E_FD gsom / arz_neural / lwr % |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    recs = ok + ([res["recording"]] if res.get("recording", {}).get("status") == "ok" else [])
+    for it in recs:
+        a, s, fd = it["fits"]["arz"], it["fits"]["arz_sim"], it["fits"]["fd"]
+        sp = it["arz_admissible_spread"]
+        lines.append(
+            f"| {it['name']} | {_f(a['c_mps'])}, {_f(a['gamma'], 3)} | {_f(a['within_vehicle_r2'])} | "
+            f"{', '.join(a['active_bounds']) or 'none'} | {_f(a['unbounded']['gamma'], 3)} ({_f(a['unbounded']['rms_residual_mps'], 3)} "
+            f"vs {_f(a['rms_residual_mps'], 3)}) | {_f(sp['min_pct'])}-{_f(sp['max_pct'])} | {_f(s['c_mps'])}, "
+            f"{_f(s['gamma'], 3)} ({', '.join(s['active_bounds']) or 'none'}) | "
+            f"{_f(it['fits']['lwr_multiclass']['rms_speed_residual_mps'])} | "
+            f"{_f(fd['gsom']['train_error_pct'])} / {_f(fd['arz_neural']['train_error_pct'])} / {_f(fd['lwr']['train_error_pct'])} |"
+        )
+    for key in DATASET_KEYS:
+        if key not in res:
+            continue
+        lines += [
+            "",
+            f"## {key}: test E_Y density / speed / flow % (mean-abs in brackets)",
+            "",
+            "| model | E_Y density / speed / flow | mean-abs density / speed / flow | rel. L2 density / speed / flow |",
+            "|---|---|---|---|",
+        ]
+        for m in MODELS:
+            e = res[key][m]
+            lines.append(
+                f"| {m} | {' / '.join(_f(e[f]) for f in FIELDS)} | {' / '.join(_f(e[f + '_mean_abs']) for f in FIELDS)} | "
+                f"{' / '.join(_f(e[f + '_rel_l2']) for f in FIELDS)} |"
+            )
+    rec = res.get("recording")
+    if rec is not None and rec.get("status") != "ok":
+        lines += ["", f"arizona_ring: {rec['status']}"]
+    pa, pg, pi = PAPER["arz"], PAPER["gsom"], PAPER["improvement"]
+    t = res["timing"]
+    lines += [
+        "",
+        f"Paper (its Ring data, its protocol): ARZ {pa[0]} / {pa[1]} / {pa[2]} %, GSOM {pg[0]} / {pg[1]} / {pg[2]} % "
+        f"(GSOM {pi[0]} / {pi[1]} / {pi[2]} % better).",
+        "",
+        f"Scenario file {res['scenario_file']['path']} (sha256 {res['scenario_file']['sha256'][:12]}...), "
+        f"{len(items)} scenarios. Run: {t['wall_s']:.0f} s wall, {t['cpu_s']:.0f} s CPU, load average "
+        f"{t['load_average_start'][0]:.1f} -> {t['load_average_end'][0]:.1f} on {t['cpus']} cores.",
+        "",
+        "![errors](errors.png) ![win rates](win_rate.png)",
     ]
     write_text_atomic(path, "\n".join(lines) + "\n")
 
 
-def _plot(errors: dict, path: Path) -> None:
-    if not errors:
-        return
+def _plots(res: dict, out: Path) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(1, len(errors), figsize=(5.2 * len(errors), 3.8), squeeze=False)
-    for ax, (name, by_model) in zip(axes[0], errors.items()):
-        x = np.arange(len(FIELDS))
-        w = 0.8 / len(MODELS)
-        for k, m in enumerate(MODELS):
-            ax.bar(x + (k - len(MODELS) / 2 + 0.5) * w, [by_model[m][f] for f in FIELDS], w, label=m)
-        ax.set_xticks(x, FIELDS)
-        ax.set_title(name)
-        ax.set_ylabel("E_Y (%)")
-        ax.grid(alpha=0.3, axis="y")
-    axes[0][0].legend(fontsize=7)
+    ok = [it for it in res["scenarios"] if it.get("status") == "ok"]
+    if not ok:
+        return
+    fig, ax = plt.subplots(figsize=(10, 4.2))
+    for k, m in enumerate(MODELS):
+        y = [it[m]["test_speed_pct"] for it in ok]
+        x = k + np.linspace(-0.25, 0.25, len(y)) if len(y) > 1 else [k]
+        ax.scatter(x, y, s=14, alpha=0.8, label=m)
+        ax.plot([k - 0.3, k + 0.3], [np.median(y)] * 2, color="k", lw=1.5)
+    ax.set_xticks(range(len(MODELS)), MODELS, rotation=30, ha="right")
+    ax.set_ylabel("test speed E_Y (%)")
+    ax.set_yscale("log")
+    ax.grid(alpha=0.3, axis="y")
+    ax.set_title(f"{len(ok)} scenarios, held-out runs (bar: median)")
     fig.tight_layout()
-    with atomic_path(path) as tmp:
+    with atomic_path(out / "errors.png") as tmp:
+        fig.savefig(tmp, dpi=110)
+    plt.close(fig)
+    fig, ax = plt.subplots(figsize=(7, 3.6))
+    others = [m for m in MODELS if m != "gsom"]
+    for k, b in enumerate(others):
+        w = res["win_rate"][f"gsom_vs_{b}"]
+        err = [[max(0.0, w["rate"] - w["ci95"][0])], [max(0.0, w["ci95"][1] - w["rate"])]]
+        ax.errorbar(k, w["rate"], yerr=err, fmt="o", capsize=4)
+    ax.axhline(0.5, color="gray", lw=1)
+    ax.set_xticks(range(len(others)), others, rotation=30, ha="right")
+    ax.set_ylim(0, 1)
+    ax.set_ylabel("GSOM's win rate (speed E_Y)")
+    ax.grid(alpha=0.3, axis="y")
+    fig.tight_layout()
+    with atomic_path(out / "win_rate.png") as tmp:
         fig.savefig(tmp, dpi=110)
     plt.close(fig)

@@ -15,7 +15,9 @@ Kinds of scenario (:class:`RingScenario`, field ``kind``):
   (random positions) or as one ``platoon``;
 - ``synthetic``: humans from :class:`gsom_env.micro.population.DriverDistribution` (independent
   uniform parameters), the project's simulated ring;
-- ``hetero_platoon``: the mixed-platoon ring of :mod:`gsom_env.experiments.hetero_platoon`.
+- ``hetero_platoon``: the mixed-platoon ring of :mod:`gsom_env.experiments.hetero_platoon` on
+  ``ring_length_m`` (``platoon_size`` vehicles per platoon, default the module's 48; the scenario's
+  ``perturbation`` perturbs the start's gaps).
 
 Initial condition of a run (``start``): ``uniform`` gaps s_i = s* (1 + a sin(2 pi m i / N + phi))
 with s* = (L - sum l) / N (the Appendix C start, DESIGN 2.1), or ``equilibrium`` gaps (each
@@ -89,6 +91,7 @@ class RingScenario:
     noise_av_mps2: float = 0.02
     seed: int = 0
     seed_note: str = ""
+    platoon_size: int | None = None  # hetero_platoon: vehicles per platoon (None: the module's 48)
 
     def __post_init__(self):
         where = f"scenario {self.name!r}"
@@ -366,7 +369,13 @@ def _late_speed_std(table: pd.DataFrame) -> float:
 def _hetero_platoon_run(sc: RingScenario, rng: np.random.Generator, noise_seed: int) -> ScenarioRun:
     from .hetero_platoon import HeteroPlatoonConfig, simulate_hetero_platoon
 
+    base = HeteroPlatoonConfig()
+    platoons = base.platoons
+    if sc.platoon_size is not None:
+        platoons = tuple((pattern, int(sc.platoon_size)) for pattern, _ in base.platoons)
     cfg = HeteroPlatoonConfig(
+        platoons=platoons,
+        ring_length_m=float(sc.ring_length_m),
         duration_s=float(sc.duration_s),
         seed=noise_seed,
         gap_perturbation=float(sc.perturbation),
