@@ -30,7 +30,8 @@ Calibration (:func:`fit_multiclass_lwr`): linear least squares of the cells' mea
 1 / rho_cell = sum_c f_c,cell (a_c + T_c v_cell), in the 2C unknowns, refined by nonlinear
 least squares of the speed residual V(rho; f) - v (the quantity the comparison scores), inside
 bounds (a_c in ``spacing_bounds_m``, T_c in ``time_gap_bounds_s``; the bounds that bind are
-reported); v_max = ``v_max_factor`` x the fastest training cell.
+reported), v_max a parameter too (in [half the slowest, ``v_max_factor`` x the fastest training
+cell]); the nonlinear fit starts from the spacing fit and two other points and keeps the best.
 """
 
 from __future__ import annotations
@@ -107,33 +108,48 @@ def fit_multiclass_lwr(
         raise ValueError(f"multi-class LWR: {rho.size} usable cells for {2 * C} parameters")
     present = f.sum(axis=1) > 0
     X = np.concatenate([f.T, (f * v).T], axis=1)
-    lb = np.concatenate([np.full(C, spacing_bounds_m[0]), np.full(C, time_gap_bounds_s[0])])
-    ub = np.concatenate([np.full(C, spacing_bounds_m[1]), np.full(C, time_gap_bounds_s[1])])
-    z = lsq_linear(X, 1.0 / rho, bounds=(lb, ub)).x
-    v_max = float(v_max_factor * v.max())
+    lb = np.concatenate([np.full(C, spacing_bounds_m[0]), np.full(C, time_gap_bounds_s[0]), [0.5 * float(np.min(v))]])
+    ub = np.concatenate(
+        [np.full(C, spacing_bounds_m[1]), np.full(C, time_gap_bounds_s[1]), [v_max_factor * float(v.max())]]
+    )
+    lin = lsq_linear(X, 1.0 / rho, bounds=(lb[:-1], ub[:-1])).x
 
     def speed_resid(p):
-        a, b = p[:C] @ f, p[C:] @ f
-        return np.clip((1.0 / rho - a) / b, 0.0, v_max) - v
+        a, b = p[:C] @ f, p[C:-1] @ f
+        return np.clip((1.0 / rho - a) / b, 0.0, p[-1]) - v
 
-    # then in the scored quantity, the speed: spacing least squares weighs fast cells too little
-    ref = least_squares(speed_resid, np.clip(z, lb, ub), bounds=(lb, ub))
-    if np.sum(ref.fun**2) < np.sum(speed_resid(z) ** 2):
-        z = ref.x
-    names = [f"spacing_m[{c}]" for c in classes] + [f"time_gap_s[{c}]" for c in classes]
+    # then in the scored quantity, the speed, with v_max free; from several starts (the clipped speed
+    # has flat parts where a start can stall): the spacing fit, the same with the median speed as v_max,
+    # and a generic law
+    starts = [
+        np.append(lin, ub[-1]),
+        np.append(lin, float(np.median(v))),
+        np.concatenate([np.full(C, 7.0), np.full(C, 1.0), [float(np.median(v))]]),
+    ]
+    best = None
+    for z0 in starts:
+        z0 = np.clip(z0, lb, ub)
+        z1 = least_squares(speed_resid, z0, bounds=(lb, ub)).x
+        for z in (z0, z1):
+            sse = float(np.sum(speed_resid(z) ** 2))
+            if best is None or sse < best[0]:
+                best = (sse, z)
+    assert best is not None
+    z = best[1]
+    names = [f"spacing_m[{c}]" for c in classes] + [f"time_gap_s[{c}]" for c in classes] + ["v_max_mps"]
     active = [
         f"{n} {'lower' if abs(x - lo) <= 1e-9 * max(1.0, abs(lo)) else 'upper'}"
-        for n, x, lo, hi, c_ok in zip(names, z, lb, ub, np.concatenate([present, present]))
+        for n, x, lo, hi, c_ok in zip(names, z, lb, ub, np.concatenate([present, present, [True]]))
         if c_ok and (abs(x - lo) <= 1e-9 * max(1.0, abs(lo)) or abs(x - hi) <= 1e-9 * max(1.0, abs(hi)))
     ]
-    model = MulticlassLWR(tuple(classes), z[:C].copy(), z[C:].copy(), v_max)
+    model = MulticlassLWR(tuple(classes), z[:C].copy(), z[C:-1].copy(), float(z[-1]))
     resid = model.speed(rho, f) - v
     report = {
         "method": "spacing additivity 1/rho = sum_c f_c (a_c + T_c v): least squares of the spacing, then of the "
-        "speed V(rho; f) - v, over the training cells",
+        "speed V(rho; f) - v with v_max free (best of three starts), over the training cells",
         "classes": list(classes),
         "spacing_m": z[:C].tolist(),
-        "time_gap_s": z[C:].tolist(),
+        "time_gap_s": z[C:-1].tolist(),
         "v_max_mps": model.v_max_mps,
         "classes_present": present.tolist(),
         "active_bounds": active,

@@ -66,7 +66,9 @@ def test_fit_recovers_the_class_laws_from_equilibrium_cells():
     fit = fit_multiclass_lwr(1.0 / spacing, v, fr, ("HV", "AV"), v_max_factor=2.0)
     np.testing.assert_allclose(fit.spacing_m, true.spacing_m, rtol=1e-6)
     np.testing.assert_allclose(fit.time_gap_s, true.time_gap_s, rtol=1e-6)
-    assert fit.report["active_bounds"] == [] and fit.report["rms_speed_residual_mps"] < 1e-6
+    assert fit.report["rms_speed_residual_mps"] < 1e-6
+    # every cell is congested, so nothing bounds the free speed from above: it sits on its bound, reported
+    assert fit.report["active_bounds"] == ["v_max_mps upper"] and fit.v_max_mps == pytest.approx(2.0 * v.max())
     # predicting a uniform field in its equilibrium keeps it
     n_x = 8
     rho = np.full((3, n_x), 1.0 / (0.5 * (22 + 1.4 * 6) + 0.5 * (9 + 0.9 * 6)))
