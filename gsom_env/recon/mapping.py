@@ -32,7 +32,7 @@ ALL (the 8). Splits (:func:`split_cells`): random train ratio, density range (tr
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 
 import numpy as np
 import pandas as pd
@@ -85,7 +85,10 @@ FEATURE_SETS = {
 @dataclass(frozen=True)
 class CellDataset:
     """Occupied cells (arrays (C,)) and per-vehicle per-cell features (E, 8) with ``cell`` (E,)
-    the row of the cell each entry belongs to."""
+    the row of the cell each entry belongs to; where known (:func:`build_cell_dataset`),
+    ``vehicle`` (E,) the vehicle's integer code (one code per ``vehicle_id`` over all lanes) and
+    ``n_samples`` (E,) how many of its samples fell in the cell (its time there, in sampling
+    intervals)."""
 
     density_vpm: np.ndarray
     speed_mps: np.ndarray
@@ -97,9 +100,25 @@ class CellDataset:
     cell: np.ndarray
     features: np.ndarray
     meta: dict = field(default_factory=dict)
+    vehicle: np.ndarray | None = None
+    n_samples: np.ndarray | None = None
 
     def __len__(self) -> int:
         return self.density_vpm.size
+
+    def select_entries(self, keep: np.ndarray) -> CellDataset:
+        """The same cells with only the per-vehicle entries of ``keep`` (E,) (e.g. the observed
+        vehicles); a cell may be left without entries (the mapping then has nothing to say there)."""
+        keep = np.asarray(keep, dtype=bool)
+        if keep.shape != self.cell.shape:
+            raise ValueError(f"keep has {keep.size} values for {self.cell.size} entries")
+        return replace(
+            self,
+            cell=self.cell[keep],
+            features=self.features[keep],
+            vehicle=None if self.vehicle is None else self.vehicle[keep],
+            n_samples=None if self.n_samples is None else self.n_samples[keep],
+        )
 
     def frame(self) -> pd.DataFrame:
         return pd.DataFrame(
@@ -153,13 +172,27 @@ def build_cell_dataset(
     t_hi = float(df["time_s"].max()) if t1_s is None else t1_s
     out: dict[str, list[np.ndarray]] = {
         k: []
-        for k in ("density_vpm", "speed_mps", "flow_vps", "t0_s", "x0_m", "lane", "n_vehicles", "cell", "features")
+        for k in (
+            "density_vpm",
+            "speed_mps",
+            "flow_vps",
+            "t0_s",
+            "x0_m",
+            "lane",
+            "n_vehicles",
+            "cell",
+            "features",
+            "vehicle",
+            "n_samples",
+        )
     }
+    _, all_ids = pd.factorize(df["vehicle_id"], sort=True)
+    global_code = {v: i for i, v in enumerate(all_ids)}
     offset = 0
     for lane in lanes:
         d = df if lane is None else df[df["lane_id"] == lane]
         d = d.sort_values(["vehicle_id", "time_s"], kind="stable")
-        codes, _ = pd.factorize(d["vehicle_id"])
+        codes, lane_ids = pd.factorize(d["vehicle_id"])  # lane_ids[code] = vehicle_id
         t = d["time_s"].to_numpy(float)
         x = d["position_m"].to_numpy(float)
         if L is not None:
@@ -210,6 +243,7 @@ def build_cell_dataset(
                 jerk_mean=("j", "mean"),
                 jerk_absmean=("absj", "mean"),
                 jerk_std=("j", "std"),
+                n_samples=("v", "size"),
             )
             .fillna(0.0)
             .reset_index()
@@ -223,6 +257,10 @@ def build_cell_dataset(
         )
         out["features"].append(feat)
         out["cell"].append(row_of[agg["cell"].to_numpy()])
+        out["vehicle"].append(
+            np.array([global_code[v] for v in np.asarray(lane_ids)[agg["veh"].to_numpy()]], dtype=np.int64)
+        )
+        out["n_samples"].append(agg["n_samples"].to_numpy(np.int64))
         jj, ii = np.divmod(occ_idx, n_x)
         out["density_vpm"].append(cells.density_vpm.ravel()[occ_idx])
         out["flow_vps"].append(cells.flow_vps.ravel()[occ_idx])
@@ -241,6 +279,7 @@ def build_cell_dataset(
     remap[keep] = np.arange(keep.size)
     for k in ("density_vpm", "speed_mps", "flow_vps", "t0_s", "x0_m", "lane", "n_vehicles"):
         arrays[k] = arrays[k][keep]
+    vehicle_ids = list(all_ids)
     arrays["cell"] = remap[arrays["cell"]]
     return CellDataset(
         **arrays,
@@ -249,6 +288,7 @@ def build_cell_dataset(
             "dt_s": dt_s,
             "per_lane": per_lane,
             "dropped_cells_without_samples": int(offset - keep.size),
+            "vehicle_ids": vehicle_ids,
         },
     )
 
