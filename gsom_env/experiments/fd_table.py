@@ -466,7 +466,10 @@ def run_fd_table(
     unknown = [d for d in cfg.datasets if d not in DATASETS]
     if unknown:
         raise ValueError(f"unknown dataset(s) {unknown}; known: {list(DATASETS)}")
-    results, skipped, av_analysis, timing = {}, {}, {}, {}
+    results: dict = {}
+    skipped: dict = {}
+    av_analysis: dict = {}
+    timing: dict = {}
     load0 = os.getloadavg()
     wall0, cpu0 = time.perf_counter(), time.process_time()
     for name in tqdm(cfg.datasets, desc="FD table datasets", disable=not progress):
@@ -616,7 +619,10 @@ def _report(results: dict, skipped: dict, out: Path, av_analysis: dict | None = 
                 "|---|---|---|---|---|---|---|",
             ]
             for it in r["scarce_data"]:
-                ci = lambda k: f"[{_f(it[k][0])}, {_f(it[k][1])}]"  # noqa: E731
+
+                def ci(k, it=it):
+                    return f"[{_f(it[k][0])}, {_f(it[k][1])}]"
+
                 lines.append(
                     f"| {100 * it['fraction']:.0f} % | {it['observed_vehicles_per_test_cell_median']:.0f} | {it['test_cells']:.0f} | "
                     f"{_f(it['V_rho_omega_pct'])} {ci('V_rho_omega_ci95_pct')} | {_f(it['observed_mean_pct'])} "

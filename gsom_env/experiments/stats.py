@@ -42,7 +42,9 @@ def wilson_interval(successes: float, n: int, z: float = Z95) -> tuple[float, fl
     den = 1.0 + z * z / n
     centre = (p + z * z / (2 * n)) / den
     half = z * np.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / den
-    return float(max(0.0, centre - half)), float(min(1.0, centre + half))
+    lo = 0.0 if successes == 0 else max(0.0, centre - half)  # exact ends (rounding would miss them)
+    hi = 1.0 if successes == n else min(1.0, centre + half)
+    return float(min(lo, p)), float(max(hi, p))
 
 
 def _pair(a, b) -> tuple[np.ndarray, np.ndarray, int]:
