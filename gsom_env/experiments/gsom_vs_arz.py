@@ -59,6 +59,7 @@ from .macro_protocol import (
     arz_admissible_spread,
     calibrate_models,
     macro_data,
+    one_row_ahead,
     predict_models,
     score_predictions,
     split_recording,
@@ -122,6 +123,14 @@ def _errors_entry(errors: dict) -> dict:
     return out
 
 
+def _add_one_row(scores: dict, one: dict) -> None:
+    """``test_{field}_1row_pct`` (E_Y, RMS) and ``..._1row_mean_abs_pct`` of the one-row-ahead predictions."""
+    for m, e in one.items():
+        for k in FIELDS:
+            scores[m][f"test_{k}_1row_pct"] = e[f"test_{k}_pct"]
+            scores[m][f"test_{k}_1row_mean_abs_pct"] = e[f"test_{k}_mean_abs_pct"]
+
+
 def _nan_models() -> dict:
     nan = float("nan")
     return {m: {f"test_{k}_{s}": nan for k in FIELDS for s in ("pct", "mean_abs_pct", "rel_l2_pct")} for m in MODELS}
@@ -148,6 +157,7 @@ def evaluate_scenario(sc: RingScenario, cfg: GsomArzConfig, out: Path | None = N
     cal = calibrate_models(train, cfg.protocol, progress=progress)
     preds = predict_models(cal, data["test"], cfg.protocol)
     scores = score_predictions(data["test"], preds)
+    _add_one_row(scores, score_predictions(data["test"], one_row_ahead(cal, data["test"], cfg.protocol)))
     item.update(status="ok", **scores)
     item["scored_cells"] = scores["constant"]["scored_cells"]
     item["grid"] = list(data["test"].fields.shape)
@@ -186,6 +196,7 @@ def evaluate_recording(cfg: GsomArzConfig, data_dir, out: Path | None = None, *,
     cal = calibrate_models(train, replace(cfg.protocol, calibration_window_s=k * dt), progress=progress)
     preds = predict_models(cal, test, cfg.protocol)
     scores = score_predictions(test, preds)
+    _add_one_row(scores, score_predictions(test, one_row_ahead(cal, test, cfg.protocol)))
     if out is not None and cfg.plots:
         for m in PLOT_MODELS:
             plot_space_time(
@@ -367,6 +378,18 @@ def _table(res: dict, path: Path) -> None:
             lines.append(
                 f"| median {f} (mean-abs) | " + " | ".join(f"{_f(a)} ({_f(b)})" for a, b in zip(med, mab)) + " | |"
             )
+    if ok:
+        lines += [
+            "",
+            "One row ahead (every model restarted from each test row, predicting the next one), median over the "
+            "scenarios of the test speed E_Y %:",
+            "",
+            "| | " + " | ".join(MODELS) + " |",
+            "|---|" + "---|" * len(MODELS),
+            "| median | "
+            + " | ".join(_f(np.median([it[m]["test_speed_1row_pct"] for it in ok])) for m in MODELS)
+            + " |",
+        ]
     lines += [
         "",
         "## Win rates on the test speed E_Y (row model beats column model; share of scenarios, Wilson 95 % interval, n)",

@@ -64,6 +64,7 @@ __all__ = [
     "calibrate_models",
     "initial_fields",
     "macro_data",
+    "one_row_ahead",
     "predict_models",
     "split_recording",
     "score_predictions",
@@ -449,6 +450,62 @@ def predict_models(
         else:
             raise ValueError(f"unknown model {m!r}; known: {list(MODELS)}")
     return out
+
+
+def _row_fields(f: CellFields, j: int, omega=None) -> CellFields:
+    """Row j of ``f`` as the initial row of a two-row field (the next row masked)."""
+
+    def two(a):
+        out = np.full((2, a.shape[1]), np.nan)
+        out[0] = a[j]
+        return out
+
+    return CellFields(
+        two(f.density_vpm),
+        two(f.speed_mps),
+        two(f.flow_vps),
+        f.t_edges_s[j : j + 3],
+        f.ring_length_m,
+        None if omega is None else two(omega),
+    )
+
+
+def one_row_ahead(
+    cal: Calibration, test: MacroData, cfg: ProtocolConfig | None = None, models=MODELS
+) -> dict[str, CellFields]:
+    """Every model restarted from each test row j (its fields and, for the attribute models, the
+    attributes of its vehicles) predicting row j + 1 only; returns per model the field whose row
+    j + 1 is that prediction (row 0 NaN), to score like :func:`predict_models`' output."""
+    cfg = cfg or ProtocolConfig()
+    f = test.fields
+    n_t, n_x = f.shape
+    om, wc = _omega(test, cal.drivers), _cell_w(test, cal.w_by_vehicle)
+    fr = _fractions(test, cal.class_names)
+    out = {m: [np.full((n_t, n_x), np.nan) for _ in range(3)] for m in models}
+    for j in range(n_t - 1):
+        for m in models:
+            if m in ("gsom", "gsom_inverted"):
+                p = predict_fields(
+                    macro_model(cal, m),
+                    _row_fields(f, j, om),
+                    sub=cfg.sub_cells,
+                    omega_init="attribute" if m == "gsom" else "inverted",
+                )
+            elif m == "arz_neural":
+                p = predict_fields(
+                    macro_model(cal, m), _row_fields(f, j, wc), sub=cfg.sub_cells, omega_init="attribute"
+                )
+            elif m in ("arz", "arz_sim", "lwr"):
+                p = predict_fields(macro_model(cal, m), _row_fields(f, j), sub=cfg.sub_cells)
+            elif m == "lwr_multiclass":
+                p = predict_multiclass_fields(cal.multiclass, _row_fields(f, j), fr[:, j], sub=cfg.sub_cells)
+            elif m == "constant":
+                p = constant_prediction(_row_fields(f, j))
+            else:
+                p = persistence_prediction(_row_fields(f, j))
+            for k, a in enumerate((p.density_vpm, p.speed_mps, p.flow_vps)):
+                out[m][k][j + 1] = a[1]
+    return {m: CellFields(d, v, q, f.t_edges_s, f.ring_length_m) for m, (d, v, q) in out.items()}
 
 
 def score_predictions(test: MacroData, preds: dict[str, CellFields]) -> dict[str, dict]:

@@ -49,6 +49,7 @@ def test_json_contract_win_rates_and_calibration_on_tiny_scenarios(tmp_path):
             for f in ("speed", "density", "flow"):
                 rms, mab = it[m][f"test_{f}_pct"], it[m][f"test_{f}_mean_abs_pct"]
                 assert np.isfinite(rms) and 0 <= mab <= rms + 1e-9  # the paper's RMS is never below the mean
+            assert np.isfinite(it[m]["test_speed_1row_pct"])
         assert it["fits"]["arz"]["method"].startswith("fixed effects")
         assert it["fits"]["drivers"]["source"].startswith("calibrated OVM")
     pair = saved["win_rate"]["gsom_vs_arz"]

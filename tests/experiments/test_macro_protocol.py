@@ -9,6 +9,7 @@ from gsom_env.experiments.macro_protocol import (
     calibrate_models,
     initial_fields,
     macro_data,
+    one_row_ahead,
     predict_models,
     score_predictions,
     split_recording,
@@ -88,3 +89,17 @@ def test_what_each_model_is_fitted_from(recording):
     assert cal.class_names == ("AV:AV1", "HV:AV2")
     assert len(cal.w_by_vehicle) == 10
     assert r["arz_sim"]["evaluations"] > 10
+
+
+def test_one_row_ahead_restarts_every_model_from_each_row(recording):
+    table, classes = recording
+    train, test = split_recording(table, 300.0, dx_m=60.0, dt_s=10.0, t0_s=0.0, t1_s=60.0, train_rows=3, classes=classes)
+    cal = calibrate_models(train, CFG)
+    one = one_row_ahead(cal, test, CFG)
+    assert set(one) == set(MODELS)
+    f = test.fields
+    np.testing.assert_array_equal(one["persistence"].speed_mps[1:], f.speed_mps[:-1])  # row j held one row
+    assert np.all(np.isnan(one["gsom"].density_vpm[0])) and np.all(np.isfinite(one["gsom"].density_vpm[1:]))
+    # every model conserves the ring's vehicles over its one row
+    for m in ("gsom", "arz", "arz_neural", "lwr_multiclass"):
+        np.testing.assert_allclose(one[m].density_vpm[1:].mean(axis=1), f.density_vpm[:-1].mean(axis=1), rtol=0.02)
