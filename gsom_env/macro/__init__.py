@@ -1,5 +1,7 @@
-"""Macroscopic models on a ring: GSOM (rho, y = rho w conserved), ARZ and LWR, one solver."""
+"""Macroscopic models on a ring: GSOM (rho, y = rho w conserved), ARZ and LWR, one solver; ARZ
+calibrated in its own sense (:mod:`.arz_calibration`); a multi-class LWR (:mod:`.multiclass`)."""
 
+from .arz_calibration import ARZFit, fit_arz_by_simulation, fit_arz_fixed_effects
 from .models import (
     ARZPressure,
     ARZPressureBounds,
@@ -11,9 +13,11 @@ from .models import (
     lwr_model,
     tabulate,
 )
+from .multiclass import MulticlassLWR, fit_multiclass_lwr, predict_multiclass_fields
 from .solver import CFLViolation, GSOMSolver, MacroRun
 
 __all__ = [
+    "ARZFit",
     "ARZPressure",
     "ARZPressureBounds",
     "CFLViolation",
@@ -21,9 +25,14 @@ __all__ = [
     "MacroModel",
     "MacroRun",
     "arz_model",
+    "MulticlassLWR",
     "calibrate_arz_pressure",
+    "fit_arz_by_simulation",
+    "fit_arz_fixed_effects",
     "fit_arz_pressure",
+    "fit_multiclass_lwr",
     "gsom_model",
     "lwr_model",
+    "predict_multiclass_fields",
     "tabulate",
 ]

@@ -4,9 +4,11 @@
   (rho, w) grid once and interpolated bilinearly (``tabulate``; the error of the table against
   the network on random points is reported); ``ScaledFD(GreenshieldsFD)`` has a closed form.
 - ARZ: GSOM with V = w - p(rho) and the pressure p(rho) = v_ref (rho / rho_m)^gamma
-  (:class:`ARZPressure`). w is then the "empty-road speed" a driver keeps, w = v + p(rho).
-  :func:`fit_arz_pressure` fits v_ref, rho_m, gamma to cells by least squares on the
-  equilibrium v = v_ref - p(rho) (every driver with the same w = v_ref), inside physical bounds
+  (:class:`ARZPressure`). w is then the "empty-road speed" a driver keeps, w = v + p(rho): ARZ
+  carries a family of equilibrium curves v = w - p(rho), one per value of w.
+  :func:`fit_arz_pressure` fits v_ref, rho_m, gamma to cells by least squares on one member of
+  that family, v = v_ref - p(rho) (as if every driver had the same w = v_ref; ARZ calibrated in its
+  own sense, w constant along each trajectory, is :mod:`gsom_env.macro.arz_calibration`), inside physical bounds
   (:class:`ARZPressureBounds`: v_ref between half the fastest cell's speed and 40 m/s, rho_m between the
   densest cell and 0.2 veh/m, gamma in [0.5, 4]; gamma > 0 keeps the flow rho (w - p) concave)
   and reports the fit, the bounds it sits on and its residual. On data that cover a narrow density
