@@ -20,7 +20,9 @@ The models (:data:`MODELS`) and how each is fitted on the training data:
   along each trajectory (vehicle fixed effects, :func:`gsom_env.macro.arz_calibration.fit_arz_fixed_effects`);
   initial w = v + p(rho) of the first row (ARZ's definition of w).
 - ``arz_sim``: the same form, (c, gamma) chosen by the training data's simulation error (ARZ
-  run from each training field's first row; label-free), initial w as ``arz``.
+  run from each training field's first row; the mean of its density, speed and flow E_Y;
+  label-free), initial w as ``arz``. (On speed alone the first ``--quick`` run found a nearly
+  pressure-free ARZ on the simulated ring, 18.5 % speed but 77 % density error.)
 - ``arz_neural``: ARZ's attribute on GSOM's machinery: the cell w = time-weighted mean of the
   vehicles' fitted w_k (from ``arz``), a neural V(rho, w) fitted like GSOM's; initial w from the
   first row's vehicles.
@@ -88,8 +90,8 @@ HOW = {
     "gsom_inverted": "the gsom FD; initial omega inverted so that V(rho, omega) is the first test row's speed",
     "arz": "V = w - c (rho/rho_ref)^gamma; w constant along each trajectory (vehicle fixed effects), pressure "
     "from within-vehicle speed changes on the training cells; initial w = v + p(rho) of the first test row",
-    "arz_sim": "the arz form; (c, gamma) minimising the training fields' speed E_Y of ARZ run from their first "
-    "row (label-free); initial w = v + p(rho)",
+    "arz_sim": "the arz form; (c, gamma) minimising the mean density / speed / flow E_Y of ARZ run from the "
+    "training fields' first row (label-free); initial w = v + p(rho)",
     "arz_neural": "neural V(rho, w) on the training cells with the cell w = mean of the vehicles' fitted w_k; "
     "initial w from the first test row's vehicles",
     "lwr": "neural V(rho) on the training cells",
@@ -310,6 +312,12 @@ def _speed_ey(obs: CellFields, pred: CellFields) -> float:
     return float(field_errors(obs, pred)["speed"]["E_Y_pct"])
 
 
+def _fields_ey(obs: CellFields, pred: CellFields) -> float:
+    """Mean of the density, speed and flow E_Y (the simulation error arz_sim minimises)."""
+    e = field_errors(obs, pred)
+    return float(np.mean([e[k]["E_Y_pct"] for k in FIELDS]))
+
+
 def calibrate_models(train: TrainingSet, cfg: ProtocolConfig | None = None, *, progress: bool = False) -> Calibration:
     """Fit every macro model on the training data (see the module docstring)."""
     cfg = cfg or ProtocolConfig()
@@ -357,7 +365,7 @@ def calibrate_models(train: TrainingSet, cfg: ProtocolConfig | None = None, *, p
     # ARZ by simulation error on the training fields (label-free)
     def objective(pres: ARZPressure) -> float:
         model = arz_model(pres, _arz_w_range(pres, rho[occ], v[occ]))
-        errs = [_speed_ey(d.fields, predict_fields(model, d.fields, sub=cfg.sub_cells)) for d in train.runs]
+        errs = [_fields_ey(d.fields, predict_fields(model, d.fields, sub=cfg.sub_cells)) for d in train.runs]
         return float(np.mean(errs))
 
     t = time.perf_counter()

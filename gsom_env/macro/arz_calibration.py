@@ -26,7 +26,8 @@ there (the pressures the data cannot tell apart).
 
 **Simulation error** (:func:`fit_arz_by_simulation`). Label-free (no vehicle identities): choose
 (c, gamma) so that ARZ run from the first row of each training field predicts that field's later
-rows best (the paper's E_Y of speed, :mod:`.metrics`), on a coarse grid then by Nelder-Mead.
+rows best (the caller's objective; the Sec. 3 protocol uses the mean of the density, speed and
+flow E_Y of :mod:`.metrics`), on a coarse grid then by Nelder-Mead.
 """
 
 from __future__ import annotations
@@ -232,7 +233,7 @@ def fit_arz_by_simulation(
         if abs(x - edge) < tol
     ]
     report = {
-        "method": "simulation error: the training fields' speed E_Y of ARZ run from their first row",
+        "method": "simulation error of ARZ run from the training fields' first row (the caller's objective)",
         "c_mps": c,
         "gamma": g,
         "rho_ref_vpm": float(rho_ref_vpm),
