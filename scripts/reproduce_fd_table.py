@@ -3,10 +3,13 @@
     python scripts/reproduce_fd_table.py --json runs/fd_table/errors.json [--quick] [--out DIR]
 
 OUT holds {dataset: {"V_rho_pct", "V_rho_omega_pct", "mean_speed_baseline_pct", "cells",
-"slow_cells", ...}} (test cells) for sim_ring, ngsim_i80_0400 (per-lane cells), ngsim_all_lanes
-(the paper's layout: 84 m x 5 s over all lanes, 80/20 split) and highway_sim; fd_table.md,
-fd_table.png and fd_table_config.json are written to DIR (default: the folder of OUT).
---quick: 3000 FD epochs, 800 mapping epochs (a few minutes on 2 cores).
+"slow_cells", "split", "persistence_pct", "in_cell_mean_pct", "constant_pct", "rms_pct", ...}}
+(test cells; E_FD, the RMS of relative errors, with the mean absolute error and a bootstrap
+interval beside each) for sim_ring, ngsim_i80_0400 (per-lane cells), ngsim_all_lanes (84 m x 5 s
+over all lanes; time-blocked split, with random_split, vehicle_split and scarce_data) and
+highway_sim; fd_table.md, fd_table.png and fd_table_config.json are written to DIR (default: the
+folder of OUT). --quick: 3000 FD epochs, 800 mapping epochs, 3 draws per scarce fraction (about
+7 minutes of CPU on 2 cores).
 """
 
 import argparse
@@ -20,7 +23,7 @@ from gsom_env.experiments.script_args import add_common_args, resolve_common_arg
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     add_common_args(ap)
-    ap.add_argument("--quick", action="store_true", help="3000 FD epochs, 800 mapping epochs")
+    ap.add_argument("--quick", action="store_true", help="3000 FD epochs, 800 mapping epochs, 3 scarce-data draws")
     ap.add_argument("--datasets", nargs="+", default=None, choices=list(DATASETS), help="a subset of the datasets")
     a = ap.parse_args()
     out, json_out, data_dir = resolve_common_args(ap, a, __file__)
@@ -28,7 +31,18 @@ def main() -> None:
     if a.datasets:
         cfg = replace(cfg, datasets=tuple(a.datasets))
     res = run_fd_table(out, cfg, json_out=json_out, data_dir=data_dir)
-    keys = ("V_rho_pct", "V_rho_omega_pct", "aggregation", "mean_speed_baseline_pct", "cells", "slow_cells")
+    keys = (
+        "split",
+        "V_rho_pct",
+        "V_rho_omega_pct",
+        "aggregation",
+        "persistence_pct",
+        "in_cell_mean_pct",
+        "constant_pct",
+        "mean_speed_baseline_pct",
+        "cells",
+        "slow_cells",
+    )
     print(json.dumps({k: {f: r[f] for f in keys} for k, r in res.items()}, indent=1))
 
 

@@ -1,4 +1,5 @@
-"""Scarce-data pipeline (paper Sec. 5): V(rho) vs V(rho, omega_hat) with the data-driven omega.
+"""Scarce-data pipeline (paper Sec. 5) as a prediction: V(rho) vs V(rho, omega_hat) with the
+data-driven omega, against the predictors that use the same information.
 
 Datasets (:data:`DATASETS`; each row says how its cells are made and split):
 
@@ -9,31 +10,38 @@ Datasets (:data:`DATASETS`; each row says how its cells are made and split):
   lane its own cells of 28 m x 5 s on the 84 m section (3 cells per lane, 3-6 vehicles each),
   random 60 % training cells. Small cells: 2.8 % of them are slower than 3 m/s, and a relative
   error divides by that speed.
-- ``ngsim_all_lanes``: the same data in the paper's layout, comparable with its table: one cell
-  per 5 s over the whole 84 m section and all six lanes (density summed over lanes, about
-  160-370 veh/km, the paper's "> 200 veh/km" range; 25-38 vehicles per cell), the paper's random
-  80 / 20 split.
+- ``ngsim_all_lanes``: the same data as one cell per 5 s over the whole 84 m section and all six
+  lanes (density summed over lanes, about 160-370 veh/km, the paper's "> 200 veh/km" range; 25-38
+  vehicles per cell; the paper gives no grid, this is our reading of it). Headline split:
+  time-blocked (the last 20 % of the rows test, training cells sharing a vehicle with a test cell
+  purged); beside it the random 80 / 20 split (``random_split``) and the vehicle split
+  (``vehicle_split``), and the scarce-data setting (``scarce_data``).
 - ``highway_sim`` (where the highway-env bridge is available): the simulated 4-lane highway,
   per-lane 100 m x 5 s cells, random 60 %.
 
-For each: V(rho) (neural, one input, DESIGN 2.6) and the 7 x 50 mapping (ALL features, DESIGN
-2.7) are fitted on the training cells; on the test cells we report E_FD and the relative L2
-error (``gsom_env.recon.fd``) of
+For each split: V(rho) (neural, one input, DESIGN 2.6) and the 7 x 50 mapping (ALL features,
+DESIGN 2.7) are fitted on the training cells; on the test cells every predictor below gets E_FD
+(``{name}_pct`` and ``{name}_rms_pct``: the root mean square of relative errors, the paper's
+form), the mean absolute relative error (``{name}_mean_abs_pct``), the relative L2 error and a
+bootstrap 95 % interval over the test cells (``{name}_ci95_pct``); ``rms_pct`` and
+``mean_abs_pct`` collect them by name:
 
-- V(rho) alone,
-- V(rho, omega_hat) = omega_hat V(rho), with the paper's aggregation omega_hat = sum_k g(f_k) and
-  with the mean over the cell's vehicles (``MappingConfig(aggregate="mean")``, not the paper's;
-  which one is the row's headline ``V_rho_omega_pct`` is stated per dataset in ``aggregation``),
-- the untrained mean-speed baseline: cell speed = the mean of the vehicles' own mean speeds in
-  the cell (:func:`mean_speed_baseline`). The mapping's features include each vehicle's own
-  speed, so this is what V(rho, omega_hat) must beat to show it learned more than averaging
-  them,
+- ``V_rho``: V(rho) alone;
+- ``V_rho_omega``: omega_hat V(rho), with the paper's aggregation omega_hat = sum_k g(f_k)
+  (``V_rho_omega_sum``) and with the mean over the cell's vehicles (``V_rho_omega_mean``,
+  ``MappingConfig(aggregate="mean")``, not the paper's; the headline is named in ``aggregation``);
+- ``persistence``, ``in_cell_mean`` (the time-weighted mean of the observed vehicles' samples,
+  the reconstruction ceiling) and ``constant`` (:mod:`.fd_prediction`);
+- ``mean_speed_baseline``: the unweighted mean of the vehicles' own mean speeds in the cell
+  (:func:`mean_speed_baseline`; the mapping's features include each vehicle's own speed);
 
 and the number of cells slower than 3 m/s (``slow_cells``, all cells; ``slow_test_cells``) with
-their share of V(rho)'s squared relative error.
+their share of V(rho)'s squared relative error, and whether V(rho) passed its constraint check
+(``fd_constraints_ok``). ``scarce_data``: one item per observed fraction (5, 10, 20 % of the
+vehicles) with ``fraction``, ``V_rho_omega_pct`` and ``observed_mean_pct`` (the observed
+vehicles' time-weighted mean speed), means over ``scarce_draws`` random draws with t intervals.
 
-Writes the JSON (``{dataset: {...}}``, the contract of DESIGN 4: ``ngsim_all_lanes`` has
-``V_rho_pct, V_rho_omega_pct, mean_speed_baseline_pct, cells, slow_cells``), ``fd_table.md``,
+Writes the JSON (``{dataset: {...}}``, the contract of DESIGN 4), ``fd_table.md``,
 ``fd_table.png`` and ``fd_table_config.json`` in the output folder, all atomically.
 """
 
