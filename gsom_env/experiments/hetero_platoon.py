@@ -36,8 +36,10 @@ the wrong speed; with one HV in four it is a third of that.
 
 Human drivers get Gaussian acceleration noise (``noise_hv_mps2``), automated ones a smaller one
 (``noise_av_mps2``), so the jerk attribute omega^L (DESIGN 2.3) is defined for every vehicle.
-The drivers' attributes (V_f, s0, T, length) are the simulation's own: calibrating V_f needs
-free-flow samples, and no vehicle here comes near its free speed (30-50 m/s).
+``HeteroPlatoonRing.drivers`` holds the simulation's own attributes (V_f, s0, T, length), for
+reference and for :func:`heterogeneity_share`; no model of the Sec. 3 comparison uses them (it
+calibrates the drivers from the trajectories, :mod:`gsom_env.experiments.macro_protocol`; V_f is
+then not identified: no vehicle here comes near its free speed of 30-50 m/s).
 """
 
 from __future__ import annotations

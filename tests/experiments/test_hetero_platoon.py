@@ -68,3 +68,23 @@ def test_heterogeneity_share_is_one_for_a_ring_in_its_equilibrium():
     assert share["explained_share"] > 0.94
     uniform = heterogeneity_share(cells, ring.drivers.assign(s0_m=10.0, T_s=1.0), v_star)
     assert abs(uniform["explained_share"]) < 1e-9  # one spacing for everyone explains nothing
+
+
+def test_a_gap_perturbation_moves_the_start_and_still_closes_the_ring():
+    from dataclasses import replace
+
+    base_state, p, _ = platoon_initial_state(SMALL)
+    pert = replace(SMALL, gap_perturbation=0.2, perturbation_phase_rad=1.0)
+    state, _, _ = platoon_initial_state(pert)
+    n = p.shape[0]
+
+    def gaps(x):
+        return np.append(x[1:] - x[:-1] - p.length_m[1:], x[0] + SMALL.ring_length_m - x[-1] - p.length_m[0])
+
+    g0, g = gaps(base_state.position_m[0]), gaps(state.position_m[0])
+    assert not np.allclose(g, g0) and g.sum() == pytest.approx(g0.sum(), rel=1e-12)  # the same room, shared otherwise
+    # every vehicle at its own equilibrium speed for its gap
+    np.testing.assert_allclose(state.speed_mps[0], np.clip((g - p.s0_m) / p.time_gap_s, 0, p.v_free_mps), rtol=1e-12)
+    assert state.speed_mps.shape == (1, n)
+    with pytest.raises(ValueError, match="gap_perturbation"):
+        platoon_initial_state(replace(SMALL, gap_perturbation=1.5))

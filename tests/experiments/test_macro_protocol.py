@@ -93,7 +93,9 @@ def test_what_each_model_is_fitted_from(recording):
 
 def test_one_row_ahead_restarts_every_model_from_each_row(recording):
     table, classes = recording
-    train, test = split_recording(table, 300.0, dx_m=60.0, dt_s=10.0, t0_s=0.0, t1_s=60.0, train_rows=3, classes=classes)
+    train, test = split_recording(
+        table, 300.0, dx_m=60.0, dt_s=10.0, t0_s=0.0, t1_s=60.0, train_rows=3, classes=classes
+    )
     cal = calibrate_models(train, CFG)
     one = one_row_ahead(cal, test, CFG)
     assert set(one) == set(MODELS)
