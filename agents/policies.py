@@ -187,7 +187,7 @@ def _sb3_zip(spec: str, slots: int, trust_pickle: bool) -> LoadedPolicy:
 
 def load_policy(
     spec: str,
-    env_config: dict,
+    env_config: dict | EnvConfigT,
     obs_dim: int,
     slots: int,
     *,
@@ -203,6 +203,8 @@ def load_policy(
     its :class:`~agents.isolation.TimeLimits`; close it with ``.close()``) unless ``isolate`` is
     False."""
     kind = policy_kind(spec)
+    if isinstance(env_config, EnvConfigT):
+        env_config = env_config.as_dict()
     if kind == "controller":
         return make_controller(spec, env_config, obs_dim=obs_dim, slots=slots)
     if kind == "python":

@@ -156,6 +156,7 @@ def entry_safety(episodes: list[dict], time_gap_hist=None) -> dict:
     below = sum(e.get("time_gap_below_0_8s_share", 0.0) * e.get("time_gap_steps", 0) for e in episodes)
     mins = [e["time_gap_min_s"] for e in episodes if e.get("time_gap_min_s") is not None]
     ttcs = [e["min_ttc_s"] for e in episodes if e.get("min_ttc_s") is not None]
+    p5: float | None
     if time_gap_hist is not None and np.sum(time_gap_hist) > 0:
         c = np.cumsum(time_gap_hist)
         p5 = float((int(np.searchsorted(c, 0.05 * c[-1])) + 0.5) * TIME_GAP_BIN_S)

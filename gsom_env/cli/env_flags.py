@@ -48,7 +48,8 @@ def add_env_flags(p: argparse.ArgumentParser, *, only: tuple[str, ...] | None = 
     for f in dataclasses.fields(EnvConfig):
         if f.name == "task" or (only is not None and f.name not in only):
             continue
-        default = f.default if f.default is not dataclasses.MISSING else f.default_factory()  # type: ignore[misc]
+        factory = f.default_factory
+        default = f.default if f.default is not dataclasses.MISSING else factory()  # type: ignore[misc,operator]
         choices = f.metadata.get("choices")
         extra = f"; one of {', '.join(map(str, choices))}" if choices else ""
         g.add_argument(

@@ -285,7 +285,9 @@ class EnvConfig:
     @property
     def ring_range(self) -> tuple[float, float]:
         v = self.ring_length_m
-        return (float(v), float(v)) if isinstance(v, Real) else (float(v[0]), float(v[1]))
+        if isinstance(v, tuple):
+            return float(v[0]), float(v[1])
+        return float(v), float(v)
 
     @property
     def max_ring_length(self) -> float:
@@ -336,7 +338,7 @@ class EnvConfig:
 
     @property
     def max_avs(self) -> int:
-        if self.variable_avs:
+        if self.av_share is not None:
             return int(round(float(self.av_share[1]) * self.num_vehicles))
         if self.num_avs is None:
             raise TypeError("EnvConfig.num_avs is None and av_share is not set (validate it with make_env_config)")

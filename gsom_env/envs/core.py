@@ -264,9 +264,9 @@ class RingCore:
             return DriverDistribution.from_drivers_table(read_drivers(cfg.drivers_csv))
         if cfg.human_distribution is not None:
             hd = cfg.human_distribution
-            return (
-                DriverDistribution() if hd == "default" else DriverDistribution(**{k: tuple(v) for k, v in hd.items()})
-            )
+            if isinstance(hd, dict):
+                return DriverDistribution(**{k: (float(v[0]), float(v[1])) for k, v in hd.items()})
+            return DriverDistribution()
         return None
 
     def _population_fd(self) -> np.ndarray:
@@ -355,8 +355,9 @@ class RingCore:
             self.recon.n_cells[e] = int(np.ceil(L / self.dx - 1e-9))
             if fixed_a is not None:
                 a = fixed_a
-            elif cfg.variable_avs:
-                a = int(np.clip(round(rng.uniform(*cfg.av_share) * N), 1 if self.external else 0, cfg.max_avs))
+            elif cfg.av_share is not None:
+                share = rng.uniform(cfg.av_share[0], cfg.av_share[1])
+                a = int(np.clip(round(share * N), 1 if self.external else 0, cfg.max_avs))
             else:
                 a = cfg.max_avs
             av.n_avs[e] = a
@@ -487,7 +488,7 @@ class RingCore:
         if parallel:
             import numba
 
-            numba.set_num_threads(min(self.threads, numba.config.NUMBA_NUM_THREADS))
+            numba.set_num_threads(min(self.threads, numba.config.NUMBA_NUM_THREADS))  # type: ignore[attr-defined]
             return par
         return serial
 

@@ -37,6 +37,7 @@ accumulated in the same pass (:data:`gsom_env.envs.state.EP_FIELDS`).
 
 from __future__ import annotations
 
+import collections
 import warnings
 from typing import NamedTuple
 
@@ -163,7 +164,7 @@ def term_action(c):  # pragma: no cover - compiled
 
 REWARD_TERMS: tuple[str, ...] = tuple(_NAMES)
 TERM_FUNCS = tuple(_FUNCS)
-T = NamedTuple("TermIndex", [(n, int) for n in REWARD_TERMS])(*range(len(REWARD_TERMS)))
+T = collections.namedtuple("TermIndex", REWARD_TERMS)(*range(len(REWARD_TERMS)))
 
 
 @njit(cache=True, error_model="numpy")

@@ -23,6 +23,7 @@ every call (the single env is dispatch-bound), and the cached constructor costs 
 
 from __future__ import annotations
 
+import collections
 from typing import NamedTuple
 
 import numpy as np
@@ -51,7 +52,7 @@ ACTION_MODES = {"accel": 0, "speed": 1, "speed_offset": 2, "pi_residual": 3}
 
 
 def _index(name: str, names: tuple[str, ...]):
-    return NamedTuple(name, [(n, int) for n in names])(*range(len(names)))
+    return collections.namedtuple(name, names)(*range(len(names)))
 
 
 class AVArrays(NamedTuple):

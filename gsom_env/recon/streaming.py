@@ -51,6 +51,7 @@ attribute equals :mod:`gsom_env.recon.attribute`.
 
 from __future__ import annotations
 
+import collections
 from typing import NamedTuple
 
 import numpy as np
@@ -86,7 +87,7 @@ N_FEATURE_SUMS = 8
 
 def _index(name: str, names: tuple[str, ...]):
     """A named tuple of column indices (numba freezes a global one: a named index costs nothing)."""
-    return NamedTuple(name, [(n, int) for n in names])(*range(len(names)))
+    return collections.namedtuple(name, names)(*range(len(names)))
 
 
 # E_FD running sums of the episode, per env: (sum of squared relative errors, cells) per model
