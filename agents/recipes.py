@@ -52,7 +52,15 @@ SUGIYAMA22 = {
         "speed_offset_mps": 3.0,
         "action_repeat": 10,
         "reward_speed_norm": "equilibrium",
-        "reward_weights": {"speed": 2.0, "speed_std": 1.0, "wave": 1.0, "accel": 5.0, "failsafe": 0.2, "action": 0.5},
+        "reward_weights": {
+            "speed": 2.0,
+            "speed_std": 1.0,
+            "wave": 1.0,
+            "accel": 5.0,
+            "failsafe": 1.0,
+            "action": 0.5,
+            "time_gap": 2.0,
+        },
     },
     "train_config": {
         "log_std_init": -1.5,

@@ -88,3 +88,47 @@ def test_fd_fit_and_eval(tmp_path, capsys):
     assert ev["constraints_ok"] is True and ev["E_FD_pct"] < 10
     assert main(["fd", "fit", str(cells), "--inputs", "rho,omega", "--out", str(out)]) == 2
     assert "no omega column" in capsys.readouterr().err
+
+
+def test_fd_fit_flags_come_from_the_fd_config(tmp_path, capsys, monkeypatch):
+    """Every NeuralFDConfig field is an ``--fd.<field>`` flag with its help; the values reach the
+    fit (checked on the config handed to it) and bad values name the flag."""
+    import dataclasses
+
+    import numpy as np
+
+    from gsom_env.recon import fd as fdm
+    from gsom_env.recon.fd import GreenshieldsFD
+
+    with pytest.raises(SystemExit):
+        main(["fd", "fit", "--help"])
+    text = capsys.readouterr().out
+    for f in dataclasses.fields(fdm.NeuralFDConfig):
+        if f.name != "inputs":
+            assert f"--fd.{f.name}" in text
+            assert f.metadata["help"].split()[0] in text
+    rng = np.random.default_rng(0)
+    rho = rng.uniform(0.005, 0.1, 200)
+    cells = tmp_path / "cells.csv"
+    pd.DataFrame({"density_vpm": rho, "speed_mps": GreenshieldsFD(25.0, 0.14)(rho)}).to_csv(cells, index=False)
+    seen = {}
+    real_fit = fdm.fit_neural_fd
+
+    def spy(rho, v, omega, cfg):
+        seen["cfg"] = cfg
+        return real_fit(rho, v, omega, cfg)
+
+    monkeypatch.setattr(fdm, "fit_neural_fd", spy)
+    out = tmp_path / "fd.safetensors"
+    args = ["fd", "fit", str(cells), "--inputs", "rho", "--out", str(out), "--epochs", "300"]
+    assert main([*args, "--fd.learning_rate", "0.01", "--fd.width", "20", "--fd.rho_max_vpm", "0.12"]) == 0
+    capsys.readouterr()
+    cfg = seen["cfg"]
+    assert (cfg.learning_rate, cfg.width, cfg.rho_max_vpm, cfg.epochs, cfg.inputs) == (0.01, 20, 0.12, 300, 1)
+    assert main([*args, "--fd.epochs", "200"]) == 0 and seen["cfg"].epochs == 200  # the --fd. flag wins
+    capsys.readouterr()
+    for bad, name in (("--fd.width=-3", "--fd.width"), ("--fd.learning_rate=abc", "--fd.learning_rate")):
+        assert main([*args, bad]) == 2
+        assert name in capsys.readouterr().err
+    assert main([*args, "--fd.train_fraction", "1.5"]) == 2
+    assert "--fd.train_fraction" in capsys.readouterr().err

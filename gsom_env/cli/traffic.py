@@ -192,11 +192,55 @@ def _fd_args(p: argparse.ArgumentParser) -> None:
     fit.add_argument("--hidden-layers", type=positive_int, default=3)
     fit.add_argument("--width", type=positive_int, default=50)
     fit.add_argument("--seed", type=int, default=0)
+    from ..recon.fd.neural import NeuralFDConfig
+    from .env_flags import add_dataclass_flags
+
+    add_dataclass_flags(
+        fit,
+        NeuralFDConfig,
+        "fd",
+        skip=("inputs",),
+        title="neural FD settings (NeuralFDConfig fields; over --epochs/--hidden-layers/--width/--seed)",
+    )
     ev = sub.add_parser("eval", help="E_FD and the constraint check of an FD file on a cells table")
     ev.prog = "gsom-env fd eval"
     ev.add_argument("fd", type=Path, help="FD file (gsom-env fd fit)")
     ev.add_argument("cells", type=Path, help="cells table")
     ev.add_argument("--trust-pickle", action="store_true", help="allow loading a pickled (older) FD file")
+
+
+def fd_config(a: argparse.Namespace, *, inputs: int):
+    """The NeuralFDConfig of ``fd fit``: --epochs/--hidden-layers/--width/--seed, then ``--fd.<field>``
+    over them; a wrong value names the flag and what it must be."""
+    import dataclasses
+    import math
+    import typing
+
+    from ..errors import GsomError
+    from ..recon import fd as fdm
+    from .env_flags import dataclass_flag_overrides
+
+    values = {"epochs": a.epochs, "hidden_layers": a.hidden_layers, "width": a.width, "seed": a.seed}
+    values.update(dataclass_flag_overrides(a, "fd"))
+    hints = typing.get_type_hints(fdm.NeuralFDConfig)
+    for k, v in values.items():
+        t = hints[k]
+        ok_types = tuple(x for x in typing.get_args(t) if x is not type(None)) or (t,)
+        none_ok = type(None) in typing.get_args(t)
+        if v is None and none_ok:
+            continue
+        if float in ok_types and isinstance(v, int) and not isinstance(v, bool):
+            values[k] = v = float(v)
+        if isinstance(v, bool) or not isinstance(v, ok_types):
+            raise GsomError(f"--fd.{k} = {v!r}: must be {'a number' if float in ok_types else 'an integer'}")
+        if (float in ok_types and not math.isfinite(v)) or v < 0 or (v == 0 and k not in ("seed",)):
+            raise GsomError(f"--fd.{k} = {v!r}: must be a finite positive number")
+    if not 0.0 < values.get("train_fraction", 0.6) < 1.0:
+        raise GsomError(f"--fd.train_fraction = {values['train_fraction']!r}: must be in (0, 1)")
+    if values.get("learning_rate_final_factor", 0.03) > 1.0:
+        raise GsomError("--fd.learning_rate_final_factor: must be in (0, 1]")
+    fields = {f.name for f in dataclasses.fields(fdm.NeuralFDConfig)}
+    return fdm.NeuralFDConfig(inputs=inputs, **{k: v for k, v in values.items() if k in fields})
 
 
 @command("fd", "fit or evaluate a fundamental diagram V(rho) / V(rho, omega)", _fd_args)
@@ -210,9 +254,7 @@ def _fd(a: argparse.Namespace) -> int:
         cells = read_cells(a.cells)
         if two and "omega" not in cells:
             raise GsomError(f"{a.cells}: no omega column; add it with `gsom-env reconstruct --drivers drivers.csv`")
-        cfg = fdm.NeuralFDConfig(
-            inputs=2 if two else 1, epochs=a.epochs, hidden_layers=a.hidden_layers, width=a.width, seed=a.seed
-        )
+        cfg = fd_config(a, inputs=2 if two else 1)
         fd = fdm.fit_neural_fd(
             cells["density_vpm"].to_numpy(),
             cells["speed_mps"].to_numpy(),

@@ -79,6 +79,7 @@ class RewardWeights:
     fd_spread: float = field(default=0.0, metadata={"help": TERM_DOCS["fd_spread"]})
     speed_std: float = field(default=0.0, metadata={"help": TERM_DOCS["speed_std"]})
     action: float = field(default=0.0, metadata={"help": TERM_DOCS["action"]})
+    time_gap: float = field(default=0.0, metadata={"help": TERM_DOCS["time_gap"]})
 
     def as_dict(self) -> dict[str, float]:
         return {f.name: float(getattr(self, f.name)) for f in dataclasses.fields(self)}

@@ -19,6 +19,7 @@ lengths); "the latest row" is the last completed row of streaming Edie cells
 | ``fd_spread`` | - RMS over the latest row's cells of (v - V_pop(rho)) / v_s, V_pop the population FD | an FD scatter close to one curve |
 | ``speed_std`` | - std of the vehicles' speeds now / v_s | the protocol's stop-and-go measure, microscopic: it also sees oscillations shorter than a cell row |
 | ``action`` | - mean over AVs of abs(a), a the policy's action clipped to [-1, 1] | a residual policy (``pi_residual``) that leaves its base controller alone unless changing it pays: the absolute value (not a^2) pulls a small offset all the way to 0 |
+| ``time_gap`` | - mean over AVs of max(0, 0.8 s - gap / v) / 0.8 s, counted where v > 1 m/s (0 below) | following no closer than ISO 15622's smallest ACC time gap, the protocol's ``below_iso_share`` (docs/protocol.md): 0 at or above 0.8 s, 1 at a zero gap |
 
 Every term is one compiled function of the step's :class:`TermInputs`, registered with
 :func:`reward_term`; :data:`REWARD_TERMS` (their names, in kernel order) and the config's
@@ -84,6 +85,7 @@ class TermInputs(NamedTuple):
     av_accel_sq: float  # mean over AVs of (a / max_decel)^2
     failsafe: float  # mean over AVs of |a_cmd - a| / max_decel
     action_abs: float  # mean over AVs of |clip(action, -1, 1)|
+    time_gap_short: float  # mean over AVs of max(0, 0.8 s - gap / v) / 0.8 s (v > 1 m/s)
     collided: float  # 1.0 in the step the env collides
 
 
@@ -162,6 +164,11 @@ def term_action(c):  # pragma: no cover - compiled
     return -c.action_abs
 
 
+@reward_term("time_gap", "- mean over AVs of max(0, 0.8 s - gap / v) / 0.8 s (v > 1 m/s)")
+def term_time_gap(c):  # pragma: no cover - compiled
+    return -c.time_gap_short
+
+
 REWARD_TERMS: tuple[str, ...] = tuple(_NAMES)
 TERM_FUNCS = tuple(_FUNCS)
 T = collections.namedtuple("TermIndex", REWARD_TERMS)(*range(len(REWARD_TERMS)))
@@ -219,6 +226,7 @@ def reward_block(ids, lo, hi, live, r, av, rec, ep, out, sp, acc):  # pragma: no
         jj = 0.0
         fs = 0.0
         act = 0.0
+        short = 0.0
         brakes = 0.0
         for q in range(n_slot):
             j = av_idx[e, q]
@@ -248,6 +256,7 @@ def reward_block(ids, lo, hi, live, r, av, rec, ep, out, sp, acc):  # pragma: no
                 stats[e, EP.time_gap_n] += 1.0
                 if tg < TIME_GAP_ISO_S:
                     stats[e, EP.time_gap_below] += 1.0
+                    short += (TIME_GAP_ISO_S - max(tg, 0.0)) / TIME_GAP_ISO_S
                 if tg < stats[e, EP.time_gap_min]:
                     stats[e, EP.time_gap_min] = tg
                 b = int(tg / TIME_GAP_BIN_S) if tg > 0.0 else 0
@@ -263,6 +272,7 @@ def reward_block(ids, lo, hi, live, r, av, rec, ep, out, sp, acc):  # pragma: no
             jj /= na
             fs /= na
             act /= na
+            short /= na
         vn = ve if sp.norm_by_equilibrium and ve > 0.0 else sp.v_scale
         norm = np.sqrt(n_veh) * ve
         uni = max(norm - np.sqrt(D2[e]), 0.0) / norm if norm > 0 else 0.0
@@ -279,6 +289,7 @@ def reward_block(ids, lo, hi, live, r, av, rec, ep, out, sp, acc):  # pragma: no
             pen,
             fs,
             act,
+            short,
             1.0 if terminated[e] else 0.0,
         )
         # added, not assigned: with action_repeat > 1 a decision's reward sums its steps (zeroed by the core)

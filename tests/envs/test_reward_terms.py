@@ -64,3 +64,31 @@ def test_multi_av_agent_rewards_differ_only_by_the_own_accel_term():
     own = agent - shared[:, :, None]
     assert np.all(own <= 1e-12)  # the own term is a penalty
     np.testing.assert_allclose(own.mean(axis=2), terms[:, :, i], rtol=1e-9, atol=1e-12)
+
+
+def _time_gap_reference(speed, gap, avs, iso_s=0.8, v_min=1.0):
+    short = [max(0.0, iso_s - gap[j] / speed[j]) / iso_s if speed[j] > v_min else 0.0 for j in avs]
+    return -float(np.mean(short))
+
+
+def test_time_gap_term_pays_the_avs_shortfall_below_the_iso_gap():
+    # full throttle with the speed_offset action closes the AVs' gaps below 0.8 s; the term must
+    # equal the reference computed from the vehicles' state after every step, and be 0 at action -1
+    cfg = {**TINY, "reward_weights": {t: (1.0 if t == "time_gap" else 0.0) for t in REWARD_TERMS}, "num_avs": 2}
+    values = {}
+    for a in (1.0, -1.0):
+        core = RingCore(1, cfg)
+        core.seed(5)
+        core.reset()
+        got = []
+        for _ in range(60):
+            core.step(np.full((1, core.slots), a))
+            s = core.vehicle_state(0)
+            ref = _time_gap_reference(s["speed_mps"], s["gap_m"], core.av_indices(0))
+            assert core.terms[0, REWARD_TERMS.index("time_gap")] == pytest.approx(ref, abs=1e-12)
+            got.append(ref)
+            if core._ended.any():
+                break
+        values[a] = np.array(got)
+    assert values[1.0].min() < -0.05  # tailgating is paid for
+    assert np.all(values[-1.0] == 0.0)  # a cautious AV is not

@@ -82,19 +82,28 @@ def validate_fd_data(rho, v, omega=None, *, inputs: int = 1):
 # ------------------------------------------------------------------------------------------------ neural
 @dataclass
 class NeuralFDConfig:
-    """Neural FD settings; defaults are the paper's (3 x 50, 50 000 epochs, p = 1000, 200 points)."""
+    """Neural FD settings; defaults are the paper's (3 x 50, 50 000 epochs, p = 1000, 200 points).
 
-    inputs: int = 2
-    hidden_layers: int = 3
-    width: int = 50
-    epochs: int = 50_000
-    learning_rate: float = 3e-3
-    penalty_weight: float = 1000.0
-    penalty_points: int = 200
-    train_fraction: float = 0.6
-    seed: int = 0
-    rho_max_vpm: float | None = None  # penalty and check domain [0, rho_max]; default: the largest density seen
-    learning_rate_final_factor: float = 0.03  # Adam's rate decays exponentially to this fraction
+    Every field is a ``gsom-env fd fit --fd.<field>`` flag (help from its metadata)."""
+
+    inputs: int = field(default=2, metadata={"help": "1: V(rho); 2: V(rho, omega)"})
+    hidden_layers: int = field(default=3, metadata={"help": "hidden layers of the tanh MLP"})
+    width: int = field(default=50, metadata={"help": "units per hidden layer"})
+    epochs: int = field(default=50_000, metadata={"help": "full-batch Adam epochs (paper: 50 000)"})
+    learning_rate: float = field(default=3e-3, metadata={"help": "Adam's initial learning rate"})
+    penalty_weight: float = field(
+        default=1000.0, metadata={"help": "p, the weight of the constraint penalty (V >= 0, d2Q/drho2 <= 0)"}
+    )
+    penalty_points: int = field(default=200, metadata={"help": "collocation densities of the penalty in [0, rho_max]"})
+    train_fraction: float = field(default=0.6, metadata={"help": "share of the cells used for training (rest: test)"})
+    seed: int = field(default=0, metadata={"help": "seed of the initial weights and of the train/test split"})
+    rho_max_vpm: float | None = field(
+        default=None,
+        metadata={"help": "penalty and check domain [0, rho_max] (veh/m); default: the largest density seen"},
+    )
+    learning_rate_final_factor: float = field(
+        default=0.03, metadata={"help": "Adam's rate decays exponentially to this fraction of the initial rate"}
+    )
 
 
 @dataclass
