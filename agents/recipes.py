@@ -7,24 +7,26 @@ task). :func:`command` writes it as the one ``gsom-env train`` command that repr
 
 The recipe, and why:
 
-- **action** ``speed_offset`` (target speed = the AV's own 38 s mean speed + a x 3 m/s, tracked
-  with a 1 s time constant): the structure of PI with saturation, which adapts to any ring length
-  by itself, so the policy learns only the offset; action 0 cruises at the AV's own mean speed,
-  a strong damper on its own, and the ``action`` term below pulls the policy back to it. The
-  variant ``pi_residual`` (PI with saturation run inside the env, the action an offset of its
-  speed command) starts from PI itself but learned less: its policies kept a small negative
-  offset in steady state and lost mean speed at 245 and 270 m (ablation table);
+- **action** ``pi_residual`` (PI with saturation, Stern et al. 2018, run inside the env at every
+  step; the action shifts its speed command by a x 2 m/s): action 0 is PI itself, which keeps its
+  own gaps (its saturation slows it when the gap closes), so the policy learns only where a
+  deviation from PI pays. Under protocol v2 this is what keeps a trained policy ``safe``: the
+  v1 recipe's ``speed_offset`` action (the AV's own 38 s mean speed + a x 3 m/s, no gap in the
+  command) learned to accelerate into the jam it started in, capped by the failsafe in 6.1 % of
+  its steps (22-28 % at 200 m), with failsafe weights 0.2, 1, 10 and 50 alike (dev seeds
+  100-102); with ``pi_residual`` 0.25 % and a score of 0.815 against PI's 0.774 (same seeds);
 - **decisions once a second** (``action_repeat`` 10 at dt 0.1 s): exploration noise at 10 Hz
   excites the humans' waves and buries the credit of a damping decision;
 - **reward** in the protocol's unit (``reward_speed_norm="equilibrium"``): 2 x ``speed`` (the Edie
   mean speed / v*) minus ``speed_std`` (the vehicles' speed std / v*: with speed, the protocol's
   score step by step), ``wave`` (the spatial std of the streaming Edie cell speeds / v*: the
   stop-and-go amplitude the reconstruction core sees), 5 x ``accel`` (the AV's squared
-  acceleration / max braking), 0.2 x ``failsafe`` (driving that leans on the safety layer) and
+  acceleration / max braking), 10 x ``failsafe`` (driving that leans on the safety layer),
   0.5 x ``action`` (the absolute offset: deviations must pay for themselves, and an L1 penalty
   pulls a small steady offset all the way to 0; with the squared offset the trained policies
   kept a 0.04-0.1 m/s oscillation of their speed command after the waves were gone, measured on
-  the development seeds at 245 m);
+  the development seeds at 245 m) and 2 x ``time_gap`` (the shortfall below ISO 15622's 0.8 s:
+  without it the v1 policy followed at 0.36 s, 43 % of its time below 0.8 s; with it 1.5 %);
 - **observation** ``local+macro`` with the AV's own 38 s mean speed: its speed, relative speed and
   gap, the density, speed and omega of 3 cells downstream and 3 upstream (the waves coming at it);
 - PPO: 64 rings, 64 decisions per rollout, minibatch 2048, 10 epochs, gamma 0.99, GAE 0.95,
@@ -48,8 +50,8 @@ SUGIYAMA22 = {
     "env_config": {
         "obs": "local+macro",
         "obs_mean_speed_s": 38.0,
-        "action_mode": "speed_offset",
-        "speed_offset_mps": 3.0,
+        "action_mode": "pi_residual",
+        "speed_offset_mps": 2.0,
         "action_repeat": 10,
         "reward_speed_norm": "equilibrium",
         "reward_weights": {
@@ -57,7 +59,7 @@ SUGIYAMA22 = {
             "speed_std": 1.0,
             "wave": 1.0,
             "accel": 5.0,
-            "failsafe": 1.0,
+            "failsafe": 10.0,
             "action": 0.5,
             "time_gap": 2.0,
         },
@@ -99,9 +101,10 @@ ABLATIONS = {
     "+ recon and fd_spread terms": _variant(
         env_config__reward_weights__recon=1.0, env_config__reward_weights__fd_spread=1.0
     ),
-    "pi_residual action (PI with saturation inside, +-2 m/s)": _variant(
-        env_config__action_mode="pi_residual", env_config__speed_offset_mps=2.0
+    "speed_offset action (own mean speed +-3 m/s, no PI inside)": _variant(
+        env_config__action_mode="speed_offset", env_config__speed_offset_mps=3.0
     ),
+    "no time_gap term": _variant(env_config__reward_weights__time_gap=0.0),
     "decisions every 0.1 s": _variant(
         env_config__action_repeat=1, train_config__n_steps=512, train_config__gamma=0.999, train_config__gae_lambda=0.97
     ),

@@ -7,6 +7,10 @@ All on the default task (sugiyama22 config, ``local+macro`` observation, default
 - ``env_steps_per_s_vector``: the native SB3 VecEnv (``gsom_env.envs.sb3``) with 1024 envs, one
   numba thread; ``env_steps_per_s_vector_2_threads`` the same on two threads (the kernel runs the
   envs in parallel, ``numba.prange``) and ``thread_speedup`` their ratio, measured side by side;
+- ``bare_sim_ring_steps_per_s``: the bare simulator's ring step (``gsom_env.micro.ring``,
+  ``scripts/bench_sim.py``'s kernel) on the same number of 22-vehicle rings, timed interleaved
+  with the vector env (ring-steps/s = its vehicle-steps/s / 22), and ``vector_over_bare_sim`` the
+  ratio: what the env adds over the physics (reward, streaming reconstruction, observation);
 - ``env_steps_per_s_gym_vector``: the native ``gymnasium.vector.VectorEnv`` with 1024 envs;
 - ``env_steps_per_s_single``: one env through ``gymnasium.make`` (Gymnasium API);
 - ``env_steps_per_s_sync``: ``gymnasium.vector.SyncVectorEnv`` over 16 single envs;
@@ -103,17 +107,36 @@ def main():
         return o[:, :3]
 
     _, obs = timed(sb3_step, obs[:, :3], cfg, 5, 1)  # warm up / compile
-    rates = {1: [], 2: []}
-    for _ in range(a.repeats):  # the two thread counts interleaved, so both see the same machine load
+    from bench_sim import make_batch
+
+    from gsom_env.micro.ring import RingBuffers
+
+    state, p, ring = make_batch(a.num_envs, cfg.num_vehicles)
+    buf = RingBuffers(p, ring)
+    s = buf.new_state()
+    s.position_m[:], s.speed_mps[:], s.accel_mps2[:] = state.position_m, state.speed_mps, state.accel_mps2
+    buf.step(s.position_m, s.speed_mps, s.accel_mps2, 0.1)  # compile / warm
+
+    def bare_steps(n):
+        t0 = time.perf_counter()
+        for _ in range(n):
+            buf.step(s.position_m, s.speed_mps, s.accel_mps2, 0.1)
+        return time.perf_counter() - t0
+
+    rates = {1: [], 2: [], "bare": []}
+    for _ in range(a.repeats):  # the thread counts and the bare sim interleaved: the same machine load
         for threads in (1, 2):
             venv.core.threads = threads  # the core sets numba's thread count for its kernel calls
             t, obs = timed(sb3_step, obs, cfg, a.steps, 1)
             rates[threads].append(a.num_envs * a.steps / t)
+        rates["bare"].append(a.num_envs * a.steps / bare_steps(a.steps))
     venv.core.threads = 1
     out["env_steps_per_s_vector"] = float(np.median(rates[1]))
     out["env_steps_per_s_vector_2_threads"] = float(np.median(rates[2]))
     out["thread_speedup"] = out["env_steps_per_s_vector_2_threads"] / out["env_steps_per_s_vector"]
     out["numba_threads_available"] = numba.config.NUMBA_NUM_THREADS
+    out["bare_sim_ring_steps_per_s"] = float(np.median(rates["bare"]))
+    out["vector_over_bare_sim"] = out["env_steps_per_s_vector"] / out["bare_sim_ring_steps_per_s"]
 
     genv = RingMixedVectorEnv(a.num_envs)
     obs, _ = genv.reset(seed=0)

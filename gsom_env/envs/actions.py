@@ -29,6 +29,8 @@ finite values (or replaced by 0 and counted with ``nan_action="zero"``).
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numba import njit, vectorize
 
@@ -128,7 +130,7 @@ def check_actions(actions, num_envs: int, slots: int, nan_mode: str) -> tuple[np
     Accepted shapes: exactly (E, slots), or (E,) when there is one slot. Anything else (e.g. a
     transposed array) raises instead of scrambling commands."""
     a = np.asarray(actions)
-    if a.dtype == object or not (np.issubdtype(a.dtype, np.number) or a.dtype == np.bool_):
+    if a.dtype.kind not in "biuf":  # bool, int, unsigned, float (dtype.kind is cheap; issubdtype is not)
         raise GsomError(f"actions must be numbers, got dtype {a.dtype}")
     if a.shape == (num_envs, slots):
         pass
@@ -139,7 +141,9 @@ def check_actions(actions, num_envs: int, slots: int, nan_mode: str) -> tuple[np
             f"actions have shape {a.shape}; expected ({num_envs}, {slots}): one row per env, one value in "
             "[-1, 1] per AV slot"
         )
-    if np.isfinite(a).all():  # the common case: no copy beyond the dtype's
+    # the common case, cheaply: a finite sum means every value is finite (NaN and inf propagate; a sum
+    # that overflows only sends huge finite values down the exact check below)
+    if a.dtype.kind != "f" or math.isfinite(a.sum()):
         return a.astype(np.float64, copy=False), None
     a = a.astype(np.float64)
     finite = np.isfinite(a)

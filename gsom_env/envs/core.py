@@ -25,6 +25,8 @@ cannot move, a collision in the warm-up) is refused with the reason and the fix.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from ..errors import GsomError
@@ -42,6 +44,7 @@ from ..recon.streaming import (
     row_features,
     start_streams,
 )
+from .actions import check_actions
 from .config import ConfigError, EnvConfig, make_env_config
 from .kernel import PHASE_FINISH, PHASE_FULL, PHASE_TO_ROW, kernels
 from .observe import OBS_MODES, obs_bounds
@@ -61,6 +64,12 @@ from .state import (
 __all__ = ["RingCore", "ResetNeeded", "PARALLEL_MIN_ENVS", "default_threads"]
 
 PARALLEL_MIN_ENVS = 64  # batches at least this large may run on numba's threads
+
+
+def _std(v: np.ndarray) -> float:
+    """Population std of a small 1-D array (np.std's dispatch costs more than the sum at 22 values)."""
+    d = v - v.sum() / v.size
+    return math.sqrt(float(d @ d) / v.size)
 
 
 def default_threads() -> int:
@@ -570,12 +579,10 @@ class RingCore:
     # ---------------------------------------------------------------------------------- step
     def step(self, actions) -> None:
         """Advance every env one decision with ``actions`` ((E, slots) in [-1, 1]); see the kernel doc."""
-        from .actions import check_actions
-
-        if not self._started.all():
-            e = int(np.flatnonzero(~self._started)[0])
-            raise ResetNeeded(f"env {e} was never reset: call reset() before step()")
-        if self._ended.any():
+        if self._ended.any() or not self._started.all():
+            if not self._started.all():
+                e = int(np.flatnonzero(~self._started)[0])
+                raise ResetNeeded(f"env {e} was never reset: call reset() before step()")
             e = int(np.flatnonzero(self._ended)[0])
             raise ResetNeeded(f"env {e}'s episode has ended (terminated or truncated): call reset() before step()")
         a, bad = check_actions(actions, self.E, self.slots, self.config.nan_action)
@@ -585,9 +592,9 @@ class RingCore:
         learned = self.fd1 is not None or self.fd2 is not None
         rows_before = self.recon.hist_rows.copy() if learned else None
         out = self.out
-        out.reward[:] = 0.0
-        out.terms[:] = 0.0
-        out.agent_reward[:] = 0.0
+        out.reward.fill(0.0)
+        out.terms.fill(0.0)
+        out.agent_reward.fill(0.0)
         repeat = self.config.action_repeat
         if self._two_phase:
             live = self._all
@@ -832,8 +839,16 @@ class RingCore:
             "num_avs": int(self.av.n_avs[e]),
             "driver_heterogeneity_mps": self.driver_heterogeneity(e),
         }
-        self._row_info_cache[e] = (key, info)
-        return info
+        # the float arrays packed into one buffer, so that info() copies it once and slices it
+        floats = [k for k, v in info.items() if isinstance(v, np.ndarray) and v.dtype == np.float64]
+        pack = np.concatenate([info[k].ravel() for k in floats])
+        layout, at = [], 0
+        for k in floats:
+            layout.append((k, at, at + info[k].size, info[k].shape))
+            at += info[k].size
+        plain = {k: v for k, v in info.items() if k not in floats}
+        self._row_info_cache[e] = (key, (pack, layout, plain))
+        return self._row_info_cache[e][1]
 
     def info(self, e: int) -> dict:
         """The per-step info dict of env ``e`` (documented in the env and docs/env.md). Arrays have
@@ -841,17 +856,21 @@ class RingCore:
         ``cell_valid`` marks the visited cells, ``fd_scatter`` has ``fd_scatter_count`` rows then
         zeros, and the ``recon_error*`` values are the sentinel 0.0 with ``recon_error_valid =
         False`` until a cell is scored. The row entries are built once per completed row and copied
-        for every call (no two infos share an array)."""
+        for every call (no two infos share an array: one copy of a packed buffer, then views)."""
         r, st = self.ring, self.episode.stats[e]
         n = self.N
-        row = {k: (v.copy() if isinstance(v, np.ndarray) else v) for k, v in self._row_info(e).items()}
+        pack, layout, plain = self._row_info(e)
+        buf = pack.copy()
+        row = {k: (v.copy() if isinstance(v, np.ndarray) else v) for k, v in plain.items()}
+        for k, a, b, shape in layout:
+            row[k] = buf[a:b].reshape(shape)
         return {
             **row,
             "rewards": dict(zip(REWARD_TERMS, self.out.terms[e].tolist())),
             "collision": bool(self.out.terminated[e]),
             "min_gap_m": float(r.min_gap_m[e]),
             "mean_speed_mps": float(r.step_distance_m[e] / (n * self.dt)),
-            "speed_std_mps": float(r.speed_mps[e].std()),
+            "speed_std_mps": _std(r.speed_mps[e]),
             "nan_actions": int(st[EP.nan_actions]),
         }
 

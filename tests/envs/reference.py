@@ -23,19 +23,25 @@ def reward_terms_reference(core):
         target = np.full(n, core.episode.v_eq[e])
         uni = max(np.linalg.norm(target) - np.linalg.norm(r.speed_mps[e] - target), 0) / np.linalg.norm(target)
         vn = core.episode.v_eq[e] if sp.norm_by_equilibrium and core.episode.v_eq[e] > 0 else sp.v_scale
-        out[e] = [
-            mean_speed[e] / vn,
-            -rec.row_stats[e, ROW.wave_std_mps] / vn,
-            -rec.row_stats[e, ROW.omega_std] / sp.om_scale,
-            -pen,
-            -float(core.terminated[e]),
-            uni,
-            -fs,
-            -rec.row_stats[e, ROW.recon_pct] / 100.0,
-            -rec.row_stats[e, ROW.fd_dev_mps] / vn,
-            -r.speed_mps[e].std() / vn,
-            -act2,
-        ]
+        short = []  # the time_gap term: shortfall below 0.8 s at v > 1 m/s, 0 otherwise
+        for _, j in avs:
+            v = r.speed_mps[e, j]
+            short.append(max(0.0, 0.8 - r.gap_m[e, j] / v) / 0.8 if v > 1.0 else 0.0)
+        ref = {
+            "speed": mean_speed[e] / vn,
+            "wave": -rec.row_stats[e, ROW.wave_std_mps] / vn,
+            "heterogeneity": -rec.row_stats[e, ROW.omega_std] / sp.om_scale,
+            "accel": -pen,
+            "collision": -float(core.terminated[e]),
+            "uniformity": uni,
+            "failsafe": -fs,
+            "recon": -rec.row_stats[e, ROW.recon_pct] / 100.0,
+            "fd_spread": -rec.row_stats[e, ROW.fd_dev_mps] / vn,
+            "speed_std": -r.speed_mps[e].std() / vn,
+            "action": -act2,
+            "time_gap": -float(np.mean(short)) if short else 0.0,
+        }
+        out[e] = [ref[t] for t in REWARD_TERMS]  # a registered term without a reference here fails
     return out * sp.weights
 
 
