@@ -29,8 +29,11 @@ must agree (``tests/envs/test_reward_terms.py``). Adding a term: its weight fiel
 
 With ``action_repeat`` k > 1 an action holds for k steps and its reward (and every term) is the
 sum over them. The per-AV reward of the multi-agent env (``StepOutputs.agent_reward``) is, per
-step, the reward with the ``accel`` term replaced by that AV's own -(a_j / max_decel)^2 x its
-weight, summed over the same k steps: with one AV it equals the reward. The episode statistics of
+step, the reward with the terms that are means over the AVs (``accel``, ``failsafe``,
+``action``, ``time_gap``) replaced by that AV's own value x their weight, summed over the same k
+steps: with one AV it equals the reward, and with every slot filled the mean of the per-AV
+rewards is the reward (each AV is paid for its own tailgating and failsafe use, not a share of
+the fleet's). The episode statistics of
 the evaluation protocol (speed, speed std, min gap, AV |accel| and |jerk|, fuel, braking events,
 failsafe use and interventions, AV time gaps and time-to-collision, wave amplitude) are
 accumulated in the same pass (:data:`gsom_env.envs.state.EP_FIELDS`).
@@ -301,11 +304,24 @@ def reward_block(ids, lo, hi, live, r, av, rec, ep, out, sp, acc):  # pragma: no
             total += val
             i += 1
         reward[e] += total
-        shared = total + w[T.accel] * pen  # every term but the AVs' mean accel penalty
+        # the per-AV reward: the terms that are means over the AVs replaced by the AV's own value
+        shared = total + w[T.accel] * pen + w[T.failsafe] * fs + w[T.action] * act + w[T.time_gap] * short
         for q in range(n_slot):
             j = av_idx[e, q]
-            if j >= 0:
-                agent[e, q] += shared - w[T.accel] * (accel[e, j] / sp.max_decel) ** 2
+            if j < 0:
+                continue
+            own_fs = abs(commanded[e, q] - ext_accel[e, j]) / sp.max_decel if sp.external else 0.0
+            own_short = 0.0
+            v = speed[e, j]
+            if v > TIME_GAP_MIN_SPEED_MPS:
+                own_short = max(TIME_GAP_ISO_S - max(gap[e, j] / v, 0.0), 0.0) / TIME_GAP_ISO_S
+            agent[e, q] += (
+                shared
+                - w[T.accel] * (accel[e, j] / sp.max_decel) ** 2
+                - w[T.failsafe] * own_fs
+                - w[T.action] * abs(min(max(actions[e, q], -1.0), 1.0))
+                - w[T.time_gap] * own_short
+            )
         stats[e, EP.steps] += 1.0
         stats[e, EP.speed_sum] += c.mean_speed_mps
         stats[e, EP.speed_std_sum] += std

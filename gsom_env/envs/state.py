@@ -112,7 +112,7 @@ class StepOutputs(NamedTuple):
     obs: np.ndarray  # (E, obs_dim) float32
     reward: np.ndarray  # (E,)
     terms: np.ndarray  # (E, len(REWARD_TERMS)) weighted terms
-    agent_reward: np.ndarray  # (E, slots) per-AV rewards: shared terms + the AV's own accel penalty
+    agent_reward: np.ndarray  # (E, slots) per-AV rewards: system terms + the AV's own accel/failsafe/action/time_gap
     terminated: np.ndarray  # (E,) bool
     truncated: np.ndarray  # (E,) bool
 

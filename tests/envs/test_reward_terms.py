@@ -1,5 +1,6 @@
 """The reward's term tables agree, each one-hot weight vector pays exactly its term, and the per-AV
-reward is computed once in the kernel (equal to the env reward with one AV at any action_repeat)."""
+reward is computed once in the kernel (equal to the env reward with one AV at any action_repeat;
+the AV-mean terms per AV, averaging to the env reward)."""
 
 import dataclasses
 
@@ -56,14 +57,41 @@ def test_one_av_agent_reward_equals_the_env_reward(repeat):
     np.testing.assert_allclose(agent[:, :, 0], reward, rtol=1e-12, atol=1e-12)
 
 
-def test_multi_av_agent_rewards_differ_only_by_the_own_accel_term():
+OWN_TERMS = ("accel", "failsafe", "action", "time_gap")  # means over the AVs: per-AV in the agent reward
+
+
+def test_multi_av_agent_rewards_share_the_system_terms_and_average_to_the_reward():
     w = {t: 0.2 + 0.1 * i for i, t in enumerate(REWARD_TERMS)}
     reward, terms, agent = _run(w, repeat=3, steps=10, avs=2)
-    i = REWARD_TERMS.index("accel")
-    shared = reward - terms[:, :, i]
-    own = agent - shared[:, :, None]
-    assert np.all(own <= 1e-12)  # the own term is a penalty
-    np.testing.assert_allclose(own.mean(axis=2), terms[:, :, i], rtol=1e-9, atol=1e-12)
+    own = [REWARD_TERMS.index(t) for t in OWN_TERMS]
+    shared = reward - terms[:, :, own].sum(axis=2)
+    per_av = agent - shared[:, :, None]
+    assert np.all(per_av <= 1e-12)  # the own terms are penalties
+    # the mean over the AVs of their own terms is the env's (means over the AVs) ...
+    np.testing.assert_allclose(per_av.mean(axis=2), terms[:, :, own].sum(axis=2), rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(agent.mean(axis=2), reward, rtol=1e-9, atol=1e-12)
+    # ... and the AVs' rewards differ (each is paid for its own driving)
+    assert np.any(np.abs(agent[:, :, 0] - agent[:, :, 1]) > 1e-9)
+
+
+def test_an_av_is_paid_for_its_own_time_gap_not_the_fleets():
+    """Two AVs, one tailgating: with only the time_gap weight, the close follower's reward carries
+    its whole shortfall and the other's none (the env reward is their mean)."""
+    w = {t: (1.0 if t == "time_gap" else 0.0) for t in REWARD_TERMS}
+    core = RingCore(1, {**TINY, "reward_weights": w, "num_avs": 2})
+    core.seed(5)
+    core.reset()
+    seen = False
+    for _ in range(60):
+        core.step(np.array([[1.0, -1.0]]))  # slot 0 closes in, slot 1 holds back
+        s = core.vehicle_state(0)
+        ag = core.agent_rewards()[0]
+        for q, j in enumerate(core.av_indices(0)):
+            assert ag[q] == pytest.approx(_time_gap_reference(s["speed_mps"], s["gap_m"], [j]), abs=1e-12)
+        seen |= bool(ag[0] < -0.05 and ag[1] == 0.0)
+        if core._ended.any():
+            break
+    assert seen
 
 
 def _time_gap_reference(speed, gap, avs, iso_s=0.8, v_min=1.0):
