@@ -12,8 +12,8 @@ The recipe, and why:
   own gaps (its saturation slows it when the gap closes), so the policy learns only where a
   deviation from PI pays. Under protocol v2 this is what keeps a trained policy ``safe``: the
   v1 recipe's ``speed_offset`` action (the AV's own 38 s mean speed + a x 3 m/s, no gap in the
-  command) learned to accelerate into the jam it started in, capped by the failsafe in 6.1 % of
-  its steps (22-28 % at 200 m), with failsafe weights 0.2, 1, 10 and 50 alike (dev seeds
+  command) learned to accelerate into the jam it started in, capped by the failsafe in 6.1-9.2 %
+  of its steps (21-28 % at 200 m), with failsafe weights 0.2, 1, 10 and 50 alike (dev seeds
   100-102); with ``pi_residual`` 0.25 % and a score of 0.815 against PI's 0.774 (same seeds);
 - **decisions once a second** (``action_repeat`` 10 at dt 0.1 s): exploration noise at 10 Hz
   excites the humans' waves and buries the credit of a damping decision;

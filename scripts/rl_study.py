@@ -4,7 +4,7 @@
     python scripts/rl_study.py ablation --out runs/rl_ablation [--timesteps 1000000] [--json OUT]
 
 ``seeds`` trains the recipe of :mod:`agents.recipes` (``SUGIYAMA22``) once per seed (each run is
-the one command ``agents.recipes.command(...)`` prints) and evaluates every run under protocol v1
+the one command ``agents.recipes.command(...)`` prints) and evaluates every run under the protocol
 on the test seeds, next to ``pi_saturation`` and ``human``; per in-range length it marks whether
 the run beats PI on mean speed (>=) and on speed std (<=). ``ablation`` trains each variant of
 ``ABLATIONS`` (one seed) and evaluates it on the development seeds (100-109), so the design choices
@@ -26,7 +26,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from agents.evaluate import evaluate  # noqa: E402
-from agents.protocol import DEV_SEEDS, LENGTHS  # noqa: E402
+from agents.protocol import DEV_SEEDS, LENGTHS, PROTOCOL_VERSION  # noqa: E402
 from agents.recipes import ABLATIONS, SUGIYAMA22, command, train_config  # noqa: E402
 from agents.train import train  # noqa: E402
 from gsom_env.fileio import atomic_path, write_json_atomic, write_text_atomic  # noqa: E402
@@ -40,6 +40,8 @@ def _summary(res: dict) -> dict:
         "primary_score": res["primary_score"],
         "generalization_score": res["generalization_score"],
         "safe": res["safe"],
+        "safety_class": res.get("safety_class"),
+        "safety": res.get("safety"),
         "collision_episodes": res["collision_episodes"],
         "by_length": {
             L: {
@@ -104,14 +106,14 @@ def _row(name, s, ref=None):
     cells += [f"{b['mean_speed_mps']:.2f} / {b['speed_std_mps']:.2f}" for b in out]
     return (
         f"| {name} | {s['primary_score']:.3f} | {s['generalization_score']:.3f} | "
-        f"{'yes' if s['safe'] else 'NO'} | " + " | ".join(cells) + " |"
+        f"{s.get('safety_class') or ('safe' if s['safe'] else 'NO')} | " + " | ".join(cells) + " |"
     )
 
 
 def _table(title, rows, note):
     lens = list(IN_RANGE) + list(LENGTHS["sugiyama22"]["out_of_range"])
     head = (
-        "| run | primary score | generalization | safe | " + " | ".join(f"{L:.0f} m" for L in lens) + " |\n"
+        "| run | primary score | generalization | safety class | " + " | ".join(f"{L:.0f} m" for L in lens) + " |\n"
         "|---|---|---|---|" + "---|" * len(lens)
     )
     return f"## {title}\n\n{note}\n\n{head}\n" + "\n".join(rows) + "\n"
@@ -141,6 +143,10 @@ def main():
         print(f"training {name} -> {folder}", flush=True)
         info = _train(recipe, seed, folder, a.timesteps)
         info["eval"] = ev(str(folder))
+        if a.mode == "seeds":  # the development-seed score: what picks the committed seed (never the test seeds)
+            dev = evaluate("sugiyama22", str(folder), lengths=lengths, seeds=DEV_SEEDS[:10], progress=False)
+            info["dev_primary_score"] = dev["primary_score"]
+            info["dev_safety_class"] = dev.get("safety_class")
         result["runs"][name] = info
         folders[name] = folder
         write_json_atomic(a.out / "study.json", {**result, "baselines": base, "seed_set": seed_set})
@@ -149,13 +155,17 @@ def main():
     rows = [_row(n, r["eval"], pi) for n, r in result["runs"].items()]
     rows += [_row(n, s) for n, s in base.items()]
     note = (
-        f"Protocol v1 on the {seed_set} seeds, mean speed / speed std (m/s) per ring length; ✓/✗ after a run: "
+        f"Protocol {PROTOCOL_VERSION} on the {seed_set} seeds, mean speed / speed std (m/s) per ring length; ✓/✗ after a run: "
         "mean speed >= PI with saturation's and speed std <= PI's at that length. Training: "
         + "; ".join(
             f"{n}: {r['env_steps'] / 1e6:.1f} M env steps, {r['wall_time_s'] / 60:.1f} min"
             for n, r in result["runs"].items()
         )
     )
+    if a.mode == "seeds":
+        note += ". Development-seed (100-109) primary scores, which pick the committed seed: " + ", ".join(
+            f"{n} {r['dev_primary_score']:.3f} ({r['dev_safety_class']})" for n, r in result["runs"].items()
+        )
     md = _table("Learned policy vs classic controllers" if a.mode == "seeds" else "Ablation", rows, note)
     md += "\nCommands:\n\n" + "\n".join(f"- {n}: `{r['command']}`" for n, r in result["runs"].items()) + "\n"
     md += "\n![learning curves](learning_curves.png)\n"
