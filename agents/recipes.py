@@ -41,7 +41,7 @@ import json
 import shlex
 from typing import Any
 
-__all__ = ["SUGIYAMA22", "ABLATIONS", "command", "train_config"]
+__all__ = ["SUGIYAMA22", "RECIPES", "ABLATIONS", "command", "train_config"]
 
 SUGIYAMA22 = {
     "task": "sugiyama22",
@@ -76,6 +76,9 @@ SUGIYAMA22 = {
         "eval_freq_steps": 200_000,
     },
 }
+
+
+RECIPES = {"sugiyama22": SUGIYAMA22}  # `gsom-env train --recipe NAME`: its env and training settings
 
 
 def _variant(**changes) -> dict:

@@ -33,7 +33,22 @@ def _train_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--timesteps", type=positive_int, required=True, help="total environment steps")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", type=Path, required=True, help="output folder (model, logs, config)")
-    p.add_argument("--num-envs", type=positive_int, default=32, help="rings in the batched training env")
+    p.add_argument(
+        "--num-envs",
+        type=positive_int,
+        default=None,
+        help="rings in the batched training env (default 32, or the recipe's)",
+    )
+    from agents.recipes import RECIPES
+
+    p.add_argument(
+        "--recipe",
+        choices=sorted(RECIPES),
+        default=None,
+        help="start from a committed recipe (agents/recipes.py: the env settings, i.e. action, observation and "
+        "reward, and the PPO settings of models/ppo_sugiyama22; any task, with --multi-agent for several AVs); "
+        "--config, --env.<field>, --train-config and the flags below win over it",
+    )
     p.add_argument("--resume", action="store_true", help="continue from the latest checkpoint in OUT")
     p.add_argument(
         "--trust-pickle",
@@ -68,9 +83,14 @@ _TRAIN_OWN = ("task", "algo", "timesteps", "seed", "num_envs", "multi_agent", "e
 
 @command("train", "train an AV policy (Stable-Baselines3 on the batched env, or RLlib's PPO)", _train_args)
 def _train(a: argparse.Namespace) -> int:
+    from agents.recipes import RECIPES
+
+    recipe = RECIPES[a.recipe] if a.recipe else None
+    env_over = {**(recipe["env_config"] if recipe else {}), **a.config, **env_flag_overrides(a)}
     if a.backend == "rllib":
         from agents.rllib_train import train_from_cli
 
+        a.config = env_over  # the recipe's env settings (its PPO settings are Stable-Baselines3's)
         print(json.dumps(train_from_cli(a)))
         return 0
     from agents.train import TrainConfig, train
@@ -82,14 +102,15 @@ def _train(a: argparse.Namespace) -> int:
     if clash:
         raise GsomError(f"--train-config keys {clash} have their own flags (--{clash[0].replace('_', '-')})")
     base = {
+        **(recipe["train_config"] if recipe else {}),
         **a.train_config,
         "task": a.task,
         "algo": a.algo,
         "timesteps": a.timesteps,
         "seed": a.seed,
-        "num_envs": a.num_envs,
+        "num_envs": a.num_envs or (recipe["num_envs"] if recipe else 32),
         "multi_agent": a.multi_agent,
-        "env_config": {**a.config, **env_flag_overrides(a)},
+        "env_config": env_over,
     }
     cfg = dataclass_from_flags(TrainConfig, a, base, where="--train-config")
     print(json.dumps(train(cfg, a.out, resume=a.resume, progress=not a.no_progress)))

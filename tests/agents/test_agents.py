@@ -432,3 +432,27 @@ def test_evaluate_without_json_prints_the_per_length_table(capsys, tmp_path, mon
     assert "there are 10 test seeds" in capsys.readouterr().err
     assert json.loads(out.strip().splitlines()[-1])["safe"] is True
     assert list(tmp_path.iterdir()) == []  # nothing written without --json
+
+
+def test_train_recipe_flag_starts_from_the_committed_recipe_and_flags_win(tmp_path, monkeypatch, capsys):
+    """`gsom-env train --recipe sugiyama22` trains with the recipe's env and PPO settings (the one
+    documented command that reaches PI's speed); --config, --env.<field> and --train-config win."""
+    import agents.train as agents_train
+    from agents.recipes import SUGIYAMA22
+    from gsom_env.cli import main
+
+    seen = {}
+    monkeypatch.setattr(agents_train, "train", lambda cfg, out, **kw: seen.setdefault("cfg", cfg) and {"ok": 1})
+    base = ["train", "--task", "paper600", "--multi-agent", "--timesteps", "1000", "--out", str(tmp_path / "r")]
+    assert main([*base, "--recipe", "sugiyama22"]) == 0
+    cfg = seen.pop("cfg")
+    assert cfg.env_config == SUGIYAMA22["env_config"] and cfg.num_envs == SUGIYAMA22["num_envs"]
+    assert (cfg.task, cfg.multi_agent, cfg.timesteps) == ("paper600", True, 1000)
+    for k, v in SUGIYAMA22["train_config"].items():
+        assert getattr(cfg, k) == v, k
+    over = ["--recipe", "sugiyama22", "--env.action_repeat", "5", "--train-config", '{"gamma": 0.9}', "--num-envs", "8"]
+    assert main([*base, *over]) == 0
+    cfg = seen.pop("cfg")
+    assert cfg.env_config["action_repeat"] == 5 and cfg.env_config["action_mode"] == "pi_residual"
+    assert cfg.gamma == 0.9 and cfg.num_envs == 8 and cfg.n_steps == SUGIYAMA22["train_config"]["n_steps"]
+    assert main(base) == 0 and seen.pop("cfg").num_envs == 32  # no recipe: the plain defaults
