@@ -29,8 +29,6 @@ finite values (or replaced by 0 and counted with ``nan_action="zero"``).
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 from numba import njit, vectorize
 
@@ -141,9 +139,7 @@ def check_actions(actions, num_envs: int, slots: int, nan_mode: str) -> tuple[np
             f"actions have shape {a.shape}; expected ({num_envs}, {slots}): one row per env, one value in "
             "[-1, 1] per AV slot"
         )
-    # the common case, cheaply: a finite sum means every value is finite (NaN and inf propagate; a sum
-    # that overflows only sends huge finite values down the exact check below)
-    if a.dtype.kind != "f" or math.isfinite(a.sum()):
+    if a.dtype.kind != "f" or np.isfinite(a).all():  # the common case: no copy beyond the dtype's
         return a.astype(np.float64, copy=False), None
     a = a.astype(np.float64)
     finite = np.isfinite(a)
