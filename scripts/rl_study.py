@@ -26,7 +26,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from agents.evaluate import evaluate  # noqa: E402
-from agents.protocol import DEV_SEEDS, LENGTHS, PROTOCOL_VERSION  # noqa: E402
+from agents.protocol import DEV_SEEDS, LENGTHS, PROTOCOL_VERSION, TEST_SEEDS  # noqa: E402
 from agents.recipes import ABLATIONS, SUGIYAMA22, command, train_config  # noqa: E402
 from agents.train import train  # noqa: E402
 from gsom_env.fileio import atomic_path, write_json_atomic, write_text_atomic  # noqa: E402
@@ -126,11 +126,12 @@ def main():
     ap.add_argument("--timesteps", type=int, default=None, help="decisions per run (default: the recipe's)")
     ap.add_argument("--out", type=Path, required=True)
     ap.add_argument("--json", type=Path, default=None)
+    ap.add_argument("--reuse", action="store_true", help="re-evaluate runs already trained in --out (same recipe)")
     a = ap.parse_args()
     a.out.mkdir(parents=True, exist_ok=True)
     result = {"recipe": SUGIYAMA22, "mode": a.mode, "runs": {}}
     if a.mode == "seeds":
-        lengths, seeds, seed_set = LENGTHS["sugiyama22"], None, "test (1000-1009)"
+        lengths, seeds, seed_set = LENGTHS["sugiyama22"], TEST_SEEDS, "test (1000-1009)"
         jobs = {f"seed {s}": (SUGIYAMA22, s) for s in a.seeds}
     else:
         lengths, seeds, seed_set = LENGTHS["sugiyama22"], DEV_SEEDS[:10], "development (100-109)"
@@ -141,7 +142,12 @@ def main():
     for name, (recipe, seed) in jobs.items():
         folder = a.out / name.replace(" ", "_").replace("/", "_").replace("(", "").replace(")", "")
         print(f"training {name} -> {folder}", flush=True)
-        info = _train(recipe, seed, folder, a.timesteps)
+        done = folder / "train_summary.json"
+        if a.reuse and done.exists():  # evaluate a finished run of the same recipe again, without retraining
+            info = json.loads((folder / "study_run.json").read_text())
+        else:
+            info = _train(recipe, seed, folder, a.timesteps)
+            write_json_atomic(folder / "study_run.json", info)
         info["eval"] = ev(str(folder))
         if a.mode == "seeds":  # the development-seed score: what picks the committed seed (never the test seeds)
             dev = evaluate("sugiyama22", str(folder), lengths=lengths, seeds=DEV_SEEDS[:10], progress=False)
