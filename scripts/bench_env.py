@@ -30,6 +30,9 @@ import os
 import time
 
 os.environ.setdefault("NUMBA_NUM_THREADS", "2")  # the core runs on 1 (default) or, when asked, 2 of them
+# GNU OpenMP spin-waits by default: with another process on the second core the parallel region
+# stalls (measured 0.12x of one thread under load); passive waiting keeps it honest (0.75x there)
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 import gymnasium as gym  # noqa: E402

@@ -26,6 +26,7 @@ cannot move, a collision in the warm-up) is refused with the reason and the fix.
 from __future__ import annotations
 
 import math
+import os
 
 import numpy as np
 
@@ -64,6 +65,13 @@ from .state import (
 __all__ = ["RingCore", "ResetNeeded", "PARALLEL_MIN_ENVS", "default_threads"]
 
 PARALLEL_MIN_ENVS = 64  # batches at least this large may run on numba's threads
+
+
+# GNU OpenMP (numba's default threading layer here) spin-waits for its threads: with a core busy
+# elsewhere a 2-thread step stalled to 0.12-0.23x of one thread (measured on this project's 2-core
+# machine); passive waiting gave 0.8-1.3x. Set before numba's OpenMP pool starts (its first
+# parallel call); a value the user set is kept.
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 
 def _std(v: np.ndarray) -> float:
