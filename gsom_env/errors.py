@@ -6,7 +6,7 @@
 
 from __future__ import annotations
 
-__all__ = ["GsomError", "UnsafeFileError", "OutputError", "ResourceError", "FileFormatError"]
+__all__ = ["GsomError", "UnsafeFileError", "OutputError", "ResourceError", "FileFormatError", "TableError"]
 
 
 class GsomError(ValueError):
@@ -28,3 +28,8 @@ class ResourceError(GsomError):
 
 class FileFormatError(GsomError):
     """A file that exists but is not in the expected format (corrupt, truncated, wrong kind)."""
+
+
+class TableError(GsomError):
+    """A table (trajectory, drivers, cells) with a bad value: the message names the file, the row
+    (0-based data row, as pandas numbers them), the column and the fix."""

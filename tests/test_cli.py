@@ -87,4 +87,5 @@ def test_fd_fit_and_eval(tmp_path, capsys):
     ev = json.loads(capsys.readouterr().out)
     assert ev["constraints_ok"] is True and ev["E_FD_pct"] < 10
     assert main(["fd", "fit", str(cells), "--inputs", "rho,omega", "--out", str(out)]) == 2
-    assert "no omega column" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert "no omega column" in err and "--drivers drivers.csv" in err and str(cells) in err

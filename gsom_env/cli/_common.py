@@ -60,22 +60,25 @@ def guard(outputs, inputs) -> None:
     guard_outputs(outputs, inputs)
 
 
-def read_cells(path: Path, need=("density_vpm", "speed_mps")):
-    """A cells table (CSV / parquet) with the needed columns, or a clear error."""
+def read_cells(path: Path, *, purpose: str = "fd", inputs: int = 1):
+    """A cells table (CSV / parquet) checked for ``purpose`` (``fd`` or ``macro``; ``inputs`` = 2
+    needs omega) by :func:`gsom_env.validate.validate_cells`, or one clear error naming the file,
+    row and column."""
     import pandas as pd
+
+    from ..validate import validate_cells
 
     p = require_file(path, "cells table")
     try:
         df = pd.read_parquet(p) if p.suffix in (".parquet", ".pq") else pd.read_csv(p)
+    except pd.errors.EmptyDataError:
+        df = pd.DataFrame()
     except Exception as err:  # noqa: BLE001 - any parser failure is a bad file
         raise GsomError(
             f"cells table {p} could not be read ({type(err).__name__}: {err}); give a CSV or parquet "
             "file made by `gsom-env reconstruct`"
         ) from None
-    missing = [c for c in need if c not in df]
-    if missing:
-        raise GsomError(f"cells table {p} lacks column(s) {missing}; make it with `gsom-env reconstruct`")
-    return df
+    return validate_cells(df, f"cells table {p}", purpose=purpose, inputs=inputs)
 
 
 # ------------------------------------------------------------------ typed flags (CleanRL-style)

@@ -51,16 +51,26 @@ def _attributes_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--fill-gaps-s", type=nonneg_float, default=0.0, help="interpolate recording gaps up to this long")
     p.add_argument("--ring-length-m", type=positive_float, default=None)
     p.add_argument("--no-plots", action="store_true", help="skip the PNG figures")
+    p.add_argument(
+        "--drop-bad", action="store_true", help="drop bad rows (NaN, duplicates, time going back) and report counts"
+    )
     add_trajectory_check_flags(p)
 
 
 @command("attributes", "per-vehicle OVM calibration and jerk attribute omega^L", _attributes_args)
 def _attributes(a: argparse.Namespace) -> int:
     from ..fileio import atomic_path, write_json_atomic, write_text_atomic
-    from ..micro.trajectory import read_table
+    from ..micro.trajectory import read_trajectory
     from ..recon.calibrate import CalibrationConfig
     from ..recon.drivers import driver_attributes, pairs_of
-    from ..recon.drivers_report import plot_fits, plot_histograms, summarize_drivers, summary_lines, summary_markdown
+    from ..recon.drivers_report import (
+        example_vehicles,
+        plot_fits,
+        plot_histograms,
+        summarize_drivers,
+        summary_lines,
+        summary_markdown,
+    )
 
     folder = a.out.parent
     outputs = [a.out] + [folder / f for f in REPORT_FILES if a.no_plots is False or not f.endswith(".png")]
@@ -73,36 +83,39 @@ def _attributes(a: argparse.Namespace) -> int:
         min_agree=a.min_agree,
         seed=a.seed,
     ).validate()
-    table = read_table(a.traj)
-    opts = dict(
-        min_pair_s=a.min_pair_s,
-        resample_dt_s=a.resample_dt_s,
-        ring_length_m=a.ring_length_m,
-        fill_gaps_s=a.fill_gaps_s,
-        **trajectory_checks(a),
-    )
+    # one validation, as every command that reads a trajectory does (bad rows: an error, or dropped
+    # and counted with --drop-bad)
+    table, rep = read_trajectory(a.traj, drop_bad=a.drop_bad, ring_length_m=a.ring_length_m, **trajectory_checks(a))
+    opts = dict(min_pair_s=a.min_pair_s, resample_dt_s=a.resample_dt_s, fill_gaps_s=a.fill_gaps_s)
     out = driver_attributes(
         table,
         segment_s=a.segment_s,
         calibration=cfg,
         jerk_window_s=a.jerk_window_s,
         jerk_floor_rel=a.jerk_floor_rel,
+        validated=True,
         **opts,
     )
+    out.attrs["report"]["notes"] = list(rep.notes) + [f"dropped {n} rows ({k})" for k, n in rep.dropped.items() if n]
+    out.attrs["report"]["dropped"] = {k: int(n) for k, n in rep.dropped.items() if n}
+    out.attrs["report"]["validation"] = rep.summary()
     summary = summarize_drivers(out)
     summary["config"] = {
         "calibration": {k: (list(v) if isinstance(v, tuple) else v) for k, v in vars(cfg).items()},
         "segment_s": a.segment_s,
         "jerk_window_s": a.jerk_window_s,
-        **{k: v for k, v in opts.items()},
+        "ring_length_m": a.ring_length_m,
+        "drop_bad": a.drop_bad,
+        **opts,
+        **trajectory_checks(a),
     }
     with atomic_path(a.out) as tmp:
         out.to_csv(tmp, index=False)
     figures = []
     if not a.no_plots:
-        ex = summary["examples"]
+        ex = example_vehicles(out)  # the ids as they are in the table (the summary holds their text)
         if ex:
-            pairs = pairs_of(table, ex.values(), **opts)
+            pairs = pairs_of(table, ex.values(), validated=True, **opts)
             with atomic_path(folder / "fits.png") as tmp:
                 plot_fits(pairs, out, tmp)
             figures.append("fits.png")
@@ -119,6 +132,7 @@ def _attributes(a: argparse.Namespace) -> int:
                 "out": str(a.out),
                 "vehicles": len(out),
                 "status": summary.get("status", {}),
+                "validation": rep.summary(),
                 "report": [str(folder / f) for f in ("summary.json", "summary.md", *figures)],
             }
         )

@@ -126,24 +126,76 @@ def _reconstruct(a: argparse.Namespace) -> int:
     guard([a.out], [a.traj, a.drivers])
     if a.out.suffix not in (".csv", ".parquet", ".pq"):
         raise GsomError(f"--out {a.out}: unknown cells file type; use .csv or .parquet")
-    df, report = read_trajectory(a.traj, drop_bad=a.drop_bad, ring_length_m=a.ring_length_m, **trajectory_checks(a))
-    edie = reconstruct(df, dx_m=a.dx_m, dt_s=a.dt_s, lane=a.lane, per_vehicle=a.drivers is not None)
-    extra = {}
-    if a.drivers is not None:
-        from ..recon.attribute import DriverTable, cell_omega
+    drivers = None
+    if a.drivers is not None:  # checked before the (long) reconstruction
         from ..recon.drivers import read_drivers
 
         drivers = read_drivers(a.drivers)
-        if drivers["vehicle_id"].dtype != df["vehicle_id"].dtype:
-            drivers["vehicle_id"] = drivers["vehicle_id"].astype(df["vehicle_id"].dtype)
-        per_vehicle = edie.per_vehicle
-        if per_vehicle is None:  # reconstruct(per_vehicle=True) keeps them
-            raise RuntimeError("the reconstruction kept no per-vehicle cell data")
-        extra["omega"] = cell_omega(edie, DriverTable.from_frame(drivers, per_vehicle.vehicle_ids)).omega
+        if "omega_L" not in drivers:
+            raise GsomError(
+                f"drivers table {a.drivers} lacks column 'omega_L' (the jerk attribute the cell omega needs); "
+                "give the drivers.csv written by `gsom-env attributes`"
+            )
+    df, report = read_trajectory(a.traj, drop_bad=a.drop_bad, ring_length_m=a.ring_length_m, **trajectory_checks(a))
+    edie = reconstruct(df, dx_m=a.dx_m, dt_s=a.dt_s, lane=a.lane, per_vehicle=drivers is not None)
+    extra = {}
+    status = {"out": str(a.out)}
+    if drivers is not None:
+        extra["omega"], status["omega"] = _cell_omega(edie, drivers, a.drivers, a.traj)
     cells = edie.to_frame(extra=extra)
     _write_table(cells, a.out)
-    print(json.dumps({"out": str(a.out), "cells": len(cells), "validation": report.summary()}))
+    print(json.dumps({**status, "cells": len(cells), "validation": report.summary()}))
     return 0
+
+
+def _cell_omega(edie, drivers, drivers_path: Path, traj_path: Path):
+    """omega of every cell, and what the JSON line says about it: how many of the trajectory's
+    vehicles have usable attributes, and how many occupied cells have no omega and why. A drivers
+    table that attributes no vehicle of the trajectory is an error (it would make every omega NaN)."""
+    import numpy as np
+    import pandas as pd
+
+    from ..errors import GsomError
+    from ..micro.plausibility import id_keys
+    from ..recon.attribute import DriverTable, cell_omega
+
+    per_vehicle = edie.per_vehicle
+    if per_vehicle is None:  # reconstruct(per_vehicle=True) keeps them
+        raise RuntimeError("the reconstruction kept no per-vehicle cell data")
+    if "status" in drivers:
+        drivers = drivers[drivers["status"] == "ok"]
+    # match ids as text: 3, 3.0 and "3" are one vehicle whichever way each file was read
+    drivers = drivers.assign(vehicle_id=id_keys(drivers["vehicle_id"]))
+    keys = id_keys(pd.Series(per_vehicle.vehicle_ids, dtype=object))
+    table = DriverTable.from_frame(drivers, keys)
+    usable = np.isfinite(table.v_free_mps) & np.isfinite(table.s0_m) & np.isfinite(table.time_gap_s)
+    with_omega_l = usable & np.isfinite(table.omega_L)
+    if not usable.any():
+        raise GsomError(
+            f"drivers table {drivers_path}: none of its usable vehicles (status ok; ids e.g. "
+            f"{list(drivers['vehicle_id'][:3])}) is a vehicle of {traj_path} (ids e.g. {list(keys[:3])}); give the "
+            "drivers.csv that `gsom-env attributes` wrote for this trajectory"
+        )
+    if not with_omega_l.any():
+        raise GsomError(
+            f"drivers table {drivers_path}: none of the {int(usable.sum())} vehicles of {traj_path} it calibrated "
+            "has a jerk attribute omega_L (jerk_status not ok: records too short or at constant speed), so no cell "
+            "could have omega; use longer records (omega_L needs >= 3 segments of --segment-s)"
+        )
+    res = cell_omega(edie, table)
+    occupied = edie.total_time_s > 0
+    missing = int((occupied & ~np.isfinite(res.omega)).sum())
+    info: dict[str, object] = {
+        "vehicles": int(len(keys)),
+        "vehicles_attributed": int(with_omega_l.sum()),
+        "cells_without_omega": missing,
+    }
+    if missing:
+        info["why"] = (
+            f"{int(len(keys) - with_omega_l.sum())} vehicles have no usable driver row or no omega_L; a cell whose "
+            "vehicles are all among them has omega = NaN (unknown)"
+        )
+    return res.omega, info
 
 
 # -------------------------------------------------------------------------------------- import-ngsim
@@ -201,15 +253,12 @@ def _fd_args(p: argparse.ArgumentParser) -> None:
 
 @command("fd", "fit or evaluate a fundamental diagram V(rho) / V(rho, omega)", _fd_args)
 def _fd(a: argparse.Namespace) -> int:
-    from ..errors import GsomError
     from ..recon import fd as fdm
 
     if a.fd_command == "fit":
         guard([a.out], [a.cells])
         two = a.inputs == "rho,omega"
-        cells = read_cells(a.cells)
-        if two and "omega" not in cells:
-            raise GsomError(f"{a.cells}: no omega column; add it with `gsom-env reconstruct --drivers drivers.csv`")
+        cells = read_cells(a.cells, purpose="fd", inputs=2 if two else 1)
         cfg = fdm.NeuralFDConfig(
             inputs=2 if two else 1, epochs=a.epochs, hidden_layers=a.hidden_layers, width=a.width, seed=a.seed
         )
@@ -231,12 +280,8 @@ def _fd(a: argparse.Namespace) -> int:
         print(json.dumps(report))
         return 0
     fd = fdm.load(a.fd, trust_pickle=a.trust_pickle)
-    cells = read_cells(a.cells)
-    omega = None
-    if fd.inputs == 2:
-        if "omega" not in cells:
-            raise GsomError(f"{a.fd} is V(rho, omega) but {a.cells} has no omega column")
-        omega = cells["omega"].to_numpy()
+    cells = read_cells(a.cells, purpose="fd", inputs=fd.inputs)
+    omega = cells["omega"].to_numpy() if fd.inputs == 2 else None
     rho, v, omega = fdm.validate_fd_data(
         cells["density_vpm"].to_numpy(), cells["speed_mps"].to_numpy(), omega, inputs=fd.inputs
     )
@@ -278,6 +323,24 @@ def _macro_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--trust-pickle", action="store_true", help="allow loading a pickled (older) FD file")
 
 
+def _macro_grid_fits(cells, sub_cells: int) -> None:
+    """Refuse, before allocating, a cells table whose grid (distinct t0_s x distinct x0_m, times
+    --sub-cells for the solver) would not fit in memory."""
+    import numpy as np
+
+    from ..limits import require_grid
+
+    n_t = np.unique(cells["t0_s"].to_numpy()).size
+    n_x = np.unique(cells["x0_m"].to_numpy()).size
+    # observed, predicted and table fields (~20 doubles per cell), the solver's per-row means (3 per sub-cell)
+    require_grid(
+        (n_t, n_x),
+        8.0 * (20 + 3 * sub_cells),
+        f"the macro grid of the cells table with --sub-cells {sub_cells}",
+        "use a cells table with larger cells (reconstruct with larger --dx-m / --dt-s) or fewer --sub-cells",
+    )
+
+
 @command("macro", "run GSOM / ARZ / LWR from the first cell row and compare with the later rows", _macro_args)
 def _macro(a: argparse.Namespace) -> int:
     import numpy as np
@@ -291,7 +354,9 @@ def _macro(a: argparse.Namespace) -> int:
 
     out = require_dir_or_new(a.out)
     guard([out, out / "predicted_cells.csv", out / "errors.json", out / "space_time.png"], [a.cells, a.fd])
-    fields = fields_from_cells_table(read_cells(a.cells), a.ring_length_m)
+    cells = read_cells(a.cells, purpose="macro")
+    _macro_grid_fits(cells, a.sub_cells)
+    fields = fields_from_cells_table(cells, a.ring_length_m)
     occ = fields.density_vpm > 0
     if a.model == "arz":
         pres = calibrate_arz_pressure(fields.density_vpm[occ], fields.speed_mps[occ])

@@ -50,12 +50,13 @@ import pandas as pd
 
 from ..errors import FileFormatError, GsomError
 from .ngsim import FT_TO_M
-from .trajectory import DEFAULT_LENGTH_M, ValidationReport, validate_trajectory
+from .trajectory import DEFAULT_LENGTH_M, TrajectoryError, ValidationReport, validate_trajectory
 
 __all__ = ["ColumnMap", "import_pairs", "pairs_to_table", "read_pairs_file", "LAYOUTS"]
 
 LAYOUTS = ("long", "wide")
 SIGNALS = ("time", "x_follower", "v_follower", "x_leader", "v_leader", "spacing", "leader_length", "run")
+SOURCE_ROW = "_source_row"  # the row of the file each sample came from (errors name it)
 
 
 @dataclass(frozen=True)
@@ -107,6 +108,10 @@ def read_pairs_file(path) -> pd.DataFrame:
         if name.endswith((".parquet", ".pq")):
             return pd.read_parquet(p)
         return pd.read_csv(p, sep=None, engine="python", comment="#")
+    except pd.errors.EmptyDataError:
+        raise FileFormatError(
+            f"{p} is empty (no header, no rows); give one row per sample (see docs/data.md, import-pairs)"
+        ) from None
     except Exception as err:  # noqa: BLE001 - any parser failure is a bad file
         raise FileFormatError(f"{p} could not be read as CSV or parquet ({type(err).__name__}: {err})") from None
 
@@ -138,6 +143,7 @@ def _wide_to_long(raw: pd.DataFrame, cols: ColumnMap, sep: str) -> tuple[pd.Data
             part["time"] = pd.to_numeric(raw[time_col], errors="coerce")
         part = part[part[[s for s in m]].notna().any(axis=1)]  # trailing empty cells end a shorter run
         part["run"] = run
+        part[SOURCE_ROW] = raw[SOURCE_ROW].to_numpy()[part.index.to_numpy()]
         frames.append(part)
     long = pd.concat(frames, ignore_index=True)
     return long, ColumnMap(
@@ -168,6 +174,58 @@ def _positions(g: pd.DataFrame, c: dict, spacing: str, l_lead: np.ndarray, t: np
     return xf, xf + gap, vf, vl
 
 
+def _check_rows(raw: pd.DataFrame, c: dict, where: str, drop_bad: bool) -> tuple[pd.DataFrame, dict[str, int]]:
+    """The file's signal columns as numbers, with bad rows refused (naming the file's row and
+    column) or, with ``drop_bad``, dropped and counted per reason (the same reasons as the
+    trajectory table's): a value that is not a number (always an error), a missing / NaN / inf
+    value, time going backwards within a run, a duplicated time within a run."""
+    from ..validate import cell_text, numeric_column
+
+    rows = raw[SOURCE_ROW].to_numpy()
+    used = [s for s in ("time", "x_follower", "v_follower", "x_leader", "v_leader", "spacing", "leader_length") if c[s]]
+    dropped: dict[str, int] = {}
+    bad = np.zeros(len(raw), dtype=bool)
+    for s in used:
+        col = c[s]
+        vals = numeric_column(raw, col, where, rows=rows, error=FileFormatError)
+        raw = raw.assign(**{col: vals})
+        nonfinite = ~np.isfinite(vals) & ~bad
+        if nonfinite.any():
+            i = int(np.flatnonzero(nonfinite)[0])
+            if not drop_bad:
+                raise FileFormatError(
+                    f"{where}, row {rows[i]}: column {col!r} ({s}) is {cell_text(raw[col].iloc[i])} "
+                    f"({int(nonfinite.sum())} such rows); give a finite value or pass --drop-bad (drop_bad=True) to "
+                    "drop such rows"
+                )
+            dropped[f"NaN/inf {col}"] = int(nonfinite.sum())
+            bad |= nonfinite
+    raw = raw[~bad]
+    if c["time"] is not None and len(raw):
+        runs = raw[c["run"]].astype(str) if c["run"] else pd.Series("", index=raw.index)
+        t = raw[c["time"]]
+        prev = t.groupby(runs.to_numpy(), sort=False).cummax().groupby(runs.to_numpy(), sort=False).shift(1)
+        dup = pd.DataFrame({"r": runs.to_numpy(), "t": t.to_numpy()}).duplicated(keep="first").to_numpy()
+        back = (t < prev).to_numpy() & ~dup
+        for mask, reason, fix in (
+            (back, "time going backwards", "goes backwards (an earlier row of this run has a later time)"),
+            (dup, "duplicate time", "repeats an earlier row's time in this run"),
+        ):
+            if mask.any():
+                i = int(np.flatnonzero(mask)[0])
+                if not drop_bad:
+                    raise FileFormatError(
+                        f"{where}, row {raw[SOURCE_ROW].iloc[i]}: column {c['time']!r} (time) = "
+                        f"{cell_text(t.iloc[i])} {fix} ({int(mask.sum())} such rows); sort the file by run and time, "
+                        "remove repeated rows, or pass --drop-bad (drop_bad=True) to drop them"
+                    )
+                dropped[reason] = int(mask.sum())
+        raw = raw[~(back | dup)]
+    if len(raw) == 0:
+        raise FileFormatError(f"{where}: no valid rows left after dropping bad rows")
+    return raw, dropped
+
+
 def pairs_to_table(
     raw: pd.DataFrame,
     *,
@@ -182,8 +240,13 @@ def pairs_to_table(
     leader_type: str | None = None,
     default_run: str = "pair",
     sep: str = "_",
+    drop_bad: bool = False,
+    where: str = "leader-follower file",
 ) -> tuple[pd.DataFrame, list[str]]:
-    """The (unvalidated) trajectory table of leader-follower data, and notes on what was assumed."""
+    """The (unvalidated) trajectory table of leader-follower data, and notes on what was assumed.
+
+    The file's rows are checked first (:func:`_check_rows`: errors name ``where``, the file's row
+    and its column); the table's ``_source_row`` column keeps each sample's file row."""
     from ..validate import number
 
     if layout not in LAYOUTS:
@@ -195,6 +258,11 @@ def pairs_to_table(
             f"spacing {spacing!r}: use 'net' (leader rear bumper to follower front bumper) or 'front' "
             "(front bumper to front bumper)"
         )
+    from ..validate import require_rows
+
+    require_rows(raw, where, "leader-follower file", "give one row per sample (see docs/data.md, import-pairs)")
+    raw = raw.reset_index(drop=True)
+    raw[SOURCE_ROW] = np.arange(len(raw))
     number(leader_length_m, "leader_length_m", lo=0, hi=50)
     number(follower_length_m, "follower_length_m", lo=0, hi=50)
     if dt_s is not None:
@@ -214,16 +282,9 @@ def pairs_to_table(
             "the file has no time column (tried t, time, time_s): give the sampling interval with "
             "--dt-s, or name the column with --time-col"
         )
-    for s in ("time", "x_follower", "v_follower", "x_leader", "v_leader", "spacing", "leader_length"):
-        col = c[s]
-        if col is not None:
-            num = pd.to_numeric(raw[col], errors="coerce")
-            bad = num.isna() & raw[col].notna()
-            if bad.any():
-                row = int(np.flatnonzero(bad.to_numpy())[0])
-                raise FileFormatError(f"row {row}: column {col!r} ({s}) is not a number ({raw[col].iloc[row]!r})")
-            raw = raw.assign(**{col: num})
+    raw, dropped = _check_rows(raw, c, where, drop_bad)
     notes: set[str] = set()
+    notes.update(f"dropped {n} rows of the file ({k})" for k, n in dropped.items() if n)
     scale = FT_TO_M if units == "ft" else 1.0
     if units == "ft":
         notes.add("feet and ft/s converted to m and m/s (x 0.3048)")
@@ -263,6 +324,7 @@ def pairs_to_table(
                     "leader_id": f"{run}/leader",
                     "vehicle_type": follower_type,
                     "run_id": run,
+                    SOURCE_ROW: g[SOURCE_ROW].to_numpy(),
                 }
             )
         )
@@ -277,6 +339,7 @@ def pairs_to_table(
                     "leader_id": None,
                     "vehicle_type": leader_type,
                     "run_id": run,
+                    SOURCE_ROW: g[SOURCE_ROW].to_numpy(),
                 }
             )
         )
@@ -317,10 +380,22 @@ def import_pairs(
         leader_type=leader_type,
         default_run=Path(path).name.split(".")[0],
         sep=sep,
+        drop_bad=drop_bad,
+        where=str(path),
     )
-    table, report = validate_trajectory(
-        table, drop_bad=drop_bad, check_units=check_units, allow_overlap=allow_overlap, allow_jumps=allow_jumps
-    )
+    n_file = int(table[SOURCE_ROW].max()) + 1 if len(table) else 0
+    try:
+        table, report = validate_trajectory(
+            table.drop(columns=SOURCE_ROW),
+            drop_bad=drop_bad,
+            check_units=check_units,
+            allow_overlap=allow_overlap,
+            allow_jumps=allow_jumps,
+            source_rows=table[SOURCE_ROW].to_numpy(),
+        )
+    except TrajectoryError as err:
+        raise TrajectoryError(f"{path}: the trajectory table built from it (rows are the file's): {err}") from None
+    report.notes.insert(0, f"{n_file} rows of the file, each giving a follower and a leader sample")
     report.notes.extend(notes)
     report.notes.append(f"{table['run_id'].nunique()} runs (pairs)")
     return table, report

@@ -56,21 +56,29 @@ class DriverDistribution:
 
     @classmethod
     def from_drivers_table(
-        cls, drivers: pd.DataFrame, *, accel_noise_mps2=(0.05, 0.3), vehicle_type: str | None = "HV"
+        cls,
+        drivers: pd.DataFrame,
+        *,
+        accel_noise_mps2=(0.05, 0.3),
+        vehicle_type: str | None = "HV",
+        where: str = "drivers table",
     ) -> DriverDistribution:
-        """Resample calibrated drivers (``gsom-env attributes`` output, rows with status ok)."""
-        d = drivers
+        """Resample calibrated drivers (``gsom-env attributes`` output, rows with status ok).
+
+        The table is validated (:func:`gsom_env.recon.drivers.validate_drivers`): a usable row with
+        tau_s <= 0, T_s <= 0 or a missing parameter is an error naming the row, never clamped."""
+        from ..errors import GsomError
+        from ..recon.drivers import validate_drivers
+
+        d = validate_drivers(drivers, where)
         if "status" in d:
             d = d[d["status"] == "ok"]
         if vehicle_type is not None and "vehicle_type" in d and d["vehicle_type"].notna().any():
             d = d[d["vehicle_type"] == vehicle_type]
         need = ["tau_s", "beta_per_s", "s0_m", "T_s", "v_free_mps"]
-        missing = [c for c in need if c not in d]
-        if missing:
-            raise ValueError(f"drivers table lacks {missing}; it must be the output of `gsom-env attributes`")
-        d = d.dropna(subset=need)
         if len(d) == 0:
-            raise ValueError("drivers table has no usable calibrated drivers (status ok, finite parameters)")
+            kind = f" {vehicle_type}" if vehicle_type is not None else ""
+            raise GsomError(f"{where} has no usable calibrated{kind} drivers (status ok)")
         return cls(accel_noise_mps2=accel_noise_mps2, table=d[need].reset_index(drop=True))
 
     def sample(self, shape, rng: np.random.Generator) -> DriverSample:
@@ -81,10 +89,10 @@ class DriverDistribution:
             rows = self.table.iloc[rng.integers(0, len(self.table), size=int(np.prod(shape)))]
             get = lambda c: rows[c].to_numpy(float).reshape(shape)  # noqa: E731
             p = OVMParams.of(
-                tau_s=np.maximum(get("tau_s"), 0.1),
+                tau_s=get("tau_s"),
                 beta_per_s=get("beta_per_s"),
                 s0_m=get("s0_m"),
-                time_gap_s=np.maximum(get("T_s"), 0.05),
+                time_gap_s=get("T_s"),
                 v_free_mps=get("v_free_mps"),
                 length_m=np.full(shape, 5.0),
             )

@@ -42,6 +42,8 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from ..errors import TableError
+
 __all__ = [
     "REQUIRED_COLUMNS",
     "OPTIONAL_COLUMNS",
@@ -74,8 +76,9 @@ _SI_HINT = {
 }
 
 
-class TrajectoryError(ValueError):
-    """A malformed trajectory table; the message names the row and/or column and the fix."""
+class TrajectoryError(TableError):
+    """A malformed trajectory table; the message names the row and/or column and the fix (and the
+    file, when read by :func:`read_trajectory`)."""
 
 
 @dataclass
@@ -103,7 +106,8 @@ def _fmt(value) -> str:
 
 
 def _row_desc(df: pd.DataFrame, pos: int) -> str:
-    return f"row {pos} (vehicle_id={_fmt(df['vehicle_id'].iloc[pos])}, time_s={_fmt(df['time_s'].iloc[pos])})"
+    row = int(df["_row"].iloc[pos]) if "_row" in df else pos
+    return f"row {row} (vehicle_id={_fmt(df['vehicle_id'].iloc[pos])}, time_s={_fmt(df['time_s'].iloc[pos])})"
 
 
 def _check_columns(df: pd.DataFrame) -> None:
@@ -144,8 +148,12 @@ def validate_trajectory(
     check_units: bool = True,
     allow_overlap: bool = False,
     allow_jumps: bool = False,
+    source_rows=None,
 ) -> tuple[pd.DataFrame, ValidationReport]:
     """Check a trajectory table and return it cleaned (sorted by vehicle, time) with a report.
+
+    Rows are named by their 0-based position in ``df``, or by ``source_rows[i]`` (e.g. the rows of
+    the file an importer built ``df`` from).
 
     Errors (or, with ``drop_bad``, dropped rows): NaN/inf or non-numeric values in a numeric
     column; time not increasing within a vehicle in file order ("time going backwards");
@@ -161,7 +169,7 @@ def validate_trajectory(
         raise TrajectoryError("the trajectory table has no rows")
     df = df.reset_index(drop=True).copy()
     attrs = dict(df.attrs)
-    df["_row"] = np.arange(len(df))
+    df["_row"] = np.arange(len(df)) if source_rows is None else np.asarray(source_rows, dtype=np.int64)
     if ring_length_m is not None:
         attrs["ring_length_m"] = float(ring_length_m)
     bad = np.zeros(len(df), dtype=bool)
@@ -169,7 +177,10 @@ def validate_trajectory(
     if df["vehicle_id"].isna().any():
         pos = int(np.flatnonzero(df["vehicle_id"].isna().to_numpy())[0])
         if not drop_bad:
-            raise TrajectoryError(f"row {pos}: column 'vehicle_id' is missing")
+            raise TrajectoryError(
+                f"row {int(df['_row'].iloc[pos])}: column 'vehicle_id' is missing; give every row its vehicle, or pass "
+                "drop_bad=True (--drop-bad) to drop such rows"
+            )
         report.dropped["missing vehicle_id"] = int(df["vehicle_id"].isna().sum())
         bad |= df["vehicle_id"].isna().to_numpy()
 
@@ -204,7 +215,32 @@ def validate_trajectory(
                 )
             report.dropped["length_m < 0"] = int(nonpos.sum())
             bad |= nonpos
-        df["length_m"] = df["length_m"].fillna(DEFAULT_LENGTH_M)
+        # a vehicle has one length: missing values take it, a row that differs is an error
+        known = df["length_m"].where(~pd.Series(bad, index=df.index))
+        counts = (
+            pd.DataFrame({"v": df["vehicle_id"], "l": known})
+            .dropna()
+            .groupby(["v", "l"], sort=False)
+            .size()
+            .rename("n")
+            .reset_index()
+            .sort_values("n", ascending=False, kind="stable")
+            .drop_duplicates("v")
+        )
+        own = df["vehicle_id"].map(counts.set_index("v")["l"]).astype(np.float64)
+        varies = (known.notna() & (np.abs(known - own) > 1e-9)).to_numpy() & ~bad
+        if varies.any():
+            pos = int(np.flatnonzero(varies)[0])
+            if not drop_bad:
+                raise TrajectoryError(
+                    f"{_row_desc(df, pos)}: length_m = {_fmt(lengths[pos])} m but this vehicle's other rows say "
+                    f"{_fmt(own.iloc[pos])} m ({int(varies.sum())} such rows); a vehicle has one length: fix the row "
+                    "(length_m = 0 is for point vehicles of net-gap data, on every row of the vehicle), or pass "
+                    "drop_bad=True (--drop-bad) to drop such rows"
+                )
+            report.dropped["length_m differs from the vehicle's"] = int(varies.sum())
+            bad |= varies
+        df["length_m"] = own.fillna(DEFAULT_LENGTH_M).where(known.isna(), df["length_m"])
     else:
         df["length_m"] = DEFAULT_LENGTH_M
         report.notes.append(f"no length_m column: every vehicle {DEFAULT_LENGTH_M} m")
@@ -254,7 +290,7 @@ def validate_trajectory(
     if backwards.any():
         pos = int(np.flatnonzero(backwards)[0])
         if not drop_bad:
-            idx = df.index[pos]
+            idx = int(df["_row"].iloc[pos])
             raise TrajectoryError(
                 f"row {idx} (vehicle_id={_fmt(df['vehicle_id'].iloc[pos])}): time_s={_fmt(t.iloc[pos])} goes backwards "
                 f"(an earlier row of this vehicle has time_s={_fmt(prev_max.iloc[pos])}); sort the file by vehicle_id "
@@ -264,7 +300,7 @@ def validate_trajectory(
     if dup.any():
         pos = int(np.flatnonzero(dup)[0])
         if not drop_bad:
-            idx = df.index[pos]
+            idx = int(df["_row"].iloc[pos])
             raise TrajectoryError(
                 f"row {idx} (vehicle_id={_fmt(df['vehicle_id'].iloc[pos])}, time_s={_fmt(t.iloc[pos])}): duplicate "
                 "sample "
@@ -319,8 +355,13 @@ def read_trajectory(
     path, *, drop_bad: bool = False, ring_length_m: float | None = None, **checks
 ) -> tuple[pd.DataFrame, ValidationReport]:
     """Read a CSV (optionally ``.csv.gz``) or parquet trajectory table and validate it (``checks``:
-    ``check_units``, ``allow_overlap``, ``allow_jumps`` of :func:`validate_trajectory`)."""
-    return validate_trajectory(read_table(path), drop_bad=drop_bad, ring_length_m=ring_length_m, **checks)
+    ``check_units``, ``allow_overlap``, ``allow_jumps`` of :func:`validate_trajectory`). Errors
+    start with the file's name."""
+    table = read_table(path)
+    try:
+        return validate_trajectory(table, drop_bad=drop_bad, ring_length_m=ring_length_m, **checks)
+    except TrajectoryError as err:
+        raise TrajectoryError(f"{path}: {err}") from None
 
 
 def read_table(path) -> pd.DataFrame:

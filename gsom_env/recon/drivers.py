@@ -41,13 +41,23 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
-from ..micro.trajectory import REQUIRED_COLUMNS, validate_trajectory
+from ..errors import GsomError, TableError
+from ..micro.trajectory import validate_trajectory
 from .calibrate import CalibrationConfig, calibrate_pairs
 from .fit_quality import PARAM_COLUMNS, fit_quality
 from .jerk import JERK_FLOOR_REL, jerk_attributes, jerk_window
 from .pairing import extract_pairs
 
-__all__ = ["DRIVER_COLUMNS", "PARAM_COLUMNS", "STAGES", "driver_attributes", "pairs_of", "read_drivers"]
+__all__ = [
+    "DRIVER_COLUMNS",
+    "PARAM_COLUMNS",
+    "PARAM_RULES",
+    "STAGES",
+    "driver_attributes",
+    "pairs_of",
+    "read_drivers",
+    "validate_drivers",
+]
 
 DRIVER_COLUMNS = [
     "vehicle_id",
@@ -64,17 +74,6 @@ DRIVER_COLUMNS = [
     "fit_corr",
 ]
 STAGES = ("pair_status", "calib_status", "jerk_status", "status")
-
-
-def _drop_nan_vehicles(df: pd.DataFrame) -> tuple[pd.DataFrame, set]:
-    numeric = [c for c in REQUIRED_COLUMNS[1:] if c in df]
-    vals = df[numeric].apply(pd.to_numeric, errors="coerce")
-    bad_rows = ~np.isfinite(vals.to_numpy(dtype=np.float64)).all(axis=1)
-    bad = set(df.loc[bad_rows, "vehicle_id"])
-    attrs = dict(df.attrs)
-    out = df[~df["vehicle_id"].isin(bad)]
-    out.attrs = attrs
-    return out, bad
 
 
 def _window_report(df: pd.DataFrame, window_s: float) -> dict:
@@ -112,30 +111,37 @@ def driver_attributes(
     fill_gaps_s: float = 0.0,
     jerk_window_s: float = 1.0,
     jerk_floor_rel: float = JERK_FLOOR_REL,
+    drop_bad: bool = False,
     check_units: bool = True,
     allow_overlap: bool = False,
     allow_jumps: bool = False,
+    validated: bool = False,
     progress: bool = True,
 ) -> pd.DataFrame:
-    """Per-vehicle attributes of a trajectory table (raw or validated); see the module doc."""
-    df, bad_vehicles = _drop_nan_vehicles(df.copy())
-    notes: list[str] = []
-    if len(df):
+    """Per-vehicle attributes of a trajectory table; see the module doc.
+
+    The table is validated as every command validates it
+    (:func:`~gsom_env.micro.trajectory.validate_trajectory`: bad rows are an error naming the row
+    and column, or with ``drop_bad`` dropped and counted in ``attrs["report"]["dropped"]``), unless
+    ``validated`` says it already was (then ``ring_length_m`` and the checks are not used)."""
+    report: dict = {"notes": [], "dropped": {}}
+    if not validated:
         df, rep = validate_trajectory(
             df,
-            drop_bad=True,
+            drop_bad=drop_bad,
             ring_length_m=ring_length_m,
             check_units=check_units,
             allow_overlap=allow_overlap,
             allow_jumps=allow_jumps,
         )
-        notes = list(rep.notes) + [f"dropped {n} rows ({k})" for k, n in rep.dropped.items() if n]
+        report["notes"] = list(rep.notes) + [f"dropped {n} rows ({k})" for k, n in rep.dropped.items() if n]
+        report["dropped"] = {k: int(n) for k, n in rep.dropped.items() if n}
+        report["validation"] = rep.summary()
     vehicles = list(dict.fromkeys(df["vehicle_id"])) if len(df) else []
     types = df.groupby("vehicle_id")["vehicle_type"].first() if "vehicle_type" in df else pd.Series(dtype=object)
     runs = df.groupby("vehicle_id")["run_id"].first() if "run_id" in df else None
     calib = pd.DataFrame(columns=["vehicle_id"])
     pair_status: dict = {}
-    report: dict = {"notes": notes}
     if vehicles:
         pairs = extract_pairs(df, min_duration_s=min_pair_s, resample_dt_s=resample_dt_s, fill_gaps_s=fill_gaps_s)
         pair_status = dict(pairs.status)
@@ -163,18 +169,15 @@ def driver_attributes(
         else pd.DataFrame(columns=["vehicle_id", "jerk_status"])
     )
     report["jerk_window"] = _window_report(df, jerk_window_s) if vehicles else {"requested_s": jerk_window_s}
-    out = pd.DataFrame({"vehicle_id": vehicles + sorted(bad_vehicles, key=str)})
+    out = pd.DataFrame({"vehicle_id": vehicles})
     out["vehicle_type"] = out["vehicle_id"].map(types) if len(types) else None
     if runs is not None:
         out["run_id"] = out["vehicle_id"].map(runs)
     out = out.merge(calib, on="vehicle_id", how="left").merge(jerk, on="vehicle_id", how="left")
-    nan_v = out["vehicle_id"].isin(bad_vehicles)
-    out["pair_status"] = np.where(
-        nan_v, "nan_samples", out["vehicle_id"].map(lambda v: pair_status.get(v, "no_leader"))
-    )
+    out["pair_status"] = out["vehicle_id"].map(lambda v: pair_status.get(v, "no_leader"))
     cs = out["calib_status"] if "calib_status" in out else pd.Series(np.nan, index=out.index)
     out["calib_status"] = np.where(out["pair_status"] == "ok", cs.fillna("failed"), "skipped")
-    out["jerk_status"] = np.where(nan_v, "nan_samples", out["jerk_status"].fillna("too_short"))
+    out["jerk_status"] = out["jerk_status"].fillna("too_short")
     usable = (out["pair_status"] == "ok") & out["calib_status"].isin(["ok", "not_converged"])
     out["status"] = np.where(usable, "ok", np.where(out["pair_status"] != "ok", out["pair_status"], "calib_failed"))
     for c in DRIVER_COLUMNS:
@@ -195,41 +198,98 @@ def pairs_of(
     resample_dt_s: float | None = None,
     ring_length_m: float | None = None,
     fill_gaps_s: float = 0.0,
+    drop_bad: bool = False,
+    validated: bool = False,
     **checks,
 ):
     """The car-following pairs :func:`driver_attributes` calibrated for ``vehicle_ids`` (same
-    options), e.g. to plot their fits."""
-    df, _ = _drop_nan_vehicles(df.copy())
-    df, _ = validate_trajectory(df, drop_bad=True, ring_length_m=ring_length_m, **checks)
+    options), e.g. to plot their fits. Ids match as :func:`~gsom_env.micro.plausibility.id_keys`
+    does (``3``, ``3.0`` and ``"3"`` are one vehicle)."""
+    from ..micro.plausibility import id_keys
+
+    if not validated:
+        df, _ = validate_trajectory(df, drop_bad=drop_bad, ring_length_m=ring_length_m, **checks)
     pairs = extract_pairs(df, min_duration_s=min_pair_s, resample_dt_s=resample_dt_s, fill_gaps_s=fill_gaps_s)
-    want = set(vehicle_ids)
-    return pairs.select([i for i, v in enumerate(pairs.follower_id) if v in want])
+    want = set(id_keys(pd.Series(list(vehicle_ids), dtype=object)))
+    have = id_keys(pd.Series(list(pairs.follower_id), dtype=object))
+    return pairs.select(np.array([i for i, k in enumerate(have) if k in want], dtype=np.int64))
+
+
+# the physical domain of each OVM parameter of a usable row (the calibration box lies inside it)
+PARAM_RULES = {
+    "tau_s": (0.0, True, "tau_s is the relaxation time: > 0 s (the calibration searches [dt, 20] s)"),
+    "beta_per_s": (0.0, False, "beta_per_s is the relative-speed gain: >= 0 1/s"),
+    "s0_m": (0.0, False, "s0_m is the jam gap: >= 0 m"),
+    "T_s": (0.0, True, "T_s is the time gap: > 0 s (the calibration searches [0.05, 5] s)"),
+    "v_free_mps": (0.0, False, "v_free_mps is the free speed: >= 0 m/s"),
+}
+
+
+def validate_drivers(d: pd.DataFrame, where: str = "drivers table") -> pd.DataFrame:
+    """Check a drivers table (module doc) and return it with numeric parameter columns.
+
+    Errors name the row and column: no rows; no ``vehicle_id`` or parameter column; a missing or
+    duplicated ``vehicle_id``; a parameter that is not a number; on every *usable* row (``status``
+    ``ok``, or every row of a table without ``status``) a parameter that is missing or outside
+    its physical domain (``PARAM_RULES``: tau_s > 0, T_s > 0, the others >= 0, v_free_mps <=
+    90 m/s); a non-finite ``omega_L`` that is not missing. Rows that are not usable may have
+    missing parameters (their ``status`` says why); consumers use only the usable rows.
+    """
+    from ..validate import MAX_SPEED_MPS, check_column, numeric_column, require_columns, require_rows
+
+    fix = "it must be the drivers.csv written by `gsom-env attributes`"
+    require_rows(d, where, "drivers table", fix)
+    require_columns(d, ("vehicle_id",) + PARAM_COLUMNS, where, "drivers table", fix)
+    d = d.copy()
+    ids = d["vehicle_id"]
+    check_column(ids.to_numpy(), ids.notna().to_numpy(), "vehicle_id", where, "is missing", "give every row its id")
+    keys = ids.astype(str)
+    dup = keys.duplicated(keep=False).to_numpy()
+    if dup.any():
+        rows = np.flatnonzero(keys.to_numpy() == keys.iloc[int(np.flatnonzero(dup)[0])])
+        raise TableError(
+            f"{where}, rows {int(rows[0])} and {int(rows[1])}: vehicle_id {ids.iloc[rows[0]]!r} appears twice; a "
+            "drivers table has one row per vehicle (were two tables concatenated? prefix the ids with the run)"
+        )
+    usable = (d["status"] == "ok").to_numpy() if "status" in d else np.ones(len(d), dtype=bool)
+    for c in PARAM_COLUMNS + tuple(c for c in ("omega_L", "length_m") if c in d):
+        d[c] = numeric_column(d, c, where)
+    for c, (lo, strict, meaning) in PARAM_RULES.items():
+        v = d[c].to_numpy()
+        ok = ~usable | (np.isfinite(v) & ((v > lo) if strict else (v >= lo)))
+        if c == "v_free_mps":
+            ok &= ~usable | ~(v > MAX_SPEED_MPS)
+        status = "status ok" if "status" in d else "a table without a status column: every row is used"
+        check_column(
+            v,
+            ok,
+            c,
+            where,
+            f"is not usable ({status})",
+            f"{meaning}; fix the value, or set the row's status to something other than ok to leave it out",
+        )
+    if "omega_L" in d:
+        w = d["omega_L"].to_numpy()
+        check_column(w, ~np.isinf(w), "omega_L", where, "is infinite", "omega_L is finite, or missing (unknown)")
+    if "length_m" in d:
+        ln = d["length_m"].to_numpy()
+        check_column(ln, ~(ln < 0) & ~np.isinf(ln), "length_m", where, "is not >= 0", "vehicle lengths are >= 0 m")
+    return d
 
 
 def read_drivers(path) -> pd.DataFrame:
-    """Read a drivers table (the output of ``gsom-env attributes``) with clear errors.
-
-    Checks: a readable CSV with ``vehicle_id`` and the five OVM parameter columns, numeric. Rows
-    whose parameters are missing are kept (their ``status`` says why); consumers filter."""
-    from ..errors import GsomError
+    """Read a drivers table (the output of ``gsom-env attributes``) and validate it
+    (:func:`validate_drivers`: errors name the file, the row and the column)."""
     from ..fileio import require_file
 
     p = require_file(path, "drivers table")
     try:
         d = pd.read_csv(p)
+    except pd.errors.EmptyDataError:
+        d = pd.DataFrame()
     except Exception as err:  # noqa: BLE001 - any parser failure is a bad file
         raise GsomError(
             f"drivers table {p} could not be read as CSV ({type(err).__name__}: {err}); give the "
             "drivers.csv written by `gsom-env attributes`"
         ) from None
-    missing = [c for c in ("vehicle_id",) + PARAM_COLUMNS if c not in d]
-    if missing:
-        raise GsomError(f"drivers table {p} lacks column(s) {missing}; it must be the output of `gsom-env attributes`")
-    for c in PARAM_COLUMNS:
-        num = pd.to_numeric(d[c], errors="coerce")
-        bad = num.isna() & d[c].notna()
-        if bad.any():
-            row = int(bad.to_numpy().nonzero()[0][0])
-            raise GsomError(f"drivers table {p}, row {row}: column {c!r} is not a number ({d[c].iloc[row]!r})")
-        d[c] = num
-    return d
+    return validate_drivers(d, f"drivers table {p}")

@@ -95,6 +95,8 @@ def summary_lines(s: dict) -> list[str]:
         if stage in s:
             lines.append(f"  {stage:<13}" + ", ".join(f"{k} {v}" for k, v in s[stage].items()))
     rep = s.get("report", {})
+    if rep.get("validation"):
+        lines.append(f"  validation   {rep['validation']}")
     if "leaders" in rep:
         ld = rep["leaders"]
         lines.append(f"  leaders      {ld['source']} ({ld['pairs']} pairs, {ld['inferred_pairs']} inferred)")

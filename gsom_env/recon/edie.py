@@ -40,9 +40,17 @@ __all__ = [
     "reconstruct",
     "unwrap_ring_positions",
     "CELL_COLUMNS",
+    "memory_estimate",
 ]
 
 CELL_COLUMNS = ("t0_s", "t1_s", "x0_m", "x1_m", "density_vpm", "flow_vps", "speed_mps", "n_vehicles")
+# memory per grid cell (four accumulators + temporaries; measured 38 B), per written (occupied)
+# cell (a cells-table row and its frame; measured ~100 B) and per per-vehicle cell run (five
+# arrays and their merge); +56 B per grid cell for the cell attribute omega (six bincounts)
+GRID_BYTES_PER_CELL = 48.0
+ROW_BYTES = 160.0
+RUN_BYTES = 96.0
+OMEGA_BYTES_PER_CELL = 56.0
 
 
 @dataclass(frozen=True)
@@ -83,7 +91,7 @@ class EdieGrid:
         ring_length_m: float | None = None,
     ) -> EdieGrid:
         """Cells of dx x dt from (t0, x0); the last row/column is shorter if the span is not a multiple."""
-        from ..limits import require_memory
+        from ..limits import require_grid
         from ..validate import number
 
         dx_m = number(dx_m, "cell length dx_m", lo=0, lo_open=True)
@@ -94,12 +102,13 @@ class EdieGrid:
             raise ValueError("x1_m is required on an open road")
         t0_s, t1_s = number(t0_s, "t0_s"), number(t1_s, "t1_s")
         x0_m, x1_m = number(x0_m, "x0_m"), number(x1_m, "x1_m")
-        n_t = max((t1_s - t0_s) / dt_s, 1.0) + 1
-        n_x = max((x1_m - x0_m) / dx_m, 1.0) + 1
-        # four (n_t, n_x) accumulators, the cells table and its per-cell outputs: ~12 doubles per cell
-        require_memory(
-            n_t * n_x * 12 * 8,
-            f"an Edie grid of {n_t:.3g} x {n_x:.3g} cells (dx {dx_m} m, dt {dt_s} s)",
+        from ..limits import grid_cells
+
+        n_t, n_x = grid_cells(t1_s - t0_s, dt_s), grid_cells(x1_m - x0_m, dx_m)
+        require_grid(
+            (n_t, n_x),
+            GRID_BYTES_PER_CELL,
+            f"an Edie grid of dx {dx_m:g} m x dt {dt_s:g} s",
             "use larger cells (--dx-m, --dt-s)",
         )
         return cls(_edges(t0_s, t1_s, dt_s), _edges(x0_m, x1_m, dx_m), ring_length_m)
@@ -171,26 +180,32 @@ class EdieCells:
             )
 
     def to_frame(self, *, occupied_only: bool = True, extra: dict | None = None) -> pd.DataFrame:
-        """The cells table of DESIGN 4 (SI units), one row per cell, time-major."""
+        """The cells table of DESIGN 4 (SI units), one row per cell, time-major. With
+        ``occupied_only`` (default) only the cells a vehicle visited are materialised, so the
+        memory is per occupied cell, not per grid cell."""
         n_t, n_x = self.grid.shape
         te, xe = self.grid.t_edges_s, self.grid.x_edges_m
-        jj, ii = np.meshgrid(np.arange(n_t), np.arange(n_x), indexing="ij")
+        tot_t = self.total_time_s.ravel()
+        idx = np.flatnonzero(tot_t > 0) if occupied_only else np.arange(n_t * n_x)
+        jj, ii = idx // n_x, idx % n_x
+        area = (te[jj + 1] - te[jj]) * (xe[ii + 1] - xe[ii])
+        tt, xx = tot_t[idx], self.total_distance_m.ravel()[idx]
+        with np.errstate(invalid="ignore", divide="ignore"):
+            speed = np.where(tt > 0, xx / np.where(tt > 0, tt, 1.0), np.nan)
         df = pd.DataFrame(
             {
-                "t0_s": te[jj].ravel(),
-                "t1_s": te[jj + 1].ravel(),
-                "x0_m": xe[ii].ravel(),
-                "x1_m": xe[ii + 1].ravel(),
-                "density_vpm": self.density_vpm.ravel(),
-                "flow_vps": self.flow_vps.ravel(),
-                "speed_mps": self.speed_mps.ravel(),
-                "n_vehicles": self.n_vehicles.ravel(),
+                "t0_s": te[jj],
+                "t1_s": te[jj + 1],
+                "x0_m": xe[ii],
+                "x1_m": xe[ii + 1],
+                "density_vpm": tt / area,
+                "flow_vps": xx / area,
+                "speed_mps": speed,
+                "n_vehicles": self.n_vehicles.ravel()[idx],
             }
         )
         for name, values in (extra or {}).items():
-            df[name] = np.asarray(values).ravel()
-        if occupied_only:
-            df = df[self.total_time_s.ravel() > 0].reset_index(drop=True)
+            df[name] = np.asarray(values).ravel()[idx]
         if self.grid.ring_length_m is not None:
             df.attrs["ring_length_m"] = self.grid.ring_length_m
         return df
@@ -400,6 +415,27 @@ def unwrap_ring_positions(vehicle: np.ndarray, position_m: np.ndarray, ring_leng
     return pos + ring_length_m * (csum - csum[start_val])
 
 
+def cell_crossings(codes: np.ndarray, time_s: np.ndarray, position_m: np.ndarray, dx_m: float, dt_s: float) -> float:
+    """Upper bound on the pieces the kernel cuts the trajectories into: per sample-to-sample
+    segment of one vehicle, 1 + |dx| / dx_m + dt / dt_s (the cell boundaries it can cross). It
+    bounds the kernel's work, the occupied cells and the per-vehicle cell runs."""
+    same = codes[1:] == codes[:-1]
+    dxs = np.abs(np.diff(position_m))[same]
+    dts = np.abs(np.diff(time_s))[same]
+    return float(np.sum(1.0 + dxs / dx_m + dts / dt_s)) + float(codes.size)
+
+
+def memory_estimate(n_t: float, n_x: float, crossings: float, *, per_vehicle: bool, omega: bool = False) -> float:
+    """Bytes a reconstruction needs (peak): the grid, the occupied cells written (at most
+    min(cells, crossings)) and, with ``per_vehicle``, the cell runs (at most ``crossings``)."""
+    cells = float(n_t) * float(n_x)
+    need = cells * (GRID_BYTES_PER_CELL + (OMEGA_BYTES_PER_CELL if omega else 0.0))
+    need += min(cells, crossings) * ROW_BYTES
+    if per_vehicle:
+        need += crossings * RUN_BYTES
+    return need
+
+
 def reconstruct(
     df: pd.DataFrame,
     *,
@@ -442,6 +478,25 @@ def reconstruct(
         gap = 2.5 * float(np.median(dts)) if dts.size else None
     else:
         gap = None if max_gap_s is None else float(max_gap_s)
+    from ..limits import grid_cells, require_memory
+    from ..validate import number
+
+    dx_m = number(dx_m, "cell length dx_m", lo=0, lo_open=True)
+    dt_s = number(dt_s, "cell duration dt_s", lo=0, lo_open=True)
+    lo_t = float(t.min()) if t0_s is None else float(t0_s)
+    hi_t = float(t.max()) if t1_s is None else float(t1_s)
+    lo_x = float(np.min(x)) if x0_m is None else float(x0_m)
+    hi_x = float(np.max(x)) if x1_m is None else float(x1_m)
+    span_x = float(L) if L is not None else hi_x - lo_x
+    n_t, n_x = grid_cells(hi_t - lo_t, dt_s), grid_cells(span_x, dx_m)
+    crossings = cell_crossings(codes, t, x, dx_m, dt_s)
+    need = memory_estimate(n_t, n_x, crossings, per_vehicle=per_vehicle, omega=per_vehicle)
+    require_memory(
+        need,
+        f"reconstructing on cells of dx {dx_m:g} m x dt {dt_s:g} s ({n_t:.4g} x {n_x:.4g} grid, up to "
+        f"{min(n_t * n_x, crossings):.3g} occupied cells{', per-vehicle cell runs' if per_vehicle else ''})",
+        "use larger cells (--dx-m, --dt-s)",
+    )
     grid = EdieGrid.regular(
         dx_m=dx_m,
         dt_s=dt_s,

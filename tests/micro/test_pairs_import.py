@@ -140,7 +140,7 @@ def test_net_gap_with_zero_length_points(tmp_path):
         (
             lambda d: d.assign(spacing=["a"] + list(d.spacing[1:])),
             {},
-            r"row 0: column 'spacing' \(spacing\) is not a num",
+            r"row 0: column 'spacing' is not a number \('a'",
         ),
         (lambda d: d, {"dt_s": 0.5}, r"--dt-s 0.5 disagrees with the time column 't'"),
         (lambda d: d, {"units": "km"}, "units 'km'"),

@@ -8,6 +8,7 @@ import pytest
 
 from gsom_env.errors import GsomError
 from gsom_env.micro.synthetic import leader_profile, synthetic_pairs_table
+from gsom_env.micro.trajectory import TrajectoryError
 from gsom_env.recon.calibrate import CalibrationConfig, calibrate_pairs, objectives, param_bounds
 from gsom_env.recon.drivers import DRIVER_COLUMNS, driver_attributes
 from gsom_env.recon.pairing import extract_pairs
@@ -170,12 +171,17 @@ def test_per_vehicle_statuses_never_crash_the_run():
     brief = l0.assign(vehicle_id="brief", position_m=l0.position_m - 30.0, leader_id="l0", vehicle_type="HV")
     df = pd.concat([df, short, cruise, brief], ignore_index=True)
     df.loc[df.index[df.vehicle_id == "f1"][10], "position_m"] = np.nan
-    out = driver_attributes(df, calibration=CalibrationConfig(**FAST), progress=False)
+    # a bad row is refused as every command refuses it (row and column named) ...
+    with pytest.raises(TrajectoryError, match=r"row \d+ \(vehicle_id='f1', time_s=1\.0\): column 'position_m' is nan"):
+        driver_attributes(df, calibration=CalibrationConfig(**FAST), progress=False)
+    # ... or dropped and counted with drop_bad: f1 calibrates on the longer part of its record
+    out = driver_attributes(df, calibration=CalibrationConfig(**FAST), drop_bad=True, progress=False)
+    assert out.attrs["report"]["dropped"] == {"NaN/inf position_m": 1}
     assert list(out.columns[: len(DRIVER_COLUMNS)]) == DRIVER_COLUMNS
     assert out.columns[len(DRIVER_COLUMNS)] == "objective"
     st = out.set_index("vehicle_id")
     assert st.loc["f0", "status"] == "ok" and st.loc["f0", "pair_status"] == "ok"
-    assert st.loc["f1", "status"] == "nan_samples" and st.loc["f1", "calib_status"] == "skipped"
+    assert st.loc["f1", "status"] == "ok" and st.loc["f1", "n_samples"] == 2990
     assert st.loc["short", "status"] == "too_short" and st.loc["short", "pair_status"] == "too_short"
     assert st.loc["cruise", "status"] == "no_leader" and st.loc["cruise", "jerk_status"] == "constant_speed"
     # the jerk stage does not decide status: calibrated, too short for omega^L, still ok
