@@ -238,6 +238,26 @@ def save_policy_folder(
     return folder
 
 
+def _folder_tensors(path: Path, fmt: str, what: str):
+    """``load_tensors`` of a file of a policy folder or checkpoint, with messages that say what
+    such a file is: it is always safetensors (gsom_env never writes a pickle into a folder), so one
+    that is not is damaged or replaced, and ``--trust-pickle`` cannot and does not load it."""
+    try:
+        return load_tensors(path, formats=(fmt,), what=what)
+    except UnsafeFileError:
+        raise FileFormatError(
+            f"{what} {path} is not a safetensors file: it is corrupt, truncated or was replaced (its first bytes "
+            "look like a pickled file, which a policy folder never holds). It was not loaded, and --trust-pickle "
+            "does not apply to it; restore the folder from its training run (or train again), or convert an SB3 "
+            "model.zip once with `gsom-env convert --trust-pickle`"
+        ) from None
+    except FileFormatError as err:
+        raise FileFormatError(
+            f"{err}; a policy folder holds the safetensors written by `gsom-env train` or `gsom-env convert`: "
+            "restore it from its training run (or train again)"
+        ) from None
+
+
 def is_policy_folder(path) -> bool:
     p = Path(path)
     return p.is_dir() and (p / "policy.safetensors").exists()
@@ -299,7 +319,7 @@ def load_policy_folder(folder, *, slots: int | None = None, multi_agent: bool | 
             "`gsom-env convert --trust-pickle` if it holds an SB3 model.zip"
         )
     policy = build_policy(block, where)
-    arrays, _ = load_tensors(folder / "policy.safetensors", formats=(POLICY_FORMAT,), what="policy weights")
+    arrays, _ = _folder_tensors(folder / "policy.safetensors", POLICY_FORMAT, "policy weights")
     try:
         policy.load_state_dict({k: torch.as_tensor(v) for k, v in arrays.items()})
     except (RuntimeError, TypeError, ValueError) as err:
@@ -346,7 +366,7 @@ def load_optimizer(path, optimizer) -> dict:
     """Load :func:`save_optimizer` output into ``optimizer``; returns the extra metadata."""
     import torch
 
-    arrays, meta = load_tensors(path, formats=("gsom_env.optimizer/1",), what="optimizer state")
+    arrays, meta = _folder_tensors(Path(path), "gsom_env.optimizer/1", "optimizer state")
     state: dict = {}
     for k, v in arrays.items():
         _, pid, name = k.split(".", 2)

@@ -8,15 +8,29 @@ either the old file or the new one, never a truncated file that still parses.
         df.to_csv(tmp)                      # any library that writes to a path
     write_json_atomic("out.json", obj)
 
+Temporary files are hidden and named ``.{stem}.gsomtmp-{host}-{pid}-{random}{suffix}`` (host: 8
+hex digits of a hash of the host name; pid: the writing process), e.g.
+``.cells.gsomtmp-1a2b3c4d-4242-k3j4h5g6.csv``. One that fails is removed at once; one whose writer
+was killed (no chance to clean up) is swept by the next atomic write into the same folder
+(:func:`sweep_temporaries`): a file matching exactly that pattern is removed when its writer is
+no longer running on this host, or when it is older than ``STALE_TEMP_S`` (a day; writers on other
+hosts of a shared folder). Temporary files of gsom_env before this naming
+(``.{stem}.{8 characters}.tmp{suffix}``) are removed when older than a day. Nothing else is ever
+deleted.
+
 :func:`guard_outputs` refuses, before anything is written, an output that resolves to one of
 the inputs (the same file through another spelling, a symlink or a hard link).
 """
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
-import tempfile
+import re
+import secrets
+import socket
+import time
 from collections.abc import Iterable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
@@ -33,7 +47,66 @@ __all__ = [
     "require_file",
     "require_dir_or_new",
     "same_file",
+    "sweep_temporaries",
+    "TEMP_PATTERN",
+    "STALE_TEMP_S",
 ]
+
+STALE_TEMP_S = 86400.0
+TEMP_MARK = "gsomtmp"
+TEMP_PATTERN = re.compile(r"^\..+\.gsomtmp-(?P<host>[0-9a-f]{8})-(?P<pid>\d+)-[a-z0-9]{8}(\.[A-Za-z0-9_-]+){0,2}$")
+_LEGACY_PATTERN = re.compile(r"^\..+\.[a-z0-9_]{8}\.tmp(\.[A-Za-z0-9_-]+){0,2}$")
+
+
+def _host() -> str:
+    return hashlib.blake2b(socket.gethostname().encode(), digest_size=4).hexdigest()
+
+
+def _running(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except (PermissionError, OverflowError, OSError):
+        return True  # exists (another user's) or cannot tell: keep it
+    return True
+
+
+def sweep_temporaries(folder) -> list[Path]:
+    """Remove the atomic writers' leftovers in ``folder`` (module doc: the exact pattern, a dead
+    writer on this host or older than ``STALE_TEMP_S``); returns what was removed."""
+    removed: list[Path] = []
+    host = _host()
+    now = time.time()
+    try:
+        entries = list(os.scandir(folder))
+    except OSError:
+        return removed
+    for e in entries:
+        if not e.name.startswith(".") or not e.is_file(follow_symlinks=False):
+            continue
+        m = TEMP_PATTERN.match(e.name)
+        legacy = m is None and _LEGACY_PATTERN.match(e.name) is not None
+        if m is None and not legacy:
+            continue
+        try:
+            age = now - e.stat(follow_symlinks=False).st_mtime
+        except OSError:
+            continue
+        stale = age > STALE_TEMP_S
+        dead = (
+            m is not None
+            and m.group("host") == host
+            and int(m.group("pid")) != os.getpid()
+            and not _running(int(m.group("pid")))
+        )
+        if stale or dead:
+            try:
+                os.unlink(e.path)
+                removed.append(Path(e.path))
+            except OSError:
+                pass
+    return removed
 
 
 def _umask() -> int:
@@ -56,9 +129,18 @@ def atomic_path(path, *, mkdir: bool = True) -> Iterator[Path]:
         raise OutputError(f"output {path} is a directory; give a file name")
     if mkdir:
         path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=f".tmp{_suffix(path)}", dir=path.parent)
+    sweep_temporaries(path.parent)
+    stem = path.name[: -len(_suffix(path))] if _suffix(path) else path.name
+    alphabet = "abcdefghijklmnopqrstuvwxyz0123456789"
+    while True:
+        token = "".join(secrets.choice(alphabet) for _ in range(8))
+        tmp_path = path.parent / f".{stem}.{TEMP_MARK}-{_host()}-{os.getpid()}-{token}{_suffix(path)}"
+        try:
+            fd = os.open(tmp_path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+            break
+        except FileExistsError:
+            continue
     os.close(fd)
-    tmp_path = Path(tmp)
     try:
         yield tmp_path
         if not tmp_path.exists():

@@ -21,7 +21,11 @@ def _args(p: argparse.ArgumentParser) -> None:
     sub = p.add_subparsers(dest="data_command", required=True, metavar="ACTION", parser_class=type(p))
     ls = sub.add_parser("list", help="the registered datasets: source, size, and whether they are here")
     ls.prog = "gsom-env data list"
-    ls.add_argument("--verify", action="store_true", help="also check the SHA-256 of the files present")
+    ls.add_argument(
+        "--verify",
+        action="store_true",
+        help="also check the SHA-256 of the files (sizes are always checked: a damaged copy is not present)",
+    )
     ls.add_argument("--json", action="store_true", help="print JSON instead of a table")
     fe = sub.add_parser("fetch", help="download a dataset (checked against its SHA-256) into the data folder")
     fe.prog = "gsom-env data fetch"
@@ -63,6 +67,8 @@ def _data(a: argparse.Namespace) -> int:
                 "files": len(ds.files),
                 "size_mb": round(ds.size / 1e6, 1),
                 "present": st["present"],
+                "missing": st["missing"],
+                "corrupt": st["corrupt"],
                 **({"verified": st["verified"]} if a.verify else {}),
                 "terms": ds.terms,
             }
@@ -73,8 +79,14 @@ def _data(a: argparse.Namespace) -> int:
     print(f"data folder: {data_dir()} (set {ENV_VAR} to change it)")
     w = max(len(r["name"]) for r in rows)
     for r in rows:
-        here = f"{r['present']}/{r['files']} files here" + (f", {r['verified']} verified" if a.verify else "")
+        here = f"{r['present']}/{r['files']} files here" + (" (SHA-256 verified)" if a.verify else "")
         print(f"{r['name']:<{w}}  {r['size_mb']:>6.1f} MB  {here:<22}  {r['title']}")
         print(f"{'':<{w}}  source: {r['source']}")
+        if r["corrupt"]:
+            c = r["corrupt"]
+            print(
+                f"{'':<{w}}  CORRUPT: {len(c)} file(s), e.g. {c[0]['file']} ({c[0]['reason']}); fetch again with "
+                f"`gsom-env data fetch {r['name']}`"
+            )
     print("fetch one with: gsom-env data fetch NAME [--dest DIR]")
     return 0

@@ -197,17 +197,58 @@ def _local(folder: Path, f: RemoteFile) -> Path | None:
     return None
 
 
+def _stored_size(path: Path) -> int:
+    """Size of the content of ``path``: of the file, or for a ``.gz`` copy the uncompressed size
+    the gzip trailer records (modulo 2^32, read without decompressing)."""
+    if path.suffix != ".gz":
+        return path.stat().st_size
+    with open(path, "rb") as fh:
+        fh.seek(-4, os.SEEK_END)
+        return int.from_bytes(fh.read(4), "little")
+
+
+def _size_ok(path: Path, f: RemoteFile) -> bool:
+    try:
+        size = _stored_size(path)
+    except OSError:
+        return False
+    return size == (f.size % 2**32 if path.suffix == ".gz" else f.size)
+
+
 def dataset_status(
     name: str, base: Path | str | None = None, *, verify: bool = False, registry: dict | None = None
 ) -> dict:
-    """Which files of ``name`` are present under ``base`` (as fetched, or gzip-compressed) and,
-    with ``verify``, have the registered SHA-256."""
+    """Which files of ``name`` are here under ``base`` (as fetched, or gzip-compressed).
+
+    ``present``: files with the registered size (a truncated or otherwise damaged copy is not
+    present: it is listed in ``corrupt`` with the reason); with ``verify`` also the registered
+    SHA-256 (``verified``; a wrong hash is ``corrupt`` too). ``missing``: files not here at all."""
     ds = _get(name, registry)
     folder = (Path(base) if base is not None else data_dir()) / name
-    present = [(f, p) for f in ds.files if (p := _local(folder, f)) is not None]
-    out = {"name": name, "folder": str(folder), "files": len(ds.files), "present": len(present)}
+    found = [(f, p) for f in ds.files if (p := _local(folder, f)) is not None]
+    sized = [(f, p) for f, p in found if _size_ok(p, f)]
+    corrupt = [
+        {"file": f.path, "reason": f"size {_stored_size(p)} B, registered {f.size} B"}
+        for f, p in found
+        if not _size_ok(p, f)
+    ]
+    out = {
+        "name": name,
+        "folder": str(folder),
+        "files": len(ds.files),
+        "present": len(sized),
+        "missing": len(ds.files) - len(found),
+    }
     if verify:
-        out["verified"] = sum(sha256_of(p) == f.sha256 for f, p in present)
+        good = 0
+        for f, p in sized:
+            if sha256_of(p) == f.sha256:
+                good += 1
+            else:
+                corrupt.append({"file": f.path, "reason": "SHA-256 differs from the registered one"})
+        out["verified"] = good
+        out["present"] = good
+    out["corrupt"] = corrupt
     return out
 
 
@@ -251,7 +292,25 @@ def fetch(
                 f"{name}/{f.path}: {err}; the download is not the registered file. Retry, or report "
                 f"it if {f.url} changed"
             ) from None
+        except Exception as err:  # noqa: BLE001 - any network failure: say what to do instead
+            raise GsomError(_download_failed(ds, folder, f, err)) from None
     return folder
+
+
+def _download_failed(ds: Dataset, folder: Path, f: RemoteFile, err: BaseException) -> str:
+    text = " ".join(str(err).split())
+    offline = any(
+        k in text.lower()
+        for k in ("resolve", "name or service", "temporary failure", "connection", "network", "timed out", "offline")
+    )
+    why = "offline? (the name of the server could not be resolved or reached)" if offline else "the download failed"
+    return (
+        f"{ds.name}/{f.path}: could not download {f.url}: {why} ({type(err).__name__}: {text[:160]}). Files already "
+        f"here are kept. To place the files by hand: download them from {ds.source} (commit {ds.commit[:7]}) on a "
+        f"machine that is online and copy them into {folder}/ keeping the upstream layout (this one is "
+        f"{folder / f.path}; gzip-compressed copies NAME.gz are accepted), then check them with "
+        "`gsom-env data list --verify`"
+    )
 
 
 def _table(name: str, folder: Path) -> str:

@@ -103,6 +103,10 @@ def read_pairs_file(path) -> pd.DataFrame:
     from ..fileio import require_file
 
     p = require_file(path, "leader-follower file")
+    if p.stat().st_size == 0:
+        raise FileFormatError(
+            f"{p} is empty (no header, no rows); give one row per sample (see docs/data.md, import-pairs)"
+        )
     name = p.name.lower()
     try:
         if name.endswith((".parquet", ".pq")):
