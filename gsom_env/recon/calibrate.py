@@ -63,7 +63,18 @@ from ..validate import integer, number
 from .evolution import GA, STRATEGIES
 from .ovm_cost import population_costs
 from .pairing import PairSet
-from .search import LINEAR, LOG, PWL, SQUARE, island_search, vehicle_seeds
+from .search import (
+    LINEAR,
+    LOG,
+    PWL,
+    SQUARE,
+    PairArrays,
+    SearchOutputs,
+    SearchSpec,
+    VehicleBoxes,
+    island_search,
+    vehicle_seeds,
+)
 
 __all__ = [
     "BOUNDS",
@@ -171,6 +182,30 @@ class CalibrationConfig:
             number(v, f"calibration {name}", lo=a, hi=b)
         return self
 
+    def search_spec(self) -> SearchSpec:
+        """The compiled search's settings (:class:`~gsom_env.recon.search.SearchSpec`)."""
+        f_lo, f_hi = (float(v) for v in self.de_mutation)
+        return SearchSpec(
+            self.gene_kinds(),
+            self.island_strategies(),
+            int(self.oversample),
+            int(self.population),
+            int(self.generations),
+            f_lo,
+            f_hi,
+            float(self.de_crossover),
+            int(self.tournament),
+            float(self.crossover_prob),
+            float(self.eta_crossover),
+            float(self.eta_mutation),
+            float(self.mutation_prob),
+            float(self.tol),
+            float(self.stall_rtol),
+            int(self.stall_generations),
+            float(self.agree_rtol),
+            min(int(self.min_agree), int(self.islands)),
+        )
+
     def gene_kinds(self) -> np.ndarray:
         return np.array([GENE_KINDS[k] for k in self.gene_maps], dtype=np.int64)
 
@@ -219,23 +254,9 @@ def gene_knots(pairs: PairSet, lo, span) -> np.ndarray:
     return np.ascontiguousarray(k)
 
 
-# the pair arrays of the objective kernels: x0, v0, xl, vl, ll, s_meas, v_meas, n, dt, alpha
-_CostArrays = tuple[
-    np.ndarray,
-    np.ndarray,
-    np.ndarray,
-    np.ndarray,
-    np.ndarray,
-    np.ndarray,
-    np.ndarray,
-    np.ndarray,
-    np.ndarray,
-    np.ndarray,
-]
-
-
-def _cost_arrays(pairs: PairSet) -> _CostArrays:
-    return (
+def _cost_arrays(pairs: PairSet) -> PairArrays:
+    """The pair arrays of the objective kernels (a tuple: ``pair_cost(m, params, out, *arrays)``)."""
+    return PairArrays(
         np.ascontiguousarray(pairs.follower_x_m[:, 0]),
         np.ascontiguousarray(pairs.follower_v_mps[:, 0]),
         np.ascontiguousarray(pairs.leader_x_m),
@@ -342,13 +363,11 @@ def calibrate_pairs(
     cfg = (cfg or CalibrationConfig()).validate()
     if len(pairs) == 0:
         raise GsomError("no car-following pairs to calibrate")
-    M, P, G = len(pairs), int(cfg.population), int(cfg.generations)
+    M, G = len(pairs), int(cfg.generations)
     bounds = np.stack([param_bounds(dt) for dt in pairs.dt_s])  # (M, 5, 2)
     lo = np.ascontiguousarray(bounds[:, :, 0])
     span = np.ascontiguousarray(bounds[:, :, 1] - bounds[:, :, 0])
     seeds = vehicle_seeds(list(pairs.follower_id), cfg.seed)
-    strategies = cfg.island_strategies()
-    min_agree = min(int(cfg.min_agree), int(cfg.islands))
     best_params = np.empty((M, 5))
     best_obj = np.empty(M)
     history = np.empty((G + 1, M))
@@ -356,7 +375,7 @@ def calibrate_pairs(
     arrays = _cost_arrays(pairs)
     atols = ATOL_REL * j_scale(pairs)
     knots = gene_knots(pairs, lo, span)
-    f_lo, f_hi = (float(v) for v in cfg.de_mutation)
+    spec = cfg.search_spec()
     from tqdm.auto import tqdm
 
     bar = tqdm(
@@ -369,40 +388,12 @@ def calibrate_pairs(
     for a in range(0, M, _CHUNK):
         b = min(M, a + _CHUNK)
         sl = slice(a, b)
-        sub = [np.ascontiguousarray(x[sl]) for x in arrays]
-        h = np.empty((G + 1, b - a))
-        outs = [np.zeros(b - a, dtype=np.int64) for _ in range(4)]
-        bp = np.empty((b - a, 5))
-        bo = np.empty(b - a)
-        pair_and_out = [*sub, bp, bo, h, *outs]  # the chunk's pair arrays, then the kernel's outputs
-        island_search(
-            lo[sl],
-            span[sl],
-            cfg.gene_kinds(),
-            knots[sl],
-            seeds[sl],
-            strategies,
-            int(cfg.oversample),
-            P,
-            G,
-            f_lo,
-            f_hi,
-            float(cfg.de_crossover),
-            int(cfg.tournament),
-            float(cfg.crossover_prob),
-            float(cfg.eta_crossover),
-            float(cfg.eta_mutation),
-            float(cfg.mutation_prob),
-            float(cfg.tol),
-            atols[sl],
-            float(cfg.stall_rtol),
-            int(cfg.stall_generations),
-            float(cfg.agree_rtol),
-            min_agree,
-            *pair_and_out,
-        )
-        best_params[sl], best_obj[sl], history[:, sl] = bp, bo, h
-        for c, o in zip(counts, outs):
+        pa = PairArrays(*(np.ascontiguousarray(x[sl]) for x in arrays))
+        box = VehicleBoxes(lo[sl], span[sl], knots[sl], seeds[sl], atols[sl])
+        out = SearchOutputs.empty(b - a, 5, G)
+        island_search(spec, box, pa, out)
+        best_params[sl], best_obj[sl], history[:, sl] = out.best_params, out.best_obj, out.history
+        for c, o in zip(counts, out[3:]):
             c[sl] = o
         bar.update(b - a)
     bar.close()

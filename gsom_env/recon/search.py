@@ -32,6 +32,7 @@ spent its ``generations``).
 from __future__ import annotations
 
 import hashlib
+from typing import NamedTuple
 
 import numpy as np
 from numba import njit, prange
@@ -40,13 +41,128 @@ from .cmaes import cma_init, cma_sample, cma_step_size, cma_update
 from .evolution import CMAES, GA, STRATEGIES, de_trials, ga_children, latin_hypercube, survive, uniform
 from .ovm_cost import pair_cost
 
-__all__ = ["STRATEGIES", "GA", "vehicle_seeds", "island_search", "stable_key_hash", "XTOL"]
+__all__ = [
+    "STRATEGIES",
+    "GA",
+    "vehicle_seeds",
+    "island_search",
+    "stable_key_hash",
+    "XTOL",
+    "SearchSpec",
+    "VehicleBoxes",
+    "PairArrays",
+    "SearchOutputs",
+]
 
 XTOL = 1e-9
 SNAP = 0.3
 LINEAR, LOG, SQUARE, PWL = 0, 1, 2, 3
 KNOT_GENES = np.array([0.0, 0.2, 0.8, 1.0])
 _DE, _LOCAL, _AGREED, _SPENT = 0, 1, 2, 3
+
+
+class SearchSpec(NamedTuple):
+    """The search settings shared by every vehicle of one call (:class:`~.calibrate.CalibrationConfig`)."""
+
+    kind: np.ndarray  # (D,) int64 gene map per parameter (LINEAR, LOG, SQUARE, PWL)
+    strategies: np.ndarray  # (R,) int64 strategy per island
+    oversample: int  # a fresh island keeps the best P of oversample x P samples
+    population: int  # P
+    generations: int  # most generations per island
+    f_lo: float  # DE mutation factor, dithered in [f_lo, f_hi)
+    f_hi: float
+    cr: float  # DE crossover
+    tournament: int  # GA tournament size
+    p_cross: float  # GA crossover probability
+    eta_c: float  # GA SBX crossover index
+    eta_m: float  # GA polynomial mutation index
+    p_mut: float  # GA mutation probability per gene
+    tol: float  # an island's population agrees: max J - min J <= atol + tol |min J|
+    stall_rtol: float  # relative improvement that counts as progress
+    stall: int  # generations without progress before a phase ends
+    agree_rtol: float  # a converged island agrees: J <= B + atol + agree_rtol |B|
+    min_agree: int  # islands that must agree for the vehicle to stop
+
+
+class VehicleBoxes(NamedTuple):
+    """Per vehicle (M rows): its search box, gene knots, stream start and absolute tolerance."""
+
+    lo: np.ndarray  # (M, D) lower bounds
+    span: np.ndarray  # (M, D) upper - lower
+    knots: np.ndarray  # (M, D, 4) piecewise-linear gene maps
+    seeds: np.ndarray  # (M,) uint64 splitmix64 stream starts
+    atols: np.ndarray  # (M,) absolute J tolerance (m^2)
+
+
+class PairArrays(NamedTuple):
+    """The pair arrays of the objective kernels (:mod:`.ovm_cost`), in their argument order."""
+
+    x0: np.ndarray  # (M,) follower's first position
+    v0: np.ndarray  # (M,) and speed
+    xl: np.ndarray  # (M, K) leader positions
+    vl: np.ndarray  # (M, K) leader speeds
+    ll: np.ndarray  # (M,) leader length
+    s_meas: np.ndarray  # (M, K) measured gaps
+    v_meas: np.ndarray  # (M, K) measured follower speeds
+    n: np.ndarray  # (M,) int64 samples per pair
+    dt: np.ndarray  # (M,) sampling interval
+    alpha: np.ndarray  # (M,) speed weight of J
+
+
+class SearchOutputs(NamedTuple):
+    """What :func:`island_search` fills, per vehicle."""
+
+    best_params: np.ndarray  # (M, D) parameter units
+    best_obj: np.ndarray  # (M,)
+    history: np.ndarray  # (generations + 1, M) best J after each vehicle-level generation
+    n_eval: np.ndarray  # (M,) int64 evaluations
+    n_gen: np.ndarray  # vehicle-level generations run
+    n_restart: np.ndarray  # island restarts
+    n_agree: np.ndarray  # islands agreeing at the stop
+
+    @classmethod
+    def empty(cls, M: int, D: int, generations: int) -> SearchOutputs:
+        return cls(
+            np.empty((M, D)),
+            np.empty(M),
+            np.empty((generations + 1, M)),
+            *(np.zeros(M, dtype=np.int64) for _ in range(4)),
+        )
+
+
+def island_search(spec: SearchSpec, box: VehicleBoxes, pairs: PairArrays, out: SearchOutputs) -> SearchOutputs:
+    """Search every vehicle m = 0..M-1 of ``box`` / ``pairs`` (module doc) with the settings
+    ``spec``, filling ``out``; all vehicles in one compiled call (:func:`_island_kernel`, parallel
+    over vehicles). The kernel takes the fields one by one: numba compiled it 40 % slower, and its
+    J differently in the last bit, when it read them from the named tuples (measured)."""
+    _island_kernel(
+        box.lo,
+        box.span,
+        spec.kind,
+        box.knots,
+        box.seeds,
+        spec.strategies,
+        spec.oversample,
+        spec.population,
+        spec.generations,
+        spec.f_lo,
+        spec.f_hi,
+        spec.cr,
+        spec.tournament,
+        spec.p_cross,
+        spec.eta_c,
+        spec.eta_m,
+        spec.p_mut,
+        spec.tol,
+        box.atols,
+        spec.stall_rtol,
+        spec.stall,
+        spec.agree_rtol,
+        spec.min_agree,
+        *pairs,
+        *out,
+    )
+    return out
 
 
 def stable_key_hash(key) -> int:
@@ -137,7 +253,7 @@ def _argmin(a):  # pragma: no cover - compiled
 
 
 @njit(cache=True, parallel=True)
-def island_search(
+def _island_kernel(
     lo,
     span,
     kind,
@@ -179,8 +295,8 @@ def island_search(
     n_restart,
     n_agree,
 ):  # pragma: no cover
-    """Search every vehicle m = 0..M-1 (module doc) on the OVM pair objective
-    (:func:`gsom_env.recon.ovm_cost.pair_cost` with the pair arrays ``x0 .. alpha``).
+    """:func:`island_search` compiled: every vehicle m = 0..M-1 (module doc) on the OVM pair
+    objective (:func:`gsom_env.recon.ovm_cost.pair_cost` with the pair arrays ``x0 .. alpha``).
 
     Outputs (filled): ``best_params`` (M, D) in parameter units, ``best_obj`` (M,), ``history``
     (generations + 1, M) best J after each vehicle-level generation (held after the stop),
