@@ -64,6 +64,7 @@ from .evolution import GA, STRATEGIES
 from .ovm_cost import population_costs
 from .pairing import PairSet
 from .search import (
+    KNOT_GENES,
     LINEAR,
     LOG,
     PWL,
@@ -140,6 +141,17 @@ class CalibrationConfig:
     oversample: int = 1
     gene_maps: tuple[str, ...] = ("log", "square", "linear", "log", "pwl")
     seed: int = 0
+    adaptive: bool = True
+    corner_params: int = 2
+    hard_restarts: int = 1
+    face_pins: int = 1
+    pwl_segments: bool = True
+    stage2_islands: int = 0
+    face_islands: int = 4
+    face_population: int = 20
+    face_generations: int = 200
+    face_min_agree: int = 2
+    stage2_strategies: tuple[str, ...] = ("rand1bin", "best1bin")
 
     def validate(self) -> CalibrationConfig:
         """Raise :class:`~gsom_env.errors.GsomError` naming the setting that is out of range."""
@@ -155,10 +167,34 @@ class CalibrationConfig:
         integer(self.tournament, "calibration tournament", lo=1, hi=self.population)
         integer(self.stall_generations, "calibration stall_generations", lo=1)
         integer(self.oversample, "calibration oversample", lo=1, hi=1000)
+        if not isinstance(self.adaptive, (bool, np.bool_)):
+            raise GsomError(f"calibration adaptive must be true or false, got {self.adaptive!r}")
+        integer(self.corner_params, "calibration corner_params", lo=1, hi=5)
+        integer(self.hard_restarts, "calibration hard_restarts", lo=1, hi=1_000_000)
+        integer(self.stage2_islands, "calibration stage2_islands", lo=0, hi=1000)
+        integer(self.face_pins, "calibration face_pins", lo=0, hi=2)
+        integer(self.face_islands, "calibration face_islands", lo=1, hi=1000)
+        integer(self.face_population, "calibration face_population", lo=4, hi=100_000)
+        if self.face_population % 2:
+            raise GsomError(f"calibration face_population must be an even number >= 4, got {self.face_population}")
+        integer(self.face_generations, "calibration face_generations", lo=1, hi=1_000_000)
+        integer(self.face_min_agree, "calibration face_min_agree", lo=1, hi=1000)
+        bad2 = [x for x in self.stage2_strategies if x not in STRATEGIES or x == "ga"]
+        if bad2 or not self.stage2_strategies:
+            raise GsomError(
+                f"calibration stage2_strategies {list(self.stage2_strategies)}: each must be one of "
+                f"{[x for x in STRATEGIES if x != 'ga']}"
+            )
         if len(self.gene_maps) != 5 or any(k not in GENE_KINDS for k in self.gene_maps):
             raise GsomError(
                 f"calibration gene_maps {list(self.gene_maps)}: give 5 of {list(GENE_KINDS)} (tau, beta, s0, T, V_f)"
             )
+        for name, k in zip(PARAM_NAMES, self.gene_maps):
+            if k == "log" and BOUNDS[name][0] <= 0 and name not in ("tau_s", "time_gap_s"):
+                raise GsomError(
+                    f"calibration gene_maps: 'log' needs a lower bound > 0, and {name} starts at {BOUNDS[name][0]}; "
+                    "use 'linear', 'square' or 'pwl' for it"
+                )
         bad = [s for s in self.strategies if s not in STRATEGIES or s == "ga"]
         if self.method == "de" and (bad or not self.strategies):
             raise GsomError(
@@ -204,6 +240,70 @@ class CalibrationConfig:
             int(self.stall_generations),
             float(self.agree_rtol),
             min(int(self.min_agree), int(self.islands)),
+            *self.stage2(),
+        )
+
+    def stage2(self):
+        """The second stage's searches (module doc), each a sub-box [lo, hi] of gene space:
+        ``stage2_islands`` free islands on the whole box; every face with ``face_pins`` (1)
+        parameters on a bound (10 faces); for each piecewise-linear gene map the outer segments
+        (V_f below the median measured speed, above 1.05 x the maximum: genes [0, 0.2], [0.8, 1]),
+        which the whole-box islands cover with few genes."""
+        import itertools
+
+        D = len(PARAM_NAMES)
+        lo_rows: list[np.ndarray] = []
+        hi_rows: list[np.ndarray] = []
+        sizes = []
+        one = (
+            int(self.face_islands),
+            int(self.face_population),
+            int(self.face_generations),
+            min(int(self.face_min_agree), int(self.face_islands)),
+        )
+        if self.stage2_islands > 0:
+            lo_rows.append(np.zeros(D))
+            hi_rows.append(np.ones(D))
+            sizes.append((self.stage2_islands, self.population, self.generations, min(2, self.stage2_islands)))
+        for k in range(1, int(self.face_pins) + 1):
+            for dims in itertools.combinations(range(D), k):
+                for sides in itertools.product((0.0, 1.0), repeat=k):
+                    a, b = np.zeros(D), np.ones(D)
+                    a[list(dims)] = sides
+                    b[list(dims)] = sides
+                    lo_rows.append(a)
+                    hi_rows.append(b)
+                    sizes.append(one)
+        if self.pwl_segments:
+            for d, kind in enumerate(self.gene_maps):
+                if kind == "pwl":
+                    for a_d, b_d in ((KNOT_GENES[0], KNOT_GENES[1]), (KNOT_GENES[2], KNOT_GENES[3])):
+                        a, b = np.zeros(D), np.ones(D)
+                        a[d], b[d] = a_d, b_d
+                        lo_rows.append(a)
+                        hi_rows.append(b)
+                        sizes.append(one)
+        F = len(lo_rows)
+        sub_lo = np.array(lo_rows, dtype=np.float64).reshape(F, D)
+        sub_hi = np.array(hi_rows, dtype=np.float64).reshape(F, D)
+        isl = np.array([z[0] for z in sizes], dtype=np.int64)
+        cyc = [STRATEGIES[x] for x in self.stage2_strategies]
+        width = max(1, int(isl.max(initial=1)))
+        strat = np.array([[cyc[r % len(cyc)] for r in range(width)] for _ in range(F)], dtype=np.int64).reshape(
+            F, width
+        )
+        as_int = lambda j: np.array([z[j] for z in sizes], dtype=np.int64)  # noqa: E731
+        return (
+            bool(self.adaptive),
+            int(self.corner_params),
+            int(self.hard_restarts),
+            sub_lo,
+            sub_hi,
+            strat,
+            isl,
+            as_int(1),
+            as_int(2),
+            as_int(3),
         )
 
     def gene_kinds(self) -> np.ndarray:
@@ -324,6 +424,7 @@ class CalibrationResult:
     n_generations: np.ndarray
     n_restarts: np.ndarray
     n_agree: np.ndarray
+    n_stage2: np.ndarray
 
     @property
     def converged(self) -> np.ndarray:
@@ -352,6 +453,7 @@ class CalibrationResult:
                 "restarts": self.n_restarts,
                 "generations_run": self.n_generations,
                 "evaluations": self.n_evaluations,
+                "stage2_searches": self.n_stage2,
             }
         )
 
@@ -371,7 +473,7 @@ def calibrate_pairs(
     best_params = np.empty((M, 5))
     best_obj = np.empty(M)
     history = np.empty((G + 1, M))
-    counts = [np.zeros(M, dtype=np.int64) for _ in range(4)]
+    counts = [np.zeros(M, dtype=np.int64) for _ in range(5)]
     arrays = _cost_arrays(pairs)
     atols = ATOL_REL * j_scale(pairs)
     knots = gene_knots(pairs, lo, span)

@@ -56,6 +56,7 @@ __all__ = [
 
 XTOL = 1e-9
 SNAP = 0.3
+CORNER_FRACTION = 0.01  # a parameter this close to a bound (share of its range) is on it
 LINEAR, LOG, SQUARE, PWL = 0, 1, 2, 3
 KNOT_GENES = np.array([0.0, 0.2, 0.8, 1.0])
 _DE, _LOCAL, _AGREED, _SPENT = 0, 1, 2, 3
@@ -82,6 +83,16 @@ class SearchSpec(NamedTuple):
     stall: int  # generations without progress before a phase ends
     agree_rtol: float  # a converged island agrees: J <= B + atol + agree_rtol |B|
     min_agree: int  # islands that must agree for the vehicle to stop
+    adaptive: bool  # run the second stage on hard vehicles
+    corner_params: int  # a best with this many parameters on a bound is near a corner (hard)
+    hard_restarts: int  # this many island restarts (islands that disagreed) make a vehicle hard
+    sub_lo: np.ndarray  # (F, D) second-stage searches: the sub-box [sub_lo, sub_hi] of gene space
+    sub_hi: np.ndarray  # (F, D) (sub_lo = sub_hi: a face)
+    face_strategies: np.ndarray  # (F, R2) int64 island strategies of each (first face_islands[f] used)
+    face_islands: np.ndarray  # (F,) int64
+    face_population: np.ndarray  # (F,) int64
+    face_generations: np.ndarray  # (F,) int64
+    face_min_agree: np.ndarray  # (F,) int64
 
 
 class VehicleBoxes(NamedTuple):
@@ -117,8 +128,9 @@ class SearchOutputs(NamedTuple):
     history: np.ndarray  # (generations + 1, M) best J after each vehicle-level generation
     n_eval: np.ndarray  # (M,) int64 evaluations
     n_gen: np.ndarray  # vehicle-level generations run
-    n_restart: np.ndarray  # island restarts
-    n_agree: np.ndarray  # islands agreeing at the stop
+    n_restart: np.ndarray  # island restarts (first stage)
+    n_agree: np.ndarray  # islands agreeing at the first stage's stop
+    n_stage2: np.ndarray  # second-stage searches run (0: an easy vehicle)
 
     @classmethod
     def empty(cls, M: int, D: int, generations: int) -> SearchOutputs:
@@ -126,7 +138,7 @@ class SearchOutputs(NamedTuple):
             np.empty((M, D)),
             np.empty(M),
             np.empty((generations + 1, M)),
-            *(np.zeros(M, dtype=np.int64) for _ in range(4)),
+            *(np.zeros(M, dtype=np.int64) for _ in range(5)),
         )
 
 
@@ -159,6 +171,16 @@ def island_search(spec: SearchSpec, box: VehicleBoxes, pairs: PairArrays, out: S
         spec.stall,
         spec.agree_rtol,
         spec.min_agree,
+        bool(spec.adaptive),
+        spec.corner_params,
+        spec.hard_restarts,
+        spec.sub_lo,
+        spec.sub_hi,
+        spec.face_strategies,
+        spec.face_islands,
+        spec.face_population,
+        spec.face_generations,
+        spec.face_min_agree,
         *pairs,
         *out,
     )
@@ -221,18 +243,30 @@ def _snap(st, genes):  # pragma: no cover - compiled
 
 
 @njit(cache=True)
+def _to_box(u, g_lo, g_hi, out):  # pragma: no cover - compiled
+    """Genes of the whole box from an island's own genes ``u`` in [0, 1]: g = g_lo + u (g_hi - g_lo)
+    (the island searches the sub-box [g_lo, g_hi] of gene space; a face where g_lo = g_hi)."""
+    P, D = u.shape
+    for i in range(P):
+        for d in range(D):
+            out[i, d] = g_lo[d] + u[i, d] * (g_hi[d] - g_lo[d])
+
+
+@njit(cache=True)
 def _fresh(
-    st, genes, obj, oversample, m, lo, span, kind, knots, x0, v0, xl, vl, ll, s_meas, v_meas, n, dt, alpha
+    st, genes, obj, oversample, m, lo, span, kind, knots, g_lo, g_hi, x0, v0, xl, vl, ll, s_meas, v_meas, n, dt, alpha
 ):  # pragma: no cover - compiled
     """A fresh island: the best P of ``oversample`` x P Latin-hypercube samples (half of them with
-    genes snapped to bounds). Returns the number of evaluations."""
+    genes snapped to bounds) of the sub-box [g_lo, g_hi]. Returns the number of evaluations."""
     P, D = genes.shape
     N = oversample * P
     pool = np.empty((N, D))
     latin_hypercube(st, pool)
     _snap(st, pool)
+    mapped = np.empty((N, D))
+    _to_box(pool, g_lo, g_hi, mapped)
     params = np.empty((N, D))
-    _scale(pool, lo, span, kind, knots, params)
+    _scale(mapped, lo, span, kind, knots, params)
     pj = np.empty(N)
     pair_cost(m, params, pj, x0, v0, xl, vl, ll, s_meas, v_meas, n, dt, alpha)
     order = np.argsort(pj, kind="mergesort")
@@ -250,6 +284,273 @@ def _argmin(a):  # pragma: no cover - compiled
         if a[i] < a[b]:
             b = i
     return b
+
+
+@njit(cache=True)
+def _islands(
+    st,
+    m,
+    g_lo,
+    g_hi,
+    strategies,
+    oversample,
+    P,
+    generations,
+    f_lo,
+    f_hi,
+    cr,
+    tournament,
+    p_cross,
+    eta_c,
+    eta_m,
+    p_mut,
+    tol,
+    atol,
+    stall_rtol,
+    stall,
+    agree_rtol,
+    min_agree,
+    lo,
+    span,
+    kind,
+    knots,
+    x0,
+    v0,
+    xl,
+    vl,
+    ll,
+    s_meas,
+    v_meas,
+    n,
+    dt,
+    alpha,
+    history,
+    best_genes,
+):  # pragma: no cover - compiled
+    """One island search of vehicle m (module doc) on the sub-box [g_lo, g_hi] of gene space
+    ([0, 1]^D: the whole box; g_lo = g_hi in a dimension: a face). Fills ``history``
+    (generations + 1,) and ``best_genes`` (D,, whole-box genes); returns (best J, evaluations,
+    generations, restarts, islands agreeing)."""
+    D = lo.size
+    R = strategies.size
+    genes = np.empty((R, P, D))
+    obj = np.empty((R, P))
+    trial = np.empty((P, D))
+    step = np.empty((P, D))
+    trial_obj = np.empty(P)
+    params = np.empty((P, D))
+    mapped = np.empty((P, D))
+    c_mean = np.empty((R, D))
+    c_cov = np.empty((R, D, D))
+    c_b = np.empty((R, D, D))
+    c_d = np.empty((R, D))
+    c_pc = np.empty((R, D))
+    c_ps = np.empty((R, D))
+    c_scal = np.empty((R, 2))
+    used = np.zeros(R, dtype=np.int64)  # generations spent per island (over restarts)
+    ref = np.empty(R)  # island's best J at its last significant improvement
+    since = np.zeros(R, dtype=np.int64)
+    stage = np.zeros(R, dtype=np.int64)
+    whole = True
+    flat = np.zeros(D, dtype=np.bool_)  # dimensions of a face: no gene to search
+    for d in range(D):
+        whole = whole and g_lo[d] == 0.0 and g_hi[d] == 1.0
+        flat[d] = g_hi[d] == g_lo[d]
+    evals = 0
+    restarts = 0
+    best = np.inf
+    for r in range(R):
+        evals += _fresh(
+            st,
+            genes[r],
+            obj[r],
+            oversample,
+            m,
+            lo,
+            span,
+            kind,
+            knots,
+            g_lo,
+            g_hi,
+            x0,
+            v0,
+            xl,
+            vl,
+            ll,
+            s_meas,
+            v_meas,
+            n,
+            dt,
+            alpha,
+        )
+        ref[r] = obj[r].min()
+        best = min(best, ref[r])
+        if strategies[r] == CMAES:
+            stage[r] = _LOCAL
+            cma_init(
+                genes[r], genes[r, _argmin(obj[r])], c_mean[r], c_cov[r], c_b[r], c_d[r], c_pc[r], c_ps[r], c_scal[r]
+            )
+    history[0] = best
+    g = 0
+    agree = 0
+    while g < generations:
+        g += 1
+        finished = np.zeros(R, dtype=np.bool_)
+        for r in range(R):
+            if stage[r] >= _AGREED:
+                continue
+            if stage[r] == _DE:
+                if strategies[r] == GA:
+                    ga_children(st, genes[r], obj[r], tournament, p_cross, eta_c, eta_m, p_mut, trial)
+                else:
+                    de_trials(st, genes[r], obj[r], strategies[r], f_lo, f_hi, cr, trial)
+            else:
+                cma_sample(st, c_mean[r], c_b[r], c_d[r], c_scal[r], trial, step)
+            if not whole:
+                for d in range(D):
+                    if flat[d]:  # a face: the gene stays at 0 (and the CMA-ES step says so)
+                        for i in range(P):
+                            trial[i, d] = 0.0
+                            if stage[r] != _DE:
+                                step[i, d] = -c_mean[r, d] / c_scal[r, 0]
+                _to_box(trial, g_lo, g_hi, mapped)
+                _scale(mapped, lo, span, kind, knots, params)
+            else:
+                _scale(trial, lo, span, kind, knots, params)
+            pair_cost(m, params, trial_obj, x0, v0, xl, vl, ll, s_meas, v_meas, n, dt, alpha)
+            evals += P
+            used[r] += 1
+            if stage[r] == _DE:
+                if strategies[r] == GA:
+                    survive(genes[r], obj[r], trial, trial_obj)
+                else:
+                    for i in range(P):
+                        if trial_obj[i] <= obj[r, i]:
+                            obj[r, i] = trial_obj[i]
+                            for d in range(D):
+                                genes[r, i, d] = trial[i, d]
+            else:
+                k = _argmin(trial_obj)
+                b = _argmin(obj[r])
+                if trial_obj[k] < obj[r, b]:
+                    obj[r, b] = trial_obj[k]
+                    for d in range(D):
+                        genes[r, b, d] = trial[k, d]
+                cma_update(trial_obj, trial, step, c_mean[r], c_cov[r], c_b[r], c_d[r], c_pc[r], c_ps[r], c_scal[r])
+            jmin = obj[r].min()
+            if jmin < ref[r] * (1.0 - stall_rtol) - atol:
+                ref[r] = jmin
+                since[r] = 0
+            else:
+                since[r] += 1
+            best = min(best, jmin)
+            if stage[r] == _DE:
+                if obj[r].max() - jmin <= atol + tol * abs(jmin) or since[r] >= stall:
+                    stage[r] = _LOCAL
+                    cma_init(
+                        genes[r],
+                        genes[r, _argmin(obj[r])],
+                        c_mean[r],
+                        c_cov[r],
+                        c_b[r],
+                        c_d[r],
+                        c_pc[r],
+                        c_ps[r],
+                        c_scal[r],
+                    )
+                    since[r] = 0
+            else:
+                spread = trial_obj.max() - trial_obj.min()
+                finished[r] = (
+                    cma_step_size(c_d[r], c_scal[r]) < XTOL or spread <= atol + tol * abs(jmin) or since[r] >= stall
+                )
+        agree = 0
+        active = 0
+        for r in range(R):
+            if stage[r] == _SPENT:
+                continue
+            if stage[r] == _AGREED or finished[r]:
+                if obj[r].min() <= best + atol + agree_rtol * abs(best):
+                    stage[r] = _AGREED
+                    agree += 1
+                    continue
+                if used[r] < generations:  # a worse local optimum: start this island afresh
+                    evals += _fresh(
+                        st,
+                        genes[r],
+                        obj[r],
+                        oversample,
+                        m,
+                        lo,
+                        span,
+                        kind,
+                        knots,
+                        g_lo,
+                        g_hi,
+                        x0,
+                        v0,
+                        xl,
+                        vl,
+                        ll,
+                        s_meas,
+                        v_meas,
+                        n,
+                        dt,
+                        alpha,
+                    )
+                    ref[r] = obj[r].min()
+                    since[r] = 0
+                    stage[r] = _DE
+                    if strategies[r] == CMAES:
+                        stage[r] = _LOCAL
+                        cma_init(
+                            genes[r],
+                            genes[r, _argmin(obj[r])],
+                            c_mean[r],
+                            c_cov[r],
+                            c_b[r],
+                            c_d[r],
+                            c_pc[r],
+                            c_ps[r],
+                            c_scal[r],
+                        )
+                    restarts += 1
+                    best = min(best, ref[r])
+                    active += 1
+                else:
+                    stage[r] = _SPENT
+            elif used[r] >= generations:
+                stage[r] = _SPENT
+            else:
+                active += 1
+        history[g] = best
+        if agree >= min_agree or active == 0:
+            break
+    for k in range(g + 1, generations + 1):
+        history[k] = best
+    rb = 0
+    ib = 0
+    for r in range(R):
+        for i in range(P):
+            if obj[r, i] < obj[rb, ib]:
+                rb = r
+                ib = i
+    for d in range(D):
+        best_genes[d] = g_lo[d] + genes[rb, ib, d] * (g_hi[d] - g_lo[d])
+    return obj[rb, ib], evals, g, restarts, agree
+
+
+@njit(cache=True)
+def _near_bounds(genes, lo, span, kind, knots, frac):  # pragma: no cover - compiled
+    """Parameters of ``genes`` within ``frac`` of their range from a bound (as fit_quality flags them)."""
+    D = lo.size
+    p = np.empty((1, D))
+    _scale(genes.reshape(1, D), lo, span, kind, knots, p)
+    k = 0
+    for d in range(D):
+        if span[d] > 0 and (p[0, d] - lo[d] <= frac * span[d] or lo[d] + span[d] - p[0, d] <= frac * span[d]):
+            k += 1
+    return k
 
 
 @njit(cache=True, parallel=True)
@@ -277,6 +578,16 @@ def _island_kernel(
     stall,
     agree_rtol,
     min_agree,
+    adaptive,
+    corner_params,
+    hard_restarts,
+    sub_lo,
+    sub_hi,
+    face_strategies,
+    face_islands,
+    face_population,
+    face_generations,
+    face_min_agree,
     x0,
     v0,
     xl,
@@ -294,212 +605,124 @@ def _island_kernel(
     n_gen,
     n_restart,
     n_agree,
+    n_stage2,
 ):  # pragma: no cover
     """:func:`island_search` compiled: every vehicle m = 0..M-1 (module doc) on the OVM pair
     objective (:func:`gsom_env.recon.ovm_cost.pair_cost` with the pair arrays ``x0 .. alpha``).
 
     Outputs (filled): ``best_params`` (M, D) in parameter units, ``best_obj`` (M,), ``history``
-    (generations + 1, M) best J after each vehicle-level generation (held after the stop),
-    ``n_eval``, ``n_gen`` (vehicle-level generations run), ``n_restart``, ``n_agree`` (M,)."""
+    (generations + 1, M) best J after each vehicle-level generation of the first stage (held after
+    its stop), ``n_eval`` (both stages), ``n_gen`` (first-stage vehicle-level generations),
+    ``n_restart``, ``n_agree`` (first stage), ``n_stage2`` (faces searched by the second stage;
+    0: the vehicle was easy)."""
     M, D = lo.shape
-    R = strategies.size
+    F = sub_lo.shape[0]
+    zeros = np.zeros(D)
+    ones = np.ones(D)
     for m in prange(M):
         st = np.empty(1, dtype=np.uint64)
         st[0] = seeds[m]
-        atol = atols[m]
-        genes = np.empty((R, P, D))
-        obj = np.empty((R, P))
-        trial = np.empty((P, D))
-        step = np.empty((P, D))
-        trial_obj = np.empty(P)
-        params = np.empty((P, D))
-        c_mean = np.empty((R, D))
-        c_cov = np.empty((R, D, D))
-        c_b = np.empty((R, D, D))
-        c_d = np.empty((R, D))
-        c_pc = np.empty((R, D))
-        c_ps = np.empty((R, D))
-        c_scal = np.empty((R, 2))
-        used = np.zeros(R, dtype=np.int64)  # generations spent per island (over restarts)
-        ref = np.empty(R)  # island's best J at its last significant improvement
-        since = np.zeros(R, dtype=np.int64)
-        stage = np.zeros(R, dtype=np.int64)
-        evals = 0
-        restarts = 0
-        best = np.inf
-        for r in range(R):
-            evals += _fresh(
-                st,
-                genes[r],
-                obj[r],
-                oversample,
-                m,
-                lo[m],
-                span[m],
-                kind,
-                knots[m],
-                x0,
-                v0,
-                xl,
-                vl,
-                ll,
-                s_meas,
-                v_meas,
-                n,
-                dt,
-                alpha,
-            )
-            ref[r] = obj[r].min()
-            best = min(best, ref[r])
-            if strategies[r] == CMAES:
-                stage[r] = _LOCAL
-                cma_init(
-                    genes[r],
-                    genes[r, _argmin(obj[r])],
-                    c_mean[r],
-                    c_cov[r],
-                    c_b[r],
-                    c_d[r],
-                    c_pc[r],
-                    c_ps[r],
-                    c_scal[r],
+        g_best = np.empty(D)
+        j_best, evals, g, restarts, agree = _islands(
+            st,
+            m,
+            zeros,
+            ones,
+            strategies,
+            oversample,
+            P,
+            generations,
+            f_lo,
+            f_hi,
+            cr,
+            tournament,
+            p_cross,
+            eta_c,
+            eta_m,
+            p_mut,
+            tol,
+            atols[m],
+            stall_rtol,
+            stall,
+            agree_rtol,
+            min_agree,
+            lo[m],
+            span[m],
+            kind,
+            knots[m],
+            x0,
+            v0,
+            xl,
+            vl,
+            ll,
+            s_meas,
+            v_meas,
+            n,
+            dt,
+            alpha,
+            history[:, m],
+            g_best,
+        )
+        hard = adaptive and (
+            restarts >= hard_restarts
+            or agree < min_agree
+            or _near_bounds(g_best, lo[m], span[m], kind, knots[m], CORNER_FRACTION) >= corner_params
+        )
+        searched = 0
+        if hard:
+            g_face = np.empty(D)
+            scratch = np.empty(face_generations.max() + 1)
+            for f in range(F):
+                j, e, _g, _r, _a = _islands(
+                    st,
+                    m,
+                    sub_lo[f],
+                    sub_hi[f],
+                    face_strategies[f, : face_islands[f]],
+                    oversample,
+                    face_population[f],
+                    face_generations[f],
+                    f_lo,
+                    f_hi,
+                    cr,
+                    tournament,
+                    p_cross,
+                    eta_c,
+                    eta_m,
+                    p_mut,
+                    tol,
+                    atols[m],
+                    stall_rtol,
+                    stall,
+                    agree_rtol,
+                    face_min_agree[f],
+                    lo[m],
+                    span[m],
+                    kind,
+                    knots[m],
+                    x0,
+                    v0,
+                    xl,
+                    vl,
+                    ll,
+                    s_meas,
+                    v_meas,
+                    n,
+                    dt,
+                    alpha,
+                    scratch[: face_generations[f] + 1],
+                    g_face,
                 )
-        history[0, m] = best
-        g = 0
-        agree = 0
-        while g < generations:
-            g += 1
-            finished = np.zeros(R, dtype=np.bool_)
-            for r in range(R):
-                if stage[r] >= _AGREED:
-                    continue
-                if stage[r] == _DE:
-                    if strategies[r] == GA:
-                        ga_children(st, genes[r], obj[r], tournament, p_cross, eta_c, eta_m, p_mut, trial)
-                    else:
-                        de_trials(st, genes[r], obj[r], strategies[r], f_lo, f_hi, cr, trial)
-                else:
-                    cma_sample(st, c_mean[r], c_b[r], c_d[r], c_scal[r], trial, step)
-                _scale(trial, lo[m], span[m], kind, knots[m], params)
-                pair_cost(m, params, trial_obj, x0, v0, xl, vl, ll, s_meas, v_meas, n, dt, alpha)
-                evals += P
-                used[r] += 1
-                if stage[r] == _DE:
-                    if strategies[r] == GA:
-                        survive(genes[r], obj[r], trial, trial_obj)
-                    else:
-                        for i in range(P):
-                            if trial_obj[i] <= obj[r, i]:
-                                obj[r, i] = trial_obj[i]
-                                for d in range(D):
-                                    genes[r, i, d] = trial[i, d]
-                else:
-                    k = _argmin(trial_obj)
-                    b = _argmin(obj[r])
-                    if trial_obj[k] < obj[r, b]:
-                        obj[r, b] = trial_obj[k]
-                        for d in range(D):
-                            genes[r, b, d] = trial[k, d]
-                    cma_update(trial_obj, trial, step, c_mean[r], c_cov[r], c_b[r], c_d[r], c_pc[r], c_ps[r], c_scal[r])
-                jmin = obj[r].min()
-                if jmin < ref[r] * (1.0 - stall_rtol) - atol:
-                    ref[r] = jmin
-                    since[r] = 0
-                else:
-                    since[r] += 1
-                best = min(best, jmin)
-                if stage[r] == _DE:
-                    if obj[r].max() - jmin <= atol + tol * abs(jmin) or since[r] >= stall:
-                        stage[r] = _LOCAL
-                        cma_init(
-                            genes[r],
-                            genes[r, _argmin(obj[r])],
-                            c_mean[r],
-                            c_cov[r],
-                            c_b[r],
-                            c_d[r],
-                            c_pc[r],
-                            c_ps[r],
-                            c_scal[r],
-                        )
-                        since[r] = 0
-                else:
-                    spread = trial_obj.max() - trial_obj.min()
-                    finished[r] = (
-                        cma_step_size(c_d[r], c_scal[r]) < XTOL or spread <= atol + tol * abs(jmin) or since[r] >= stall
-                    )
-            agree = 0
-            active = 0
-            for r in range(R):
-                if stage[r] == _SPENT:
-                    continue
-                if stage[r] == _AGREED or finished[r]:
-                    if obj[r].min() <= best + atol + agree_rtol * abs(best):
-                        stage[r] = _AGREED
-                        agree += 1
-                        continue
-                    if used[r] < generations:  # a worse local optimum: start this island afresh
-                        evals += _fresh(
-                            st,
-                            genes[r],
-                            obj[r],
-                            oversample,
-                            m,
-                            lo[m],
-                            span[m],
-                            kind,
-                            knots[m],
-                            x0,
-                            v0,
-                            xl,
-                            vl,
-                            ll,
-                            s_meas,
-                            v_meas,
-                            n,
-                            dt,
-                            alpha,
-                        )
-                        ref[r] = obj[r].min()
-                        since[r] = 0
-                        stage[r] = _DE
-                        if strategies[r] == CMAES:
-                            stage[r] = _LOCAL
-                            cma_init(
-                                genes[r],
-                                genes[r, _argmin(obj[r])],
-                                c_mean[r],
-                                c_cov[r],
-                                c_b[r],
-                                c_d[r],
-                                c_pc[r],
-                                c_ps[r],
-                                c_scal[r],
-                            )
-                        restarts += 1
-                        best = min(best, ref[r])
-                        active += 1
-                    else:
-                        stage[r] = _SPENT
-                elif used[r] >= generations:
-                    stage[r] = _SPENT
-                else:
-                    active += 1
-            history[g, m] = best
-            if agree >= min_agree or active == 0:
-                break
-        for k in range(g + 1, generations + 1):
-            history[k, m] = best
-        rb = 0
-        ib = 0
-        for r in range(R):
-            for i in range(P):
-                if obj[r, i] < obj[rb, ib]:
-                    rb = r
-                    ib = i
-        _scale(genes[rb, ib : ib + 1], lo[m], span[m], kind, knots[m], best_params[m : m + 1])
-        best_obj[m] = obj[rb, ib]
+                evals += e
+                searched += 1
+                if j < j_best:
+                    j_best = j
+                    for d in range(D):
+                        g_best[d] = g_face[d]
+        _scale(g_best.reshape(1, D), lo[m], span[m], kind, knots[m], best_params[m : m + 1])
+        best_obj[m] = j_best
         n_eval[m] = evals
         n_gen[m] = g
         n_restart[m] = restarts
         n_agree[m] = agree
+        n_stage2[m] = searched
