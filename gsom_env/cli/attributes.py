@@ -46,6 +46,12 @@ def _attributes_args(p: argparse.ArgumentParser) -> None:
     g.add_argument("--islands", type=positive_int, default=8, help="independent populations per vehicle")
     g.add_argument("--min-agree", type=positive_int, default=3, help="islands that must agree on the best J to stop")
     g.add_argument("--seed", type=int, default=0, help="seed (>= 0); each vehicle's stream also hashes its id")
+    g.add_argument(
+        "--adaptive",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="second search stage on hard vehicles (islands disagreed, best near a corner, not converged)",
+    )
     p.add_argument("--min-pair-s", type=positive_float, default=20.0, help="shortest car-following pair used (s)")
     p.add_argument("--resample-dt-s", type=positive_float, default=None, help="calibrate at this interval (e.g. 0.1)")
     p.add_argument("--fill-gaps-s", type=nonneg_float, default=0.0, help="interpolate recording gaps up to this long")
@@ -82,6 +88,7 @@ def _attributes(a: argparse.Namespace) -> int:
         islands=a.islands,
         min_agree=a.min_agree,
         seed=a.seed,
+        adaptive=a.adaptive,
     ).validate()
     # one validation, as every command that reads a trajectory does (bad rows: an error, or dropped
     # and counted with --drop-bad)

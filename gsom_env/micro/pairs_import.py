@@ -230,6 +230,42 @@ def _check_rows(raw: pd.DataFrame, c: dict, where: str, drop_bad: bool) -> tuple
     return raw, dropped
 
 
+RELATIVE_SPEED_WINDOW_S = 5.0
+RELATIVE_SPEED_MIN_CHANGE_M = 1.0
+
+
+def _check_relative_speed(g: pd.DataFrame, c: dict, t: np.ndarray, where: str, run) -> None:
+    """The gap must change as the relative speed says: over windows of ``RELATIVE_SPEED_WINDOW_S``
+    in which the gap changes by >= 1 m, the median of (integral of v_leader - v_follower) / (gap
+    change) must lie in [0.8, 1.25] (SI). It catches speeds in km/h, mph or ft/s next to gaps in
+    metres, which the positions integrated from the speeds cannot (they are as wrong as the speeds)."""
+    from .plausibility import RATIO_TOL, _guess
+
+    gap = g[c["spacing"]].to_numpy(float)
+    dv = g[c["v_leader"]].to_numpy(float) - g[c["v_follower"]].to_numpy(float)
+    if t.size < 3:
+        return
+    integ = np.concatenate([[0.0], np.cumsum(0.5 * (dv[1:] + dv[:-1]) * np.diff(t))])
+    step = max(1, int(round(RELATIVE_SPEED_WINDOW_S / max(float(np.median(np.diff(t))), 1e-9))))
+    idx = np.arange(0, t.size - step, step)
+    d_gap = gap[idx + step] - gap[idx]
+    d_int = integ[idx + step] - integ[idx]
+    use = np.abs(d_gap) >= RELATIVE_SPEED_MIN_CHANGE_M
+    if use.sum() < 5:
+        return
+    ratio = float(np.median(d_int[use] / d_gap[use]))
+    if 1 / RATIO_TOL <= ratio <= RATIO_TOL:
+        return
+    row = int(g[SOURCE_ROW].iloc[idx[use][0]])
+    raise FileFormatError(
+        f"{where}, run {run!r} (e.g. row {row}): the gap column {c['spacing']!r} does not change as the speeds "
+        f"{c['v_leader']!r} - {c['v_follower']!r} say: the median of (integral of the relative speed) / (gap change) "
+        f"over {int(use.sum())} windows of {RELATIVE_SPEED_WINDOW_S:g} s is {ratio:.3g} (1.0 for SI data). "
+        f"{_guess(ratio).replace('speed_mps', 'the speeds')}; convert the speeds to m/s (or --units ft for feet), or "
+        "pass --no-check-units if the columns are right"
+    )
+
+
 def pairs_to_table(
     raw: pd.DataFrame,
     *,
@@ -246,6 +282,7 @@ def pairs_to_table(
     sep: str = "_",
     drop_bad: bool = False,
     where: str = "leader-follower file",
+    check_units: bool = True,
 ) -> tuple[pd.DataFrame, list[str]]:
     """The (unvalidated) trajectory table of leader-follower data, and notes on what was assumed.
 
@@ -308,6 +345,8 @@ def pairs_to_table(
             assert dt_s is not None  # no time column: dt_s was required above
             t = np.arange(len(g)) * float(dt_s)
             notes.add(f"time = row number x {dt_s} s")
+        if check_units and c["spacing"] and not (c["x_follower"] and c["x_leader"]):
+            _check_relative_speed(g, c, t, where, run)
         l_lead = (
             g[c["leader_length"]].to_numpy(float) * scale
             if c["leader_length"]
@@ -386,6 +425,7 @@ def import_pairs(
         sep=sep,
         drop_bad=drop_bad,
         where=str(path),
+        check_units=check_units,
     )
     n_file = int(table[SOURCE_ROW].max()) + 1 if len(table) else 0
     try:

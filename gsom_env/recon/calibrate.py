@@ -258,7 +258,7 @@ class CalibrationConfig:
         one = (
             int(self.face_islands),
             int(self.face_population),
-            int(self.face_generations),
+            min(int(self.face_generations), int(self.generations)),
             min(int(self.face_min_agree), int(self.face_islands)),
         )
         if self.stage2_islands > 0:
