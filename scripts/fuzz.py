@@ -21,7 +21,17 @@ Classes of cases (each seeded and deterministic):
 - ``cli_numbers``: every numeric CLI option given NaN, inf, 0, negative or huge values, and
   grids or batches that could not fit in memory;
 - ``outputs``: ``--out`` naming an input (same path, another spelling, a symlink, a hard link),
-  a failing run over an existing output, and a writer killed half-way.
+  a failing run over an existing output, and a writer killed half-way;
+- ``datapath`` (issue 24): ``attributes`` and ``reconstruct`` on every documented layout of the
+  trajectory table (int / string ids, ``leader_id`` present / blank / absent, 1 / 10 / 30 Hz,
+  runs, lanes, net-gap point leaders, rings) and on each documented kind of bad table (out of
+  order, duplicates, NaN, km/h, overlaps, implausible magnitudes, header-only, empty, no id),
+  ``--drop-bad``; ``reconstruct --drivers`` (ids matching nothing, NaN / non-positive tau / T,
+  duplicated ids) and a grid that cannot fit; ``macro`` / ``fd fit`` / ``fd eval`` on bad cells
+  tables (duplicated cells, one row, header only, NaN, negative speed, 10^6 x jam density, text);
+  ``import-pairs`` (NaN, order, duplicates, km/h, header only, empty); ``data fetch`` offline,
+  ``data list`` of a damaged copy; a policy folder with a corrupt safetensors; a killed writer's
+  temporary swept by the next run.
 
 Outcomes: ``ok`` (valid input handled), ``clean error`` (invalid input refused with a message
 naming the field / file / row and, at the CLI, one line ``error: ...``, exit 2, no traceback),
@@ -30,7 +40,8 @@ naming the field / file / row and, at the CLI, one line ``error: ...``, exit 2, 
 ``data loss`` (an input or an existing output changed, or a truncated output left), ``hang``
 (past the timeout) and ``code execution`` (a payload ran). Each case runs in a worker process
 that is replaced when a case hangs. The JSON report has the counts per outcome and per class,
-the share of invalid inputs rejected with a clear error, and every non-ok case.
+the share of invalid inputs rejected with a clear error, ``internal_errors`` (cases whose message
+is an internal error or a traceback) and ``internal_errors_on_valid_inputs``, and every non-ok case.
 """
 
 from __future__ import annotations
@@ -304,7 +315,7 @@ def case_cli(argv_fn, expect, tokens, setup=None, check_unchanged=()):
         for p, h in hashes.items():
             if _hash(Path(tmp) / p) != h:
                 return "data loss", f"{p} changed"
-        leftovers = [f.name for f in Path(tmp).rglob("*.tmp*")]
+        leftovers = [f.name for f in Path(tmp).rglob("*") if "gsomtmp" in f.name or ".tmp." in f.name]
         if leftovers:
             return "data loss", f"temporary files left: {leftovers[:3]}"
         return classify_cli(rc, err, expect, tokens)
@@ -1038,7 +1049,461 @@ def build_cases(seed: int = 0) -> list[tuple[str, str, object]]:  # noqa: C901 -
         return "ok", ""
 
     add("outputs", "writer killed half-way", killed_writer)
+    datapath_cases(add, rng)
     return cases
+
+
+# ------------------------------------------------------------------------- data path (issue 24)
+def _platoon(n_veh=3, hz=10.0, ids="int", leader="blank", runs=False, lanes=False, lengths="5m", ring=None, T=40.0):
+    """A platoon whose vehicle k drives the leader's smooth speed profile k x 1.5 s later and
+    k x 12 m further back (speed = d(position)/dt exactly); every documented layout."""
+    import pandas as pd
+
+    t = np.round(np.arange(0.0, T + 1e-9, 1.0 / hz), 9)
+    X = lambda s: 12.0 * s + 4.0 * 20.0 / (2 * np.pi) * (1 - np.cos(2 * np.pi * s / 20.0))  # noqa: E731
+    V = lambda s: 12.0 + 4.0 * np.sin(2 * np.pi * s / 20.0)  # noqa: E731
+    frames = []
+    for r in range(2 if runs else 1):
+        for k in range(n_veh):
+            vid = r * 10 + k if ids == "int" else f"r{r}/v{k}"
+            lead = (r * 10 + k - 1 if ids == "int" else f"r{r}/v{k - 1}") if k else None
+            if ring is not None and k == 0 and leader == "present":
+                lead = r * 10 + n_veh - 1 if ids == "int" else f"r{r}/v{n_veh - 1}"
+            x = X(t - 1.5 * k) - 12.0 * k + 100.0
+            f = pd.DataFrame(
+                {
+                    "vehicle_id": vid,
+                    "time_s": t + (1000.0 * r if ring is not None else 0.0),
+                    "position_m": np.mod(x, ring) if ring is not None else x,
+                    "speed_mps": V(t - 1.5 * k),
+                    "length_m": 0.0 if (lengths == "net" and k == 0) else 5.0,
+                    "leader_id": lead,
+                }
+            )
+            if runs:
+                f["run_id"] = f"run{r}"
+            if lanes:
+                f["lane_id"] = r + 1
+            frames.append(f)
+    df = pd.concat(frames, ignore_index=True)
+    if leader == "absent":
+        df = df.drop(columns="leader_id")
+    return df
+
+
+def _write_df(path: Path, df, ring=None) -> None:
+    with open(path, "w") as fh:
+        if ring is not None:
+            fh.write(f"# gsom_env trajectory; ring_length_m={ring}\n")
+        df.to_csv(fh, index=False)
+
+
+def _drivers_csv(path: Path, ids, **over) -> None:
+    import pandas as pd
+
+    d = pd.DataFrame(
+        {
+            "vehicle_id": list(ids),
+            "tau_s": 1.0,
+            "beta_per_s": 0.5,
+            "s0_m": 3.0,
+            "T_s": 1.1,
+            "v_free_mps": 20.0,
+            "omega_L": 1.0,
+            "status": "ok",
+        }
+    )
+    for k, v in over.items():
+        d[k] = d[k].astype(object)
+        d.loc[0, k] = v
+    d.to_csv(path, index=False)
+
+
+def case_outputs_finite(argv_fn, setup, expect, tokens, outputs=()):
+    """A CLI case that also fails on NaN in the named output tables (``silent NaN``)."""
+
+    def run(tmp):
+        t = Path(tmp)
+        setup(t)
+        rc, out, err = run_cli(argv_fn(t), tmp)
+        leftovers = [f.name for f in t.rglob("*") if "gsomtmp" in f.name or f.name.endswith(".tmp.csv")]
+        if leftovers:
+            return "data loss", f"temporary files left: {leftovers[:3]}"
+        if rc == 0:
+            import pandas as pd
+
+            for o in outputs:
+                df = pd.read_csv(t / o)
+                num = df.select_dtypes("number")
+                if num.isna().any().any():
+                    return "silent NaN", f"NaN in {o} ({list(num.columns[num.isna().any()])})"
+        return classify_cli(rc, err, expect, tokens)
+
+    return run
+
+
+def datapath_cases(add, rng) -> None:  # noqa: C901 - a catalogue
+    """The commands of issue 24 on every valid layout and each documented kind of bad input."""
+    FAST = ["--generations", "5", "--islands", "1", "--population", "8", "--min-agree", "1", "--min-pair-s", "5"]
+    FAST += ["--no-plots"]
+    layouts = []
+    for ids in ("int", "str"):
+        for leader in ("present", "blank", "absent"):
+            for hz in (1.0, 10.0, 30.0):
+                layouts.append(dict(ids=ids, leader=leader, hz=hz))
+    layouts += [
+        dict(runs=True),
+        dict(runs=True, lanes=True),
+        dict(lengths="net"),
+        dict(ring=120.0, leader="present"),
+        dict(ring=120.0, leader="absent"),
+        dict(ring=120.0, leader="absent", runs=True),
+    ]
+    for kw in layouts:
+        label = ",".join(f"{k}={v}" for k, v in kw.items())
+        ring = kw.get("ring")
+
+        def setup(t, kw=kw, ring=ring):
+            _write_df(t / "traj.csv", _platoon(**kw), ring)
+
+        add(
+            "datapath",
+            f"valid: attributes {label}",
+            case_outputs_finite(
+                lambda t: ["attributes", "traj.csv", "--out", "out/drivers.csv", *FAST], setup, "accept", []
+            ),
+        )
+        dx = "15" if ring else "25"
+        add(
+            "datapath",
+            f"valid: reconstruct {label}",
+            case_outputs_finite(
+                lambda t, dx=dx: ["reconstruct", "traj.csv", "--dx-m", dx, "--dt-s", "5", "--out", "c.csv"],
+                setup,
+                "accept",
+                [],
+                outputs=("c.csv",),
+            ),
+        )
+    # plots and the example fits: the default attributes run (leaders with a blank leader_id, int ids)
+    add(
+        "datapath",
+        "valid: attributes with figures (blank leader_id, int ids)",
+        case_outputs_finite(
+            lambda t: ["attributes", "traj.csv", "--out", "out/drivers.csv", *FAST[:-1]],
+            lambda t: _write_df(t / "traj.csv", _platoon(leader="blank")),
+            "accept",
+            [],
+        ),
+    )
+    # bad trajectory tables: the same refusal from attributes and reconstruct
+    import pandas as pd
+
+    base = _platoon()
+    bad_tables = {
+        "rows out of order": (
+            lambda d: d.assign(
+                time_s=np.where(d.index == 20, d.time_s[21], np.where(d.index == 21, d.time_s[20], d.time_s))
+            ),
+            ["backwards", "row 21"],
+        ),
+        "duplicate row": (
+            lambda d: pd.concat([d.iloc[:21], d.iloc[[20]], d.iloc[21:]], ignore_index=True),
+            ["duplicate"],
+        ),
+        "NaN position": (lambda d: d.assign(position_m=d.position_m.where(d.index != 30)), ["row 30", "position_m"]),
+        "speed in km/h": (lambda d: d.assign(speed_mps=d.speed_mps * 3.6), ["km/h"]),
+        "overlap": (lambda d: d.assign(position_m=d.position_m + np.where(d.vehicle_id == 1, 20.0, 0.0)), ["overlap"]),
+        "one row length 0": (lambda d: d.assign(length_m=np.where(d.index == 7, 0.0, 5.0)), ["row 7", "length_m"]),
+        "length 40 m": (lambda d: d.assign(length_m=40.0), ["length_m"]),
+        "speed 500 m/s": (lambda d: d.assign(speed_mps=d.speed_mps.where(d.index != 9, 500.0)), ["speed"]),
+        "no vehicle_id": (lambda d: d.drop(columns="vehicle_id"), ["vehicle_id"]),
+        "string time": (
+            lambda d: d.astype({"time_s": object}).assign(time_s=["t"] + list(d.time_s[1:])),
+            ["row 0", "time_s"],
+        ),
+    }
+    for name, (change, tokens) in bad_tables.items():
+        for cmd in ("attributes", "reconstruct"):
+            argv = (
+                (lambda t: ["attributes", "traj.csv", "--out", "out/drivers.csv", *FAST])
+                if cmd == "attributes"
+                else (lambda t: ["reconstruct", "traj.csv", "--dx-m", "25", "--dt-s", "5", "--out", "c.csv"])
+            )
+            add(
+                "datapath",
+                f"{cmd}: {name}",
+                case_outputs_finite(argv, lambda t, c=change: _write_df(t / "traj.csv", c(base)), "reject", tokens),
+            )
+    for name, text, tokens in (
+        ("header only", "vehicle_id,time_s,position_m,speed_mps\n", ["no rows"]),
+        ("empty file", "", ["could not be read"]),
+    ):
+        for cmd in ("attributes", "reconstruct"):
+            argv = (
+                (lambda t: ["attributes", "traj.csv", "--out", "out/drivers.csv", *FAST])
+                if cmd == "attributes"
+                else (lambda t: ["reconstruct", "traj.csv", "--dx-m", "25", "--dt-s", "5", "--out", "c.csv"])
+            )
+            add(
+                "datapath",
+                f"{cmd}: {name}",
+                case_outputs_finite(argv, lambda t, x=text: (t / "traj.csv").write_text(x), "reject", tokens),
+            )
+    for name, change, tokens in (
+        ("drop-bad duplicates", bad_tables["duplicate row"][0], []),
+        ("drop-bad NaN", bad_tables["NaN position"][0], []),
+    ):
+        add(
+            "datapath",
+            f"valid: attributes --{name}",
+            case_outputs_finite(
+                lambda t: ["attributes", "traj.csv", "--out", "out/drivers.csv", "--drop-bad", *FAST],
+                lambda t, c=change: _write_df(t / "traj.csv", c(base)),
+                "accept",
+                tokens,
+            ),
+        )
+    # reconstruct --drivers
+    rec_d = ["reconstruct", "traj.csv", "--dx-m", "25", "--dt-s", "5", "--out", "c.csv", "--drivers", "d.csv"]
+    for name, over, ids, expect, tokens in (
+        ("ids matching nothing", {}, ["x", "y", "z"], "reject", ["none of its usable"]),
+        ("NaN T_s", {"T_s": float("nan")}, [0, 1, 2], "reject", ["T_s", "row 0"]),
+        ("tau_s = 0", {"tau_s": 0.0}, [0, 1, 2], "reject", ["tau_s", "row 0"]),
+        ("tau_s < 0", {"tau_s": -1.0}, [0, 1, 2], "reject", ["tau_s", "row 0"]),
+        ("string v_free", {"v_free_mps": "fast"}, [0, 1, 2], "reject", ["v_free_mps"]),
+        ("duplicated id", {"vehicle_id": 1}, [0, 1, 2], "reject", ["twice"]),
+        ("every vehicle attributed", {}, [0, 1, 2], "accept", []),
+    ):
+
+        def setup(t, over=over, ids=ids):
+            _write_df(t / "traj.csv", base)
+            _drivers_csv(t / "d.csv", ids, **over)
+
+        add(
+            "datapath",
+            f"{'valid: ' if expect == 'accept' else ''}reconstruct --drivers {name}",
+            case_outputs_finite(
+                lambda t: rec_d, setup, expect, tokens, outputs=("c.csv",) if expect == "accept" else ()
+            ),
+        )
+    add(
+        "datapath",
+        "reconstruct --dx-m 1e-4 --dt-s 1e-4 (memory, before allocating)",
+        case_outputs_finite(
+            lambda t: ["reconstruct", "traj.csv", "--dx-m", "1e-4", "--dt-s", "1e-4", "--out", "c.csv"],
+            lambda t: _write_df(t / "traj.csv", base),
+            "reject",
+            ["memory", "--dx-m"],
+        ),
+    )
+    # cells tables: macro, fd fit, fd eval
+
+    def cells(t, change=None):
+        ring = 120.0
+        import pandas as pd
+
+        from gsom_env.micro.trajectory import read_trajectory
+        from gsom_env.recon.edie import reconstruct
+
+        _write_df(t / "traj.csv", _platoon(ring=ring, leader="absent", hz=2.0), ring)
+        df, _ = read_trajectory(t / "traj.csv")
+        c = reconstruct(df, dx_m=15.0, dt_s=5.0).to_frame()
+        (change(c) if change else c).to_csv(t / "cells.csv", index=False)
+        from gsom_env.recon.fd import GreenshieldsFD, save_analytic
+
+        save_analytic(GreenshieldsFD(25.0, 0.14), t / "fd.safetensors")
+        del pd
+
+    bad_cells = {
+        "duplicated cell": (lambda c: pd.concat([c, c.iloc[[3]]], ignore_index=True), ["twice"], ("macro",)),
+        "one row": (lambda c: c.iloc[:1], ["1 time row"], ("macro",)),
+        "header only": (lambda c: c.iloc[:0], ["no rows"], ("macro", "fd fit", "fd eval")),
+        "NaN density": (
+            lambda c: c.assign(density_vpm=c.density_vpm.where(c.index != 4)),
+            ["row 4", "density_vpm"],
+            None,
+        ),
+        "negative speed": (
+            lambda c: c.assign(speed_mps=c.speed_mps.where(c.index != 4, -5.0)),
+            ["row 4", "speed_mps"],
+            None,
+        ),
+        "1e6 x jam density": (
+            lambda c: c.assign(density_vpm=c.density_vpm.where(c.index != 4, 1.4e5)),
+            ["row 4", "density_vpm"],
+            None,
+        ),
+        "string speed": (
+            lambda c: c.astype({"speed_mps": object}).assign(
+                speed_mps=["x" if i == 4 else v for i, v in enumerate(c.speed_mps)]
+            ),
+            ["row 4", "speed_mps"],
+            None,
+        ),
+    }
+    cmds = {
+        "macro": lambda t: ["macro", "--cells", "cells.csv", "--model", "arz", "--out", "m"],
+        "fd fit": lambda t: ["fd", "fit", "cells.csv", "--inputs", "rho", "--out", "o.safetensors", "--epochs", "5"],
+        "fd eval": lambda t: ["fd", "eval", "fd.safetensors", "cells.csv"],
+    }
+    for name, (change, tokens, only) in bad_cells.items():
+        for cmd, argv in cmds.items():
+            if only is not None and cmd not in only:
+                continue
+            add(
+                "datapath",
+                f"{cmd}: {name}",
+                case_outputs_finite(argv, lambda t, c=change: cells(t, c), "reject", tokens),
+            )
+    for cmd in ("macro", "fd eval"):
+        add("datapath", f"valid: {cmd} on ring cells", case_outputs_finite(cmds[cmd], cells, "accept", []))
+    # import-pairs
+
+    def pairs_text(kind):
+        t = np.round(np.arange(0, 40, 0.1), 3)
+        vf = 12 + 4 * np.sin(2 * np.pi * t / 20)
+        vl = 12 + 4 * np.sin(2 * np.pi * (t + 1.5) / 20)
+        gap = 20 + np.concatenate([[0.0], np.cumsum(0.5 * ((vl - vf)[1:] + (vl - vf)[:-1]) * 0.1)])
+        d = pd.DataFrame({"t": t, "v_follower": vf, "v_leader": vl, "spacing": gap})
+        if kind == "NaN":
+            d.loc[50, "v_follower"] = np.nan
+        elif kind == "out of order":
+            d.loc[50, "t"] = 1.0
+        elif kind == "duplicate":
+            d = pd.concat([d.iloc[:51], d.iloc[[50]], d.iloc[51:]], ignore_index=True)
+        elif kind == "km/h":
+            d[["v_follower", "v_leader"]] *= 3.6
+        elif kind == "header only":
+            d = d.iloc[:0]
+        elif kind == "no speed column":
+            d = d.drop(columns="v_leader")
+        return "" if kind == "empty" else d.to_csv(index=False)
+
+    for kind, expect, tokens in (
+        ("valid", "accept", []),
+        ("NaN", "reject", ["row 50", "v_follower"]),
+        ("out of order", "reject", ["row 50", "backwards"]),
+        ("duplicate", "reject", ["row 51", "repeats"]),
+        ("km/h", "reject", ["km/h"]),
+        ("header only", "reject", ["no rows"]),
+        ("empty", "reject", ["empty"]),
+        ("no speed column", "reject", ["v_leader"]),
+    ):
+        add(
+            "datapath",
+            f"{'valid: ' if expect == 'accept' else ''}import-pairs {kind}",
+            case_outputs_finite(
+                lambda t: ["import-pairs", "p.csv", "--layout", "long", "--out", "t.csv"],
+                lambda t, k=kind: (t / "p.csv").write_text(pairs_text(k)),
+                expect,
+                tokens,
+            ),
+        )
+    # data fetch offline, data list of a damaged copy
+
+    def fetch_offline(tmp):
+        from gsom_env.datasets import registry
+        from gsom_env.datasets.registry import Dataset, RemoteFile
+
+        ds = Dataset(
+            "fuzz_demo",
+            "demo",
+            "o/r",
+            "0" * 40,
+            "",
+            "x",
+            "none",
+            (RemoteFile("a.csv", "https://gsom-env-fuzz.invalid/a.csv", "0" * 64, 10),),
+        )
+        old = registry.DATASETS
+        registry.DATASETS = {**old, "fuzz_demo": ds}
+        try:
+            rc, _, err = run_cli(["data", "fetch", "fuzz_demo", "--dest", str(tmp)], tmp)
+        finally:
+            registry.DATASETS = old
+        return classify_cli(rc, err, "reject", ["offline?", "by hand"])
+
+    add("datapath", "data fetch offline", fetch_offline)
+
+    def list_damaged(tmp):
+        import hashlib
+
+        from gsom_env.datasets import registry
+        from gsom_env.datasets.registry import Dataset, RemoteFile
+
+        data = b"t,v\n0,1\n1,2\n"
+        ds = Dataset(
+            "fuzz_demo", "demo", "o/r", "0" * 40, "", "x", "none",
+            (RemoteFile("a.csv", "file:///nonexistent", hashlib.sha256(data).hexdigest(), len(data)),),
+        )  # fmt: skip
+        folder = Path(tmp) / "fuzz_demo"
+        folder.mkdir()
+        (folder / "a.csv").write_bytes(data[:-3])  # truncated
+        old, env = registry.DATASETS, os.environ.get("GSOM_ENV_DATA")
+        registry.DATASETS = {"fuzz_demo": ds}
+        os.environ["GSOM_ENV_DATA"] = str(tmp)
+        try:
+            rc, out, err = run_cli(["data", "list", "--json"], tmp)
+        finally:
+            registry.DATASETS = old
+            if env is None:
+                os.environ.pop("GSOM_ENV_DATA", None)
+            else:
+                os.environ["GSOM_ENV_DATA"] = env
+        row = json.loads(out)["datasets"][0] if rc == 0 else {}
+        if row.get("present") != 0 or not row.get("corrupt"):
+            return "wrong result", f"a truncated copy is listed as present: {row}"
+        return "ok", ""
+
+    add("datapath", "valid: data list does not count a damaged copy", list_damaged)
+
+    # tampered policy folder: a corrupt safetensors is corrupt, not "pickled, use --trust-pickle"
+    def corrupt_policy(tmp):
+        pol = Path(tmp) / "pol"
+        pol.mkdir()
+        block = {
+            "format": "gsom_env.sb3_policy/1",
+            "algo": "ppo",
+            "net_arch": [8],
+            "activation": "tanh",
+            "observation_space": {"shape": [3], "low": [-1.0] * 3, "high": [1.0] * 3},
+            "action_space": {"shape": [1], "low": [-1.0], "high": [1.0]},
+            "normalization": False,
+        }
+        (pol / "config.json").write_text(json.dumps({"policy": block}))
+        (pol / "policy.safetensors").write_bytes((384).to_bytes(8, "little") + b'{"a":')
+        rc, _, err = run_cli(
+            ["evaluate", "--task", "sugiyama22", "--policy", "pol", "--episodes", "1", "--json", "e.json"], tmp
+        )
+        if "pass --trust-pickle" in err or "use --trust-pickle" in err:
+            return "unclear error", "a corrupt safetensors file is called pickled: " + err.strip()[-160:]
+        return classify_cli(rc, err, "reject", ["corrupt"])
+
+    add("datapath", "evaluate a policy folder with a corrupt policy.safetensors", corrupt_policy)
+
+    def swept(tmp):
+        """A killed writer's temporary is removed by the next write into the folder."""
+        import subprocess
+
+        _write_df(Path(tmp) / "traj.csv", base)
+        code = (
+            "import time\nfrom gsom_env.fileio import atomic_path\n"
+            "with atomic_path('c.csv') as t:\n    t.write_bytes(b'x' * 100000)\n    print(t.name, flush=True)\n"
+            "    time.sleep(60)\n"
+        )
+        p = subprocess.Popen([sys.executable, "-c", code], cwd=tmp, stdout=subprocess.PIPE, text=True)
+        name = p.stdout.readline().strip()
+        p.kill()
+        p.wait()
+        if not (Path(tmp) / name).exists():
+            return "wrong result", "no temporary file to sweep"
+        rc, _, err = run_cli(["reconstruct", "traj.csv", "--dx-m", "25", "--dt-s", "5", "--out", "c.csv"], tmp)
+        if (Path(tmp) / name).exists():
+            return "data loss", f"the killed writer's {name} is still there after the next run"
+        return classify_cli(rc, err, "accept", [])
+
+    add("datapath", "valid: a killed writer's temporary is swept by the next run", swept)
 
 
 # ---------------------------------------------------------------------------------- runner
@@ -1108,7 +1573,13 @@ def main():
     by_class = {}
     for r in results:
         by_class.setdefault(r["class"], {o: 0 for o in OUTCOMES})[r["outcome"]] += 1
-    invalid = [r for r in results if not r["case"].startswith("valid") and r["case"] != "writer killed half-way"]
+    invalid = [
+        r
+        for r in results
+        if not r["case"].startswith("valid") and r["case"] != "writer killed half-way" and "valid:" not in r["case"]
+    ]
+    internal = [r for r in results if "internal error" in r["detail"] or "traceback" in r["detail"].lower()]
+    valid_cases = [r for r in results if r not in invalid]
     clear = sum(r["outcome"] == "clean error" for r in invalid)
     report = {
         "cases": len(results),
@@ -1118,6 +1589,10 @@ def main():
         "invalid_inputs": len(invalid),
         "invalid_rejected_clearly": clear,
         "invalid_rejected_clearly_pct": round(100.0 * clear / max(len(invalid), 1), 1),
+        "valid_inputs": len(valid_cases),
+        "valid_inputs_ok": sum(r["outcome"] == "ok" for r in valid_cases),
+        "internal_errors": len(internal),
+        "internal_errors_on_valid_inputs": sum(r in internal for r in valid_cases),
         "not_ok": [r for r in results if r["outcome"] not in ("ok", "clean error")],
     }
     text = json.dumps(report, indent=2)

@@ -275,6 +275,20 @@ def fetch(
     root = Path(dest) if dest is not None else data_dir()
     folder = root / name
     folder.mkdir(parents=True, exist_ok=True)
+    log = pooch.get_logger()
+    level = log.level
+    log.setLevel("WARNING")  # its "Downloading data from ..." lines: the progress bar says it, an error says more
+    try:
+        _fetch_files(ds, folder, progress, downloader)
+    finally:
+        log.setLevel(level)
+    return folder
+
+
+def _fetch_files(ds: Dataset, folder: Path, progress: bool, downloader) -> None:
+    import pooch
+
+    name = ds.name
     for f in ds.files:
         target = folder / f.path
         dl = downloader or (file_downloader if f.url.startswith("file://") else None)
@@ -294,7 +308,6 @@ def fetch(
             ) from None
         except Exception as err:  # noqa: BLE001 - any network failure: say what to do instead
             raise GsomError(_download_failed(ds, folder, f, err)) from None
-    return folder
 
 
 def _download_failed(ds: Dataset, folder: Path, f: RemoteFile, err: BaseException) -> str:
