@@ -169,7 +169,7 @@ class CalibrationConfig:
         integer(self.oversample, "calibration oversample", lo=1, hi=1000)
         if not isinstance(self.adaptive, (bool, np.bool_)):
             raise GsomError(f"calibration adaptive must be true or false, got {self.adaptive!r}")
-        integer(self.corner_params, "calibration corner_params", lo=1, hi=5)
+        integer(self.corner_params, "calibration corner_params", lo=0, hi=5)
         integer(self.hard_restarts, "calibration hard_restarts", lo=1, hi=1_000_000)
         integer(self.stage2_islands, "calibration stage2_islands", lo=0, hi=1000)
         integer(self.face_pins, "calibration face_pins", lo=0, hi=2)
