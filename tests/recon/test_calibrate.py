@@ -191,3 +191,74 @@ def test_per_vehicle_statuses_never_crash_the_run():
     assert np.isfinite(row[["tau_s", "E_s_pct", "omega_L", "CE_pct", "E_s_var_pct", "sens_s0_m"]].astype(float)).all()
     assert row["E_s_var_pct"] >= row["E_s_pct"]  # the variance is never larger than the sum of squares
     assert out.attrs["report"]["leaders"]["source"] == "leader_id"
+
+
+@pytest.mark.parametrize(
+    "field, value, match",
+    [
+        ("gene_maps", ("log", "log", "linear", "log", "pwl"), "needs a lower bound > 0"),
+        ("face_population", 7, "face_population"),
+        ("stage2_strategies", ("ga",), "stage2_strategies"),
+        ("adaptive", "yes", "adaptive"),
+    ],
+)
+def test_bad_adaptive_settings_name_the_field(field, value, match):
+    pairs = extract_pairs(synthetic_pairs_table(TRUE[:1], duration_s=30.0))
+    with pytest.raises(GsomError, match=match):
+        calibrate_pairs(pairs, CalibrationConfig(**{field: value}), progress=False)
+
+
+def test_easy_vehicles_get_no_second_stage_and_the_first_stages_result():
+    # exact data with interior optima: islands agree at once, no parameter on a bound
+    pairs = extract_pairs(synthetic_pairs_table(TRUE))
+    ad = calibrate_pairs(pairs, CalibrationConfig(seed=1), progress=False)
+    base = calibrate_pairs(pairs, CalibrationConfig(seed=1, adaptive=False), progress=False)
+    assert (ad.n_stage2 == 0).all() and (base.n_stage2 == 0).all()
+    np.testing.assert_array_equal(ad.params, base.params)
+    np.testing.assert_array_equal(ad.n_evaluations, base.n_evaluations)
+
+
+def test_a_corner_optimum_gets_the_second_stage_and_it_never_worsens_the_first():
+    corner = np.array([(20.0, 0.0, 3.0, 1.0, 15.0), (2.5, 0.0, 2.0, 0.05, 17.0)])  # tau / beta / T on bounds
+    pairs = extract_pairs(synthetic_pairs_table(corner, position_noise_m=0.2, speed_noise_mps=0.1, seed=4))
+    ad = calibrate_pairs(pairs, CalibrationConfig(seed=2), progress=False)
+    base = calibrate_pairs(pairs, CalibrationConfig(seed=2, adaptive=False), progress=False)
+    assert (ad.n_stage2 == 12).all()  # 10 faces and the two outer segments of the V_f gene map
+    assert np.all(ad.objective <= base.objective) and np.all(ad.n_evaluations > base.n_evaluations)
+    order = np.argsort([int(f[1:]) for f in ad.pairs.follower_id])
+    j_true = objectives(pairs, corner[np.argsort(order)][:, None, :])[:, 0]
+    assert np.all(ad.objective <= j_true * (1 + 1e-6))  # at least as good as the parameters that made the data
+    assert ad.to_frame()["stage2_searches"].tolist() == [12, 12]
+
+
+def test_the_second_stage_keeps_results_identical_alone_in_a_batch_and_shuffled():
+    corner = np.array([(20.0, 0.0, 3.0, 1.0, 15.0), (1.2, 0.4, 3.0, 1.2, 20.0), (0.9, 0.3, 4.0, 0.05, 19.0)])
+    pairs = extract_pairs(
+        synthetic_pairs_table(corner, position_noise_m=0.3, speed_noise_mps=0.2, seed=6, duration_s=60.0)
+    )
+    cfg = CalibrationConfig(seed=3, generations=60, face_generations=40)
+    full = calibrate_pairs(pairs, cfg, progress=False)
+    assert (full.n_stage2 > 0).any()
+    perm = np.array([2, 0, 1])
+    shuffled = calibrate_pairs(pairs.select(perm), cfg, progress=False)
+    np.testing.assert_array_equal(shuffled.params, full.params[perm])
+    for m in range(len(pairs)):
+        alone = calibrate_pairs(pairs.select([m]), cfg, progress=False)
+        np.testing.assert_array_equal(alone.params[0], full.params[m])
+        np.testing.assert_array_equal(alone.objective[0], full.objective[m])
+
+
+def test_the_second_stage_finds_the_best_basin_of_a_real_record_the_first_stage_misses(shared_data):
+    """CATS test1124/test2/veh2: its best fit (tau = 20 s, s0 = 1 m: a corner of the box, J = 4497 m^2)
+    is found by the first stage in 1 seed of 10 (seeds 0-9; the others stop at J = 4861 m^2, tau = 2.1 s),
+    by the second stage in all 10 (docs/data.md)."""
+    from gsom_env.datasets import load_cats
+
+    root = shared_data("cats_acc_tampa").parent
+    pairs = extract_pairs(load_cats(root, ["test1124/test2"]).table, fill_gaps_s=2.0, resample_dt_s=0.1)
+    m = list(map(str, pairs.follower_id)).index("test1124/test2/veh2")
+    sub = pairs.select([m])
+    base = calibrate_pairs(sub, CalibrationConfig(seed=0, adaptive=False), progress=False)
+    ad = calibrate_pairs(sub, CalibrationConfig(seed=0), progress=False)
+    assert ad.n_stage2[0] > 0 and ad.objective[0] < 0.95 * base.objective[0]
+    assert ad.params[0, 0] > 19.0 and ad.params[0, 2] < 1.2
