@@ -5,11 +5,11 @@ optionally ``env_overrides`` (env keys it needs, e.g. ``human`` runs ``av_policy
 The spec given to the CLI or to :func:`load_policy` is one of
 
 - a registered controller name (:data:`agents.controllers.CONTROLLERS`);
-- ``module:callable`` or ``path/to/file.py:callable``: a Python controller. A function is
-  called with one observation (obs_dim,) and returns the action (slots,) (a function that
-  handles a batch (E, obs_dim) -> (E, slots) is called once per step with the whole batch); a
-  class is instantiated (with the env config if its constructor takes an argument) and its
-  ``act(obs)`` (or ``__call__``) is used the same way, ``reset()`` if it has one;
+- ``module:callable`` or ``path/to/file.py:callable``: a Python controller
+  (:mod:`agents.python_policy`: a function ``obs -> action`` or a class with ``act(obs)``).
+  It runs in its own process that sees only observations (:mod:`agents.isolation`), unless
+  the caller asks for ``isolate=False`` (trusted code only: in-process it can reach the
+  engine);
 - a trained policy folder (the safe format of :mod:`agents.policy_io`: from ``gsom-env
   train``, one of its ``checkpoints/step_*`` or its ``best`` folder);
 - an RLlib training output (``gsom-env train --backend rllib``: ``policy_*/rllib_policy.safetensors``,
@@ -23,42 +23,28 @@ their base controller as in training.
 
 from __future__ import annotations
 
-import importlib
-import importlib.util
-import inspect
+import dataclasses
 import json
-from collections.abc import Callable
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 
+from gsom_env.envs.config import EnvConfig as EnvConfigT
+from gsom_env.envs.tasks import INTERFACE_KEYS as TASK_INTERFACE_KEYS
 from gsom_env.errors import FileFormatError, GsomError
 
 from .controllers import CONTROLLERS, make_controller
 from .policy_io import LoadedPolicy, is_policy_folder, load_policy_folder
+from .python_policy import PythonPolicy, make_python_policy
 
 __all__ = ["load_policy", "policy_interface", "PythonPolicy", "INTERFACE_KEYS", "policy_kind", "policy_budget"]
 
-# env keys that define a trained policy's interface (what it observes, what its action means, how
-# many AVs it drives): taken from its config.json so it is evaluated as it was trained. The
-# physics and the protocol (ring lengths, seeds, humans) stay the task's.
-INTERFACE_KEYS = (
-    "obs",
-    "macro_cells",
-    "obs_mean_speed_s",
-    "max_speed_mps",
-    "gap_scale_m",
-    "action_mode",
-    "action_repeat",
-    "speed_tracking_s",
-    "speed_offset_mps",
-    "max_accel_mps2",
-    "max_decel_mps2",
-    "failsafe_min_gap_m",
-    "num_avs",
-    "av_share",
-)
+# env keys that define a policy's interface (what it observes, how its action is read); the task
+# owns everything else (gsom_env.envs.tasks)
+INTERFACE_KEYS = TASK_INTERFACE_KEYS
+PYTHON_INTERFACE = {
+    "action_mode": "accel"
+}  # a Python controller's actions are accelerations (a / max_accel, a / max_decel)
 
 
 def policy_kind(spec: str) -> str:
@@ -107,128 +93,85 @@ def _meta(spec: str) -> dict:
     return meta if isinstance(meta, dict) else {}
 
 
-def policy_interface(spec: str, task: str | None = None) -> dict:
-    """The :data:`INTERFACE_KEYS` a trained policy was trained with ({} for controllers and Python
-    policies). On a ``task`` other than its own, the AV count stays the task's."""
-    if policy_kind(spec) not in ("trained", "sb3-zip", "rllib"):
+def policy_interface(spec: str, task: str | None = None, physics: dict | None = None) -> dict:
+    """The interface keys (:data:`INTERFACE_KEYS`) a policy declares: a controller's ``interface``
+    (classic controllers: the ``accel`` action mode), a trained policy's from its ``config.json``
+    (a Python controller: :data:`PYTHON_INTERFACE`, accelerations as the classic controllers';
+    ``evaluate``'s ``--env.<key>`` interface flags change it). A trained policy's folder must not declare physics other than its task's: on its own
+    ``task``, a physical key (:data:`gsom_env.envs.tasks.PHYSICAL_KEYS`) of its ``env_config`` that
+    differs from the task's (with the caller's own ``physics`` overrides, if any) is refused, naming
+    the key and the task's value; on another task (``--allow-task-mismatch``) only its interface is taken."""
+    kind = policy_kind(spec)
+    if kind == "controller":
+        from .controllers import controller_interface
+
+        return controller_interface(spec)
+    if kind == "python":
+        return dict(PYTHON_INTERFACE)
+    if kind not in ("trained", "sb3-zip", "rllib"):
         return {}
     meta = _meta(spec)
     env_cfg = meta.get("env_config", {}) if isinstance(meta.get("env_config"), dict) else {}
-    keys = (
-        INTERFACE_KEYS
-        if task in (None, meta.get("task"))
-        else tuple(k for k in INTERFACE_KEYS if k not in ("num_avs", "av_share"))
-    )
-    out = {k: env_cfg[k] for k in keys if k in env_cfg}
+    if task is not None and task == meta.get("task"):
+        from gsom_env.envs.tasks import check_physics
+
+        check_physics(task, env_cfg, where=f"{_folder(spec) / 'config.json'} (env_config)", base=physics)
+    out = {k: env_cfg[k] for k in INTERFACE_KEYS if k in env_cfg}
     if out.get("gap_scale_m") is None and "ring_length_m" in env_cfg:
         out["gap_scale_m"] = float(max(np.atleast_1d(env_cfg["ring_length_m"])))  # the training scaling
     return out
 
 
 def policy_budget(spec: str) -> dict:
-    """Training budget of a trained policy (env steps, wall time, seeds); zeros for controllers."""
+    """Training budget of a trained policy; zeros for controllers.
+
+    ``decisions``: policy decisions of the training run (SB3's timesteps: one per ring per
+    step() call, or one per AV with ``--multi-agent``); ``simulator_steps``: steps of dt_s the
+    training rings were simulated, decisions / AVs per ring x ``action_repeat`` (a policy with
+    action_repeat 10 trained for 2 M decisions used 20 M simulator steps); ``agents_per_ring``,
+    ``action_repeat``, ``wall_time_s`` and the training ``seeds``."""
     if policy_kind(spec) not in ("trained", "sb3-zip"):
-        return {"env_steps": 0, "wall_time_s": 0.0, "seeds": [], "kind": "no training"}
+        return {
+            "simulator_steps": 0,
+            "decisions": 0,
+            "action_repeat": None,
+            "agents_per_ring": None,
+            "wall_time_s": 0.0,
+            "seeds": [],
+            "kind": "no training",
+        }
     meta = _meta(spec)
-    tc = meta.get("train_config", {})
+    tc = meta.get("train_config", {}) if isinstance(meta.get("train_config"), dict) else {}
+    env = meta.get("env_config", {}) if isinstance(meta.get("env_config"), dict) else {}
     summ = _folder(spec) / "train_summary.json"
-    s = json.loads(summ.read_text()) if summ.exists() else {}
+    try:
+        s = json.loads(summ.read_text()) if summ.exists() else {}
+    except (json.JSONDecodeError, UnicodeDecodeError) as err:
+        raise FileFormatError(f"{summ} is not valid JSON ({err})") from None
+    decisions = int(s.get("timesteps", tc.get("timesteps", 0)) or 0)
+    repeat = int(env.get("action_repeat", tc.get("env_config", {}).get("action_repeat", 1)) or 1)
+    agents = _entries_per_ring(meta, env) if tc.get("multi_agent") else 1
     return {
-        "env_steps": int(s.get("timesteps", tc.get("timesteps", 0)) or 0),
+        "simulator_steps": decisions // agents * repeat,
+        "decisions": decisions,
+        "action_repeat": repeat,
+        "agents_per_ring": agents,
         "wall_time_s": float(s.get("seconds", 0.0) or 0.0),
         "seeds": [tc.get("seed")] if "seed" in tc else [],
         "kind": "trained",
     }
 
 
-class PythonPolicy:
-    """A user's ``obs -> action`` function (or an object's ``act``) as a batched policy."""
+def _entries_per_ring(meta: dict, env: dict) -> int:
+    """Entries per ring of a shared per-AV training run: its AV slots (the largest AV count)."""
+    from gsom_env.envs.config import ConfigError, make_env_config
 
-    def __init__(self, fn, slots: int, reset=None, name: str = "python policy"):
-        self.fn, self.slots, self._reset, self.name = fn, int(slots), reset, name
-        self.batched: bool | None = None
-
-    @property
-    def stateful(self) -> bool:
-        return self._reset is not None
-
-    def reset(self, mask=None):
-        if self._reset is not None:
-            try:
-                self._reset(mask)
-            except TypeError:
-                self._reset()
-
-    def _check(self, a, want):
-        a = np.asarray(a, dtype=np.float64)
-        if a.size == int(np.prod(want)):
-            return a.reshape(want)
-        raise GsomError(f"{self.name} returned an action of shape {a.shape}; expected {want}")
-
-    def __call__(self, obs):
-        o = np.asarray(obs, dtype=np.float32)
-        single = o.ndim == 1
-        o = np.atleast_2d(o)
-        n = o.shape[0]
-        if self.batched is None:
-            try:
-                out = np.asarray(self.fn(o), dtype=np.float64)
-                self.batched = out.shape in ((n, self.slots),) + (((n,),) if self.slots == 1 else ())
-            except Exception:  # noqa: BLE001 - a function written for one observation
-                self.batched = False
-        if self.batched:
-            act = self._check(self.fn(o), (n, self.slots))
-        else:
-            act = np.stack([self._check(self.fn(row), (self.slots,)) for row in o])
-        return act[0].astype(np.float32) if single else act.astype(np.float32)
-
-
-def _import_callable(spec: str) -> Callable[..., Any]:
-    mod_name, _, attr = spec.rpartition(":")
-    if not mod_name or not attr:
-        raise GsomError(f"policy {spec!r}: write module:callable (e.g. mypkg.controllers:Damper)")
     try:
-        if mod_name.endswith(".py") or "/" in mod_name:
-            path = Path(mod_name)
-            if not path.exists():
-                raise GsomError(f"policy {spec!r}: no such file {path}")
-            module_spec = importlib.util.spec_from_file_location(path.stem, path)
-            if module_spec is None or module_spec.loader is None:
-                raise GsomError(f"policy {spec!r}: {path} cannot be imported as a Python module")
-            module = importlib.util.module_from_spec(module_spec)
-            module_spec.loader.exec_module(module)
-        else:
-            module = importlib.import_module(mod_name)
-    except GsomError:
-        raise
-    except Exception as err:  # noqa: BLE001 - the user's module failed to import
-        raise GsomError(f"policy {spec!r}: importing {mod_name} failed ({type(err).__name__}: {err})") from None
-    obj = getattr(module, attr, None)
-    if obj is None:
-        raise GsomError(f"policy {spec!r}: {mod_name} has no attribute {attr!r}")
-    if not callable(obj):
-        raise GsomError(f"policy {spec!r}: {attr} is not callable")
-    return obj
-
-
-def _python_policy(spec: str, env_config: dict, slots: int):
-    obj = _import_callable(spec)
-    if inspect.isclass(obj):
-        make: Callable[..., Any] = obj  # the user's class: it takes the env config or nothing
-        try:
-            params = [
-                p
-                for p in inspect.signature(obj).parameters.values()
-                if p.default is p.empty and p.kind in (p.POSITIONAL_ONLY, p.POSITIONAL_OR_KEYWORD)
-            ]
-        except (TypeError, ValueError):
-            params = []
-        inst = make(env_config) if params else make()
-        fn = getattr(inst, "act", None) or inst
-        if not callable(fn):
-            raise GsomError(f"policy {spec!r}: the class needs an act(obs) method")
-        return PythonPolicy(fn, slots, getattr(inst, "reset", None), spec)
-    return PythonPolicy(obj, slots, None, spec)
+        names = {f.name for f in dataclasses.fields(EnvConfigT)}
+        known = {k: v for k, v in env.items() if k in names}
+        return make_env_config({**known, "task": None}, meta.get("task")).slots
+    except (ConfigError, TypeError, ValueError):
+        return max(int(env.get("num_avs") or 1), 1)
 
 
 def _sb3_zip(spec: str, slots: int, trust_pickle: bool) -> LoadedPolicy:
@@ -244,20 +187,32 @@ def _sb3_zip(spec: str, slots: int, trust_pickle: bool) -> LoadedPolicy:
 
 def load_policy(
     spec: str,
-    env_config: dict,
+    env_config: dict | EnvConfigT,
     obs_dim: int,
     slots: int,
     *,
     task: str | None = None,
     allow_task_mismatch: bool = False,
     trust_pickle: bool = False,
+    isolate: bool = True,
+    limits=None,
 ):
-    """The policy named by ``spec`` (module doc), checked against the env's spaces."""
+    """The policy named by ``spec`` (module doc), checked against the env's spaces.
+
+    A Python controller runs isolated (:class:`agents.isolation.IsolatedPolicy`, ``limits``
+    its :class:`~agents.isolation.TimeLimits`; close it with ``.close()``) unless ``isolate`` is
+    False."""
     kind = policy_kind(spec)
+    if isinstance(env_config, EnvConfigT):
+        env_config = env_config.as_dict()
     if kind == "controller":
         return make_controller(spec, env_config, obs_dim=obs_dim, slots=slots)
     if kind == "python":
-        return _python_policy(spec, env_config, slots)
+        if isolate:
+            from .isolation import IsolatedPolicy
+
+            return IsolatedPolicy(spec, env_config, obs_dim, slots, limits=limits)
+        return make_python_policy(spec, env_config, slots)
     if kind == "rllib":
         from .rllib_train import RLlibPolicy
 
@@ -297,7 +252,10 @@ def load_policy(
                 f"with the config it was trained with ({_folder(spec) / 'config.json'})"
             )
         if n_act != slots:
-            raise GsomError(f"{spec} outputs {n_act} actions; the env has {slots} AV slots")
+            raise GsomError(
+                f"{spec} outputs {n_act} actions but the task drives {slots} AV slot(s): a policy acts per AV "
+                "(a shared per-AV policy, gsom-env train --multi-agent) or for exactly the task's AV count"
+            )
     tc = meta.get("train_config", {})
     if tc.get("residual_on"):
         from .residual import ResidualPolicy, make_base

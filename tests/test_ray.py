@@ -18,6 +18,7 @@ import pytest
 
 from agents.ray_backend import map_jobs, ray_session
 from gsom_env.cli import main
+from gsom_env.envs.config import make_env_config
 from gsom_env.errors import GsomError
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -74,6 +75,9 @@ def test_study_ray_backend_gives_the_local_numbers(ray_local, tmp_path, capsys):
         "human,pi_saturation",
         "--episodes",
         "2",
+        "--lengths",
+        "400,480",
+        "--pool-lengths",
         "--config",
         json.dumps(SHORT),
         "--no-progress",
@@ -81,7 +85,8 @@ def test_study_ray_backend_gives_the_local_numbers(ray_local, tmp_path, capsys):
     assert main(args + ["--out", str(tmp_path / "A")]) == 0
     assert main(args + ["--out", str(tmp_path / "B"), "--backend", "ray"]) == 0
     a, b = _without_run(tmp_path / "A" / "study.json"), _without_run(tmp_path / "B" / "study.json")
-    assert a == b and len(a["points"]) == 2 * 2 * 3
+    assert a == b and len(a["points"]) == 2 * 2 * 3 * 2
+    assert {q["ring_length_m"] for q in a["paired"]} == {400.0, 480.0, "pooled"}
     ra = json.loads((tmp_path / "A" / "study.json").read_text())["run"]
     rb = json.loads((tmp_path / "B" / "study.json").read_text())["run"]
     assert (ra["backend"], rb["backend"]) == ("local", "ray") and rb["tasks"] > ra["jobs"] == ra["tasks"]
@@ -91,8 +96,40 @@ def test_study_ray_backend_gives_the_local_numbers(ray_local, tmp_path, capsys):
             "fd_1_pi_saturation.png",
             "impact_spread_0.png",
             "impact_spread_1.png",
+            "paired_spread_0.png",
+            "paired_spread_1.png",
         ]
         assert (tmp_path / d / "study.md").read_text().count("± ") > 50
+
+
+def test_study_target_width_on_ray_gives_the_local_rounds(ray_local, tmp_path):
+    args = [
+        "study",
+        "--task",
+        "sugiyama22",
+        "--av-share",
+        "0.05",
+        "--policy",
+        "human,pi_saturation",
+        "--lengths",
+        "245",
+        "--target-ci95",
+        "1e-6",
+        "--episodes",
+        "2",
+        "--batch-episodes",
+        "1",
+        "--max-episodes",
+        "3",
+        "--config",
+        json.dumps(SHORT),
+        "--no-progress",
+    ]
+    assert main(args + ["--out", str(tmp_path / "A")]) == 0
+    assert main(args + ["--out", str(tmp_path / "B"), "--backend", "ray"]) == 0
+    a = _without_run(tmp_path / "A" / "study.json")
+    assert a == _without_run(tmp_path / "B" / "study.json")
+    assert a["stopping"]["stopped"] == "max_episodes" and [r["episodes"] for r in a["stopping"]["rounds"]] == [2, 3]
 
 
 def test_study_ray_backend_ships_calibrated_populations_by_content(ray_local, tmp_path):
@@ -114,6 +151,8 @@ def test_study_ray_backend_ships_calibrated_populations_by_content(ray_local, tm
         str(path),
         "--av-drivers",
         str(path),
+        "--lengths",
+        "440",
         "--episodes",
         "2",
         "--config",
@@ -134,12 +173,12 @@ def test_leaderboard_ray_backend_gives_the_local_entries(ray_local, tmp_path):
     reg = tmp_path / "none.json"
     local = run_leaderboard(tmp_path / "L", registry=reg, episodes=1, tasks=["sugiyama22"], progress=False)
     remote = run_leaderboard(tmp_path / "R", registry=reg, episodes=1, tasks=["sugiyama22"], backend="ray")
-    assert len(list((tmp_path / "R" / ".cache").rglob("*.json"))) == 8  # the workers filled their cache
+    assert len(list((tmp_path / "R" / ".cache").rglob("*.json"))) == 9  # the workers filled their cache
 
     def results(entries):  # everything but the code stamps (taken when each entry ran: a tree being edited moves them)
         return [{k: v for k, v in e.items() if k not in ("code_version", "code_hash")} for e in entries]
 
-    assert len(local) == 8 and all("metrics" in e and e["code_hash"] for e in local + remote)
+    assert len(local) == 9 and all("metrics" in e and e["code_hash"] for e in local + remote)
     assert results(local) == results(remote)
     assert results(json.loads((tmp_path / "L" / "leaderboard.json").read_text())) == results(
         json.loads((tmp_path / "R" / "leaderboard.json").read_text())
@@ -194,6 +233,8 @@ def test_study_on_an_existing_cluster_through_address(tmp_path):
         "pi_saturation",
         "--episodes",
         "2",
+        "--lengths",
+        "drawn",
         "--config",
         json.dumps(SHORT),
         "--no-progress",
@@ -232,11 +273,12 @@ def test_rllib_training_exports_a_policy_that_matches_the_rlmodule_and_drives(ra
         res = algo.train()
         assert res["num_env_steps_sampled_lifetime"] >= 200
         module = algo.get_module("shared")
+        dim = make_env_config(RL_ENV, "paper600").slot_dim
         export_policy(
-            module, tmp_path / "policy_shared", policy_id="shared", agents=["av_0", "av_1"], obs_dim=21, meta={}
+            module, tmp_path / "policy_shared", policy_id="shared", agents=["av_0", "av_1"], obs_dim=dim, meta={}
         )
         pol = RLlibPolicy.load(tmp_path)
-        obs = np.random.default_rng(0).uniform(-1, 1, (64, 21)).astype(np.float32)
+        obs = np.random.default_rng(0).uniform(-1, 1, (64, dim)).astype(np.float32)
         with torch.no_grad():
             ref = module.forward_inference({"obs": torch.from_numpy(obs)})["action_dist_inputs"][:, 0].numpy()
         ours = np.stack([pol.act("av_0", o)[0] for o in obs])

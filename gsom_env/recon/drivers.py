@@ -279,10 +279,14 @@ def validate_drivers(d: pd.DataFrame, where: str = "drivers table") -> pd.DataFr
 
 def read_drivers(path) -> pd.DataFrame:
     """Read a drivers table (the output of ``gsom-env attributes``) and validate it
-    (:func:`validate_drivers`: errors name the file, the row and the column)."""
-    from ..fileio import require_file
+    (:func:`validate_drivers`: errors name the file, the row and the column).
 
-    p = require_file(path, "drivers table")
+    ``path`` is a file, or the name of a population shipped with the package (``"ngsim_i80"``,
+    see :func:`gsom_env.populations.resolve_drivers`; an existing file wins over a name)."""
+    from ..fileio import require_file
+    from ..populations import resolve_drivers
+
+    p = require_file(resolve_drivers(path), "drivers table")
     try:
         d = pd.read_csv(p)
     except pd.errors.EmptyDataError:
