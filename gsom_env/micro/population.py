@@ -77,8 +77,8 @@ class DriverDistribution:
             d = d[d["vehicle_type"] == vehicle_type]
         need = ["tau_s", "beta_per_s", "s0_m", "T_s", "v_free_mps"]
         if len(d) == 0:
-            kind = f" {vehicle_type}" if vehicle_type is not None else ""
-            raise GsomError(f"{where} has no usable calibrated{kind} drivers (status ok)")
+            kind = f", vehicle_type {vehicle_type}" if vehicle_type is not None else ""
+            raise GsomError(f"{where} has no usable calibrated drivers (status ok{kind})")
         return cls(accel_noise_mps2=accel_noise_mps2, table=d[need].reset_index(drop=True))
 
     def sample(self, shape, rng: np.random.Generator) -> DriverSample:
