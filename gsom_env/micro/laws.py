@@ -55,6 +55,7 @@ __all__ = [
     "IDMParams",
     "KERNEL_SLOTS",
     "kernel_params",
+    "set_kernel_slots",
     "law_accel",
     "free_speed",
     "equilibrium_speed",
@@ -225,28 +226,13 @@ def params_of_law(law: Law | str, values: dict, length_m=5.0):
 
 
 def kernel_params(params) -> np.ndarray:
-    """The (N, KERNEL_SLOTS, E) kernel form (module doc, C order) of an (E, N) parameter object."""
+    """The (N, KERNEL_SLOTS, E) kernel form (module doc, C order) of an (E, N) parameter object
+    (each vehicle's slots by :func:`set_kernel_slots`, the one place that derives them)."""
     law = law_of_params(params)
     E, N = params.shape
+    values = np.stack([np.asarray(getattr(params, f), dtype=np.float64) for f in law.fields], axis=-1)
     kp = np.zeros((N, KERNEL_SLOTS, E))
-
-    def put(slot, values):
-        kp[:, slot, :] = np.asarray(values, dtype=np.float64).T
-
-    if law.code == OVM:
-        put(OVM_INV_TAU, 1.0 / params.tau_s)
-        put(OVM_BETA, params.beta_per_s)
-        put(OVM_S0, params.s0_m)
-        put(OVM_INV_T, 1.0 / params.time_gap_s)
-        put(OVM_VF, params.v_free_mps)
-    else:
-        put(IDM_V0, params.v_free_mps)
-        put(IDM_INV_V0, 1.0 / params.v_free_mps)
-        put(IDM_T, params.time_gap_s)
-        put(IDM_S0, params.s0_m)
-        put(IDM_A, params.a_mps2)
-        put(IDM_INV_2SQRT_AB, 0.5 / np.sqrt(params.a_mps2 * params.b_mps2))
-        put(IDM_DELTA, params.delta)
+    _fill_kernel_params(law.code, np.ascontiguousarray(values.reshape(E, N, len(law.fields))), kp)
     return kp
 
 
@@ -256,6 +242,34 @@ def _idm_pow(r, delta):  # pragma: no cover - compiled
     """r^delta for r >= 0, with delta = 4 (the usual exponent) as two multiplications."""
     r2 = r * r
     return r2 * r2 if delta == 4.0 else r**delta
+
+
+@njit(cache=True, error_model="numpy")
+def set_kernel_slots(law, values, kpk, e):  # pragma: no cover - compiled
+    """Write one vehicle's kernel slots ``kpk[:, e]`` (``kpk = kp[k]``) from its field values
+    ``values`` in the law's order (``LAWS[name].fields``): the slots of :func:`kernel_params`, for
+    kernels that make parameter vectors as they go (the calibration's populations)."""
+    if law == OVM:
+        kpk[OVM_INV_TAU, e] = 1.0 / values[0]
+        kpk[OVM_BETA, e] = values[1]
+        kpk[OVM_S0, e] = values[2]
+        kpk[OVM_INV_T, e] = 1.0 / values[3]
+        kpk[OVM_VF, e] = values[4]
+    else:
+        kpk[IDM_V0, e] = values[0]
+        kpk[IDM_INV_V0, e] = 1.0 / values[0]
+        kpk[IDM_T, e] = values[1]
+        kpk[IDM_S0, e] = values[2]
+        kpk[IDM_A, e] = values[3]
+        kpk[IDM_INV_2SQRT_AB, e] = 0.5 / math.sqrt(values[3] * values[4])
+        kpk[IDM_DELTA, e] = values[5]
+
+
+@njit(cache=True)
+def _fill_kernel_params(law, values, kp):  # pragma: no cover - compiled
+    for k in range(kp.shape[0]):
+        for e in range(kp.shape[2]):
+            set_kernel_slots(law, values[e, k], kp[k], e)
 
 
 @njit(cache=True)

@@ -80,3 +80,38 @@ def test_ring_equilibrium_of_both_laws():
     ovm = OVMParams.of(tau_s=1.7, beta_per_s=0.9, s0_m=15, time_gap_s=0.5, v_free_mps=40, length_m=np.full(24, 5.0))
     assert ring_equilibrium_law(600.0, ovm)[0] == pytest.approx(ring_equilibrium(600.0, ovm)[0], abs=1e-12)
     assert set(LAWS) == {"ovm", "idm"} and LAWS["idm"].table_columns["time_gap_s"] == "T_s"
+
+
+def test_kernel_slots_hold_each_vehicles_fields_and_derived_values(rng):
+    """kernel_params (through the compiled set_kernel_slots, the form the calibration's populations
+    use) puts vehicle k of env e at kp[k, slot, e]: the fields and their reciprocals."""
+    from gsom_env.micro import laws
+
+    shape = (2, 3)
+    idm = IDMParams.of(
+        v_free_mps=rng.uniform(20, 30, shape),
+        time_gap_s=rng.uniform(0.8, 2, shape),
+        s0_m=rng.uniform(1, 3, shape),
+        a_mps2=rng.uniform(0.5, 2, shape),
+        b_mps2=rng.uniform(1, 3, shape),
+        delta=np.full(shape, 4.0),
+    )
+    kp = laws.kernel_params(idm)
+    assert kp.shape == (3, laws.KERNEL_SLOTS, 2) and kp.flags.c_contiguous
+    for e in range(2):
+        for k in range(3):
+            np.testing.assert_array_equal(
+                kp[k, : len(laws.IDM_SLOTS), e],
+                [
+                    idm.v_free_mps[e, k],
+                    1 / idm.v_free_mps[e, k],
+                    idm.time_gap_s[e, k],
+                    idm.s0_m[e, k],
+                    idm.a_mps2[e, k],
+                    0.5 / np.sqrt(idm.a_mps2[e, k] * idm.b_mps2[e, k]),
+                    4.0,
+                ],
+            )
+    ovm = OVMParams.of(tau_s=2.0, beta_per_s=0.5, s0_m=2.0, time_gap_s=1.25, v_free_mps=30.0)
+    kp = laws.kernel_params(ovm.broadcast((1, 2)))
+    np.testing.assert_array_equal(kp[1, : len(laws.OVM_SLOTS), 0], [0.5, 0.5, 2.0, 0.8, 30.0])
