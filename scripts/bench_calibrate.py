@@ -5,7 +5,7 @@
 Vehicles: the first --vehicles NGSIM I-80 car-following pairs of at least 50 s (real data, the
 registry's ``ngsim_i80_cf_pairs``: ``gsom-env data fetch ngsim_i80_cf_pairs``) or, where that is
 absent, synthetic pairs with measurement noise. Both searches minimise the same objective J
-(DESIGN 2.2, the compiled rollout ``gsom_env.recon.ovm_cost.pair_cost``) over the same box:
+(DESIGN 2.2, the compiled rollout ``gsom_env.recon.law_cost.pair_cost``) over the same box:
 
 - ours: ``calibrate_pairs`` with its defaults (4 islands of population 50, at most 500
   generations each, DE/best/1 and DE/rand/1 islands, CMA-ES polish, restarts until two islands
@@ -31,8 +31,8 @@ os.environ.setdefault("NUMBA_NUM_THREADS", "1")
 import numpy as np  # noqa: E402
 from scipy.optimize import differential_evolution  # noqa: E402
 
-from gsom_env.recon.calibrate import CalibrationConfig, _cost_arrays, calibrate_pairs, param_bounds  # noqa: E402
-from gsom_env.recon.ovm_cost import pair_cost  # noqa: E402
+from gsom_env.recon.calibrate import CalibrationConfig, _cost_arrays, calibrate_pairs, cost_law_args, param_bounds  # noqa: E402
+from gsom_env.recon.law_cost import pair_cost  # noqa: E402
 from gsom_env.recon.pairing import extract_pairs  # noqa: E402
 
 EQUAL_RTOL = 1e-9
@@ -68,10 +68,11 @@ def load_pairs(n, data_dir=None):
 def scipy_de(sub, generations, seed):
     """scipy's DE on one pair with the compiled objective on precomputed arrays."""
     arrays = _cost_arrays(sub)
+    law_args = cost_law_args("ovm")
     out = np.empty(1)
 
     def f(z):
-        pair_cost(0, z.reshape(1, 5), out, *arrays)
+        pair_cost(*law_args, 0, z.reshape(1, 5), out, *arrays)
         return float(out[0])
 
     r = differential_evolution(

@@ -49,8 +49,8 @@ os.environ.setdefault("NUMBA_NUM_THREADS", "1")
 import numpy as np  # noqa: E402
 from scipy.optimize import differential_evolution  # noqa: E402
 
-from gsom_env.recon.calibrate import CalibrationConfig, _cost_arrays, calibrate_pairs, param_bounds  # noqa: E402
-from gsom_env.recon.ovm_cost import pair_cost  # noqa: E402
+from gsom_env.recon.calibrate import CalibrationConfig, _cost_arrays, calibrate_pairs, cost_law_args, param_bounds  # noqa: E402
+from gsom_env.recon.law_cost import pair_cost  # noqa: E402
 from gsom_env.recon.pairing import extract_pairs  # noqa: E402
 
 BIG = dict(islands=8, population=100, generations=1000, min_agree=4, adaptive=False)
@@ -105,13 +105,14 @@ def dataset_pairs(name: str, data_dir):
 
 def scipy_reference(pairs, seed):
     obj = np.empty(len(pairs))
+    law_args = cost_law_args("ovm")
     for m in range(len(pairs)):
         sub = pairs.select([m])
         arrays = _cost_arrays(sub)
         out = np.empty(1)
 
-        def f(z, arrays=arrays, out=out):
-            pair_cost(0, z.reshape(1, 5), out, *arrays)
+        def f(z, arrays=arrays, out=out, law_args=law_args):
+            pair_cost(*law_args, 0, z.reshape(1, 5), out, *arrays)
             return float(out[0])
 
         r = differential_evolution(

@@ -1,6 +1,10 @@
-"""``gsom-env attributes``: per-vehicle OVM calibration and the jerk attribute omega^L.
+"""``gsom-env attributes``: per-vehicle car-following calibration and the jerk attribute omega^L.
 
-    gsom-env attributes traj.csv --out runs/x/drivers.csv [--jerk-window-s 1] [--islands 8] ...
+    gsom-env attributes traj.csv --out runs/x/drivers.csv [--model ovm|idm] [--jerk-window-s 1] [--islands 8] ...
+
+``--model`` picks the car-following law calibrated (:mod:`gsom_env.micro.laws`): ``ovm`` (the
+default, the paper's: columns tau_s, beta_per_s, s0_m, T_s, v_free_mps) or ``idm`` (columns
+v_free_mps, T_s, s0_m, a_mps2, b_mps2 and delta = 4).
 
 Writes ``--out`` (the drivers table, :mod:`gsom_env.recon.drivers`) and next to it
 ``summary.json``, ``summary.md``, ``fits.png`` (measured vs fitted gap and speed of the best,
@@ -18,6 +22,7 @@ from pathlib import Path
 from . import command
 from ._common import add_trajectory_check_flags, guard, nonneg_float, positive_float, positive_int, trajectory_checks
 
+MODELS = ("ovm", "idm")  # the laws of gsom_env.micro.laws.LAWS (not imported here: --help stays fast)
 REPORT_FILES = ("summary.json", "summary.md", "fits.png", "params_hist.png", "errors_hist.png")
 
 
@@ -40,6 +45,13 @@ def _attributes_args(p: argparse.ArgumentParser) -> None:
         help="segments with mean |jerk| below this fraction of the vehicle's median are quiet",
     )
     g = p.add_argument_group("calibration search (gsom_env.recon.calibrate)")
+    g.add_argument(
+        "--model",
+        choices=MODELS,
+        default="ovm",
+        help="car-following law to calibrate: ovm (default; tau_s, beta_per_s, s0_m, T_s, v_free_mps) or idm "
+        "(v_free_mps, T_s, s0_m, a_mps2, b_mps2; delta = 4)",
+    )
     g.add_argument("--method", choices=["de", "ga"], default="de", help="DE islands (default) or the paper's GA")
     g.add_argument("--generations", type=positive_int, default=500, help="most generations per island")
     g.add_argument("--population", type=positive_int, default=30, help="population per island (even, >= 4)")
@@ -63,7 +75,9 @@ def _attributes_args(p: argparse.ArgumentParser) -> None:
     add_trajectory_check_flags(p)
 
 
-@command("attributes", "per-vehicle OVM calibration and jerk attribute omega^L", _attributes_args)
+@command(
+    "attributes", "per-vehicle car-following (OVM or IDM) calibration and jerk attribute omega^L", _attributes_args
+)
 def _attributes(a: argparse.Namespace) -> int:
     from ..fileio import atomic_path, write_json_atomic, write_text_atomic
     from ..micro.trajectory import read_trajectory
@@ -82,6 +96,7 @@ def _attributes(a: argparse.Namespace) -> int:
     outputs = [a.out] + [folder / f for f in REPORT_FILES if a.no_plots is False or not f.endswith(".png")]
     guard(outputs, [a.traj])
     cfg = CalibrationConfig(
+        law=a.model,
         method=a.method,
         generations=a.generations,
         population=a.population,

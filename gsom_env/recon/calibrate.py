@@ -1,9 +1,11 @@
-"""Per-vehicle OVM calibration from car-following pairs (paper Appendix B, DESIGN 2.2).
+"""Per-vehicle car-following calibration from car-following pairs (paper Appendix B, DESIGN 2.2):
+OVM (the default, the paper's) or IDM (``law="idm"``, ``gsom-env attributes --model idm``).
 
-For each pair the follower is simulated with OVM, driven by the *measured* leader trajectory,
-from its measured initial position and speed, with the same integration as the ring simulator
-(``gsom_env.micro.ring.advance_vehicle``: ballistic step, speed kept >= 0) at the data's
-sampling interval. The objective (:mod:`gsom_env.recon.ovm_cost`) is
+For each pair the follower is simulated with the law, driven by the *measured* leader trajectory,
+from its measured initial position and speed, with the ring simulator's acceleration
+(:func:`gsom_env.micro.laws.law_accel`, through the law seam) and integration
+(``gsom_env.micro.ring.ballistic_step``: ballistic step, speed kept >= 0) at the data's sampling
+interval. The objective (:mod:`gsom_env.recon.law_cost`) is
 
     J = sum_j (s_hat_j - s_j)^2 + alpha (v_hat_j - v_j)^2,   alpha = (mean s / mean v)^2
 
@@ -14,14 +16,16 @@ and sensitivities).
 
 Search (:mod:`gsom_env.recon.search`), per vehicle:
 
-- ``islands`` (8) independent populations of ``population`` (30) genes in [0, 1]^5, each with its
+- ``islands`` (8) independent populations of ``population`` (30) genes in [0, 1]^5 (the law's five
+  calibrated parameters), each with its
   strategy (``method="de"``: ``strategies`` cycled over the islands, default three DE/best/1/bin
   islands to one DE/rand/1/bin, crossover 0.9, F dithered in [0.5, 1); ``method="ga"``: the
   paper's real-coded GA on every island);
-- genes map to parameters log-uniformly for tau and T (their effect scales with 1/tau, 1/T), as
-  g^2 for beta (fits sit near 0), linearly for s0, and piecewise linearly for V_f with 60 % of the
-  gene range between the median and 1.05 x the maximum measured follower speed (a cruising
-  follower pins V_f to ~0.1 m/s there). Half of every fresh population has each gene on a bound
+- genes map to parameters (``gene_maps``; OVM) log-uniformly for tau and T (their effect scales
+  with 1/tau, 1/T), as g^2 for beta (fits sit near 0), linearly for s0, and piecewise linearly for
+  V_f with 60 % of the gene range between the median and 1.05 x the maximum measured follower
+  speed (a cruising follower pins V_f to ~0.1 m/s there); IDM: v0 piecewise linearly as V_f,
+  T, a and b log-uniformly (their effects scale with ratios: v T, sqrt(a b)), s0 linearly. Half of every fresh population has each gene on a bound
   with probability 0.3 (fits often sit on faces of the box: tau = 20 s, beta = 0, T = 0.05 s);
 - an island converges when its population agrees or stalls, then polishes its best with CMA-ES;
   a converged island worse than the vehicle's best restarts afresh; the vehicle stops when
@@ -39,7 +43,7 @@ the best J. The islands, the gene maps and the restarts find the best basin far 
 remains, measured by ``scripts/calibration_reliability.py`` against many larger searches and
 scipy, is a few vehicles whose best basin is a needle no method finds reliably.
 
-Bounds:
+Bounds (OVM: DESIGN 2.2; both laws' boxes are ``gsom_env.micro.laws.LAWS[law].bounds``):
 
 | parameter | bounds (DESIGN 2.2) | used here |
 |---|---|---|
@@ -48,10 +52,16 @@ Bounds:
 | s0_m | [1, 20] | [1, 20] |
 | time_gap_s | [0, 5] | [0.05, 5]: T = 0 is a step V_opt with an infinite slope |
 | v_free_mps | [0, 50] | [0, 50] |
+
+IDM (``law="idm"``; drivers-table columns ``v_free_mps``, ``T_s``, ``s0_m``, ``a_mps2``,
+``b_mps2``, ``delta``): v0 in [1, 50] m/s, T in [0.1, 5] s, s0 in [0.5, 20] m, a in [0.1, 5]
+m/s^2, b in [0.1, 9] m/s^2 (from gentle to emergency braking), delta fixed at 4 (not
+calibrated: it trades off against v0 and a, and every IDM parameter set the project uses has 4).
 """
 
 from __future__ import annotations
 
+import functools
 from dataclasses import asdict, dataclass
 
 import numpy as np
@@ -59,9 +69,10 @@ import pandas as pd
 
 from ..errors import GsomError
 from ..micro.follow import follow_leader
+from ..micro.laws import LAWS, Law, law_by_name
 from ..validate import integer, number
 from .evolution import GA, STRATEGIES
-from .ovm_cost import population_costs
+from .law_cost import population_costs
 from .pairing import PairSet
 from .search import (
     KNOT_GENES,
@@ -80,10 +91,14 @@ from .search import (
 __all__ = [
     "BOUNDS",
     "PARAM_NAMES",
+    "DEFAULT_GENE_MAPS",
+    "LawLayout",
     "CalibrationConfig",
     "CalibrationResult",
     "calibrate_pairs",
+    "law_layout",
     "errors_pct",
+    "cost_law_args",
     "objectives",
     "pair_alpha",
     "param_bounds",
@@ -93,13 +108,11 @@ __all__ = [
 
 GENE_KINDS = {"linear": LINEAR, "log": LOG, "square": SQUARE, "pwl": PWL}
 
-PARAM_NAMES = ("tau_s", "beta_per_s", "s0_m", "time_gap_s", "v_free_mps")
-BOUNDS = {
-    "tau_s": (0.0, 20.0),
-    "beta_per_s": (0.0, 5.0),
-    "s0_m": (1.0, 20.0),
-    "time_gap_s": (0.0, 5.0),
-    "v_free_mps": (0.0, 50.0),
+PARAM_NAMES = LAWS["ovm"].fields  # OVM: tau_s, beta_per_s, s0_m, time_gap_s, v_free_mps
+BOUNDS = dict(LAWS["ovm"].bounds)
+DEFAULT_GENE_MAPS = {
+    "ovm": ("log", "square", "linear", "log", "pwl"),  # tau, beta, s0, T, V_f
+    "idm": ("pwl", "log", "linear", "log", "log"),  # v0, T, s0, a, b
 }
 MIN_TIME_GAP_S = 0.05
 MIN_MEAN_SPEED_MPS = 0.1
@@ -107,20 +120,67 @@ ATOL_REL = 1e-12
 _CHUNK = 32  # vehicles per compiled call (progress bar granularity; results do not depend on it)
 
 
-def param_bounds(dt_s: float) -> np.ndarray:
-    """(5, 2) lower/upper bounds actually searched for sampling interval ``dt_s``."""
-    b = np.array([BOUNDS[n] for n in PARAM_NAMES], dtype=np.float64)
-    b[0, 0] = max(b[0, 0], dt_s)
-    b[3, 0] = max(b[3, 0], MIN_TIME_GAP_S)
+@dataclass(frozen=True)
+class LawLayout:
+    """How a law's parameters are calibrated: its calibrated ``fields`` (those whose box is not a
+    single value, in the law's order), their ``index`` in the law's field order, the ``base`` full
+    field vector (a field that is not calibrated keeps its box's value: IDM's delta = 4) and the
+    drivers-table ``columns`` of every field of the law."""
+
+    law: Law
+    fields: tuple[str, ...]
+    index: np.ndarray
+    base: np.ndarray
+
+    @property
+    def columns(self) -> tuple[str, ...]:
+        """The drivers-table column of each calibrated field (``T_s`` for ``time_gap_s``)."""
+        return tuple(self.law.table_columns[f] for f in self.fields)
+
+    @property
+    def all_columns(self) -> tuple[str, ...]:
+        """The drivers-table column of every field of the law (calibrated or fixed)."""
+        return tuple(self.law.table_columns[f] for f in self.law.fields)
+
+    def full(self, params: np.ndarray) -> np.ndarray:
+        """(M, F) full field vectors (law order) of calibrated parameter rows ``params`` (M, D)."""
+        params = np.atleast_2d(np.asarray(params, dtype=np.float64))
+        out = np.repeat(self.base[None, :], params.shape[0], axis=0)
+        out[:, self.index] = params
+        return out
+
+
+@functools.cache
+def law_layout(law: str = "ovm") -> LawLayout:
+    """The :class:`LawLayout` of the law named ``law`` (``"ovm"``, ``"idm"``)."""
+    spec = law_by_name(law)
+    free = tuple(f for f in spec.fields if spec.bounds[f][1] > spec.bounds[f][0])
+    base = np.array([spec.bounds[f][0] for f in spec.fields], dtype=np.float64)
+    index = np.array([spec.fields.index(f) for f in free], dtype=np.int64)
+    base.setflags(write=False)
+    index.setflags(write=False)
+    return LawLayout(spec, free, index, base)
+
+
+def param_bounds(dt_s: float, law: str = "ovm") -> np.ndarray:
+    """(D, 2) lower/upper bounds actually searched for sampling interval ``dt_s``: the law's box
+    (OVM: tau >= dt and T >= 0.05 s, module doc)."""
+    lay = law_layout(law)
+    b = np.array([lay.law.bounds[n] for n in lay.fields], dtype=np.float64)
+    if law == "ovm":
+        b[0, 0] = max(b[0, 0], dt_s)
+        b[3, 0] = max(b[3, 0], MIN_TIME_GAP_S)
     return b
 
 
 @dataclass
 class CalibrationConfig:
-    """Search settings (module doc). Defaults: 8 islands of population 30, at most 500 generations
-    each (the paper's GA: 500 generations of 50), three DE/best/1/bin islands to one
-    DE/rand/1/bin, stop when 3 islands agree within 1e-4 (relative) on the best J."""
+    """Search settings (module doc). Defaults: OVM, 8 islands of population 30, at most 500
+    generations each (the paper's GA: 500 generations of 50), three DE/best/1/bin islands to one
+    DE/rand/1/bin, stop when 3 islands agree within 1e-4 (relative) on the best J. ``gene_maps``
+    None means the law's (:data:`DEFAULT_GENE_MAPS`)."""
 
+    law: str = "ovm"
     method: str = "de"
     generations: int = 500
     population: int = 30
@@ -139,7 +199,7 @@ class CalibrationConfig:
     agree_rtol: float = 1e-4
     min_agree: int = 3
     oversample: int = 1
-    gene_maps: tuple[str, ...] = ("log", "square", "linear", "log", "pwl")
+    gene_maps: tuple[str, ...] | None = None
     seed: int = 0
     adaptive: bool = True
     corner_params: int = 2
@@ -153,8 +213,14 @@ class CalibrationConfig:
     face_min_agree: int = 2
     stage2_strategies: tuple[str, ...] = ("rand1bin", "best1bin")
 
+    def __post_init__(self):
+        if self.gene_maps is None and self.law in DEFAULT_GENE_MAPS:
+            self.gene_maps = DEFAULT_GENE_MAPS[self.law]
+
     def validate(self) -> CalibrationConfig:
         """Raise :class:`~gsom_env.errors.GsomError` naming the setting that is out of range."""
+        if self.law not in LAWS:
+            raise GsomError(f"unknown car-following law {self.law!r} to calibrate; use one of {', '.join(LAWS)}")
         if self.method not in ("de", "ga"):
             raise GsomError(f"unknown calibration method {self.method!r}; use 'de' or 'ga'")
         integer(self.generations, "calibration generations", lo=1, hi=1_000_000)
@@ -185,14 +251,18 @@ class CalibrationConfig:
                 f"calibration stage2_strategies {list(self.stage2_strategies)}: each must be one of "
                 f"{[x for x in STRATEGIES if x != 'ga']}"
             )
-        if len(self.gene_maps) != 5 or any(k not in GENE_KINDS for k in self.gene_maps):
+        lay = law_layout(self.law)
+        maps = tuple(self.gene_maps or ())
+        if len(maps) != len(lay.fields) or any(k not in GENE_KINDS for k in maps):
             raise GsomError(
-                f"calibration gene_maps {list(self.gene_maps)}: give 5 of {list(GENE_KINDS)} (tau, beta, s0, T, V_f)"
+                f"calibration gene_maps {list(maps)}: give {len(lay.fields)} of {list(GENE_KINDS)} "
+                f"({', '.join(lay.fields)})"
             )
-        for name, k in zip(PARAM_NAMES, self.gene_maps):
-            if k == "log" and BOUNDS[name][0] <= 0 and name not in ("tau_s", "time_gap_s"):
+        bounds = param_bounds(0.1, self.law)
+        for name, k, (lo_d, _) in zip(lay.fields, maps, bounds):
+            if k == "log" and lo_d <= 0:
                 raise GsomError(
-                    f"calibration gene_maps: 'log' needs a lower bound > 0, and {name} starts at {BOUNDS[name][0]}; "
+                    f"calibration gene_maps: 'log' needs a lower bound > 0, and {name} starts at {lo_d}; "
                     "use 'linear', 'square' or 'pwl' for it"
                 )
         bad = [s for s in self.strategies if s not in STRATEGIES or s == "ga"]
@@ -221,7 +291,11 @@ class CalibrationConfig:
     def search_spec(self) -> SearchSpec:
         """The compiled search's settings (:class:`~gsom_env.recon.search.SearchSpec`)."""
         f_lo, f_hi = (float(v) for v in self.de_mutation)
+        lay = law_layout(self.law)
         return SearchSpec(
+            lay.law.code,
+            np.ascontiguousarray(lay.index),
+            np.ascontiguousarray(lay.base),
             self.gene_kinds(),
             self.island_strategies(),
             int(self.oversample),
@@ -251,7 +325,7 @@ class CalibrationConfig:
         which the whole-box islands cover with few genes."""
         import itertools
 
-        D = len(PARAM_NAMES)
+        D = len(law_layout(self.law).fields)
         lo_rows: list[np.ndarray] = []
         hi_rows: list[np.ndarray] = []
         sizes = []
@@ -275,7 +349,7 @@ class CalibrationConfig:
                     hi_rows.append(b)
                     sizes.append(one)
         if self.pwl_segments:
-            for d, kind in enumerate(self.gene_maps):
+            for d, kind in enumerate(self.gene_maps or ()):
                 if kind == "pwl":
                     for a_d, b_d in ((KNOT_GENES[0], KNOT_GENES[1]), (KNOT_GENES[2], KNOT_GENES[3])):
                         a, b = np.zeros(D), np.ones(D)
@@ -307,7 +381,7 @@ class CalibrationConfig:
         )
 
     def gene_kinds(self) -> np.ndarray:
-        return np.array([GENE_KINDS[k] for k in self.gene_maps], dtype=np.int64)
+        return np.array([GENE_KINDS[k] for k in self.gene_maps or ()], dtype=np.int64)
 
     def island_strategies(self) -> np.ndarray:
         if self.method == "ga":
@@ -339,18 +413,23 @@ def j_scale(pairs: PairSet) -> np.ndarray:
     return row_sum(pairs.gap_m**2 + pair_alpha(pairs)[:, None] * pairs.follower_v_mps**2, mask)
 
 
-def gene_knots(pairs: PairSet, lo, span) -> np.ndarray:
-    """(M, 5, 4) values of each parameter at genes (0, 0.2, 0.8, 1) for piecewise-linear maps:
-    V_f gets 60 % of its gene range between the median and 1.05 x the maximum measured follower
-    speed (a cruising follower fixes V_f to within ~0.1 m/s, so the search needs resolution there)."""
+def gene_knots(pairs: PairSet, lo, span, law: str = "ovm") -> np.ndarray:
+    """(M, D, 4) values of each parameter at genes (0, 0.2, 0.8, 1) for piecewise-linear maps:
+    the free speed (OVM's V_f, IDM's v0) gets 60 % of its gene range between the median and 1.05 x
+    the maximum measured follower speed (a cruising follower fixes it to within ~0.1 m/s, so the
+    search needs resolution there); other parameters are linear through the knots."""
     k = lo[:, :, None] + span[:, :, None] * np.array([0.0, 0.2, 0.8, 1.0])[None, None, :]
+    fields = law_layout(law).fields
+    if "v_free_mps" not in fields:
+        return np.ascontiguousarray(k)
+    d = fields.index("v_free_mps")
     v = np.where(pairs.mask, pairs.follower_v_mps, np.nan)
     a = np.nanmedian(v, axis=1)
     b = 1.05 * np.nanmax(v, axis=1)
-    hi = lo[:, 4] + span[:, 4]
-    ok = (a > lo[:, 4]) & (b > a) & (b < hi)
-    k[ok, 4, 1] = a[ok]
-    k[ok, 4, 2] = b[ok]
+    hi = lo[:, d] + span[:, d]
+    ok = (a > lo[:, d]) & (b > a) & (b < hi)
+    k[ok, d, 1] = a[ok]
+    k[ok, d, 2] = b[ok]
     return np.ascontiguousarray(k)
 
 
@@ -370,20 +449,30 @@ def _cost_arrays(pairs: PairSet) -> PairArrays:
     )
 
 
-def objectives(pairs: PairSet, params: np.ndarray) -> np.ndarray:
-    """Objective J (m^2) of every pair m for every parameter vector ``params[m, p]`` (shape (M, P, 5))."""
+def cost_law_args(law: str = "ovm") -> tuple[int, np.ndarray, np.ndarray]:
+    """The law arguments ``(law, fields, base)`` that lead the objective kernels' arguments
+    (:func:`gsom_env.recon.law_cost.pair_cost`)."""
+    lay = law_layout(law)
+    return lay.law.code, np.ascontiguousarray(lay.index), np.ascontiguousarray(lay.base)
+
+
+def objectives(pairs: PairSet, params: np.ndarray, law: str = "ovm") -> np.ndarray:
+    """Objective J (m^2) of every pair m for every parameter vector ``params[m, p]`` (shape (M, P, D),
+    the law's calibrated parameters, :func:`law_layout`)."""
+    D = len(law_layout(law).fields)
     params = np.ascontiguousarray(params, dtype=np.float64)
-    if params.ndim != 3 or params.shape[0] != len(pairs) or params.shape[2] != 5:
-        raise ValueError(f"params must be (num_pairs={len(pairs)}, population, 5), got {params.shape}")
+    if params.ndim != 3 or params.shape[0] != len(pairs) or params.shape[2] != D:
+        raise ValueError(f"params must be (num_pairs={len(pairs)}, population, {D}), got {params.shape}")
     out = np.empty(params.shape[:2])
-    population_costs(params, *_cost_arrays(pairs), out)
+    population_costs(*cost_law_args(law), params, *_cost_arrays(pairs), out)
     return out
 
 
-def rollout(pairs: PairSet, params: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Simulated follower (position, speed), each (M, K), for one parameter vector per pair (M, 5)."""
+def rollout(pairs: PairSet, params: np.ndarray, law: str = "ovm") -> tuple[np.ndarray, np.ndarray]:
+    """Simulated follower (position, speed), each (M, K), for one calibrated parameter vector per
+    pair (M, D) of ``law``."""
     return follow_leader(
-        params,
+        law_layout(law).full(params),
         pairs.follower_x_m[:, 0],
         pairs.follower_v_mps[:, 0],
         pairs.leader_x_m,
@@ -391,12 +480,13 @@ def rollout(pairs: PairSet, params: np.ndarray) -> tuple[np.ndarray, np.ndarray]
         pairs.leader_length_m,
         pairs.n,
         pairs.dt_s,
+        law=law,
     )
 
 
-def errors_pct(pairs: PairSet, params: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """E_s and E_v (%) of the rollouts with ``params`` (M, 5), over the same samples as J."""
-    x, v = rollout(pairs, params)
+def errors_pct(pairs: PairSet, params: np.ndarray, law: str = "ovm") -> tuple[np.ndarray, np.ndarray]:
+    """E_s and E_v (%) of the rollouts with ``params`` (M, D), over the same samples as J."""
+    x, v = rollout(pairs, params, law)
     mask = pairs.mask.copy()
     mask[:, 0] = False  # the initial sample is the measured state, as in J
     s_hat = pairs.leader_x_m - x - pairs.leader_length_m[:, None]
@@ -409,7 +499,8 @@ def errors_pct(pairs: PairSet, params: np.ndarray) -> tuple[np.ndarray, np.ndarr
 
 @dataclass
 class CalibrationResult:
-    """Best parameters (M, 5), objective and errors per pair, the search's bookkeeping per pair
+    """Best parameters (M, D) of the configuration's law (its calibrated fields,
+    :func:`law_layout`), objective and errors per pair, the search's bookkeeping per pair
     (evaluations, vehicle-level generations, island restarts, islands agreeing, ``converged``)
     and the best-objective history (G + 1, M)."""
 
@@ -431,17 +522,17 @@ class CalibrationResult:
         return self.n_agree >= min(self.config.min_agree, self.config.islands)
 
     def to_frame(self) -> pd.DataFrame:
-        p = self.params
+        """One row per pair: ids, every field of the law under its drivers-table column (OVM:
+        ``tau_s, beta_per_s, s0_m, T_s, v_free_mps``; IDM: ``v_free_mps, T_s, s0_m, a_mps2, b_mps2,
+        delta``), the errors and the search's bookkeeping."""
+        lay = law_layout(self.config.law)
+        full = lay.full(self.params)
         return pd.DataFrame(
             {
                 "vehicle_id": self.pairs.follower_id,
                 "leader_id": self.pairs.leader_id,
                 "vehicle_type": self.pairs.vehicle_type,
-                "tau_s": p[:, 0],
-                "beta_per_s": p[:, 1],
-                "s0_m": p[:, 2],
-                "T_s": p[:, 3],
-                "v_free_mps": p[:, 4],
+                **{c: full[:, i] for i, c in enumerate(lay.all_columns)},
                 "E_s_pct": self.E_s_pct,
                 "E_v_pct": self.E_v_pct,
                 "objective": self.objective,
@@ -466,23 +557,24 @@ def calibrate_pairs(
     if len(pairs) == 0:
         raise GsomError("no car-following pairs to calibrate")
     M, G = len(pairs), int(cfg.generations)
-    bounds = np.stack([param_bounds(dt) for dt in pairs.dt_s])  # (M, 5, 2)
+    D = len(law_layout(cfg.law).fields)
+    bounds = np.stack([param_bounds(dt, cfg.law) for dt in pairs.dt_s])  # (M, D, 2)
     lo = np.ascontiguousarray(bounds[:, :, 0])
     span = np.ascontiguousarray(bounds[:, :, 1] - bounds[:, :, 0])
     seeds = vehicle_seeds(list(pairs.follower_id), cfg.seed)
-    best_params = np.empty((M, 5))
+    best_params = np.empty((M, D))
     best_obj = np.empty(M)
     history = np.empty((G + 1, M))
     counts = [np.zeros(M, dtype=np.int64) for _ in range(5)]
     arrays = _cost_arrays(pairs)
     atols = ATOL_REL * j_scale(pairs)
-    knots = gene_knots(pairs, lo, span)
+    knots = gene_knots(pairs, lo, span, cfg.law)
     spec = cfg.search_spec()
     from tqdm.auto import tqdm
 
     bar = tqdm(
         total=M,
-        desc=f"OVM calibration ({cfg.method}, {cfg.islands} islands)",
+        desc=f"{cfg.law.upper()} calibration ({cfg.method}, {cfg.islands} islands)",
         disable=not progress,
         leave=False,
         unit="veh",
@@ -492,14 +584,14 @@ def calibrate_pairs(
         sl = slice(a, b)
         pa = PairArrays(*(np.ascontiguousarray(x[sl]) for x in arrays))
         box = VehicleBoxes(lo[sl], span[sl], knots[sl], seeds[sl], atols[sl])
-        out = SearchOutputs.empty(b - a, 5, G)
+        out = SearchOutputs.empty(b - a, D, G)
         island_search(spec, box, pa, out)
         best_params[sl], best_obj[sl], history[:, sl] = out.best_params, out.best_obj, out.history
         for c, o in zip(counts, out[3:]):
             c[sl] = o
         bar.update(b - a)
     bar.close()
-    e_s, e_v = errors_pct(pairs, best_params)
+    e_s, e_v = errors_pct(pairs, best_params, cfg.law)
     return CalibrationResult(pairs, best_params, best_obj, e_s, e_v, history, cfg, *counts)
 
 

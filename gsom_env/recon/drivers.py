@@ -1,19 +1,25 @@
-"""Driver attributes per vehicle: calibrated OVM parameters and the jerk attribute omega^L.
+"""Driver attributes per vehicle: calibrated car-following parameters and the jerk attribute omega^L.
 
 ``driver_attributes(df)`` is what ``gsom-env attributes`` writes (``drivers.csv``), one row per
-vehicle. The first 12 columns are the contract
+vehicle. The first columns are the contract (:func:`driver_columns`): with OVM (the default)
 
     vehicle_id, vehicle_type, tau_s, beta_per_s, s0_m, T_s, v_free_mps, E_s_pct, E_v_pct,
     omega_L, CE_pct, fit_corr
 
-followed by ``objective`` (J of DESIGN 2.2 over the vehicle's calibration samples, m^2) and
+and with IDM (``CalibrationConfig(law="idm")``, ``gsom-env attributes --model idm``)
+
+    vehicle_id, vehicle_type, v_free_mps, T_s, s0_m, a_mps2, b_mps2, delta, E_s_pct, E_v_pct,
+    omega_L, CE_pct, fit_corr
+
+(the drivers-table columns of the law's fields, ``gsom_env.micro.laws.LAWS[law].table_columns``;
+IDM's delta is fixed at 4), followed by ``objective`` (J of DESIGN 2.2 over the vehicle's calibration samples, m^2) and
 
 - the pair: ``leader_id``, ``leader_source`` (``leader_id`` or how the leader was inferred),
   ``run_id`` (if the table has one), ``n_samples``, ``duration_s``, ``dt_s``;
 - the search: ``converged``, ``islands_agreeing``, ``restarts``, ``generations_run``,
   ``evaluations`` (:mod:`gsom_env.recon.calibrate`);
 - the fit's quality (:mod:`gsom_env.recon.fit_quality`): ``at_bound``, ``n_at_bound``,
-  ``sens_<param>``, ``E_s_var_pct``, ``E_v_var_pct``, ``rmse_s_m``, ``rmse_v_mps``;
+  ``sens_<param>`` (one per calibrated column), ``E_s_var_pct``, ``E_v_var_pct``, ``rmse_s_m``, ``rmse_v_mps``;
 - the jerk attribute (:mod:`gsom_env.recon.jerk`): ``a_k``, ``b_k``, ``n_segments``,
   ``n_quiet``, ``jerk_window_s``;
 - one status per stage, then the overall ``status``:
@@ -29,6 +35,9 @@ followed by ``objective`` (J of DESIGN 2.2 over the vehicle's calibration sample
   ``not_converged``): the OVM parameters are usable; else the first failing stage's reason
   (``no_leader``, ``too_short``, ``nan_samples``, ``calib_failed``).
 
+Consumers of drivers tables (:func:`validate_drivers`: ``reconstruct --drivers``, the env's
+``drivers_csv``, the shipped populations) take OVM tables; an IDM table is refused by name.
+
 The jerk stage does not decide ``status``: a vehicle whose calibration succeeded is ``ok`` even
 when its record is too short for omega^L (then ``omega_L`` is NaN and ``jerk_status`` says why;
 consumers of omega^L treat NaN as unknown). A bad vehicle gets its status; it never stops the
@@ -43,7 +52,7 @@ import pandas as pd
 
 from ..errors import GsomError, TableError
 from ..micro.trajectory import validate_trajectory
-from .calibrate import CalibrationConfig, calibrate_pairs
+from .calibrate import CalibrationConfig, calibrate_pairs, law_layout
 from .fit_quality import PARAM_COLUMNS, fit_quality
 from .jerk import JERK_FLOOR_REL, jerk_attributes, jerk_window
 from .pairing import extract_pairs
@@ -54,6 +63,8 @@ __all__ = [
     "PARAM_RULES",
     "STAGES",
     "driver_attributes",
+    "driver_columns",
+    "law_of_table",
     "pairs_of",
     "read_drivers",
     "validate_drivers",
@@ -74,6 +85,21 @@ DRIVER_COLUMNS = [
     "fit_corr",
 ]
 STAGES = ("pair_status", "calib_status", "jerk_status", "status")
+
+
+def driver_columns(law: str = "ovm") -> list[str]:
+    """The contract columns of a drivers table of ``law`` (module doc): ids, the law's parameter
+    columns, the errors and the jerk attribute."""
+    return ["vehicle_id", "vehicle_type", *law_layout(law).all_columns, *DRIVER_COLUMNS[7:]]
+
+
+def law_of_table(columns) -> str:
+    """The car-following law whose parameter columns a drivers table has (``"ovm"`` or ``"idm"``:
+    ``tau_s`` / ``beta_per_s`` are OVM's, ``a_mps2`` / ``b_mps2`` IDM's); ``"ovm"`` when neither."""
+    cols = set(columns)
+    if {"a_mps2", "b_mps2"} <= cols and not {"tau_s", "beta_per_s"} & cols:
+        return "idm"
+    return "ovm"
 
 
 def _window_report(df: pd.DataFrame, window_s: float) -> dict:
@@ -124,7 +150,7 @@ def driver_attributes(
     (:func:`~gsom_env.micro.trajectory.validate_trajectory`: bad rows are an error naming the row
     and column, or with ``drop_bad`` dropped and counted in ``attrs["report"]["dropped"]``), unless
     ``validated`` says it already was (then ``ring_length_m`` and the checks are not used)."""
-    report: dict = {"notes": [], "dropped": {}}
+    report: dict = {"notes": [], "dropped": {}, "law": (calibration or CalibrationConfig()).law}
     if not validated:
         df, rep = validate_trajectory(
             df,
@@ -159,7 +185,8 @@ def driver_attributes(
             res = calibrate_pairs(pairs, calibration, progress=progress)
             calib = res.to_frame().drop(columns=["vehicle_type"])
             calib["leader_source"] = pairs.leader_source
-            calib = calib.merge(fit_quality(pairs, res.params, res.objective), on="vehicle_id", how="left")
+            quality = fit_quality(pairs, res.params, res.objective, res.config.law)
+            calib = calib.merge(quality, on="vehicle_id", how="left")
             finite = np.isfinite(res.objective)
             calib["calib_status"] = np.where(~finite, "failed", np.where(res.converged, "ok", "not_converged"))
             pair_status.update({v: "ok" for v in calib["vehicle_id"]})
@@ -180,10 +207,12 @@ def driver_attributes(
     out["jerk_status"] = out["jerk_status"].fillna("too_short")
     usable = (out["pair_status"] == "ok") & out["calib_status"].isin(["ok", "not_converged"])
     out["status"] = np.where(usable, "ok", np.where(out["pair_status"] != "ok", out["pair_status"], "calib_failed"))
-    for c in DRIVER_COLUMNS:
+    law = (calibration or CalibrationConfig()).law
+    columns = driver_columns(law)
+    for c in columns:
         if c not in out:
             out[c] = np.nan
-    front = DRIVER_COLUMNS + ["objective"]
+    front = columns + ["objective"]
     rest = [c for c in out.columns if c not in front and c not in STAGES]
     out = out[front + rest + list(STAGES)]
     out.attrs = {"report": report}
@@ -239,6 +268,12 @@ def validate_drivers(d: pd.DataFrame, where: str = "drivers table") -> pd.DataFr
 
     fix = "it must be the drivers.csv written by `gsom-env attributes`"
     require_rows(d, where, "drivers table", fix)
+    if law_of_table(d.columns) != "ovm":
+        raise TableError(
+            f"{where}: an IDM drivers table (columns v_free_mps, T_s, s0_m, a_mps2, b_mps2: `gsom-env attributes "
+            "--model idm`); drivers tables are used as OVM drivers here: calibrate with `gsom-env attributes` "
+            "(--model ovm, the default)"
+        )
     require_columns(d, ("vehicle_id",) + PARAM_COLUMNS, where, "drivers table", fix)
     d = d.copy()
     ids = d["vehicle_id"]

@@ -8,7 +8,10 @@ table) of a drivers table and figures of its fits.
   worst fit (ranked by E_s).
 - :func:`plot_fits`: measured vs fitted gap and speed of those three vehicles (the rollout of
   :func:`gsom_env.recon.calibrate.rollout` with their parameters).
-- :func:`plot_histograms`: the five parameters (per vehicle type) and the four errors.
+- :func:`plot_histograms`: the five calibrated parameters (per vehicle type) and the four errors.
+
+The parameters are the law's whose columns the table has (:func:`gsom_env.recon.drivers.law_of_table`:
+OVM's ``tau_s .. v_free_mps``, or IDM's ``v_free_mps, T_s, s0_m, a_mps2, b_mps2``).
 """
 
 from __future__ import annotations
@@ -16,7 +19,7 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
-from .fit_quality import PARAM_COLUMNS
+from .calibrate import law_layout
 
 __all__ = ["summarize_drivers", "summary_markdown", "summary_lines", "plot_fits", "plot_histograms", "example_vehicles"]
 
@@ -27,11 +30,23 @@ LABELS = {
     "s0_m": "s0 (m)",
     "T_s": "T (s)",
     "v_free_mps": "V_f (m/s)",
+    "a_mps2": "a (m/s^2)",
+    "b_mps2": "b (m/s^2)",
     "E_s_pct": "E_s (%)",
     "E_v_pct": "E_v (%)",
     "E_s_var_pct": "E_s / var (%)",
     "E_v_var_pct": "E_v / var (%)",
 }
+
+
+def _law(drivers: pd.DataFrame) -> str:
+    from .drivers import law_of_table
+
+    return law_of_table(drivers.columns)
+
+
+def _label(c: str, law: str) -> str:
+    return "v0 (m/s)" if (law, c) == ("idm", "v_free_mps") else LABELS[c]
 
 
 def _q(s: pd.Series, p: float) -> float:
@@ -56,7 +71,9 @@ def example_vehicles(drivers: pd.DataFrame) -> dict[str, object]:
 def summarize_drivers(drivers: pd.DataFrame) -> dict:
     """The summary of a drivers table (module doc) as a JSON-ready dict."""
     ok = drivers[drivers["status"] == "ok"]
-    out: dict = {"vehicles": int(len(drivers)), "calibrated": int(len(ok))}
+    law = _law(drivers)
+    cols = law_layout(law).columns
+    out: dict = {"law": law, "vehicles": int(len(drivers)), "calibrated": int(len(ok))}
     for stage in ("pair_status", "calib_status", "jerk_status", "status"):
         if stage in drivers:
             out[stage] = {str(k): int(v) for k, v in drivers[stage].value_counts().items()}
@@ -66,11 +83,11 @@ def summarize_drivers(drivers: pd.DataFrame) -> dict:
     if "n_at_bound" in ok and len(ok):
         out["share_any_param_at_bound"] = float((ok["n_at_bound"] > 0).mean())
         flags = ok["at_bound"].fillna("").astype(str)
-        out["at_bound"] = {p: int(flags.str.contains(f"{p}:").sum()) for p in PARAM_COLUMNS}
+        out["at_bound"] = {p: int(flags.str.contains(f"{p}:").sum()) for p in cols}
     by_type = {}
     kinds = ok["vehicle_type"].fillna("unknown") if "vehicle_type" in ok else pd.Series("unknown", index=ok.index)
     for kind, g in ok.groupby(kinds):
-        by_type[str(kind)] = {"n": int(len(g)), **{p: _q(g[p], 50) for p in PARAM_COLUMNS}}
+        by_type[str(kind)] = {"n": int(len(g)), **{p: _q(g[p], 50) for p in cols}}
     out["parameter_medians_by_type"] = by_type
     jk = drivers[drivers.get("jerk_status", pd.Series(dtype=object)) == "ok"] if "jerk_status" in drivers else ok
     out["jerk"] = {
@@ -90,7 +107,9 @@ def _f(x, d: int = 3) -> str:
 
 def summary_lines(s: dict) -> list[str]:
     """A short text table of :func:`summarize_drivers` (what the CLI prints)."""
-    lines = [f"{s['vehicles']} vehicles, {s['calibrated']} calibrated (status ok)"]
+    law = s.get("law", "ovm")
+    cols = law_layout(law).columns
+    lines = [f"{s['vehicles']} vehicles, {s['calibrated']} calibrated (status ok), {law.upper()}"]
     for stage in ("pair_status", "calib_status", "jerk_status", "status"):
         if stage in s:
             lines.append(f"  {stage:<13}" + ", ".join(f"{k} {v}" for k, v in s[stage].items()))
@@ -118,10 +137,10 @@ def summary_lines(s: dict) -> list[str]:
     if "converged_share" in s:
         lines.append(f"  converged    {100 * s['converged_share']:.0f} % of fits")
     if s.get("parameter_medians_by_type"):
-        lines.append("  medians      " + " ".join(f"{p:>10}" for p in PARAM_COLUMNS))
+        lines.append("  medians      " + " ".join(f"{p:>10}" for p in cols))
         for kind, v in s["parameter_medians_by_type"].items():
             label = f"{kind} ({v['n']})"
-            lines.append(f"  {label:<13}" + " ".join(f"{_f(v[p]):>10}" for p in PARAM_COLUMNS))
+            lines.append(f"  {label:<13}" + " ".join(f"{_f(v[p]):>10}" for p in cols))
     j = s["jerk"]
     lines.append(
         f"  omega^L      median {_f(j['omega_L_median'])}, CE median {_f(j['CE_median_pct'])} %, fit r "
@@ -163,6 +182,9 @@ def plot_fits(pairs, drivers: pd.DataFrame, path) -> list[object]:
     from .calibrate import rollout
 
     ex = example_vehicles(drivers)
+    law = _law(drivers)
+    cols = list(law_layout(law).columns)
+    fit = f"{law.upper()} fit"
     ids = list(pairs.follower_id)
     picks = [(k, v) for k, v in ex.items() if v in ids]
     fig, axes = plt.subplots(2, max(1, len(picks)), figsize=(5 * max(1, len(picks)), 6), squeeze=False)
@@ -170,17 +192,17 @@ def plot_fits(pairs, drivers: pd.DataFrame, path) -> list[object]:
     for col, (kind, vid) in enumerate(picks):
         m = ids.index(vid)
         sub = pairs.select([m])
-        p = d.loc[vid, list(PARAM_COLUMNS)].to_numpy(float)[None, :]
-        x, v = rollout(sub, p)
+        p = d.loc[vid, cols].to_numpy(float)[None, :]
+        x, v = rollout(sub, p, law)
         n = int(sub.n[0])
         t = sub.time_s[0, :n] - sub.time_s[0, 0]
         s_hat = sub.leader_x_m[0, :n] - x[0, :n] - sub.leader_length_m[0]
         axes[0, col].plot(t, sub.gap_m[0, :n], "k", lw=1, label="measured")
-        axes[0, col].plot(t, s_hat, "tab:red", lw=1, label="OVM fit")
+        axes[0, col].plot(t, s_hat, "tab:red", lw=1, label=fit)
         axes[0, col].set_title(f"{kind}: {vid} (E_s {d.loc[vid, 'E_s_pct']:.3g} %)", fontsize=9)
         axes[0, col].set_ylabel("gap (m)")
         axes[1, col].plot(t, sub.follower_v_mps[0, :n], "k", lw=1, label="measured")
-        axes[1, col].plot(t, v[0, :n], "tab:red", lw=1, label="OVM fit")
+        axes[1, col].plot(t, v[0, :n], "tab:red", lw=1, label=fit)
         axes[1, col].plot(t, sub.leader_v_mps[0, :n], color="0.6", lw=0.8, label="leader")
         axes[1, col].set_ylabel("speed (m/s)")
         axes[1, col].set_xlabel("time (s)")
@@ -201,8 +223,9 @@ def plot_histograms(drivers: pd.DataFrame, params_path, errors_path) -> None:
     import matplotlib.pyplot as plt
 
     ok = drivers[drivers["status"] == "ok"]
+    law = _law(drivers)
     kinds = ok["vehicle_type"].fillna("unknown") if "vehicle_type" in ok else pd.Series("unknown", index=ok.index)
-    for cols, path in ((PARAM_COLUMNS, params_path), (ERRORS, errors_path)):
+    for cols, path in ((law_layout(law).columns, params_path), (ERRORS, errors_path)):
         fig, axes = plt.subplots(1, len(cols), figsize=(4 * len(cols), 3.4), squeeze=False)
         for ax, c in zip(axes[0], cols):
             vals = pd.to_numeric(ok[c], errors="coerce") if c in ok else pd.Series(dtype=float)
@@ -215,7 +238,7 @@ def plot_histograms(drivers: pd.DataFrame, params_path, errors_path) -> None:
                     if len(vk):
                         ax.hist(vk, bins=bins, alpha=0.55, label=f"{kind} (n={len(vk)})")
                 ax.legend(fontsize=7)
-            ax.set_xlabel(LABELS[c])
+            ax.set_xlabel(_label(c, law))
             ax.grid(alpha=0.3)
         axes[0, 0].set_ylabel("vehicles")
         fig.tight_layout()

@@ -1,7 +1,8 @@
 """Multi-start memetic search of a box, per vehicle, all vehicles in one compiled call.
 
 Each vehicle m owns ``islands`` independent populations of ``population`` genes in [0, 1]^D
-(D = 5 OVM parameters, min-max scaled to the vehicle's box) and its own random stream, so its
+(D = the calibrated parameters of one car-following law, :mod:`.law_cost`: OVM's five, IDM's
+five with delta fixed; mapped to the vehicle's box) and its own random stream, so its
 result does not depend on which other vehicles are searched with it, or in which order.
 
 Random stream: ``seeds[m]`` starts vehicle m's splitmix64 sequence (:mod:`.evolution`);
@@ -39,7 +40,7 @@ from numba import njit, prange
 
 from .cmaes import cma_init, cma_sample, cma_step_size, cma_update
 from .evolution import CMAES, GA, STRATEGIES, de_trials, ga_children, latin_hypercube, survive, uniform
-from .ovm_cost import pair_cost
+from .law_cost import pair_cost
 
 __all__ = [
     "STRATEGIES",
@@ -65,6 +66,9 @@ _DE, _LOCAL, _AGREED, _SPENT = 0, 1, 2, 3
 class SearchSpec(NamedTuple):
     """The search settings shared by every vehicle of one call (:class:`~.calibrate.CalibrationConfig`)."""
 
+    law: int  # the car-following law's code (gsom_env.micro.laws.OVM / IDM)
+    fields: np.ndarray  # (D,) int64 index in the law's field order of each calibrated parameter
+    base: np.ndarray  # (F,) the law's full field vector: the value of every field not calibrated
     kind: np.ndarray  # (D,) int64 gene map per parameter (LINEAR, LOG, SQUARE, PWL)
     strategies: np.ndarray  # (R,) int64 strategy per island
     oversample: int  # a fresh island keeps the best P of oversample x P samples
@@ -106,7 +110,7 @@ class VehicleBoxes(NamedTuple):
 
 
 class PairArrays(NamedTuple):
-    """The pair arrays of the objective kernels (:mod:`.ovm_cost`), in their argument order."""
+    """The pair arrays of the objective kernels (:mod:`.law_cost`), in their argument order."""
 
     x0: np.ndarray  # (M,) follower's first position
     v0: np.ndarray  # (M,) and speed
@@ -148,6 +152,9 @@ def island_search(spec: SearchSpec, box: VehicleBoxes, pairs: PairArrays, out: S
     over vehicles). The kernel takes the fields one by one: numba compiled it 40 % slower, and its
     J differently in the last bit, when it read them from the named tuples (measured)."""
     _island_kernel(
+        spec.law,
+        spec.fields,
+        spec.base,
         box.lo,
         box.span,
         spec.kind,
@@ -254,7 +261,30 @@ def _to_box(u, g_lo, g_hi, out):  # pragma: no cover - compiled
 
 @njit(cache=True)
 def _fresh(
-    st, genes, obj, oversample, m, lo, span, kind, knots, g_lo, g_hi, x0, v0, xl, vl, ll, s_meas, v_meas, n, dt, alpha
+    law,
+    fields,
+    base,
+    st,
+    genes,
+    obj,
+    oversample,
+    m,
+    lo,
+    span,
+    kind,
+    knots,
+    g_lo,
+    g_hi,
+    x0,
+    v0,
+    xl,
+    vl,
+    ll,
+    s_meas,
+    v_meas,
+    n,
+    dt,
+    alpha,
 ):  # pragma: no cover - compiled
     """A fresh island: the best P of ``oversample`` x P Latin-hypercube samples (half of them with
     genes snapped to bounds) of the sub-box [g_lo, g_hi]. Returns the number of evaluations."""
@@ -268,7 +298,7 @@ def _fresh(
     params = np.empty((N, D))
     _scale(mapped, lo, span, kind, knots, params)
     pj = np.empty(N)
-    pair_cost(m, params, pj, x0, v0, xl, vl, ll, s_meas, v_meas, n, dt, alpha)
+    pair_cost(law, fields, base, m, params, pj, x0, v0, xl, vl, ll, s_meas, v_meas, n, dt, alpha)
     order = np.argsort(pj, kind="mergesort")
     for i in range(P):
         obj[i] = pj[order[i]]
@@ -288,6 +318,9 @@ def _argmin(a):  # pragma: no cover - compiled
 
 @njit(cache=True)
 def _islands(
+    law,
+    fields,
+    base,
     st,
     m,
     g_lo,
@@ -361,6 +394,9 @@ def _islands(
     best = np.inf
     for r in range(R):
         evals += _fresh(
+            law,
+            fields,
+            base,
             st,
             genes[r],
             obj[r],
@@ -417,7 +453,7 @@ def _islands(
                 _scale(mapped, lo, span, kind, knots, params)
             else:
                 _scale(trial, lo, span, kind, knots, params)
-            pair_cost(m, params, trial_obj, x0, v0, xl, vl, ll, s_meas, v_meas, n, dt, alpha)
+            pair_cost(law, fields, base, m, params, trial_obj, x0, v0, xl, vl, ll, s_meas, v_meas, n, dt, alpha)
             evals += P
             used[r] += 1
             if stage[r] == _DE:
@@ -476,6 +512,9 @@ def _islands(
                     continue
                 if used[r] < generations:  # a worse local optimum: start this island afresh
                     evals += _fresh(
+                        law,
+                        fields,
+                        base,
                         st,
                         genes[r],
                         obj[r],
@@ -555,6 +594,9 @@ def _near_bounds(genes, lo, span, kind, knots, frac):  # pragma: no cover - comp
 
 @njit(cache=True, parallel=True)
 def _island_kernel(
+    law,
+    fields,
+    base,
     lo,
     span,
     kind,
@@ -607,8 +649,9 @@ def _island_kernel(
     n_agree,
     n_stage2,
 ):  # pragma: no cover
-    """:func:`island_search` compiled: every vehicle m = 0..M-1 (module doc) on the OVM pair
-    objective (:func:`gsom_env.recon.ovm_cost.pair_cost` with the pair arrays ``x0 .. alpha``).
+    """:func:`island_search` compiled: every vehicle m = 0..M-1 (module doc) on the pair objective
+    of ``law`` (:func:`gsom_env.recon.law_cost.pair_cost` with ``fields``, ``base`` and the pair
+    arrays ``x0 .. alpha``).
 
     Outputs (filled): ``best_params`` (M, D) in parameter units, ``best_obj`` (M,), ``history``
     (generations + 1, M) best J after each vehicle-level generation of the first stage (held after
@@ -624,6 +667,9 @@ def _island_kernel(
         st[0] = seeds[m]
         g_best = np.empty(D)
         j_best, evals, g, restarts, agree = _islands(
+            law,
+            fields,
+            base,
             st,
             m,
             zeros,
@@ -674,6 +720,9 @@ def _island_kernel(
             scratch = np.empty(face_generations.max() + 1)
             for f in range(F):
                 j, e, _g, _r, _a = _islands(
+                    law,
+                    fields,
+                    base,
                     st,
                     m,
                     sub_lo[f],

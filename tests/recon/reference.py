@@ -45,3 +45,42 @@ def edie_reference(samples, t_edges, x_edges, ring_length=None, max_gap=math.inf
                 a, b = PV.get((j, i, veh), (0.0, 0.0))
                 PV[(j, i, veh)] = (a + dt, b + dx)
     return T, X, PV
+
+
+def car_following_accel_reference(law, gap, v, vl, p):
+    """The car-following laws written out (DESIGN 2.1; Treiber et al. 2000 as Flow's IDMController).
+    ``p``: OVM (tau_s, beta_per_s, s0_m, time_gap_s, v_free_mps); IDM (v_free_mps, time_gap_s, s0_m,
+    a_mps2, b_mps2, delta)."""
+    if law == "ovm":
+        tau, beta, s0, T, vf = p
+        v_opt = min(max((gap - s0) / T, 0.0), vf)
+        return (v_opt - v) / tau + beta * (vl - v)
+    v0, T, s0, a, b, delta = p
+    s_star = s0 + max(0.0, v * T + v * (v - vl) / (2.0 * math.sqrt(a * b)))
+    return a * (1.0 - (max(v, 0.0) / v0) ** delta - (s_star / max(gap, 1e-3)) ** 2)
+
+
+def pair_objective_reference(law, p, x_f, v_f, x_l, v_l, leader_length, dt):
+    """J of DESIGN 2.2 for one pair and one full parameter vector ``p`` of ``law``, one sample at a
+    time: the follower starts at the measured (x_f[0], v_f[0]); at sample j - 1 it takes the law's
+    acceleration at its simulated gap to the measured leader, then a ballistic step (speed kept >= 0:
+    a vehicle that would go backwards stops where its speed reaches 0); J sums (s_hat - s)^2 +
+    alpha (v_hat - v)^2 over j = 1..n-1 with alpha = (mean s / max(mean v, 0.1))^2 over all samples.
+    Returns (J, simulated positions, simulated speeds)."""
+    n = len(x_f)
+    gaps = [x_l[j] - x_f[j] - leader_length for j in range(n)]
+    alpha = (sum(gaps) / n / max(sum(v_f) / n, 0.1)) ** 2
+    x, v = x_f[0], v_f[0]
+    xs, vs, J = [x], [v], 0.0
+    for j in range(1, n):
+        a = car_following_accel_reference(law, x_l[j - 1] - x - leader_length, v, v_l[j - 1], p)
+        v_new = v + a * dt
+        if v_new < 0.0:
+            x, v = x + (v * v / (-2.0 * a) if a < 0.0 else 0.0), 0.0
+        else:
+            x, v = x + 0.5 * (v + v_new) * dt, v_new
+        xs.append(x)
+        vs.append(v)
+        s_hat = x_l[j] - x - leader_length
+        J += (s_hat - gaps[j]) ** 2 + alpha * (v - v_f[j]) ** 2
+    return J, xs, vs
