@@ -25,15 +25,16 @@ on a face or a corner of the box (tau = 20 s, beta = 0, T = 0.05 s, s0 = 1 m), m
    J / best_m, pooled over seeds;
 4. ``seeds_agree``: the default's seeds against the best of the default's own seeds (the same
    share and largest ratio): whether a run's answer depends on its seed;
-5. identity: seed 0 of the default, every vehicle calibrated alone and in a shuffled batch, must
-   give bit-identical parameters and J.
+5. identity (unless ``--no-identity``): seed 0 of the default, every vehicle calibrated alone and
+   in a shuffled batch, must give bit-identical parameters and J.
 
 Seconds are CPU seconds of one thread per run of all vehicles (``cpu_seconds``; wall seconds
 ``seconds``, which depend on the machine's load); ``time_ratio_to_non_adaptive`` is the default's
 CPU time over its first stage's, measured in the same run. Writes one JSON object (per dataset:
 ``methods`` {name: {share_above_1pct per seed, pooled_share_above_1pct, worst_ratio,
 mean_seconds, mean_cpu_seconds, evaluations_per_vehicle, hard_vehicles}}, ``seeds_agree``,
-``time_ratio_to_non_adaptive``, ``identity``) and prints it.
+``time_ratio_to_non_adaptive``, ``identity``) and prints it; beside it the same as markdown tables
+(``OUT`` with ``.md``) and J / best of every vehicle-seed per method (``.png``).
 """
 
 from __future__ import annotations
@@ -266,6 +267,79 @@ def summarise(runs: dict, n: int, known=None) -> dict:
     return out
 
 
+def markdown(out: dict) -> str:
+    """The JSON as markdown tables: per dataset and method the pooled share of vehicle-seeds above
+    1.01 x best (worst seed), the largest J / best, CPU and wall seconds per run of all vehicles,
+    evaluations per vehicle and second-stage vehicles; then seed agreement, time ratio, identity."""
+    lines = [
+        "# Calibration reliability (`scripts/calibration_reliability.py`)",
+        "",
+        "best = the lowest J any method found for the vehicle (methods and seeds below, plus any cached "
+        "ones); share = vehicle-seeds with J > 1.01 x best, pooled over the seeds (the worst seed in "
+        f"brackets); seconds per run of all vehicles, one thread (NUMBA_NUM_THREADS={out['numba_threads']}).",
+        "",
+    ]
+    for name, d in out["datasets"].items():
+        lines += [
+            f"## {name} ({d['vehicles']} vehicles, {d['mean_samples_per_vehicle']:.0f} samples per vehicle)",
+            "",
+            "| method | seeds | share above 1.01 x best | max J / best | CPU s / run | wall s / run "
+            "| evaluations / vehicle | vehicles given the second stage |",
+            "|---|---|---|---|---|---|---|---|",
+        ]
+        for m, v in d["methods"].items():
+            lines.append(
+                f"| {m} | {len(v['seeds'])} | {100 * v['pooled_share_above_1pct']:.1f} % "
+                f"({100 * v['worst_share_above_1pct']:.1f} %) | {v['worst_ratio']:.3f} | {v['mean_cpu_seconds']:.2f} "
+                f"| {v['mean_seconds']:.2f} | {np.mean(v['evaluations_per_vehicle']):.0f} "
+                f"| {np.mean(v['hard_vehicles']):.1f} |"
+            )
+        lines.append("")
+        if "seeds_agree" in d:
+            sa = d["seeds_agree"]
+            lines.append(
+                f"- seeds of the default against the best of its own {sa['seeds']} seeds: "
+                f"{100 * sa['pooled_share_above_1pct']:.1f} % above 1.01 x, max ratio {sa['worst_ratio']:.3f}"
+            )
+        if "time_ratio_to_non_adaptive" in d:
+            lines.append(f"- default / first stage alone, CPU time: {d['time_ratio_to_non_adaptive']:.2f}x")
+        ident = d.get("identity")
+        if isinstance(ident, dict):
+            lines.append(
+                f"- identity (seed 0): alone = batch {ident['alone_equals_batch']}, shuffled = batch "
+                f"{ident['shuffled_equals_batch']}"
+            )
+        else:
+            lines.append(f"- identity: {ident}")
+        lines.append("")
+    return "\n".join(lines)
+
+
+def plot_ratios(ratios: dict, path: Path) -> None:
+    """J / best of every vehicle-seed per method, sorted, one panel per dataset (log scale)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, len(ratios), figsize=(5 * len(ratios), 3.6), squeeze=False)
+    for ax, (name, by_method) in zip(axes[0], ratios.items()):
+        for m, r in by_method.items():
+            r = np.sort(r)[::-1]
+            ax.plot(np.arange(1, r.size + 1) / r.size, r, label=m, lw=1.2)
+        ax.axhline(1.01, color="0.5", lw=0.8, ls="--")
+        ax.set_yscale("log")
+        ax.set_xscale("log")
+        ax.set_title(name, fontsize=10)
+        ax.set_xlabel("share of vehicle-seeds")
+        ax.set_ylabel("J / best")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--json", type=Path, required=True)
@@ -274,6 +348,13 @@ def main() -> None:
     ap.add_argument("--datasets", default="openacc,cats,cats_1hz")
     ap.add_argument("--data-dir", default=None)
     ap.add_argument("--refs", default="big,scipy,ga,single", help="reference methods to run (comma-separated)")
+    ap.add_argument(
+        "--identity",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="check that seed 0 of the default gives bit-identical results alone, in the batch and shuffled "
+        "(costs about 3 runs of the default)",
+    )
     ap.add_argument(
         "--cache",
         type=Path,
@@ -293,16 +374,24 @@ def main() -> None:
         "numba_threads": int(os.environ["NUMBA_NUM_THREADS"]),
         "datasets": {},
     }
+    from gsom_env.fileio import atomic_path, write_json_atomic, write_text_atomic
+
+    ratios: dict = {}
     for name in a.datasets.split(","):
         pairs, known = dataset_pairs(name, a.data_dir)
         runs = run_methods(pairs, a.seeds, a.ref_seeds, cache, name, save, set(a.refs.split(",")))
         res = summarise(runs, len(pairs), known)
         res["mean_samples_per_vehicle"] = float(pairs.n.mean())
-        res["identity"] = identity(pairs)
+        res["identity"] = identity(pairs) if a.identity else "not run (--no-identity)"
         out["datasets"][name] = res
-        from gsom_env.fileio import write_json_atomic
-
+        best = np.min([v["obj"] for v in runs.values()] + ([known] if known is not None else []), axis=0)
+        ratios[name] = {}
+        for (method, _), v in sorted(runs.items()):
+            ratios[name].setdefault(method, []).extend(list(v["obj"] / best))
         write_json_atomic(a.json, out, default=str)
+    write_text_atomic(a.json.with_suffix(".md"), markdown(out))
+    with atomic_path(a.json.with_suffix(".png")) as tmp:
+        plot_ratios({k: {m: np.array(r) for m, r in v.items()} for k, v in ratios.items()}, tmp)
     print(json.dumps(out, indent=1, default=str))
 
 

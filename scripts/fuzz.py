@@ -24,7 +24,7 @@ Classes of cases (each seeded and deterministic):
   a failing run over an existing output, and a writer killed half-way;
 - ``datapath`` (issue 24): ``attributes`` and ``reconstruct`` on every documented layout of the
   trajectory table (int / string ids, ``leader_id`` present / blank / absent, 1 / 10 / 30 Hz,
-  runs, lanes, net-gap point leaders, rings) and on each documented kind of bad table (out of
+  runs, lanes, net-gap point leaders, rings; ``--model idm`` on two of them) and on each documented kind of bad table (out of
   order, duplicates, NaN, km/h, overlaps, implausible magnitudes, header-only, empty, no id),
   ``--drop-bad``; ``reconstruct --drivers`` (ids matching nothing, NaN / non-positive tau / T,
   duplicated ids) and a grid that cannot fit; ``macro`` / ``fd fit`` / ``fd eval`` on bad cells
@@ -150,8 +150,15 @@ def run_cli(argv, cwd):
     return rc, out.getvalue(), err.getvalue()
 
 
+INFO_PREFIXES = ("seeds: ",)  # informational stderr lines printed before any work (evaluate's seed notice)
+
+
 def classify_cli(rc, err, expect, tokens) -> tuple[str, str]:
-    lines = [ln for ln in err.strip().splitlines() if ln.strip() and "trust_pickle:" not in ln]
+    lines = [
+        ln
+        for ln in err.strip().splitlines()
+        if ln.strip() and "trust_pickle:" not in ln and not ln.startswith(INFO_PREFIXES)
+    ]
     if expect == "accept":
         return ("ok", "") if rc == 0 else ("wrong result", f"valid input refused: {err.strip()[-200:]}")
     if rc == 0:
@@ -1196,6 +1203,18 @@ def datapath_cases(add, rng) -> None:  # noqa: C901 - a catalogue
             [],
         ),
     )
+    # the second car-following law (issue 23): IDM calibration on the blank-leader_id and the ring layouts
+    for label, kw, ring in (("blank leader_id", dict(leader="blank"), None), ("ring", dict(ring=120.0), 120.0)):
+        add(
+            "datapath",
+            f"valid: attributes --model idm ({label})",
+            case_outputs_finite(
+                lambda t: ["attributes", "traj.csv", "--out", "out/drivers.csv", "--model", "idm", *FAST[:-1]],
+                lambda t, kw=kw, ring=ring: _write_df(t / "traj.csv", _platoon(**kw), ring),
+                "accept",
+                [],
+            ),
+        )
     # bad trajectory tables: the same refusal from attributes and reconstruct
     import pandas as pd
 
