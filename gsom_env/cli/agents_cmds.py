@@ -85,7 +85,7 @@ _TRAIN_OWN = ("task", "algo", "timesteps", "seed", "num_envs", "multi_agent", "e
 def _train(a: argparse.Namespace) -> int:
     from agents.recipes import RECIPES
 
-    recipe = RECIPES[a.recipe] if a.recipe else None
+    recipe: dict | None = RECIPES[a.recipe] if a.recipe else None
     env_over = {**(recipe["env_config"] if recipe else {}), **a.config, **env_flag_overrides(a)}
     if a.backend == "rllib":
         from agents.rllib_train import train_from_cli
