@@ -1,9 +1,11 @@
-"""Per-vehicle OVM calibration from car-following pairs (paper Appendix B, DESIGN 2.2).
+"""Per-vehicle car-following calibration from car-following pairs (paper Appendix B, DESIGN 2.2):
+OVM (the default, the paper's) or IDM (``law="idm"``, ``gsom-env attributes --model idm``).
 
-For each pair the follower is simulated with OVM, driven by the *measured* leader trajectory,
-from its measured initial position and speed, with the same integration as the ring simulator
-(``gsom_env.micro.ring.advance_vehicle``: ballistic step, speed kept >= 0) at the data's
-sampling interval. The objective (:mod:`gsom_env.recon.ovm_cost`) is
+For each pair the follower is simulated with the law, driven by the *measured* leader trajectory,
+from its measured initial position and speed, with the ring simulator's acceleration
+(:func:`gsom_env.micro.laws.law_accel`, through the law seam) and integration
+(``gsom_env.micro.ring.ballistic_step``: ballistic step, speed kept >= 0) at the data's sampling
+interval. The objective (:mod:`gsom_env.recon.law_cost`) is
 
     J = sum_j (s_hat_j - s_j)^2 + alpha (v_hat_j - v_j)^2,   alpha = (mean s / mean v)^2
 
@@ -14,14 +16,16 @@ and sensitivities).
 
 Search (:mod:`gsom_env.recon.search`), per vehicle:
 
-- ``islands`` (8) independent populations of ``population`` (30) genes in [0, 1]^5, each with its
+- ``islands`` (8) independent populations of ``population`` (30) genes in [0, 1]^5 (the law's five
+  calibrated parameters), each with its
   strategy (``method="de"``: ``strategies`` cycled over the islands, default three DE/best/1/bin
   islands to one DE/rand/1/bin, crossover 0.9, F dithered in [0.5, 1); ``method="ga"``: the
   paper's real-coded GA on every island);
-- genes map to parameters log-uniformly for tau and T (their effect scales with 1/tau, 1/T), as
-  g^2 for beta (fits sit near 0), linearly for s0, and piecewise linearly for V_f with 60 % of the
-  gene range between the median and 1.05 x the maximum measured follower speed (a cruising
-  follower pins V_f to ~0.1 m/s there). Half of every fresh population has each gene on a bound
+- genes map to parameters (``gene_maps``; OVM) log-uniformly for tau and T (their effect scales
+  with 1/tau, 1/T), as g^2 for beta (fits sit near 0), linearly for s0, and piecewise linearly for
+  V_f with 60 % of the gene range between the median and 1.05 x the maximum measured follower
+  speed (a cruising follower pins V_f to ~0.1 m/s there); IDM: v0 piecewise linearly as V_f,
+  T, a and b log-uniformly (their effects scale with ratios: v T, sqrt(a b)), s0 linearly. Half of every fresh population has each gene on a bound
   with probability 0.3 (fits often sit on faces of the box: tau = 20 s, beta = 0, T = 0.05 s);
 - an island converges when its population agrees or stalls, then polishes its best with CMA-ES;
   a converged island worse than the vehicle's best restarts afresh; the vehicle stops when
@@ -39,7 +43,7 @@ the best J. The islands, the gene maps and the restarts find the best basin far 
 remains, measured by ``scripts/calibration_reliability.py`` against many larger searches and
 scipy, is a few vehicles whose best basin is a needle no method finds reliably.
 
-Bounds:
+Bounds (OVM: DESIGN 2.2; both laws' boxes are ``gsom_env.micro.laws.LAWS[law].bounds``):
 
 | parameter | bounds (DESIGN 2.2) | used here |
 |---|---|---|
@@ -48,10 +52,16 @@ Bounds:
 | s0_m | [1, 20] | [1, 20] |
 | time_gap_s | [0, 5] | [0.05, 5]: T = 0 is a step V_opt with an infinite slope |
 | v_free_mps | [0, 50] | [0, 50] |
+
+IDM (``law="idm"``; drivers-table columns ``v_free_mps``, ``T_s``, ``s0_m``, ``a_mps2``,
+``b_mps2``, ``delta``): v0 in [1, 50] m/s, T in [0.1, 5] s, s0 in [0.5, 20] m, a in [0.1, 5]
+m/s^2, b in [0.1, 9] m/s^2 (from gentle to emergency braking), delta fixed at 4 (not
+calibrated: it trades off against v0 and a, and every IDM parameter set the project uses has 4).
 """
 
 from __future__ import annotations
 
+import functools
 from dataclasses import asdict, dataclass
 
 import numpy as np
@@ -59,19 +69,36 @@ import pandas as pd
 
 from ..errors import GsomError
 from ..micro.follow import follow_leader
+from ..micro.laws import LAWS, Law, law_by_name
 from ..validate import integer, number
 from .evolution import GA, STRATEGIES
-from .ovm_cost import population_costs
+from .law_cost import population_costs
 from .pairing import PairSet
-from .search import LINEAR, LOG, PWL, SQUARE, island_search, vehicle_seeds
+from .search import (
+    KNOT_GENES,
+    LINEAR,
+    LOG,
+    PWL,
+    SQUARE,
+    PairArrays,
+    SearchOutputs,
+    SearchSpec,
+    VehicleBoxes,
+    island_search,
+    vehicle_seeds,
+)
 
 __all__ = [
     "BOUNDS",
     "PARAM_NAMES",
+    "DEFAULT_GENE_MAPS",
+    "LawLayout",
     "CalibrationConfig",
     "CalibrationResult",
     "calibrate_pairs",
+    "law_layout",
     "errors_pct",
+    "cost_law_args",
     "objectives",
     "pair_alpha",
     "param_bounds",
@@ -81,13 +108,11 @@ __all__ = [
 
 GENE_KINDS = {"linear": LINEAR, "log": LOG, "square": SQUARE, "pwl": PWL}
 
-PARAM_NAMES = ("tau_s", "beta_per_s", "s0_m", "time_gap_s", "v_free_mps")
-BOUNDS = {
-    "tau_s": (0.0, 20.0),
-    "beta_per_s": (0.0, 5.0),
-    "s0_m": (1.0, 20.0),
-    "time_gap_s": (0.0, 5.0),
-    "v_free_mps": (0.0, 50.0),
+PARAM_NAMES = LAWS["ovm"].fields  # OVM: tau_s, beta_per_s, s0_m, time_gap_s, v_free_mps
+BOUNDS = dict(LAWS["ovm"].bounds)
+DEFAULT_GENE_MAPS = {
+    "ovm": ("log", "square", "linear", "log", "pwl"),  # tau, beta, s0, T, V_f
+    "idm": ("pwl", "log", "linear", "log", "log"),  # v0, T, s0, a, b
 }
 MIN_TIME_GAP_S = 0.05
 MIN_MEAN_SPEED_MPS = 0.1
@@ -95,20 +120,67 @@ ATOL_REL = 1e-12
 _CHUNK = 32  # vehicles per compiled call (progress bar granularity; results do not depend on it)
 
 
-def param_bounds(dt_s: float) -> np.ndarray:
-    """(5, 2) lower/upper bounds actually searched for sampling interval ``dt_s``."""
-    b = np.array([BOUNDS[n] for n in PARAM_NAMES], dtype=np.float64)
-    b[0, 0] = max(b[0, 0], dt_s)
-    b[3, 0] = max(b[3, 0], MIN_TIME_GAP_S)
+@dataclass(frozen=True)
+class LawLayout:
+    """How a law's parameters are calibrated: its calibrated ``fields`` (those whose box is not a
+    single value, in the law's order), their ``index`` in the law's field order, the ``base`` full
+    field vector (a field that is not calibrated keeps its box's value: IDM's delta = 4) and the
+    drivers-table ``columns`` of every field of the law."""
+
+    law: Law
+    fields: tuple[str, ...]
+    index: np.ndarray
+    base: np.ndarray
+
+    @property
+    def columns(self) -> tuple[str, ...]:
+        """The drivers-table column of each calibrated field (``T_s`` for ``time_gap_s``)."""
+        return tuple(self.law.table_columns[f] for f in self.fields)
+
+    @property
+    def all_columns(self) -> tuple[str, ...]:
+        """The drivers-table column of every field of the law (calibrated or fixed)."""
+        return tuple(self.law.table_columns[f] for f in self.law.fields)
+
+    def full(self, params: np.ndarray) -> np.ndarray:
+        """(M, F) full field vectors (law order) of calibrated parameter rows ``params`` (M, D)."""
+        params = np.atleast_2d(np.asarray(params, dtype=np.float64))
+        out = np.repeat(self.base[None, :], params.shape[0], axis=0)
+        out[:, self.index] = params
+        return out
+
+
+@functools.cache
+def law_layout(law: str = "ovm") -> LawLayout:
+    """The :class:`LawLayout` of the law named ``law`` (``"ovm"``, ``"idm"``)."""
+    spec = law_by_name(law)
+    free = tuple(f for f in spec.fields if spec.bounds[f][1] > spec.bounds[f][0])
+    base = np.array([spec.bounds[f][0] for f in spec.fields], dtype=np.float64)
+    index = np.array([spec.fields.index(f) for f in free], dtype=np.int64)
+    base.setflags(write=False)
+    index.setflags(write=False)
+    return LawLayout(spec, free, index, base)
+
+
+def param_bounds(dt_s: float, law: str = "ovm") -> np.ndarray:
+    """(D, 2) lower/upper bounds actually searched for sampling interval ``dt_s``: the law's box
+    (OVM: tau >= dt and T >= 0.05 s, module doc)."""
+    lay = law_layout(law)
+    b = np.array([lay.law.bounds[n] for n in lay.fields], dtype=np.float64)
+    if law == "ovm":
+        b[0, 0] = max(b[0, 0], dt_s)
+        b[3, 0] = max(b[3, 0], MIN_TIME_GAP_S)
     return b
 
 
 @dataclass
 class CalibrationConfig:
-    """Search settings (module doc). Defaults: 8 islands of population 30, at most 500 generations
-    each (the paper's GA: 500 generations of 50), three DE/best/1/bin islands to one
-    DE/rand/1/bin, stop when 3 islands agree within 1e-4 (relative) on the best J."""
+    """Search settings (module doc). Defaults: OVM, 8 islands of population 30, at most 500
+    generations each (the paper's GA: 500 generations of 50), three DE/best/1/bin islands to one
+    DE/rand/1/bin, stop when 3 islands agree within 1e-4 (relative) on the best J. ``gene_maps``
+    None means the law's (:data:`DEFAULT_GENE_MAPS`)."""
 
+    law: str = "ovm"
     method: str = "de"
     generations: int = 500
     population: int = 30
@@ -127,11 +199,28 @@ class CalibrationConfig:
     agree_rtol: float = 1e-4
     min_agree: int = 3
     oversample: int = 1
-    gene_maps: tuple[str, ...] = ("log", "square", "linear", "log", "pwl")
+    gene_maps: tuple[str, ...] | None = None
     seed: int = 0
+    adaptive: bool = True
+    corner_params: int = 2
+    hard_restarts: int = 1
+    face_pins: int = 1
+    pwl_segments: bool = True
+    stage2_islands: int = 0
+    face_islands: int = 4
+    face_population: int = 20
+    face_generations: int = 200
+    face_min_agree: int = 2
+    stage2_strategies: tuple[str, ...] = ("rand1bin", "best1bin")
+
+    def __post_init__(self):
+        if self.gene_maps is None and self.law in DEFAULT_GENE_MAPS:
+            self.gene_maps = DEFAULT_GENE_MAPS[self.law]
 
     def validate(self) -> CalibrationConfig:
         """Raise :class:`~gsom_env.errors.GsomError` naming the setting that is out of range."""
+        if self.law not in LAWS:
+            raise GsomError(f"unknown car-following law {self.law!r} to calibrate; use one of {', '.join(LAWS)}")
         if self.method not in ("de", "ga"):
             raise GsomError(f"unknown calibration method {self.method!r}; use 'de' or 'ga'")
         integer(self.generations, "calibration generations", lo=1, hi=1_000_000)
@@ -144,10 +233,38 @@ class CalibrationConfig:
         integer(self.tournament, "calibration tournament", lo=1, hi=self.population)
         integer(self.stall_generations, "calibration stall_generations", lo=1)
         integer(self.oversample, "calibration oversample", lo=1, hi=1000)
-        if len(self.gene_maps) != 5 or any(k not in GENE_KINDS for k in self.gene_maps):
+        if not isinstance(self.adaptive, (bool, np.bool_)):
+            raise GsomError(f"calibration adaptive must be true or false, got {self.adaptive!r}")
+        integer(self.corner_params, "calibration corner_params", lo=0, hi=5)
+        integer(self.hard_restarts, "calibration hard_restarts", lo=1, hi=1_000_000)
+        integer(self.stage2_islands, "calibration stage2_islands", lo=0, hi=1000)
+        integer(self.face_pins, "calibration face_pins", lo=0, hi=2)
+        integer(self.face_islands, "calibration face_islands", lo=1, hi=1000)
+        integer(self.face_population, "calibration face_population", lo=4, hi=100_000)
+        if self.face_population % 2:
+            raise GsomError(f"calibration face_population must be an even number >= 4, got {self.face_population}")
+        integer(self.face_generations, "calibration face_generations", lo=1, hi=1_000_000)
+        integer(self.face_min_agree, "calibration face_min_agree", lo=1, hi=1000)
+        bad2 = [x for x in self.stage2_strategies if x not in STRATEGIES or x == "ga"]
+        if bad2 or not self.stage2_strategies:
             raise GsomError(
-                f"calibration gene_maps {list(self.gene_maps)}: give 5 of {list(GENE_KINDS)} (tau, beta, s0, T, V_f)"
+                f"calibration stage2_strategies {list(self.stage2_strategies)}: each must be one of "
+                f"{[x for x in STRATEGIES if x != 'ga']}"
             )
+        lay = law_layout(self.law)
+        maps = tuple(self.gene_maps or ())
+        if len(maps) != len(lay.fields) or any(k not in GENE_KINDS for k in maps):
+            raise GsomError(
+                f"calibration gene_maps {list(maps)}: give {len(lay.fields)} of {list(GENE_KINDS)} "
+                f"({', '.join(lay.fields)})"
+            )
+        bounds = param_bounds(0.1, self.law)
+        for name, k, (lo_d, _) in zip(lay.fields, maps, bounds):
+            if k == "log" and lo_d <= 0:
+                raise GsomError(
+                    f"calibration gene_maps: 'log' needs a lower bound > 0, and {name} starts at {lo_d}; "
+                    "use 'linear', 'square' or 'pwl' for it"
+                )
         bad = [s for s in self.strategies if s not in STRATEGIES or s == "ga"]
         if self.method == "de" and (bad or not self.strategies):
             raise GsomError(
@@ -171,8 +288,100 @@ class CalibrationConfig:
             number(v, f"calibration {name}", lo=a, hi=b)
         return self
 
+    def search_spec(self) -> SearchSpec:
+        """The compiled search's settings (:class:`~gsom_env.recon.search.SearchSpec`)."""
+        f_lo, f_hi = (float(v) for v in self.de_mutation)
+        lay = law_layout(self.law)
+        return SearchSpec(
+            lay.law.code,
+            np.ascontiguousarray(lay.index),
+            np.ascontiguousarray(lay.base),
+            self.gene_kinds(),
+            self.island_strategies(),
+            int(self.oversample),
+            int(self.population),
+            int(self.generations),
+            f_lo,
+            f_hi,
+            float(self.de_crossover),
+            int(self.tournament),
+            float(self.crossover_prob),
+            float(self.eta_crossover),
+            float(self.eta_mutation),
+            float(self.mutation_prob),
+            float(self.tol),
+            float(self.stall_rtol),
+            int(self.stall_generations),
+            float(self.agree_rtol),
+            min(int(self.min_agree), int(self.islands)),
+            *self.stage2(),
+        )
+
+    def stage2(self):
+        """The second stage's searches (module doc), each a sub-box [lo, hi] of gene space:
+        ``stage2_islands`` free islands on the whole box; every face with ``face_pins`` (1)
+        parameters on a bound (10 faces); for each piecewise-linear gene map the outer segments
+        (V_f below the median measured speed, above 1.05 x the maximum: genes [0, 0.2], [0.8, 1]),
+        which the whole-box islands cover with few genes."""
+        import itertools
+
+        D = len(law_layout(self.law).fields)
+        lo_rows: list[np.ndarray] = []
+        hi_rows: list[np.ndarray] = []
+        sizes = []
+        one = (
+            int(self.face_islands),
+            int(self.face_population),
+            min(int(self.face_generations), int(self.generations)),
+            min(int(self.face_min_agree), int(self.face_islands)),
+        )
+        if self.stage2_islands > 0:
+            lo_rows.append(np.zeros(D))
+            hi_rows.append(np.ones(D))
+            sizes.append((self.stage2_islands, self.population, self.generations, min(2, self.stage2_islands)))
+        for k in range(1, int(self.face_pins) + 1):
+            for dims in itertools.combinations(range(D), k):
+                for sides in itertools.product((0.0, 1.0), repeat=k):
+                    a, b = np.zeros(D), np.ones(D)
+                    a[list(dims)] = sides
+                    b[list(dims)] = sides
+                    lo_rows.append(a)
+                    hi_rows.append(b)
+                    sizes.append(one)
+        if self.pwl_segments:
+            for d, kind in enumerate(self.gene_maps or ()):
+                if kind == "pwl":
+                    for a_d, b_d in ((KNOT_GENES[0], KNOT_GENES[1]), (KNOT_GENES[2], KNOT_GENES[3])):
+                        a, b = np.zeros(D), np.ones(D)
+                        a[d], b[d] = a_d, b_d
+                        lo_rows.append(a)
+                        hi_rows.append(b)
+                        sizes.append(one)
+        F = len(lo_rows)
+        sub_lo = np.array(lo_rows, dtype=np.float64).reshape(F, D)
+        sub_hi = np.array(hi_rows, dtype=np.float64).reshape(F, D)
+        isl = np.array([z[0] for z in sizes], dtype=np.int64)
+        cyc = [STRATEGIES[x] for x in self.stage2_strategies]
+        width = max(1, int(isl.max(initial=1)))
+        strat = np.array([[cyc[r % len(cyc)] for r in range(width)] for _ in range(F)], dtype=np.int64).reshape(
+            F, width
+        )
+        as_int = lambda j: np.array([z[j] for z in sizes], dtype=np.int64)  # noqa: E731
+        return (
+            bool(self.adaptive),
+            int(self.corner_params),
+            int(self.hard_restarts),
+            sub_lo,
+            sub_hi,
+            strat,
+            isl,
+            as_int(1),
+            as_int(2),
+            as_int(3),
+        )
+
     def gene_kinds(self) -> np.ndarray:
-        return np.array([GENE_KINDS[k] for k in self.gene_maps], dtype=np.int64)
+        return np.array([GENE_KINDS[k] for k in self.gene_maps or ()], dtype=np.int64)
 
     def island_strategies(self) -> np.ndarray:
         if self.method == "ga":
@@ -204,38 +413,29 @@ def j_scale(pairs: PairSet) -> np.ndarray:
     return row_sum(pairs.gap_m**2 + pair_alpha(pairs)[:, None] * pairs.follower_v_mps**2, mask)
 
 
-def gene_knots(pairs: PairSet, lo, span) -> np.ndarray:
-    """(M, 5, 4) values of each parameter at genes (0, 0.2, 0.8, 1) for piecewise-linear maps:
-    V_f gets 60 % of its gene range between the median and 1.05 x the maximum measured follower
-    speed (a cruising follower fixes V_f to within ~0.1 m/s, so the search needs resolution there)."""
+def gene_knots(pairs: PairSet, lo, span, law: str = "ovm") -> np.ndarray:
+    """(M, D, 4) values of each parameter at genes (0, 0.2, 0.8, 1) for piecewise-linear maps:
+    the free speed (OVM's V_f, IDM's v0) gets 60 % of its gene range between the median and 1.05 x
+    the maximum measured follower speed (a cruising follower fixes it to within ~0.1 m/s, so the
+    search needs resolution there); other parameters are linear through the knots."""
     k = lo[:, :, None] + span[:, :, None] * np.array([0.0, 0.2, 0.8, 1.0])[None, None, :]
+    fields = law_layout(law).fields
+    if "v_free_mps" not in fields:
+        return np.ascontiguousarray(k)
+    d = fields.index("v_free_mps")
     v = np.where(pairs.mask, pairs.follower_v_mps, np.nan)
     a = np.nanmedian(v, axis=1)
     b = 1.05 * np.nanmax(v, axis=1)
-    hi = lo[:, 4] + span[:, 4]
-    ok = (a > lo[:, 4]) & (b > a) & (b < hi)
-    k[ok, 4, 1] = a[ok]
-    k[ok, 4, 2] = b[ok]
+    hi = lo[:, d] + span[:, d]
+    ok = (a > lo[:, d]) & (b > a) & (b < hi)
+    k[ok, d, 1] = a[ok]
+    k[ok, d, 2] = b[ok]
     return np.ascontiguousarray(k)
 
 
-# the pair arrays of the objective kernels: x0, v0, xl, vl, ll, s_meas, v_meas, n, dt, alpha
-_CostArrays = tuple[
-    np.ndarray,
-    np.ndarray,
-    np.ndarray,
-    np.ndarray,
-    np.ndarray,
-    np.ndarray,
-    np.ndarray,
-    np.ndarray,
-    np.ndarray,
-    np.ndarray,
-]
-
-
-def _cost_arrays(pairs: PairSet) -> _CostArrays:
-    return (
+def _cost_arrays(pairs: PairSet) -> PairArrays:
+    """The pair arrays of the objective kernels (a tuple: ``pair_cost(m, params, out, *arrays)``)."""
+    return PairArrays(
         np.ascontiguousarray(pairs.follower_x_m[:, 0]),
         np.ascontiguousarray(pairs.follower_v_mps[:, 0]),
         np.ascontiguousarray(pairs.leader_x_m),
@@ -249,20 +449,30 @@ def _cost_arrays(pairs: PairSet) -> _CostArrays:
     )
 
 
-def objectives(pairs: PairSet, params: np.ndarray) -> np.ndarray:
-    """Objective J (m^2) of every pair m for every parameter vector ``params[m, p]`` (shape (M, P, 5))."""
+def cost_law_args(law: str = "ovm") -> tuple[int, np.ndarray, np.ndarray]:
+    """The law arguments ``(law, fields, base)`` that lead the objective kernels' arguments
+    (:func:`gsom_env.recon.law_cost.pair_cost`)."""
+    lay = law_layout(law)
+    return lay.law.code, np.ascontiguousarray(lay.index), np.ascontiguousarray(lay.base)
+
+
+def objectives(pairs: PairSet, params: np.ndarray, law: str = "ovm") -> np.ndarray:
+    """Objective J (m^2) of every pair m for every parameter vector ``params[m, p]`` (shape (M, P, D),
+    the law's calibrated parameters, :func:`law_layout`)."""
+    D = len(law_layout(law).fields)
     params = np.ascontiguousarray(params, dtype=np.float64)
-    if params.ndim != 3 or params.shape[0] != len(pairs) or params.shape[2] != 5:
-        raise ValueError(f"params must be (num_pairs={len(pairs)}, population, 5), got {params.shape}")
+    if params.ndim != 3 or params.shape[0] != len(pairs) or params.shape[2] != D:
+        raise ValueError(f"params must be (num_pairs={len(pairs)}, population, {D}), got {params.shape}")
     out = np.empty(params.shape[:2])
-    population_costs(params, *_cost_arrays(pairs), out)
+    population_costs(*cost_law_args(law), params, *_cost_arrays(pairs), out)
     return out
 
 
-def rollout(pairs: PairSet, params: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Simulated follower (position, speed), each (M, K), for one parameter vector per pair (M, 5)."""
+def rollout(pairs: PairSet, params: np.ndarray, law: str = "ovm") -> tuple[np.ndarray, np.ndarray]:
+    """Simulated follower (position, speed), each (M, K), for one calibrated parameter vector per
+    pair (M, D) of ``law``."""
     return follow_leader(
-        params,
+        law_layout(law).full(params),
         pairs.follower_x_m[:, 0],
         pairs.follower_v_mps[:, 0],
         pairs.leader_x_m,
@@ -270,12 +480,13 @@ def rollout(pairs: PairSet, params: np.ndarray) -> tuple[np.ndarray, np.ndarray]
         pairs.leader_length_m,
         pairs.n,
         pairs.dt_s,
+        law=law,
     )
 
 
-def errors_pct(pairs: PairSet, params: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """E_s and E_v (%) of the rollouts with ``params`` (M, 5), over the same samples as J."""
-    x, v = rollout(pairs, params)
+def errors_pct(pairs: PairSet, params: np.ndarray, law: str = "ovm") -> tuple[np.ndarray, np.ndarray]:
+    """E_s and E_v (%) of the rollouts with ``params`` (M, D), over the same samples as J."""
+    x, v = rollout(pairs, params, law)
     mask = pairs.mask.copy()
     mask[:, 0] = False  # the initial sample is the measured state, as in J
     s_hat = pairs.leader_x_m - x - pairs.leader_length_m[:, None]
@@ -288,7 +499,8 @@ def errors_pct(pairs: PairSet, params: np.ndarray) -> tuple[np.ndarray, np.ndarr
 
 @dataclass
 class CalibrationResult:
-    """Best parameters (M, 5), objective and errors per pair, the search's bookkeeping per pair
+    """Best parameters (M, D) of the configuration's law (its calibrated fields,
+    :func:`law_layout`), objective and errors per pair, the search's bookkeeping per pair
     (evaluations, vehicle-level generations, island restarts, islands agreeing, ``converged``)
     and the best-objective history (G + 1, M)."""
 
@@ -303,23 +515,24 @@ class CalibrationResult:
     n_generations: np.ndarray
     n_restarts: np.ndarray
     n_agree: np.ndarray
+    n_stage2: np.ndarray
 
     @property
     def converged(self) -> np.ndarray:
         return self.n_agree >= min(self.config.min_agree, self.config.islands)
 
     def to_frame(self) -> pd.DataFrame:
-        p = self.params
+        """One row per pair: ids, every field of the law under its drivers-table column (OVM:
+        ``tau_s, beta_per_s, s0_m, T_s, v_free_mps``; IDM: ``v_free_mps, T_s, s0_m, a_mps2, b_mps2,
+        delta``), the errors and the search's bookkeeping."""
+        lay = law_layout(self.config.law)
+        full = lay.full(self.params)
         return pd.DataFrame(
             {
                 "vehicle_id": self.pairs.follower_id,
                 "leader_id": self.pairs.leader_id,
                 "vehicle_type": self.pairs.vehicle_type,
-                "tau_s": p[:, 0],
-                "beta_per_s": p[:, 1],
-                "s0_m": p[:, 2],
-                "T_s": p[:, 3],
-                "v_free_mps": p[:, 4],
+                **{c: full[:, i] for i, c in enumerate(lay.all_columns)},
                 "E_s_pct": self.E_s_pct,
                 "E_v_pct": self.E_v_pct,
                 "objective": self.objective,
@@ -331,6 +544,7 @@ class CalibrationResult:
                 "restarts": self.n_restarts,
                 "generations_run": self.n_generations,
                 "evaluations": self.n_evaluations,
+                "stage2_searches": self.n_stage2,
             }
         )
 
@@ -342,26 +556,25 @@ def calibrate_pairs(
     cfg = (cfg or CalibrationConfig()).validate()
     if len(pairs) == 0:
         raise GsomError("no car-following pairs to calibrate")
-    M, P, G = len(pairs), int(cfg.population), int(cfg.generations)
-    bounds = np.stack([param_bounds(dt) for dt in pairs.dt_s])  # (M, 5, 2)
+    M, G = len(pairs), int(cfg.generations)
+    D = len(law_layout(cfg.law).fields)
+    bounds = np.stack([param_bounds(dt, cfg.law) for dt in pairs.dt_s])  # (M, D, 2)
     lo = np.ascontiguousarray(bounds[:, :, 0])
     span = np.ascontiguousarray(bounds[:, :, 1] - bounds[:, :, 0])
     seeds = vehicle_seeds(list(pairs.follower_id), cfg.seed)
-    strategies = cfg.island_strategies()
-    min_agree = min(int(cfg.min_agree), int(cfg.islands))
-    best_params = np.empty((M, 5))
+    best_params = np.empty((M, D))
     best_obj = np.empty(M)
     history = np.empty((G + 1, M))
-    counts = [np.zeros(M, dtype=np.int64) for _ in range(4)]
+    counts = [np.zeros(M, dtype=np.int64) for _ in range(5)]
     arrays = _cost_arrays(pairs)
     atols = ATOL_REL * j_scale(pairs)
-    knots = gene_knots(pairs, lo, span)
-    f_lo, f_hi = (float(v) for v in cfg.de_mutation)
+    knots = gene_knots(pairs, lo, span, cfg.law)
+    spec = cfg.search_spec()
     from tqdm.auto import tqdm
 
     bar = tqdm(
         total=M,
-        desc=f"OVM calibration ({cfg.method}, {cfg.islands} islands)",
+        desc=f"{cfg.law.upper()} calibration ({cfg.method}, {cfg.islands} islands)",
         disable=not progress,
         leave=False,
         unit="veh",
@@ -369,44 +582,16 @@ def calibrate_pairs(
     for a in range(0, M, _CHUNK):
         b = min(M, a + _CHUNK)
         sl = slice(a, b)
-        sub = [np.ascontiguousarray(x[sl]) for x in arrays]
-        h = np.empty((G + 1, b - a))
-        outs = [np.zeros(b - a, dtype=np.int64) for _ in range(4)]
-        bp = np.empty((b - a, 5))
-        bo = np.empty(b - a)
-        pair_and_out = [*sub, bp, bo, h, *outs]  # the chunk's pair arrays, then the kernel's outputs
-        island_search(
-            lo[sl],
-            span[sl],
-            cfg.gene_kinds(),
-            knots[sl],
-            seeds[sl],
-            strategies,
-            int(cfg.oversample),
-            P,
-            G,
-            f_lo,
-            f_hi,
-            float(cfg.de_crossover),
-            int(cfg.tournament),
-            float(cfg.crossover_prob),
-            float(cfg.eta_crossover),
-            float(cfg.eta_mutation),
-            float(cfg.mutation_prob),
-            float(cfg.tol),
-            atols[sl],
-            float(cfg.stall_rtol),
-            int(cfg.stall_generations),
-            float(cfg.agree_rtol),
-            min_agree,
-            *pair_and_out,
-        )
-        best_params[sl], best_obj[sl], history[:, sl] = bp, bo, h
-        for c, o in zip(counts, outs):
+        pa = PairArrays(*(np.ascontiguousarray(x[sl]) for x in arrays))
+        box = VehicleBoxes(lo[sl], span[sl], knots[sl], seeds[sl], atols[sl])
+        out = SearchOutputs.empty(b - a, D, G)
+        island_search(spec, box, pa, out)
+        best_params[sl], best_obj[sl], history[:, sl] = out.best_params, out.best_obj, out.history
+        for c, o in zip(counts, out[3:]):
             c[sl] = o
         bar.update(b - a)
     bar.close()
-    e_s, e_v = errors_pct(pairs, best_params)
+    e_s, e_v = errors_pct(pairs, best_params, cfg.law)
     return CalibrationResult(pairs, best_params, best_obj, e_s, e_v, history, cfg, *counts)
 
 
