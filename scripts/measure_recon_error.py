@@ -48,7 +48,11 @@ def summarise(eps: list[dict]) -> dict:
         e["recon_error"] - e["recon_error_1d"] for e in eps if e["recon_error"] is not None and e["recon_error_1d"]
     ]
     res["diff_pred_minus_1d"] = aggregate_values(pairs)
-    rel = [(e["recon_error"] - e["recon_error_1d"]) / e["recon_error_1d"] for e in eps if e["recon_error_1d"]]
+    rel = [
+        (e["recon_error"] - e["recon_error_1d"]) / e["recon_error_1d"]
+        for e in eps
+        if e["recon_error"] is not None and e["recon_error_1d"]
+    ]
     res["relative_diff"] = aggregate_values(rel)
     res["episodes"] = len(eps)
     res["collisions"] = int(sum(bool(e["collision"]) for e in eps))

@@ -143,8 +143,16 @@ def main():
         folder = a.out / name.replace(" ", "_").replace("/", "_").replace("(", "").replace(")", "")
         print(f"training {name} -> {folder}", flush=True)
         done = folder / "train_summary.json"
-        if a.reuse and done.exists():  # evaluate a finished run of the same recipe again, without retraining
-            info = json.loads((folder / "study_run.json").read_text())
+        run_file = folder / "study_run.json"
+        same = (
+            a.reuse
+            and done.exists()
+            and run_file.exists()
+            and json.loads(run_file.read_text()).get("command")
+            == command({**recipe, "timesteps": int(a.timesteps or recipe["timesteps"])}, seed=seed, out=str(folder))
+        )
+        if same:  # a finished run of this very command: evaluate it again without retraining
+            info = json.loads(run_file.read_text())
         else:
             info = _train(recipe, seed, folder, a.timesteps)
             write_json_atomic(folder / "study_run.json", info)

@@ -4,6 +4,7 @@ inside each command (``import gsom_env`` never imports it)."""
 from __future__ import annotations
 
 import argparse
+import copy
 import json
 import sys
 from pathlib import Path
@@ -46,8 +47,9 @@ def _train_args(p: argparse.ArgumentParser) -> None:
         choices=sorted(RECIPES),
         default=None,
         help="start from a committed recipe (agents/recipes.py: the env settings, i.e. action, observation and "
-        "reward, and the PPO settings of models/ppo_sugiyama22; any task, with --multi-agent for several AVs); "
-        "--config, --env.<field>, --train-config and the flags below win over it",
+        "reward, and the PPO settings of models/ppo_sugiyama22; any task, with --multi-agent for several AVs; "
+        "with --backend rllib its env settings only); --config, --env.<field>, --train-config and the flags "
+        "below win over it (reward_weights and human key by key)",
     )
     p.add_argument("--resume", action="store_true", help="continue from the latest checkpoint in OUT")
     p.add_argument(
@@ -85,10 +87,27 @@ _TRAIN_OWN = ("task", "algo", "timesteps", "seed", "num_envs", "multi_agent", "e
 def _train(a: argparse.Namespace) -> int:
     from agents.recipes import RECIPES
 
-    recipe: dict | None = RECIPES[a.recipe] if a.recipe else None
-    env_over = {**(recipe["env_config"] if recipe else {}), **a.config, **env_flag_overrides(a)}
+    recipe: dict | None = copy.deepcopy(RECIPES[a.recipe]) if a.recipe else None
+    env_over: dict = recipe["env_config"] if recipe else {}
+    for over in (a.config, env_flag_overrides(a)):  # nested keys (reward_weights, human) merge one level deep
+        for k, v in over.items():
+            nested = k in ("reward_weights", "human") and isinstance(v, dict) and isinstance(env_over.get(k), dict)
+            env_over[k] = {**env_over[k], **v} if nested else v
     if a.backend == "rllib":
         from agents.rllib_train import train_from_cli
+
+        from ..errors import GsomError
+
+        if a.num_envs is not None:
+            raise GsomError(
+                "--num-envs is a Stable-Baselines3 setting; with --backend rllib give RLlib's settings in "
+                "--train-config (agents.rllib_train.RLlibConfig)"
+            )
+        if recipe:
+            print(
+                f"--recipe {a.recipe}: its env settings apply; its PPO settings are Stable-Baselines3's",
+                file=sys.stderr,
+            )
 
         a.config = env_over  # the recipe's env settings (its PPO settings are Stable-Baselines3's)
         print(json.dumps(train_from_cli(a)))

@@ -273,7 +273,10 @@ def fd_config(a: argparse.Namespace, *, inputs: int):
     from .env_flags import dataclass_flag_overrides
 
     values = {"epochs": a.epochs, "hidden_layers": a.hidden_layers, "width": a.width, "seed": a.seed}
-    values.update(dataclass_flag_overrides(a, "fd"))
+    flag = {"epochs": "--epochs", "hidden_layers": "--hidden-layers", "width": "--width", "seed": "--seed"}
+    fd_flags = dataclass_flag_overrides(a, "fd")
+    values.update(fd_flags)
+    flag.update({k: f"--fd.{k}" for k in fd_flags})
     hints = typing.get_type_hints(fdm.NeuralFDConfig)
     for k, v in values.items():
         t = hints[k]
@@ -284,9 +287,12 @@ def fd_config(a: argparse.Namespace, *, inputs: int):
         if float in ok_types and isinstance(v, int) and not isinstance(v, bool):
             values[k] = v = float(v)
         if isinstance(v, bool) or not isinstance(v, ok_types):
-            raise GsomError(f"--fd.{k} = {v!r}: must be {'a number' if float in ok_types else 'an integer'}")
-        if (float in ok_types and not math.isfinite(v)) or v < 0 or (v == 0 and k not in ("seed",)):
-            raise GsomError(f"--fd.{k} = {v!r}: must be a finite positive number")
+            raise GsomError(f"{flag[k]} = {v!r}: must be {'a number' if float in ok_types else 'an integer'}")
+        if k == "seed":
+            if v < 0:
+                raise GsomError(f"{flag[k]} = {v!r}: must be a non-negative integer")
+        elif (float in ok_types and not math.isfinite(v)) or v <= 0:
+            raise GsomError(f"{flag[k]} = {v!r}: must be a finite positive number")
     if not 0.0 < values.get("train_fraction", 0.6) < 1.0:
         raise GsomError(f"--fd.train_fraction = {values['train_fraction']!r}: must be in (0, 1)")
     if values.get("learning_rate_final_factor", 0.03) > 1.0:
@@ -302,8 +308,8 @@ def _fd(a: argparse.Namespace) -> int:
     if a.fd_command == "fit":
         guard([a.out], [a.cells])
         two = a.inputs == "rho,omega"
+        cfg = fd_config(a, inputs=2 if two else 1)  # bad settings are named before the table is read
         cells = read_cells(a.cells, purpose="fd", inputs=2 if two else 1)
-        cfg = fd_config(a, inputs=2 if two else 1)
         fd = fdm.fit_neural_fd(
             cells["density_vpm"].to_numpy(),
             cells["speed_mps"].to_numpy(),

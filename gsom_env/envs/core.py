@@ -795,7 +795,7 @@ class RingCore:
 
     def agent_rewards(self) -> np.ndarray:
         """(E, slots) per-AV rewards of the last decision (computed in the kernel, :mod:`gsom_env.envs.reward`):
-        the shared system terms plus the AV's own acceleration penalty; 0 for empty slots."""
+        the system terms plus the AV's own accel / failsafe / action / time_gap terms; 0 for empty slots."""
         return self.out.agent_reward.copy()
 
     def place_avs(self, e: int, positions) -> None:
@@ -824,8 +824,10 @@ class RingCore:
         self._observe(np.array([e], dtype=np.int64))
 
     # ---------------------------------------------------------------------------------- infos
-    def _row_info(self, e: int) -> dict:
-        """Entries of ``info`` that change only when a cell row completes (rebuilt then, else reused)."""
+    def _row_info(self, e: int) -> tuple:
+        """Entries of ``info`` that change only when a cell row completes (rebuilt then, else reused):
+        ``(pack, layout, plain)``, the float64 arrays packed in one buffer with their (key, start, stop,
+        shape), and the other entries."""
         key = (int(self.episode.episode[e]), int(self.recon.hist_rows[e]), int(self.episode.control_step[e] == 0))
         cached = self._row_info_cache.get(e)
         if cached is not None and cached[0] == key:

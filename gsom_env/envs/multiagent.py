@@ -9,9 +9,10 @@ it) and acts with one value in [-1, 1] (its acceleration, as in the single-agent
 other keys (PettingZoo's API test passes arbitrary ones).
 
 Per-agent reward (documented split, computed once in the kernel: :mod:`gsom_env.envs.reward`):
-every term of the env's reward but the AVs' mean acceleration penalty (the same for every AV of
-the ring), plus the agent's own term, its own acceleration penalty -w_accel (a_i / max_decel)^2,
-summed over the decision's ``action_repeat`` steps. With one AV it is exactly the env's reward.
+every term of the env's reward but the ones that are means over the AVs (the same for every AV of
+the ring), plus the agent's own values of those (accel, failsafe, action, time_gap) x their
+weights, summed over the decision's ``action_repeat`` steps. With one AV it is exactly the env's
+reward; with every slot filled the agents' mean is the env's reward.
 """
 
 from __future__ import annotations
@@ -39,7 +40,7 @@ def _config(config, task, kwargs, *, variable_avs: bool = False):
 
 
 def agent_rewards(core: RingCore) -> np.ndarray:
-    """(E, A) per-agent rewards: shared system terms + own acceleration penalty."""
+    """(E, A) per-agent rewards: the system terms + the AV's own accel / failsafe / action / time_gap terms."""
     return core.agent_rewards()
 
 

@@ -456,3 +456,11 @@ def test_train_recipe_flag_starts_from_the_committed_recipe_and_flags_win(tmp_pa
     assert cfg.env_config["action_repeat"] == 5 and cfg.env_config["action_mode"] == "pi_residual"
     assert cfg.gamma == 0.9 and cfg.num_envs == 8 and cfg.n_steps == SUGIYAMA22["train_config"]["n_steps"]
     assert main(base) == 0 and seen.pop("cfg").num_envs == 32  # no recipe: the plain defaults
+    # a partial reward_weights override changes that weight only (merged key by key, as the env config does)
+    assert main([*base, "--recipe", "sugiyama22", "--env.reward_weights", '{"time_gap": 0.0}']) == 0
+    w = seen.pop("cfg").env_config["reward_weights"]
+    assert w == {**SUGIYAMA22["env_config"]["reward_weights"], "time_gap": 0.0}
+    assert SUGIYAMA22["env_config"]["reward_weights"]["time_gap"] == 2.0  # the recipe itself is untouched
+    rl = ["train", "--backend", "rllib", "--task", "paper600", "--timesteps", "1000", "--out", str(tmp_path / "x")]
+    assert main([*rl, "--num-envs", "8"]) == 2
+    assert "--num-envs is a Stable-Baselines3 setting" in capsys.readouterr().err
