@@ -392,9 +392,9 @@ def edie_cells(
             uniq, inv = np.unique(key, return_inverse=True)
             rt = np.bincount(inv, weights=rt)
             rx = np.bincount(inv, weights=rx)
-            ri = uniq % n_x
-            rj = (uniq // n_x) % n_t
-            rk = uniq // (n_x * n_t)
+            ri = (uniq % n_x).astype(np.int64)
+            rj = ((uniq // n_x) % n_t).astype(np.int64)
+            rk = (uniq // (n_x * n_t)).astype(np.int64)
         ids = np.arange(int(veh.max()) + 1) if vehicle_ids is None else np.asarray(vehicle_ids)
         pv = PerVehicleCells(rj, ri, rk, rt, rx, ids)
     return EdieCells(grid, tot_t, tot_x, n_veh, pv)
