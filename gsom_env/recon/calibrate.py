@@ -30,7 +30,12 @@ Search (:mod:`gsom_env.recon.search`), per vehicle:
 - an island converges when its population agrees or stalls, then polishes its best with CMA-ES;
   a converged island worse than the vehicle's best restarts afresh; the vehicle stops when
   ``min_agree`` (3) islands agree on the best J within ``agree_rtol`` (1e-4) (``converged``), or
-  when every island has spent ``generations`` (500).
+  when every island has spent ``generations`` (500);
+- second stage (``adaptive``): every vehicle screens (one island of 20, at most 40 generations)
+  each face of the box with one parameter on a bound and the outer segments of the V_f gene map,
+  and searches in full (4 islands of 20, at most 200 generations, 2 must agree) those whose screen
+  comes within 1.5 x its best J, or 3 x for a hard vehicle (an island restarted, not converged, or
+  2 parameters of its best within 1 % of a bound) (docs/data.md, "The search").
 
 Each vehicle has its own random stream, ``SeedSequence(entropy=(seed, hash(vehicle_id)))`` (a
 stable hash of ``str(vehicle_id)``), and every per-pair sum is taken in sample order, so a
@@ -211,6 +216,10 @@ class CalibrationConfig:
     face_population: int = 20
     face_generations: int = 200
     face_min_agree: int = 2
+    face_screen_islands: int = 1
+    face_screen_generations: int = 40
+    face_screen_ratio: float = 1.5
+    hard_screen_ratio: float = 3.0
     stage2_strategies: tuple[str, ...] = ("rand1bin", "best1bin")
 
     def __post_init__(self):
@@ -245,6 +254,10 @@ class CalibrationConfig:
             raise GsomError(f"calibration face_population must be an even number >= 4, got {self.face_population}")
         integer(self.face_generations, "calibration face_generations", lo=1, hi=1_000_000)
         integer(self.face_min_agree, "calibration face_min_agree", lo=1, hi=1000)
+        integer(self.face_screen_islands, "calibration face_screen_islands", lo=1, hi=1000)
+        integer(self.face_screen_generations, "calibration face_screen_generations", lo=1, hi=1_000_000)
+        number(self.face_screen_ratio, "calibration face_screen_ratio", lo=1, hi=1e12)
+        number(self.hard_screen_ratio, "calibration hard_screen_ratio", lo=1, hi=1e12)
         bad2 = [x for x in self.stage2_strategies if x not in STRATEGIES or x == "ga"]
         if bad2 or not self.stage2_strategies:
             raise GsomError(
@@ -378,6 +391,10 @@ class CalibrationConfig:
             as_int(1),
             as_int(2),
             as_int(3),
+            int(self.face_screen_islands),
+            min(int(self.face_screen_generations), int(self.face_generations), int(self.generations)),
+            float(self.face_screen_ratio),
+            float(self.hard_screen_ratio),
         )
 
     def gene_kinds(self) -> np.ndarray:

@@ -28,6 +28,14 @@ more); a converged island that does not agree sits in a worse local optimum and 
 fresh Latin-hypercube population (its unspent generation budget carries over). The vehicle stops
 when ``min_agree`` islands agree (it has converged) or when no island can continue (every island
 spent its ``generations``).
+
+Second stage (``adaptive``), on sub-boxes [sub_lo, sub_hi] of gene space (faces of the box, the
+outer segments of a piecewise-linear gene map): a *hard* vehicle (an island restarted, fewer than
+``min_agree`` agreed, or ``corner_params`` parameters of its best within ``CORNER_FRACTION`` of a
+bound) is flagged; every vehicle *screens* every sub-box (``screen_islands`` islands, at most
+``screen_generations``, one must agree), and a sub-box whose screen J <= screen_ratio B + atol
+(``hard_screen_ratio`` for a hard vehicle: it searches more sub-boxes in full) gets the full island
+search. The vehicle keeps the best of all.
 """
 
 from __future__ import annotations
@@ -87,7 +95,7 @@ class SearchSpec(NamedTuple):
     stall: int  # generations without progress before a phase ends
     agree_rtol: float  # a converged island agrees: J <= B + atol + agree_rtol |B|
     min_agree: int  # islands that must agree for the vehicle to stop
-    adaptive: bool  # run the second stage on hard vehicles
+    adaptive: bool  # run the second stage (screens, then full searches of sub-boxes)
     corner_params: int  # a best with this many parameters on a bound is near a corner (hard)
     hard_restarts: int  # this many island restarts (islands that disagreed) make a vehicle hard
     sub_lo: np.ndarray  # (F, D) second-stage searches: the sub-box [sub_lo, sub_hi] of gene space
@@ -97,6 +105,10 @@ class SearchSpec(NamedTuple):
     face_population: np.ndarray  # (F,) int64
     face_generations: np.ndarray  # (F,) int64
     face_min_agree: np.ndarray  # (F,) int64
+    screen_islands: int  # islands of each sub-box's screen (every vehicle; first ones of face_strategies)
+    screen_generations: int  # most generations of each screen
+    screen_ratio: float  # a sub-box whose screen J <= screen_ratio x best (+ atol) gets the full search
+    hard_screen_ratio: float  # the same for a hard vehicle
 
 
 class VehicleBoxes(NamedTuple):
@@ -188,6 +200,10 @@ def island_search(spec: SearchSpec, box: VehicleBoxes, pairs: PairArrays, out: S
         spec.face_population,
         spec.face_generations,
         spec.face_min_agree,
+        spec.screen_islands,
+        spec.screen_generations,
+        spec.screen_ratio,
+        spec.hard_screen_ratio,
         *pairs,
         *out,
     )
@@ -630,6 +646,10 @@ def _island_kernel(
     face_population,
     face_generations,
     face_min_agree,
+    screen_islands,
+    screen_generations,
+    screen_ratio,
+    hard_screen_ratio,
     x0,
     v0,
     xl,
@@ -656,8 +676,8 @@ def _island_kernel(
     Outputs (filled): ``best_params`` (M, D) in parameter units, ``best_obj`` (M,), ``history``
     (generations + 1, M) best J after each vehicle-level generation of the first stage (held after
     its stop), ``n_eval`` (both stages), ``n_gen`` (first-stage vehicle-level generations),
-    ``n_restart``, ``n_agree`` (first stage), ``n_stage2`` (faces searched by the second stage;
-    0: the vehicle was easy)."""
+    ``n_restart``, ``n_agree`` (first stage), ``n_stage2`` (sub-boxes given the full search by the
+    second stage; 0: the vehicle was easy and no screen came close)."""
     M, D = lo.shape
     F = sub_lo.shape[0]
     zeros = np.zeros(D)
@@ -715,59 +735,75 @@ def _island_kernel(
             or _near_bounds(g_best, lo[m], span[m], kind, knots[m], CORNER_FRACTION) >= corner_params
         )
         searched = 0
-        if hard:
+        if adaptive:
             g_face = np.empty(D)
             scratch = np.empty(face_generations.max() + 1)
-            for f in range(F):
-                j, e, _g, _r, _a = _islands(
-                    law,
-                    fields,
-                    base,
-                    st,
-                    m,
-                    sub_lo[f],
-                    sub_hi[f],
-                    face_strategies[f, : face_islands[f]],
-                    oversample,
-                    face_population[f],
-                    face_generations[f],
-                    f_lo,
-                    f_hi,
-                    cr,
-                    tournament,
-                    p_cross,
-                    eta_c,
-                    eta_m,
-                    p_mut,
-                    tol,
-                    atols[m],
-                    stall_rtol,
-                    stall,
-                    agree_rtol,
-                    face_min_agree[f],
-                    lo[m],
-                    span[m],
-                    kind,
-                    knots[m],
-                    x0,
-                    v0,
-                    xl,
-                    vl,
-                    ll,
-                    s_meas,
-                    v_meas,
-                    n,
-                    dt,
-                    alpha,
-                    scratch[: face_generations[f] + 1],
-                    g_face,
-                )
-                evals += e
-                searched += 1
-                if j < j_best:
-                    j_best = j
-                    for d in range(D):
-                        g_best[d] = g_face[d]
+            screen = np.empty(F)
+            for phase in range(2):  # 0: screen every sub-box; 1: the full search where it came close
+                for f in range(F):
+                    if phase == 0:
+                        isl, agree_f, gens = (
+                            min(screen_islands, face_islands[f]),
+                            1,
+                            min(screen_generations, face_generations[f]),
+                        )
+                    else:
+                        ratio = hard_screen_ratio if hard else screen_ratio
+                        if not (screen[f] <= ratio * j_best + atols[m]):
+                            continue
+                        isl, agree_f, gens = face_islands[f], face_min_agree[f], face_generations[f]
+                    j, e, _g, _r, _a = _islands(
+                        law,
+                        fields,
+                        base,
+                        st,
+                        m,
+                        sub_lo[f],
+                        sub_hi[f],
+                        face_strategies[f, :isl],
+                        oversample,
+                        face_population[f],
+                        gens,
+                        f_lo,
+                        f_hi,
+                        cr,
+                        tournament,
+                        p_cross,
+                        eta_c,
+                        eta_m,
+                        p_mut,
+                        tol,
+                        atols[m],
+                        stall_rtol,
+                        stall,
+                        agree_rtol,
+                        agree_f,
+                        lo[m],
+                        span[m],
+                        kind,
+                        knots[m],
+                        x0,
+                        v0,
+                        xl,
+                        vl,
+                        ll,
+                        s_meas,
+                        v_meas,
+                        n,
+                        dt,
+                        alpha,
+                        scratch[: gens + 1],
+                        g_face,
+                    )
+                    evals += e
+                    if phase == 0:
+                        screen[f] = j
+                    else:
+                        searched += 1
+                    if j < j_best:
+                        j_best = j
+                        for d in range(D):
+                            g_best[d] = g_face[d]
         _scale(g_best.reshape(1, D), lo[m], span[m], kind, knots[m], best_params[m : m + 1])
         best_obj[m] = j_best
         n_eval[m] = evals
