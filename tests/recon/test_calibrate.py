@@ -200,6 +200,9 @@ def test_per_vehicle_statuses_never_crash_the_run():
         ("face_population", 7, "face_population"),
         ("stage2_strategies", ("ga",), "stage2_strategies"),
         ("adaptive", "yes", "adaptive"),
+        ("face_screen_ratio", 0.5, "face_screen_ratio"),
+        ("hard_screen_ratio", float("nan"), "hard_screen_ratio"),
+        ("face_screen_generations", 0, "face_screen_generations"),
     ],
 )
 def test_bad_adaptive_settings_name_the_field(field, value, match):
