@@ -392,7 +392,7 @@ class CalibrationConfig:
             as_int(2),
             as_int(3),
             int(self.face_screen_islands),
-            min(int(self.face_screen_generations), int(self.face_generations), int(self.generations)),
+            int(self.face_screen_generations),  # the kernel caps it at each sub-box's generations
             float(self.face_screen_ratio),
             float(self.hard_screen_ratio),
         )

@@ -739,6 +739,7 @@ def _island_kernel(
             g_face = np.empty(D)
             scratch = np.empty(face_generations.max() + 1)
             screen = np.empty(F)
+            ratio = hard_screen_ratio if hard else screen_ratio
             for phase in range(2):  # 0: screen every sub-box; 1: the full search where it came close
                 for f in range(F):
                     if phase == 0:
@@ -748,7 +749,6 @@ def _island_kernel(
                             min(screen_generations, face_generations[f]),
                         )
                     else:
-                        ratio = hard_screen_ratio if hard else screen_ratio
                         if not (screen[f] <= ratio * j_best + atols[m]):
                             continue
                         isl, agree_f, gens = face_islands[f], face_min_agree[f], face_generations[f]
