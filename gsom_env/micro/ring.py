@@ -235,61 +235,75 @@ def step_ring_block(
     amin, amax, dt, hgap = p.accel_min_mps2, p.accel_max_mps2, p.dt_s, p.human_min_gap_m
     b = -amin
     n = accel.shape[1]
-    for e in range(lo, hi):
-        pos_x[e, n] = pos_x[e, 0] + ring[e]
-        speed_x[e, n] = speed_x[e, 0]
-        dist[e] = 0.0 if live[e] else dist[e]
+    m = hi - lo
+    # every loop runs i = 0 .. m-1 over views starting at env lo: an index numba can prove
+    # non-negative needs no wrap-around select, so the loops vectorise (a loop from lo did not:
+    # 1.5-1.8x slower, measured)
+    RG, MG, DI, LV = ring[lo:hi], min_gap[lo:hi], dist[lo:hi], live[lo:hi]
+    XN, VN, X0, V0 = pos_x[lo:hi, n], speed_x[lo:hi, n], pos_x[lo:hi, 0], speed_x[lo:hi, 0]
+    for i in range(m):
+        XN[i] = X0[i] + RG[i]
+        VN[i] = V0[i]
+        DI[i] = 0.0 if LV[i] else DI[i]
     if noise_mode == NOISE_COUNTER:
         for k in range(n):
-            for e in range(lo, hi):
-                std = noise_std[e, k]
-                nz[e, k] = std * normal_draw(keys[e], episode[e], clock[e], k) if std > 0.0 and live[e] else 0.0
+            NZ, SD = nz[lo:hi, k], noise_std[lo:hi, k]
+            for i in range(m):
+                e = lo + i
+                std = SD[i]
+                NZ[i] = std * normal_draw(keys[e], episode[e], clock[e], k) if std > 0.0 and LV[i] else 0.0
     for k in range(n):
-        X, V, XL, VL, LL = pos_x[:, k], speed_x[:, k], pos_x[:, k + 1], speed_x[:, k + 1], len_x[:, k + 1]
-        A, PR, NZ, CT, EXT, CAP, KP = (
-            accel[:, k],
-            prev[:, k],
-            nz[:, k],
-            controlled[:, k],
-            ext[:, k],
-            capped[:, k],
-            kp[k],
+        X, V, XL, VL, LL = (
+            pos_x[lo:hi, k],
+            speed_x[lo:hi, k],
+            pos_x[lo:hi, k + 1],
+            speed_x[lo:hi, k + 1],
+            len_x[lo:hi, k + 1],
         )
-        for e in range(lo, hi):
-            x = X[e]
-            v = V[e]
-            vl = VL[e]
-            g = XL[e] - x - LL[e]
-            a = law_accel(law, g, v, vl, KP, e)
+        A, PR, NZ, CT, EXT, CAP, KP = (
+            accel[lo:hi, k],
+            prev[lo:hi, k],
+            nz[lo:hi, k],
+            controlled[lo:hi, k],
+            ext[lo:hi, k],
+            capped[lo:hi, k],
+            kp[k][:, lo:hi],
+        )
+        for i in range(m):
+            x = X[i]
+            v = V[i]
+            vl = VL[i]
+            g = XL[i] - x - LL[i]
+            a = law_accel(law, g, v, vl, KP, i)
             if noise_mode != NOISE_NONE:
-                a += NZ[e]
+                a += NZ[i]
             top = amax
             if use_brake:
                 us = safe_speed_scalar(g, v, vl, b, b, hgap, dt, np.inf)
                 top = max(min(amax, (us - v) / dt), amin)
-                CAP[e] = a > top
+                CAP[i] = a > top
             if use_ctrl:
-                c = CT[e]
-                a = EXT[e] if c else a
+                c = CT[i]
+                a = EXT[i] if c else a
                 top = amax if c else top
             xn, vn, an = ballistic_step(x, v, min(max(a, amin), top), dt)
-            keep = not live[e]  # selects, not branches: the loop stays vectorisable
+            keep = not LV[i]  # selects, not branches: the loop stays vectorisable
             if save_prev:
-                PR[e] = x
-            X[e] = x if keep else xn
-            V[e] = v if keep else vn
-            A[e] = A[e] if keep else an
-            dist[e] += 0.0 if keep else xn - x
-    for e in range(lo, hi):
-        pos_x[e, n] = pos_x[e, 0] + ring[e]
-        speed_x[e, n] = speed_x[e, 0]
-        min_gap[e] = np.inf
+                PR[i] = x
+            X[i] = x if keep else xn
+            V[i] = v if keep else vn
+            A[i] = A[i] if keep else an
+            DI[i] += 0.0 if keep else xn - x
+    for i in range(m):
+        XN[i] = X0[i] + RG[i]
+        VN[i] = V0[i]
+        MG[i] = np.inf
     for k in range(n):
-        X, XL, LL, G = pos_x[:, k], pos_x[:, k + 1], len_x[:, k + 1], gap[:, k]
-        for e in range(lo, hi):
-            g = XL[e] - X[e] - LL[e]
-            G[e] = g
-            min_gap[e] = min(min_gap[e], g)
+        X, XL, LL, G = pos_x[lo:hi, k], pos_x[lo:hi, k + 1], len_x[lo:hi, k + 1], gap[lo:hi, k]
+        for i in range(m):
+            g = XL[i] - X[i] - LL[i]
+            G[i] = g
+            MG[i] = min(MG[i], g)
 
 
 @functools.cache
