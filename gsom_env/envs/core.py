@@ -220,6 +220,7 @@ class RingCore:
         self._ended = np.zeros(E, dtype=np.bool_)
         self._all = np.arange(E, dtype=np.int64)
         self._row_info_cache: dict = {}
+        self._called: set = set()  # the kernels this core has called (compiled for its state's types)
         self._distribution = self._population(cfg)
         self._av_distribution = self._av_population(cfg)
         self.recon.pop_fd[:] = self._population_fd()
@@ -514,7 +515,21 @@ class RingCore:
             ids = np.unique(np.asarray(ids, dtype=np.int64))  # the kernel takes ascending, distinct ids
             if ids.size == 0:
                 return
-        self._kernel(ids)(ids, n_steps, phase, control, record, stream_from, self._state)
+        kernel = self._kernel(ids)
+        if kernel in self._called:
+            kernel(ids, n_steps, phase, control, record, stream_from, self._state)
+            return
+        # the first call compiles (or loads the cache): numba notes that the reward terms' tuple of
+        # compiled functions uses an experimental feature, a notice for numba's developers, not for
+        # a user running with warnings as errors
+        import warnings
+
+        from numba.core.errors import NumbaExperimentalFeatureWarning
+
+        with warnings.catch_warnings():
+            warnings.filterwarnings("ignore", category=NumbaExperimentalFeatureWarning)
+            kernel(ids, n_steps, phase, control, record, stream_from, self._state)
+        self._called.add(kernel)
 
     def _advance(self, ids, n_steps: int, *, control: bool, record: bool, stream_from: int, stop_at_rows: bool) -> None:
         """``n_steps`` steps of the envs ``ids`` (warm-up: ``control`` False), streaming from step

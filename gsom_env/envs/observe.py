@@ -115,7 +115,10 @@ def observe_block(ids, lo, hi, mask, r, av, rec, out, sp, dx):  # pragma: no cov
                         cell = c + m
                     else:
                         cell = c - (m - k + 1)
-                    cell = cell % nc  # numba follows Python semantics: result in [0, nc)
+                    while cell >= nc:  # cell mod nc (within a lap or two: cheaper than an integer division)
+                        cell -= nc
+                    while cell < 0:
+                        cell += nc
                     if valid_slot and row_ok[e, cell]:
                         out[e, o] = _clip(row_rho[e, cell] / sp.rho_jam, 0.0, 1.0)
                         out[e, o + 1] = _clip(row_v[e, cell] / v_max, 0.0, 1.0)

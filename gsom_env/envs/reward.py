@@ -199,22 +199,32 @@ def reward_block(ids, lo, hi, live, r, av, rec, ep, out, sp, acc):  # pragma: no
     dt = sp.dt
     # per-vehicle sums column by column over the env range ids[lo] .. ids[hi - 1] (contiguous 1-D
     # views: vectorised; envs of the range not in ids are summed too and never read)
+    # (the views start at the range's first env and are indexed from 0: numba then needs no
+    # wrap-around select and the loop vectorises)
     start, stop = ids[lo], ids[hi - 1] + 1
-    S, S2, D2, FU = acc[0], acc[1], acc[2], acc[3]
-    for e in range(start, stop):
-        S[e] = 0.0
-        S2[e] = 0.0
-        D2[e] = 0.0
-        FU[e] = 0.0
+    m = stop - start
+    S, S2, D2, FU, VEQ = (
+        acc[0, start:stop],
+        acc[1, start:stop],
+        acc[2, start:stop],
+        acc[3, start:stop],
+        v_eq[start:stop],
+    )
+    for i in range(m):
+        S[i] = 0.0
+        S2[i] = 0.0
+        D2[i] = 0.0
+        FU[i] = 0.0
     for k in range(n_veh):
-        V, AC = speed[:, k], accel[:, k]
-        for e in range(start, stop):
-            v = V[e]
-            dv = v - v_eq[e]
-            S[e] += v
-            S2[e] += v * v
-            D2[e] += dv * dv
-            FU[e] += fuel_rate_scalar(v, AC[e])
+        V, AC = speed[start:stop, k], accel[start:stop, k]
+        for i in range(m):
+            v = V[i]
+            dv = v - VEQ[i]
+            S[i] += v
+            S2[i] += v * v
+            D2[i] += dv * dv
+            FU[i] += fuel_rate_scalar(v, AC[i])
+    S, S2, D2, FU = acc[0], acc[1], acc[2], acc[3]
     n_slot = av_idx.shape[1]
     for t in range(lo, hi):
         e = ids[t]

@@ -247,49 +247,69 @@ def start_stream_env(e, rec, pos, accel, ring_length, sp):  # pragma: no cover -
     clear_row_env(e, rec, sp.use_feat)
 
 
+@njit(cache=True, inline="always", error_model="numpy")
+def _cross_edges(e, k, x, t_step, dt, pos_prev, ring_length, rec, dx):  # pragma: no cover - compiled
+    """Close vehicle k of env e's pieces at every cell edge it passed in this step (module doc):
+    it moved from ``pos_prev[e, k]`` to ``x`` over the row times [t_step, t_step + dt]."""
+    cell_g, edge, t_in, x_in, veh_t, veh_x = rec.cell_g, rec.edge_m, rec.t_in_s, rec.x_in_m, rec.veh_t, rec.veh_x
+    nc = rec.n_cells[e]
+    L = ring_length[e]
+    x0 = pos_prev[e, k]
+    rate = dt / (x - x0)
+    g = cell_g[e, k]
+    ed = edge[e, k]
+    ti = t_in[e, k]
+    xi = x_in[e, k]
+    for _ in range(nc + 1):  # at most one lap: bounded work
+        if not x >= ed:
+            break
+        tc = t_step + (ed - x0) * rate
+        c = g % nc
+        veh_t[e, k, c] += tc - ti
+        veh_x[e, k, c] += ed - xi
+        ti = tc
+        xi = ed
+        g += 1
+        ed = _edge(g, nc, L, dx)
+    cell_g[e, k] = g
+    edge[e, k] = ed
+    t_in[e, k] = ti
+    x_in[e, k] = xi
+
+
 @njit(cache=True, error_model="numpy")
 def stream_block(ids, lo, hi, live, pos_prev, pos, speed, accel, ring_length, rec, sp):  # pragma: no cover - compiled
-    """Add one step of every vehicle of the envs ``ids[lo:hi]`` with ``live[e]`` to their current
-    rows (module doc), and count the step in ``rec.step_in_row``."""
+    """Add one step of every vehicle of the envs ``ids[lo:hi]`` (ascending) with ``live[e]`` to
+    their current rows (module doc), and count the step in ``rec.step_in_row``.
+
+    The edge test runs column by column over the contiguous env range ids[lo] .. ids[hi - 1]
+    (as the ring step: envs of the range that are not in ``ids[lo:hi]`` must have ``live`` False):
+    one comparison per vehicle on contiguous views, the rare crossings handled one by one."""
     # arrays taken out of the tuple once per block: LLVM does not hoist loads through a tuple
-    cell_g, edge, t_in, x_in, veh_t, veh_x = rec.cell_g, rec.edge_m, rec.t_in_s, rec.x_in_m, rec.veh_t, rec.veh_x
-    f, acc_prev, n_cells, step_in_row = rec.feat, rec.accel_prev, rec.n_cells, rec.step_in_row
+    edge, f, acc_prev, step_in_row = rec.edge_m, rec.feat, rec.accel_prev, rec.step_in_row
+    cell_g, n_cells = rec.cell_g, rec.n_cells
     use_feat = sp.use_feat
     n_veh = pos.shape[1]
     dx = sp.dx_m
     dt = sp.dt_s
+    if hi <= lo:
+        return
+    start, stop = ids[lo], ids[hi - 1] + 1
+    m = stop - start
+    LV = live[start:stop]
+    for k in range(n_veh):
+        X, ED = pos[start:stop, k], edge[start:stop, k]
+        for i in range(m):  # views indexed from 0: no wrap-around selects
+            if X[i] >= ED[i] and LV[i]:  # crossed at least one edge in this step (rare)
+                e = start + i
+                _cross_edges(e, k, X[i], step_in_row[e] * dt, dt, pos_prev, ring_length, rec, dx)
     for t in range(lo, hi):
         e = ids[t]
         if not live[e]:
             continue
-        L = ring_length[e]
-        nc = n_cells[e]
-        t0 = step_in_row[e] * dt
-        for k in range(n_veh):
-            x = pos[e, k]
-            if x >= edge[e, k]:  # crossed at least one edge in this step (rare)
-                x0 = pos_prev[e, k]
-                rate = dt / (x - x0)
-                g = cell_g[e, k]
-                ed = edge[e, k]
-                ti = t_in[e, k]
-                xi = x_in[e, k]
-                for _ in range(nc + 1):  # at most one lap: bounded work
-                    if not x >= ed:
-                        break
-                    tc = t0 + (ed - x0) * rate
-                    c = g % nc
-                    veh_t[e, k, c] += tc - ti
-                    veh_x[e, k, c] += ed - xi
-                    ti = tc
-                    xi = ed
-                    g += 1
-                    ed = _edge(g, nc, L, dx)
-                cell_g[e, k] = g
-                edge[e, k] = ed
-                t_in[e, k] = ti
-                x_in[e, k] = xi
-            if use_feat:
+        if use_feat:
+            nc = n_cells[e]
+            for k in range(n_veh):
                 c = cell_g[e, k] % nc
                 v = speed[e, k]
                 a = accel[e, k]
@@ -322,65 +342,73 @@ def complete_row_env(e, rec, pos, ring_length, kp, length, controlled, sp):  # p
         rec.row_ok,
     )
     law = sp.law
+    oracle = sp.oracle
     n_veh = pos.shape[1]
     n_x = row_rho.shape[1]
     nc = rec.n_cells[e]
     dx = sp.dx_m
     T_row = sp.cell_dt_s
-    for k in range(n_veh):  # close the open pieces at the row end; the next row starts here
+    pop_fd, rho_max, w_l = rec.pop_fd, sp.pop_rho_max, rec.w_l
+    VT, VX = veh_t[e], veh_x[e]  # (N, n_x) of this env: one contiguous block, read vehicle by vehicle
+    TT, TX = tot_t[e], tot_x[e]
+    for i in range(n_x):
+        TT[i] = 0.0
+        TX[i] = 0.0
+    for k in range(n_veh):  # close the open pieces at the row end (the next row starts here); cell totals
         c = cell_g[e, k] % nc
-        veh_t[e, k, c] += T_row - t_in[e, k]
-        veh_x[e, k, c] += pos[e, k] - x_in[e, k]
+        VT[k, c] += T_row - t_in[e, k]
+        VX[k, c] += pos[e, k] - x_in[e, k]
         t_in[e, k] = 0.0
         x_in[e, k] = pos[e, k]
-    for i in range(n_x):
-        tot_t[e, i] = 0.0
-        tot_x[e, i] = 0.0
-    for k in range(n_veh):
         for i in range(nc):
-            tot_t[e, i] += veh_t[e, k, i]
-            tot_x[e, i] += veh_x[e, k, i]
+            TT[i] += VT[k, i]
+            TX[i] += VX[k, i]
     step_in_row[e] = 0
-    vf_pop = rec.pop_fd[0]
+    vf_pop = pop_fd[0]
+    # per cell: Edie's fields, then the sums over the drivers present (acc rows: s_pred, cnt, s_vf, s_w, s_dev)
+    acc = np.zeros((6, n_x))
     for i in range(n_x):
         width = dx if i < nc - 1 else (ring_length[e] - (nc - 1) * dx if i == nc - 1 else 0.0)
-        T = tot_t[e, i]
+        T = TT[i]
         ok = T > 0.0 and width > 0.0
         row_ok[e, i] = ok
         if not ok:
             row_rho[e, i] = 0.0
             row_q[e, i] = 0.0
             row_v[e, i] = 0.0
-            row_om[e, i] = 0.0
-            row_pred[e, i] = 0.0
             continue
         area = width * T_row
         rho = T / area
         row_rho[e, i] = rho
-        row_q[e, i] = tot_x[e, i] / area
-        row_v[e, i] = tot_x[e, i] / T
-        v_pop = _pop_fd(rho, rec.pop_fd, sp.pop_rho_max)
-        s_pred = 0.0
-        cnt = 0.0
-        s_vf = 0.0
-        s_w = 0.0
-        s_dev = 0.0
-        for k in range(n_veh):
-            t = veh_t[e, k, i]
-            if t > 0.0:
-                ve = equilibrium_speed(law, 1.0 / rho - length[e, k], kp[k], e)
-                s_pred += t * (v_pop if controlled[e, k] else ve)
-                if sp.oracle:
-                    w = w_l[e, k]
-                    cnt += 1.0
-                    s_vf += free_speed(law, kp[k], e)
-                    s_w += w
-                    s_dev += w * (veh_x[e, k, i] / t - ve)
-        row_pred[e, i] = vf_pop + s_pred / T - v_pop
-        if sp.oracle:
-            row_om[e, i] = s_vf / cnt + s_dev / s_w if cnt > 0 else 0.0
-    veh_t[e, :, :] = 0.0  # consumed: the next row's sums start at zero
-    veh_x[e, :, :] = 0.0
+        row_q[e, i] = TX[i] / area
+        row_v[e, i] = TX[i] / T
+        acc[5, i] = _pop_fd(rho, pop_fd, rho_max)
+    for k in range(n_veh):  # vehicle by vehicle (its parameters once), the cells it was in (in k order per cell)
+        kpk = kp[k]
+        l_k = length[e, k]
+        ctrl = controlled[e, k]
+        w = w_l[e, k]
+        vf = free_speed(law, kpk, e) if oracle else 0.0
+        for i in range(nc):
+            t = VT[k, i]
+            if t > 0.0 and row_ok[e, i]:
+                ve = equilibrium_speed(law, 1.0 / row_rho[e, i] - l_k, kpk, e)
+                acc[0, i] += t * (acc[5, i] if ctrl else ve)
+                if oracle:
+                    acc[1, i] += 1.0
+                    acc[2, i] += vf
+                    acc[3, i] += w
+                    acc[4, i] += w * (VX[k, i] / t - ve)
+            VT[k, i] = 0.0  # consumed: the next row's sums start at zero
+            VX[k, i] = 0.0
+    for i in range(n_x):
+        if not row_ok[e, i]:
+            row_om[e, i] = 0.0
+            row_pred[e, i] = 0.0
+            continue
+        row_pred[e, i] = vf_pop + acc[0, i] / TT[i] - acc[5, i]
+        if oracle:
+            row_om[e, i] = acc[2, i] / acc[1, i] + acc[4, i] / acc[3, i] if acc[1, i] > 0 else 0.0
 
 
 @njit(cache=True, error_model="numpy")
