@@ -74,12 +74,6 @@ PARALLEL_MIN_ENVS = 64  # batches at least this large may run on numba's threads
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 
-def _std(v: np.ndarray) -> float:
-    """Population std of a small 1-D array (np.std's dispatch costs more than the sum at 22 values)."""
-    d = v - v.sum() / v.size
-    return math.sqrt(float(d @ d) / v.size)
-
-
 def default_threads() -> int:
     """Kernel threads when a core does not say: ``GSOM_ENV_NUM_THREADS`` (default 1).
 
@@ -220,6 +214,7 @@ class RingCore:
         self._ended = np.zeros(E, dtype=np.bool_)
         self._all = np.arange(E, dtype=np.int64)
         self._row_info_cache: dict = {}
+        self._heterogeneity_cache: dict = {}
         self._called: set = set()  # the kernels this core has called (compiled for its state's types)
         self._distribution = self._population(cfg)
         self._av_distribution = self._av_population(cfg)
@@ -841,39 +836,41 @@ class RingCore:
     # ---------------------------------------------------------------------------------- infos
     def _row_info(self, e: int) -> tuple:
         """Entries of ``info`` that change only when a cell row completes (rebuilt then, else reused):
-        ``(pack, layout, plain)``, the float64 arrays packed in one buffer with their (key, start, stop,
-        shape), and the other entries."""
+        ``(rows, scatter, cell_valid, plain)``: the five float64 cell rows stacked (5, n_x), the FD
+        scatter, the visited-cell mask and the immutable entries."""
         key = (int(self.episode.episode[e]), int(self.recon.hist_rows[e]), int(self.episode.control_step[e] == 0))
         cached = self._row_info_cache.get(e)
         if cached is not None and cached[0] == key:
             return cached[1]
+        rec = self.recon
         pts = self.fd_scatter(e)
         scatter = np.zeros((self.rows_max * self.nx_max, 4))
         scatter[: len(pts)] = pts
+        rows = np.stack([rec.row_rho[e], rec.row_q[e], rec.row_v[e], rec.row_om[e], rec.row_om_pred[e]])
         sums = self._err_sums()
         errs = {k: efd_pct(sq[e], n[e]) for k, (sq, n) in sums.items()}
         scored = int(sums["recon_error"][1][e])
-        info = {
-            **self.latest_row(e),
-            "fd_scatter": scatter,
+        plain = {
+            "n_cells": int(rec.n_cells[e]),
             "fd_scatter_count": len(pts),
             **{k: (float(v) if np.isfinite(v) else 0.0) for k, v in errs.items()},
             "recon_cells": scored,
             "recon_error_valid": scored > 0,
             "ring_length_m": float(self.ring.ring_length_m[e]),
             "num_avs": int(self.av.n_avs[e]),
-            "driver_heterogeneity_mps": self.driver_heterogeneity(e),
+            "driver_heterogeneity_mps": self._episode_heterogeneity(e),
         }
-        # the float arrays packed into one buffer, so that info() copies it once and slices it
-        floats = [k for k, v in info.items() if isinstance(v, np.ndarray) and v.dtype == np.float64]
-        pack = np.concatenate([info[k].ravel() for k in floats])
-        layout, at = [], 0
-        for k in floats:
-            layout.append((k, at, at + info[k].size, info[k].shape))
-            at += info[k].size
-        plain = {k: v for k, v in info.items() if k not in floats}
-        self._row_info_cache[e] = (key, (pack, layout, plain))
+        self._row_info_cache[e] = (key, (rows, scatter, rec.row_ok[e].copy(), plain))
         return self._row_info_cache[e][1]
+
+    def _episode_heterogeneity(self, e: int) -> float:
+        """:meth:`driver_heterogeneity` of env ``e``, computed once per episode and set of AVs."""
+        key = (int(self.episode.episode[e]), self.av.av_idx[e].tobytes(), float(self.ring.ring_length_m[e]))
+        cached = self._heterogeneity_cache.get(e)
+        if cached is None or cached[0] != key:
+            cached = (key, self.driver_heterogeneity(e))
+            self._heterogeneity_cache[e] = cached
+        return cached[1]
 
     def info(self, e: int) -> dict:
         """The per-step info dict of env ``e`` (documented in the env and docs/env.md). Arrays have
@@ -881,21 +878,27 @@ class RingCore:
         ``cell_valid`` marks the visited cells, ``fd_scatter`` has ``fd_scatter_count`` rows then
         zeros, and the ``recon_error*`` values are the sentinel 0.0 with ``recon_error_valid =
         False`` until a cell is scored. The row entries are built once per completed row and copied
-        for every call (no two infos share an array: one copy of a packed buffer, then views)."""
+        for every call (no two infos share an array: the stacked rows copied once, then views)."""
         r, st = self.ring, self.episode.stats[e]
         n = self.N
-        pack, layout, plain = self._row_info(e)
-        buf = pack.copy()
-        row = {k: (v.copy() if isinstance(v, np.ndarray) else v) for k, v in plain.items()}
-        for k, a, b, shape in layout:
-            row[k] = buf[a:b].reshape(shape)
+        rows, scatter, cell_valid, plain = self._row_info(e)
+        buf = rows.copy()
+        speeds = r.speed_mps[e].tolist()
+        mean = sum(speeds) / n
         return {
-            **row,
+            "density_vpm": buf[0],
+            "flow_vps": buf[1],
+            "speed_mps": buf[2],
+            "omega": buf[3],
+            "omega_pred": buf[4],
+            "cell_valid": cell_valid.copy(),
+            "fd_scatter": scatter.copy(),
+            **plain,
             "rewards": dict(zip(REWARD_TERMS, self.out.terms[e].tolist())),
             "collision": bool(self.out.terminated[e]),
             "min_gap_m": float(r.min_gap_m[e]),
             "mean_speed_mps": float(r.step_distance_m[e] / (n * self.dt)),
-            "speed_std_mps": _std(r.speed_mps[e]),
+            "speed_std_mps": math.sqrt(sum((v - mean) * (v - mean) for v in speeds) / n),
             "nan_actions": int(st[EP.nan_actions]),
         }
 
@@ -966,7 +969,7 @@ class RingCore:
             "failsafe_mean_mps2": float(st[EP.failsafe_sum] / n * self.spec.max_decel),
             "wave_std_mps": float(st[EP.wave_sum] / n),
             "omega_spread": float(rows[EP_ROW.omega_std_sum] / rows[EP_ROW.rows]) if rows[EP_ROW.rows] > 0 else 0.0,
-            "driver_heterogeneity_mps": self.driver_heterogeneity(e),
+            "driver_heterogeneity_mps": self._episode_heterogeneity(e),
             "fd_spread_vph": fd_spread(pts[:, 0] * 1000, pts[:, 1] * 3600, 2.0) if len(pts) > 2 else 0.0,
             "nan_actions": int(st[EP.nan_actions]),
             "equilibrium_speed_mps": float(self.episode.v_eq[e]),
