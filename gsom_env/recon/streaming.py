@@ -365,7 +365,8 @@ def complete_row_env(e, rec, pos, ring_length, kp, length, controlled, sp):  # p
             TX[i] += VX[k, i]
     step_in_row[e] = 0
     vf_pop = pop_fd[0]
-    # per cell: Edie's fields, then the sums over the drivers present (acc rows: s_pred, cnt, s_vf, s_w, s_dev)
+    # per cell: Edie's fields and V_pop(rho) (acc row 5), then the sums over the drivers present
+    # (acc rows 0-4: time-weighted predicted speed, drivers, their free speeds, weights, weighted deviations)
     acc = np.zeros((6, n_x))
     for i in range(n_x):
         width = dx if i < nc - 1 else (ring_length[e] - (nc - 1) * dx if i == nc - 1 else 0.0)
