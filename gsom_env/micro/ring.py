@@ -234,6 +234,7 @@ def step_ring_block(
     kp, len_x, noise_std, keys = d.kp, d.length_ext, d.noise_std_mps2, d.noise_key
     amin, amax, dt, hgap = p.accel_min_mps2, p.accel_max_mps2, p.dt_s, p.human_min_gap_m
     b = -amin
+    inv_b, half_dt, half_dt2 = 1.0 / b, 0.5 * dt, 0.25 * dt * dt
     n = accel.shape[1]
     m = hi - lo
     # every loop runs i = 0 .. m-1 over views starting at env lo: an index numba can prove
@@ -252,6 +253,7 @@ def step_ring_block(
                 e = lo + i
                 std = SD[i]
                 NZ[i] = std * normal_draw(keys[e], episode[e], clock[e], k) if std > 0.0 and LV[i] else 0.0
+    n_fix = 0
     for k in range(n):
         X, V, XL, VL, LL = (
             pos_x[lo:hi, k],
@@ -277,23 +279,47 @@ def step_ring_block(
             a = law_accel(law, g, v, vl, KP, i)
             if noise_mode != NOISE_NONE:
                 a += NZ[i]
-            top = amax
+            fix = False
             if use_brake:
-                us = safe_speed_scalar(g, v, vl, b, b, hgap, dt, np.inf)
-                top = max(min(amax, (us - v) / dt), amin)
-                CAP[i] = a > top
+                # the brake binds iff min(a, amax) > u' = (u_safe - v) / dt (then a_eff = top =
+                # max(u', amin) < clip(a, amin, amax)), tested without u_safe's square root:
+                # y = v + min(a, amax) dt > u_safe = max(b (sqrt(disc) - dt / 2), 0) (0 where disc
+                # <= 0) iff y > 0 and (disc <= 0 or w^2 > disc), w = y / b + dt / 2 (safety module
+                # doc). A binding vehicle keeps its state here and the pass below steps it at top
+                # (rare: the square root only there)
+                room = g + vl * vl * (0.5 * inv_b) - hgap - half_dt * v
+                disc = half_dt2 + 2.0 * room * inv_b
+                y = v + min(a, amax) * dt
+                w = y * inv_b + half_dt
+                fix = a > amin and y > 0.0 and (disc <= 0.0 or w * w > disc)
+                CAP[i] = fix
             if use_ctrl:
                 c = CT[i]
                 a = EXT[i] if c else a
-                top = amax if c else top
-            xn, vn, an = ballistic_step(x, v, min(max(a, amin), top), dt)
-            keep = not LV[i]  # selects, not branches: the loop stays vectorisable
+                fix = fix and not c
+            xn, vn, an = ballistic_step(x, v, min(max(a, amin), amax), dt)
+            keep = not LV[i] or fix  # selects, not branches: the loop stays vectorisable
+            n_fix += fix
             if save_prev:
                 PR[i] = x
             X[i] = x if keep else xn
             V[i] = v if keep else vn
             A[i] = A[i] if keep else an
             DI[i] += 0.0 if keep else xn - x
+        if use_brake and n_fix > 0:  # the braking vehicles, stepped at top (their leader not moved yet)
+            n_fix = 0
+            for i in range(m):
+                if CAP[i] and LV[i] and not (use_ctrl and CT[i]):
+                    x = X[i]
+                    v = V[i]
+                    g = XL[i] - x - LL[i]
+                    us = safe_speed_scalar(g, v, VL[i], b, b, hgap, dt, np.inf)
+                    top = max(min(amax, (us - v) / dt), amin)
+                    xn, vn, an = ballistic_step(x, v, top, dt)
+                    X[i] = xn
+                    V[i] = vn
+                    A[i] = an
+                    DI[i] += xn - x
     for i in range(m):
         XN[i] = X0[i] + RG[i]
         VN[i] = V0[i]

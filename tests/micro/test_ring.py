@@ -5,7 +5,7 @@ from gsom_env.micro.ovm import OVMParams, ring_equilibrium, ring_low_frequency_g
 from gsom_env.micro.ring import RingState, ring_gaps, ring_step, simulate
 from gsom_env.micro.scenarios import SCENARIOS, get_scenario
 
-from .reference import ring_step_reference
+from .reference import brake_step_reference, ring_step_reference
 
 
 def random_batch(rng, n_env=5, n_veh=9, ring=200.0):
@@ -72,6 +72,58 @@ def test_fast_step_matches_reference_loop(rng):
             assert rep.min_gap_m[e] == pytest.approx(min(rg), abs=1e-12)
         state = new
     assert np.all(state.speed_mps >= 0)
+
+
+def test_the_emergency_brake_step_matches_its_reference(rng):
+    """The ring step with the humans' brake (tested without the square root, binding vehicles
+    stepped in a second pass) against the plain formula, on dense rings where it binds often."""
+    from gsom_env.micro.laws import OVM
+    from gsom_env.micro.ring import (
+        NOISE_GIVEN,
+        RingStepParams,
+        driver_arrays,
+        new_ring_arrays,
+        ring_kernels,
+    )
+
+    state, p, ring_len = random_batch(rng, n_env=70, n_veh=9, ring=90.0)  # more than one block of 64
+    E, N = p.shape
+    r = new_ring_arrays(E, N, ring_len)
+    r.position_m[:], r.speed_mps[:] = state.position_m, state.speed_mps
+    d = driver_arrays(p)
+    controlled = np.asfortranarray(rng.random((E, N)) < 0.2)
+    ext = np.asfortranarray(rng.uniform(-4, 2, (E, N)))
+    live = np.ones(E, dtype=np.bool_)
+    live[3] = False  # a stopped env keeps its state
+    clock = np.zeros(E, dtype=np.int64)
+    amin, amax, dt, hgap = -6.0, 3.0, 0.1, 2.0
+    step_all, _ = ring_kernels(OVM, NOISE_GIVEN, True, True)
+    n_capped = 0
+    for _ in range(40):
+        noise = rng.normal(0, 0.5, (E, N))
+        r.scratch_noise[:] = noise
+        before = (r.position_m.copy(), r.speed_mps.copy(), r.accel_mps2.copy())
+        step_all(r, d, ext, controlled, live, clock, RingStepParams(amin, amax, dt, hgap))
+        for e in range(E):
+            params = [
+                getattr(p, f)[e].tolist()
+                for f in ("tau_s", "beta_per_s", "s0_m", "time_gap_s", "v_free_mps", "length_m")
+            ]
+            rp, rv, ra, rc = brake_step_reference(
+                before[0][e].tolist(), before[1][e].tolist(), params, ring_len[e], dt, amin, amax, hgap,
+                controlled[e], ext[e], noise[e],
+            )  # fmt: skip
+            np.testing.assert_array_equal(r.capped[e], rc)
+            if not live[e]:
+                for now, old in zip((r.position_m, r.speed_mps, r.accel_mps2), before):
+                    np.testing.assert_array_equal(now[e], old[e])
+                continue
+            n_capped += sum(rc)
+            np.testing.assert_allclose(r.position_m[e], rp, rtol=0, atol=1e-9)
+            np.testing.assert_allclose(r.speed_mps[e], rv, rtol=0, atol=1e-9)
+            np.testing.assert_allclose(r.accel_mps2[e], ra, rtol=0, atol=1e-9)
+    assert n_capped > 100  # the brake really bound (and did not everywhere)
+    assert n_capped < 0.5 * 40 * E * N
 
 
 def test_pure_step_does_not_modify_inputs(rng):
