@@ -55,10 +55,10 @@ def phase_loops(law: int):
                 hi = min(ids.size, lo + BLOCK)
                 r, d, av, ep = st.ring, st.drivers, st.av, st.episode
                 if brake:
-                    step_ring_block(law, 0, True, True, True, lo, hi, r, d, av.ext_accel, av.controlled, st.live,
+                    step_ring_block(law, 0, True, True, True, False, lo, hi, r, d, av.ext_accel, av.controlled, st.live,
                                     ep.episode, ep.clock, st.ring_params)  # fmt: skip
                 else:
-                    step_ring_block(law, 0, True, False, True, lo, hi, r, d, av.ext_accel, av.controlled, st.live,
+                    step_ring_block(law, 0, True, False, True, False, lo, hi, r, d, av.ext_accel, av.controlled, st.live,
                                     ep.episode, ep.clock, st.ring_params)  # fmt: skip
 
     @njit(fastmath=_FASTMATH, error_model="numpy")
@@ -67,7 +67,7 @@ def phase_loops(law: int):
         for _ in range(n):
             for lo in range(0, ids.size, BLOCK):
                 hi = min(ids.size, lo + BLOCK)
-                step_ring_block(law, 0, True, True, True, lo, hi, r, d, av.ext_accel, av.controlled, st.live,
+                step_ring_block(law, 0, True, True, True, False, lo, hi, r, d, av.ext_accel, av.controlled, st.live,
                                 ep.episode, ep.clock, st.ring_params)  # fmt: skip
                 stream_block(ids, lo, hi, st.live, r.position_prev_m, r.position_m, r.speed_mps, r.accel_mps2,
                              r.ring_length_m, st.recon, st.rspec)  # fmt: skip

@@ -136,12 +136,12 @@ def run_block(law, noise_mode, use_brake, ids, lo, hi, n_steps, phase, control, 
         if use_ctrl:
             av_accelerations_block(ids, lo, hi, live, r, av, sp)
             step_ring_block(
-                law, noise_mode, True, use_brake, True, start, stop, r, d, av.ext_accel, av.controlled, live,
+                law, noise_mode, True, use_brake, True, False, start, stop, r, d, av.ext_accel, av.controlled, live,
                 ep.episode, clock, rp,
             )  # fmt: skip
         else:
             step_ring_block(
-                law, noise_mode, False, use_brake, True, start, stop, r, d, av.ext_accel, av.controlled, live,
+                law, noise_mode, False, use_brake, True, False, start, stop, r, d, av.ext_accel, av.controlled, live,
                 ep.episode, clock, rp,
             )  # fmt: skip
         for t in range(lo, hi):

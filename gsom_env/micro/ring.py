@@ -38,7 +38,7 @@ from dataclasses import dataclass
 from typing import NamedTuple
 
 import numpy as np
-from numba import njit
+from numba import literally, njit
 
 from .laws import KERNEL_SLOTS, kernel_params, law_accel, law_of_params
 from .noise import normal_draw
@@ -67,6 +67,9 @@ __all__ = [
 ]
 
 NOISE_NONE, NOISE_GIVEN, NOISE_COUNTER = 0, 1, 2  # noise modes of the step (module doc of step_ring_block)
+# batches of at least this many envs step each column in a call of its own (step_ring_block's
+# column_calls): 1.7-2.3x faster at 1024-4096 rings, slower at 64 (each call's fixed cost; measured)
+COLUMN_CALL_MIN_ENVS = 256
 
 
 @dataclass(frozen=True)
@@ -207,8 +210,122 @@ def driver_arrays(params, noise_std_mps2=0.0, noise_key=None) -> DriverArrays:
 
 
 @njit(inline="always", fastmath=_FASTMATH, error_model="numpy")
+def _brake_binds(a, g, v, vl, amin, amax, dt, hgap):  # pragma: no cover - compiled
+    """Whether the humans' emergency brake lowers acceleration ``a`` (module doc of
+    :func:`step_ring_block`): iff min(a, amax) > u' = (u_safe - v) / dt (then a_eff = top =
+    max(u', amin) < clip(a, amin, amax)), tested without u_safe's square root: y = v + min(a,
+    amax) dt > u_safe = max(b (sqrt(disc) - dt / 2), 0) (0 where disc <= 0) iff y > 0 and
+    (disc <= 0 or w^2 > disc), w = y / b + dt / 2, b = -amin (:mod:`gsom_env.micro.safety`)."""
+    inv_b = -1.0 / amin
+    room = g + vl * vl * (0.5 * inv_b) - hgap - 0.5 * dt * v
+    disc = 0.25 * dt * dt + 2.0 * room * inv_b
+    y = v + min(a, amax) * dt
+    w = y * inv_b + 0.5 * dt
+    return a > amin and y > 0.0 and (disc <= 0.0 or w * w > disc)
+
+
+@njit(cache=True, fastmath=_FASTMATH, error_model="numpy")
+def _step_column(
+    law,
+    noise_mode,
+    use_ctrl,
+    use_brake,
+    save_prev,
+    X,
+    V,
+    XL,
+    VL,
+    LL,
+    A,
+    PR,
+    NZ,
+    CT,
+    EXT,
+    CAP,
+    kpk,
+    lo,
+    LV,
+    DI,
+    amin,
+    amax,
+    dt,
+    hgap,
+):  # pragma: no cover - compiled
+    """Vehicle k of the envs lo .. lo + m - 1 as :func:`step_ring_block`'s inner loop does it,
+    from the column's contiguous 1-D views (``X`` its positions, ``XL`` its leaders', ...), in a
+    function of its own compiled for each combination of the literal flags: LLVM vectorises it
+    alone. On long columns (the simulator's whole batch) it ran 1.7-2.3x faster than the loop
+    inlined into the block step's loop nest; a call costs about half a microsecond more
+    (measured), so the env kernel's blocks of 64 keep the inlined loop. The parameters are read
+    from ``kpk = kp[k]`` at the unsigned index lo + i (the slice ``kp[k][:, lo:hi]``, whose
+    stride numba does not know, made the loads gathers here)."""
+    literally(law)
+    literally(noise_mode)
+    literally(use_ctrl)
+    literally(use_brake)
+    literally(save_prev)
+    b = -amin
+    ulo = np.uint64(lo)
+    m = X.shape[0]
+    n_fix = 0
+    for i in range(m):
+        x = X[i]
+        v = V[i]
+        vl = VL[i]
+        g = XL[i] - x - LL[i]
+        a = law_accel(law, g, v, vl, kpk, ulo + np.uint64(i))
+        if noise_mode != NOISE_NONE:
+            a += NZ[i]
+        fix = False
+        if use_brake:  # a binding vehicle keeps its state here; the pass below steps it at top
+            fix = _brake_binds(a, g, v, vl, amin, amax, dt, hgap)
+            CAP[i] = fix
+        if use_ctrl:
+            c = CT[i]
+            a = EXT[i] if c else a
+            fix = fix and not c
+        xn, vn, an = ballistic_step(x, v, min(max(a, amin), amax), dt)
+        keep = not LV[i] or fix  # selects, not branches: the loop stays vectorisable
+        n_fix += fix
+        if save_prev:
+            PR[i] = x
+        X[i] = x if keep else xn
+        V[i] = v if keep else vn
+        A[i] = A[i] if keep else an
+        DI[i] += 0.0 if keep else xn - x
+    if use_brake and n_fix > 0:  # the braking vehicles, stepped at top (their leader not moved yet)
+        for i in range(m):
+            if CAP[i] and LV[i] and not (use_ctrl and CT[i]):
+                x = X[i]
+                v = V[i]
+                g = XL[i] - x - LL[i]
+                us = safe_speed_scalar(g, v, VL[i], b, b, hgap, dt, np.inf)
+                top = max(min(amax, (us - v) / dt), amin)
+                xn, vn, an = ballistic_step(x, v, top, dt)
+                X[i] = xn
+                V[i] = vn
+                A[i] = an
+                DI[i] += xn - x
+
+
+@njit(inline="always", fastmath=_FASTMATH, error_model="numpy")
 def step_ring_block(
-    law, noise_mode, use_ctrl, use_brake, save_prev, lo, hi, r, d, ext, controlled, live, episode, clock, p
+    law,
+    noise_mode,
+    use_ctrl,
+    use_brake,
+    save_prev,
+    column_calls,
+    lo,
+    hi,
+    r,
+    d,
+    ext,
+    controlled,
+    live,
+    episode,
+    clock,
+    p,
 ):  # pragma: no cover - compiled
     """One step (module doc) of the envs lo..hi-1 with ``live[e]``, in place (the others keep their
     state: the loop runs over the whole range and selects, so it stays one contiguous vector loop).
@@ -221,8 +338,9 @@ def step_ring_block(
     ``use_brake``: the humans' emergency brake keeping ``p.human_min_gap_m`` behind the leader's
     stopping point (both braking at up to -accel_min; it binds only where the law's own braking
     would not suffice); ``save_prev``: keep the positions before the step in
-    ``r.position_prev_m`` (the streaming reconstruction interpolates edge crossings with them).
-    Fills ``r.gap_m``, ``r.min_gap_m`` and (live envs) ``r.step_distance_m``.
+    ``r.position_prev_m`` (the streaming reconstruction interpolates edge crossings with them);
+    ``column_calls``: each column is a call of :func:`_step_column` (long ranges: the
+    simulator's whole batch) instead of the inlined loop (the env kernel's blocks). Fills ``r.gap_m``, ``r.min_gap_m`` and (live envs) ``r.step_distance_m``.
 
     Column by column (vehicle k of every env, then k + 1): vehicle k reads its leader k + 1
     before that one moves; the last one reads the ghost column (vehicle 0's old state). The inner
@@ -234,7 +352,6 @@ def step_ring_block(
     kp, len_x, noise_std, keys = d.kp, d.length_ext, d.noise_std_mps2, d.noise_key
     amin, amax, dt, hgap = p.accel_min_mps2, p.accel_max_mps2, p.dt_s, p.human_min_gap_m
     b = -amin
-    inv_b, half_dt, half_dt2 = 1.0 / b, 0.5 * dt, 0.25 * dt * dt
     n = accel.shape[1]
     m = hi - lo
     # every loop runs i = 0 .. m-1 over views starting at env lo: an index numba can prove
@@ -255,6 +372,14 @@ def step_ring_block(
                 NZ[i] = std * normal_draw(keys[e], episode[e], clock[e], k) if std > 0.0 and LV[i] else 0.0
     n_fix = 0
     for k in range(n):
+        if column_calls:
+            _step_column(
+                law, noise_mode, use_ctrl, use_brake, save_prev,
+                pos_x[lo:hi, k], speed_x[lo:hi, k], pos_x[lo:hi, k + 1], speed_x[lo:hi, k + 1], len_x[lo:hi, k + 1],
+                accel[lo:hi, k], prev[lo:hi, k], nz[lo:hi, k], controlled[lo:hi, k], ext[lo:hi, k], capped[lo:hi, k],
+                kp[k], lo, LV, DI, amin, amax, dt, hgap,
+            )  # fmt: skip
+            continue
         X, V, XL, VL, LL = (
             pos_x[lo:hi, k],
             speed_x[lo:hi, k],
@@ -280,18 +405,8 @@ def step_ring_block(
             if noise_mode != NOISE_NONE:
                 a += NZ[i]
             fix = False
-            if use_brake:
-                # the brake binds iff min(a, amax) > u' = (u_safe - v) / dt (then a_eff = top =
-                # max(u', amin) < clip(a, amin, amax)), tested without u_safe's square root:
-                # y = v + min(a, amax) dt > u_safe = max(b (sqrt(disc) - dt / 2), 0) (0 where disc
-                # <= 0) iff y > 0 and (disc <= 0 or w^2 > disc), w = y / b + dt / 2 (safety module
-                # doc). A binding vehicle keeps its state here and the pass below steps it at top
-                # (rare: the square root only there)
-                room = g + vl * vl * (0.5 * inv_b) - hgap - half_dt * v
-                disc = half_dt2 + 2.0 * room * inv_b
-                y = v + min(a, amax) * dt
-                w = y * inv_b + half_dt
-                fix = a > amin and y > 0.0 and (disc <= 0.0 or w * w > disc)
+            if use_brake:  # a binding vehicle keeps its state here; the pass below steps it at top
+                fix = _brake_binds(a, g, v, vl, amin, amax, dt, hgap)
                 CAP[i] = fix
             if use_ctrl:
                 c = CT[i]
@@ -340,23 +455,17 @@ def ring_kernels(law: int, noise_mode: int, use_ctrl: bool, use_brake: bool):
 
     @njit(cache=True, fastmath=_FASTMATH, error_model="numpy")
     def step_all(r, d, ext, controlled, live, clock, p):  # pragma: no cover - compiled
-        step_ring_block(
-            law,
-            noise_mode,
-            use_ctrl,
-            use_brake,
-            False,
-            0,
-            r.position_m.shape[0],
-            r,
-            d,
-            ext,
-            controlled,
-            live,
-            clock,
-            clock,
-            p,
-        )
+        n_env = r.position_m.shape[0]
+        if n_env >= COLUMN_CALL_MIN_ENVS:
+            step_ring_block(
+                law, noise_mode, use_ctrl, use_brake, False, True, 0, n_env, r, d, ext, controlled, live, clock,
+                clock, p,
+            )  # fmt: skip
+        else:
+            step_ring_block(
+                law, noise_mode, use_ctrl, use_brake, False, False, 0, n_env, r, d, ext, controlled, live, clock,
+                clock, p,
+            )  # fmt: skip
 
     @njit(cache=True, fastmath=_FASTMATH, error_model="numpy")
     def simulate_loop(r, d, ext, controlled, p, n_steps, record_every, noise, rec, collided, min_gap, first):
@@ -371,23 +480,16 @@ def ring_kernels(law: int, noise_mode: int, use_ctrl: bool, use_brake: bool):
         for step in range(n_steps):
             if noise_mode == NOISE_GIVEN:
                 r.scratch_noise[:, :] = noise[step]
-            step_ring_block(
-                law,
-                noise_mode,
-                use_ctrl,
-                use_brake,
-                False,
-                0,
-                n_env,
-                r,
-                d,
-                ext,
-                controlled,
-                live,
-                clock,
-                clock,
-                p,
-            )
+            if n_env >= COLUMN_CALL_MIN_ENVS:
+                step_ring_block(
+                    law, noise_mode, use_ctrl, use_brake, False, True, 0, n_env, r, d, ext, controlled, live, clock,
+                    clock, p,
+                )  # fmt: skip
+            else:
+                step_ring_block(
+                    law, noise_mode, use_ctrl, use_brake, False, False, 0, n_env, r, d, ext, controlled, live, clock,
+                    clock, p,
+                )  # fmt: skip
             for e in range(n_env):
                 g = r.min_gap_m[e]
                 if g < min_gap[e]:
