@@ -74,11 +74,14 @@ def test_fast_step_matches_reference_loop(rng):
     assert np.all(state.speed_mps >= 0)
 
 
-def test_the_emergency_brake_step_matches_its_reference(rng):
+@pytest.mark.parametrize("n_env", [70, 300])  # more than one block of 64; a batch that steps by column calls
+def test_the_emergency_brake_step_matches_its_reference(rng, n_env):
     """The ring step with the humans' brake (tested without the square root, binding vehicles
-    stepped in a second pass) against the plain formula, on dense rings where it binds often."""
+    stepped in a second pass of the column), noise and AVs against the plain formula, on dense
+    rings where it binds often; inlined (70 envs) and by column calls (300 >= COLUMN_CALL_MIN_ENVS)."""
     from gsom_env.micro.laws import OVM
     from gsom_env.micro.ring import (
+        COLUMN_CALL_MIN_ENVS,
         NOISE_GIVEN,
         RingStepParams,
         driver_arrays,
@@ -86,7 +89,7 @@ def test_the_emergency_brake_step_matches_its_reference(rng):
         ring_kernels,
     )
 
-    state, p, ring_len = random_batch(rng, n_env=70, n_veh=9, ring=90.0)  # more than one block of 64
+    state, p, ring_len = random_batch(rng, n_env=n_env, n_veh=9, ring=90.0)
     E, N = p.shape
     r = new_ring_arrays(E, N, ring_len)
     r.position_m[:], r.speed_mps[:] = state.position_m, state.speed_mps
@@ -97,9 +100,11 @@ def test_the_emergency_brake_step_matches_its_reference(rng):
     live[3] = False  # a stopped env keeps its state
     clock = np.zeros(E, dtype=np.int64)
     amin, amax, dt, hgap = -6.0, 3.0, 0.1, 2.0
+    assert (n_env >= COLUMN_CALL_MIN_ENVS) == (n_env == 300)
     step_all, _ = ring_kernels(OVM, NOISE_GIVEN, True, True)
     n_capped = 0
-    for _ in range(40):
+    n_steps = 40 if n_env < 100 else 12
+    for _ in range(n_steps):
         noise = rng.normal(0, 0.5, (E, N))
         r.scratch_noise[:] = noise
         before = (r.position_m.copy(), r.speed_mps.copy(), r.accel_mps2.copy())
@@ -123,7 +128,7 @@ def test_the_emergency_brake_step_matches_its_reference(rng):
             np.testing.assert_allclose(r.speed_mps[e], rv, rtol=0, atol=1e-9)
             np.testing.assert_allclose(r.accel_mps2[e], ra, rtol=0, atol=1e-9)
     assert n_capped > 100  # the brake really bound (and did not everywhere)
-    assert n_capped < 0.5 * 40 * E * N
+    assert n_capped < 0.5 * n_steps * E * N
 
 
 def test_pure_step_does_not_modify_inputs(rng):
