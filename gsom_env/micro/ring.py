@@ -68,7 +68,7 @@ __all__ = [
 
 NOISE_NONE, NOISE_GIVEN, NOISE_COUNTER = 0, 1, 2  # noise modes of the step (module doc of step_ring_block)
 # batches of at least this many envs step each column in a call of its own (step_ring_block's
-# column_calls): 1.7-2.3x faster at 1024-4096 rings, slower at 64 (each call's fixed cost; measured)
+# column_calls): 1.5-2.5x faster at 1024-4096 rings, slower at 64 (each call's fixed cost; measured)
 COLUMN_CALL_MIN_ENVS = 256
 
 
@@ -254,7 +254,7 @@ def _step_column(
     """Vehicle k of the envs lo .. lo + m - 1 as :func:`step_ring_block`'s inner loop does it,
     from the column's contiguous 1-D views (``X`` its positions, ``XL`` its leaders', ...), in a
     function of its own compiled for each combination of the literal flags: LLVM vectorises it
-    alone. On long columns (the simulator's whole batch) it ran 1.7-2.3x faster than the loop
+    alone. On long columns (the simulator's whole batch) it ran 1.5-2.5x faster than the loop
     inlined into the block step's loop nest; a call costs about half a microsecond more
     (measured), so the env kernel's blocks of 64 keep the inlined loop. The parameters are read
     from ``kpk = kp[k]`` at the unsigned index lo + i (the slice ``kp[k][:, lo:hi]``, whose
