@@ -131,6 +131,36 @@ def test_the_emergency_brake_step_matches_its_reference(rng, n_env):
     assert n_capped < 0.5 * n_steps * E * N
 
 
+def test_capped_means_the_brake_lowered_the_acceleration_not_the_actuation_limit():
+    """A human starting on an empty road wants more than amax: clipped, not braked (capped
+    False, the defect that counted the OVM humans' starts as 15-22 % brake interventions);
+    one closing fast on a stopped leader is braked (capped True, below what amax alone gives)."""
+    from gsom_env.micro.laws import OVM
+    from gsom_env.micro.ring import NOISE_NONE, RingStepParams, driver_arrays, new_ring_arrays, ring_kernels
+
+    p = OVMParams.of(
+        tau_s=np.full((2, 2), 1.0),
+        beta_per_s=np.zeros((2, 2)),
+        s0_m=np.full((2, 2), 2.0),
+        time_gap_s=np.full((2, 2), 1.0),
+        v_free_mps=np.full((2, 2), 30.0),
+        length_m=np.full((2, 2), 5.0),
+    )
+    r = new_ring_arrays(2, 2, np.array([400.0, 400.0]))
+    r.position_m[:] = [[0.0, 200.0], [0.0, 15.0]]  # env 1: vehicle 0 at 15 m/s, 10 m behind a stopped vehicle 1
+    r.speed_mps[:] = [[0.0, 0.0], [15.0, 0.0]]
+    step_all, _ = ring_kernels(OVM, NOISE_NONE, False, True)
+    amin, amax, dt, hgap = -9.0, 4.0, 0.1, 2.0
+    live, clock = np.ones(2, dtype=np.bool_), np.zeros(2, dtype=np.int64)
+    no = np.zeros((2, 2), order="F")
+    step_all(r, driver_arrays(p), no, no.astype(bool), live, clock, RingStepParams(amin, amax, dt, hgap))
+    assert r.accel_mps2[0, 0] == pytest.approx(amax)  # OVM wants (30 - 0) / 1 = 30 m/s^2: the limit
+    assert not r.capped[0].any()
+    # env 1: the law asks (V(10 m) - 15) / 1 = -7 m/s^2; stopping 2 m behind needs more: the brake, at amin
+    assert r.capped[1, 0] and not r.capped[1, 1]
+    assert r.accel_mps2[1, 0] == pytest.approx(amin)
+
+
 def test_pure_step_does_not_modify_inputs(rng):
     state, p, ring_len = random_batch(rng)
     before = state.copy()
