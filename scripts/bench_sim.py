@@ -5,9 +5,18 @@
 Compares, in the same run and on the same states, the compiled step (gsom_env.micro.ring) with a
 plain numpy batched step that has per-vehicle parameters. Each figure is the median of --repeats
 timings of --steps steps.
+
+The numpy step allocates about 25 temporaries of E x N floats per step. With glibc's default
+(dynamic) mmap threshold, whether 180 KB temporaries are mmapped, page-faulted and unmapped at
+every ufunc depends on the process's allocation history: the same step ran at 12-19 or at
+36-56 M vehicle-steps/s from one process to the next (measured). The script fixes the threshold
+(``mallopt``, 64 MiB; the trim threshold 256 MiB) before timing, so the reference always runs in
+its fast mode, the strongest form of the baseline (``numpy_malloc`` in the JSON says whether it
+could). The compiled step allocates nothing in its loop.
 """
 
 import argparse
+import ctypes
 import json
 import os
 import time
@@ -55,6 +64,16 @@ def numpy_step(pos, speed, accel, p, ring, dt):
     return gap.min(axis=1) < 0
 
 
+def fix_malloc_thresholds() -> str:
+    """glibc only: fixed mmap / trim thresholds (module doc); what was set, or why not."""
+    try:
+        libc = ctypes.CDLL("libc.so.6")
+        ok = libc.mallopt(-3, 64 << 20) == 1 and libc.mallopt(-1, 256 << 20) == 1  # M_MMAP_THRESHOLD, M_TRIM_THRESHOLD
+    except OSError as err:
+        return f"default (no glibc: {err})"
+    return "glibc M_MMAP_THRESHOLD 64 MiB, M_TRIM_THRESHOLD 256 MiB" if ok else "default (mallopt refused)"
+
+
 def time_steps(fn, steps, repeats):
     times = []
     for _ in range(repeats):
@@ -73,6 +92,7 @@ def main():
     ap.add_argument("--repeats", type=int, default=7)
     a = ap.parse_args()
     out = {"num_vehicles": a.vehicles, "dtype": "float64", "threads": 1, "batch_sizes": {}}
+    out["numpy_malloc"] = fix_malloc_thresholds()
     for n_env in (1, 64, 1024, 4096):
         state, p, ring = make_batch(n_env, a.vehicles)
         buf = RingBuffers(p, ring)
