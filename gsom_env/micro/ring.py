@@ -224,6 +224,31 @@ def _brake_binds(a, g, v, vl, amin, amax, dt, hgap):  # pragma: no cover - compi
     return a > amin and y > 0.0 and (disc <= 0.0 or w * w > disc)
 
 
+@njit(inline="always", fastmath=_FASTMATH, error_model="numpy")
+def _vehicle_step(use_ctrl, use_brake, a, x, v, vl, g, ctrl, ext_a, amin, amax, dt, hgap):  # pragma: no cover
+    """One vehicle's step from its law's acceleration ``a`` (noise included): the brake test, the
+    AV's external acceleration, the bounds and the ballistic step. Returns (x', v', a', capped,
+    fix): ``fix`` where the brake binds on a human (the caller keeps its state and steps it with
+    :func:`_braked_step` after the column)."""
+    cap = False
+    if use_brake:
+        cap = _brake_binds(a, g, v, vl, amin, amax, dt, hgap)
+    fix = cap
+    if use_ctrl:
+        a = ext_a if ctrl else a
+        fix = cap and not ctrl
+    xn, vn, an = ballistic_step(x, v, min(max(a, amin), amax), dt)
+    return xn, vn, an, cap, fix
+
+
+@njit(inline="always", fastmath=_FASTMATH, error_model="numpy")
+def _braked_step(x, v, g, vl, amin, amax, dt, hgap):  # pragma: no cover - compiled
+    """A human the brake binds on, stepped at top = clip((u_safe - v) / dt, amin, amax)."""
+    b = -amin
+    us = safe_speed_scalar(g, v, vl, b, b, hgap, dt, np.inf)
+    return ballistic_step(x, v, max(min(amax, (us - v) / dt), amin), dt)
+
+
 @njit(cache=True, fastmath=_FASTMATH, error_model="numpy")
 def _step_column(
     law,
@@ -264,7 +289,6 @@ def _step_column(
     literally(use_ctrl)
     literally(use_brake)
     literally(save_prev)
-    b = -amin
     ulo = np.uint64(lo)
     m = X.shape[0]
     n_fix = 0
@@ -276,15 +300,9 @@ def _step_column(
         a = law_accel(law, g, v, vl, kpk, ulo + np.uint64(i))
         if noise_mode != NOISE_NONE:
             a += NZ[i]
-        fix = False
-        if use_brake:  # a binding vehicle keeps its state here; the pass below steps it at top
-            fix = _brake_binds(a, g, v, vl, amin, amax, dt, hgap)
-            CAP[i] = fix
-        if use_ctrl:
-            c = CT[i]
-            a = EXT[i] if c else a
-            fix = fix and not c
-        xn, vn, an = ballistic_step(x, v, min(max(a, amin), amax), dt)
+        xn, vn, an, cap, fix = _vehicle_step(use_ctrl, use_brake, a, x, v, vl, g, CT[i], EXT[i], amin, amax, dt, hgap)
+        if use_brake:
+            CAP[i] = cap
         keep = not LV[i] or fix  # selects, not branches: the loop stays vectorisable
         n_fix += fix
         if save_prev:
@@ -297,11 +315,7 @@ def _step_column(
         for i in range(m):
             if CAP[i] and LV[i] and not (use_ctrl and CT[i]):
                 x = X[i]
-                v = V[i]
-                g = XL[i] - x - LL[i]
-                us = safe_speed_scalar(g, v, VL[i], b, b, hgap, dt, np.inf)
-                top = max(min(amax, (us - v) / dt), amin)
-                xn, vn, an = ballistic_step(x, v, top, dt)
+                xn, vn, an = _braked_step(x, V[i], XL[i] - x - LL[i], VL[i], amin, amax, dt, hgap)
                 X[i] = xn
                 V[i] = vn
                 A[i] = an
@@ -351,7 +365,6 @@ def step_ring_block(
     ring, min_gap, dist, nz, capped = r.ring_length_m, r.min_gap_m, r.step_distance_m, r.scratch_noise, r.capped
     kp, len_x, noise_std, keys = d.kp, d.length_ext, d.noise_std_mps2, d.noise_key
     amin, amax, dt, hgap = p.accel_min_mps2, p.accel_max_mps2, p.dt_s, p.human_min_gap_m
-    b = -amin
     n = accel.shape[1]
     m = hi - lo
     # every loop runs i = 0 .. m-1 over views starting at env lo: an index numba can prove
@@ -404,15 +417,11 @@ def step_ring_block(
             a = law_accel(law, g, v, vl, KP, i)
             if noise_mode != NOISE_NONE:
                 a += NZ[i]
-            fix = False
-            if use_brake:  # a binding vehicle keeps its state here; the pass below steps it at top
-                fix = _brake_binds(a, g, v, vl, amin, amax, dt, hgap)
-                CAP[i] = fix
-            if use_ctrl:
-                c = CT[i]
-                a = EXT[i] if c else a
-                fix = fix and not c
-            xn, vn, an = ballistic_step(x, v, min(max(a, amin), amax), dt)
+            xn, vn, an, cap, fix = _vehicle_step(
+                use_ctrl, use_brake, a, x, v, vl, g, CT[i], EXT[i], amin, amax, dt, hgap
+            )  # fmt: skip
+            if use_brake:  # a binding human keeps its state here; the pass below steps it
+                CAP[i] = cap
             keep = not LV[i] or fix  # selects, not branches: the loop stays vectorisable
             n_fix += fix
             if save_prev:
@@ -426,11 +435,7 @@ def step_ring_block(
             for i in range(m):
                 if CAP[i] and LV[i] and not (use_ctrl and CT[i]):
                     x = X[i]
-                    v = V[i]
-                    g = XL[i] - x - LL[i]
-                    us = safe_speed_scalar(g, v, VL[i], b, b, hgap, dt, np.inf)
-                    top = max(min(amax, (us - v) / dt), amin)
-                    xn, vn, an = ballistic_step(x, v, top, dt)
+                    xn, vn, an = _braked_step(x, V[i], XL[i] - x - LL[i], VL[i], amin, amax, dt, hgap)
                     X[i] = xn
                     V[i] = vn
                     A[i] = an

@@ -3,6 +3,22 @@
 import math
 
 
+def ballistic_reference(pos, speed, acc, dt):
+    """Every vehicle moved one step at its constant acceleration, the speed kept >= 0 (a vehicle
+    that stops inside the step covers v^2 / (2|a|)). Returns (new_pos, new_speed, new_accel)."""
+    new_pos, new_speed, new_acc = list(pos), list(speed), list(acc)
+    for k in range(len(pos)):
+        v, a = speed[k], acc[k]
+        if v + a * dt < 0:
+            new_pos[k] = pos[k] + (v * v / (-2.0 * a) if a < 0 else 0.0)
+            new_speed[k] = 0.0
+            new_acc[k] = -v / dt
+        else:
+            new_speed[k] = v + a * dt
+            new_pos[k] = pos[k] + 0.5 * (v + new_speed[k]) * dt
+    return new_pos, new_speed, new_acc
+
+
 def ring_step_reference(
     pos, speed, accel, params, ring_length, dt, controlled=None, ext=None, noise=None, amin=-math.inf, amax=math.inf
 ):
@@ -24,17 +40,7 @@ def ring_step_reference(
             if noise is not None:
                 a += noise[k]
         acc[k] = min(max(a, amin), amax)
-    new_pos, new_speed, new_acc = list(pos), list(speed), list(acc)
-    for k in range(n):
-        v, a = speed[k], acc[k]
-        if v + a * dt < 0:
-            # stops inside the step: distance v^2 / (2|a|)
-            new_pos[k] = pos[k] + (v * v / (-2.0 * a) if a < 0 else 0.0)
-            new_speed[k] = 0.0
-            new_acc[k] = -v / dt
-        else:
-            new_speed[k] = v + a * dt
-            new_pos[k] = pos[k] + 0.5 * (v + new_speed[k]) * dt
+    new_pos, new_speed, new_acc = ballistic_reference(pos, speed, acc, dt)
     gaps = []
     for k in range(n):
         leader = (k + 1) % n
@@ -65,14 +71,5 @@ def brake_step_reference(pos, speed, params, ring_length, dt, amin, amax, min_ga
         plain = min(max(a, amin), amax)
         capped[k] = top < plain
         acc[k] = min(max(ext[k], amin), amax) if controlled[k] else min(plain, top)
-    new_pos, new_speed, new_acc = list(pos), list(speed), list(acc)
-    for k in range(n):
-        v, a = speed[k], acc[k]
-        if v + a * dt < 0:
-            new_pos[k] = pos[k] + (v * v / (-2.0 * a) if a < 0 else 0.0)
-            new_speed[k] = 0.0
-            new_acc[k] = -v / dt
-        else:
-            new_speed[k] = v + a * dt
-            new_pos[k] = pos[k] + 0.5 * (v + new_speed[k]) * dt
+    new_pos, new_speed, new_acc = ballistic_reference(pos, speed, acc, dt)
     return new_pos, new_speed, new_acc, capped
