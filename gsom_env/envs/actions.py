@@ -33,6 +33,7 @@ import numpy as np
 from numba import njit, vectorize
 
 from ..errors import GsomError
+from ..jitopts import NO_REFCOUNT
 from ..micro.safety import safe_speed_scalar
 
 __all__ = [
@@ -77,7 +78,7 @@ pi_command_scalar = njit(cache=True, inline="always")(_pi_command)
 pi_command = vectorize(["float64(float64, float64, float64, float64, float64)"], cache=True)(_pi_command)
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", **NO_REFCOUNT)
 def av_accelerations_block(ids, lo, hi, live, r, av, sp):  # pragma: no cover - compiled
     """Write the applied acceleration of every AV of the envs ``ids[lo:hi]`` with ``live[e]`` into
     ``av.ext_accel`` (the commanded one into ``av.commanded``)."""

@@ -39,19 +39,20 @@ import functools
 
 from numba import njit, prange
 
+from ..jitopts import NO_REFCOUNT
 from ..micro.ring import _FASTMATH, step_ring_block
 from ..recon.streaming import clear_row_env, complete_row_env, finish_row_env, start_stream_env, stream_block
 from .actions import av_accelerations_block
 from .observe import observe_block
 from .reward import reward_block
 
-__all__ = ["run_block", "kernels", "BLOCK", "PHASE_FULL", "PHASE_TO_ROW", "PHASE_FINISH"]
+__all__ = ["run_block", "kernel_parts", "kernels", "BLOCK", "PHASE_FULL", "PHASE_TO_ROW", "PHASE_FINISH"]
 
 BLOCK = 64  # envs per block: a block's state stays in cache between the phases
 PHASE_FULL, PHASE_TO_ROW, PHASE_FINISH = 0, 1, 2
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", **NO_REFCOUNT)
 def _tail_block(ids, lo, hi, live, r, av, rec, ep, out, sp, dx, acc):  # pragma: no cover - compiled
     """Termination, truncation, reward and statistics, speed memory and observation of the live envs."""
     min_gap, control_step, terminated, truncated = r.min_gap_m, ep.control_step, out.terminated, out.truncated
@@ -90,14 +91,32 @@ def _tail_block(ids, lo, hi, live, r, av, rec, ep, out, sp, dx, acc):  # pragma:
     observe_block(ids, lo, hi, live, r, av, rec, out.obs, sp, dx)
 
 
+@njit(inline="always")
+def kernel_parts(st):  # pragma: no cover - compiled
+    """The :class:`~gsom_env.envs.state.KernelState`'s tuples, in :func:`run_block`'s order."""
+    return (
+        st.ring,
+        st.drivers,
+        st.av,
+        st.recon,
+        st.episode,
+        st.out,
+        st.pending,
+        st.spec,
+        st.rspec,
+        st.live,
+        st.ring_params,
+    )
+
+
 @njit(inline="always", error_model="numpy")
-def run_block(law, noise_mode, use_brake, ids, lo, hi, n_steps, phase, control, record, stream_from, st):
+def run_block(law, noise_mode, use_brake, ids, lo, hi, n_steps, phase, control, record, stream_from, parts):
     # pragma: no cover - compiled
-    """``n_steps`` steps of the envs ``ids[lo:hi]`` (ascending) of the
-    :class:`~gsom_env.envs.state.KernelState` ``st`` (module doc); everything is written in place.
-    ``law``, ``noise_mode`` and ``use_brake`` are the constants of the entry point it is inlined into."""
-    r, d, av, rec, ep, out = st.ring, st.drivers, st.av, st.recon, st.episode, st.out
-    pending, sp, rsp, live, rp = st.pending, st.spec, st.rspec, st.live, st.ring_params
+    """``n_steps`` steps of the envs ``ids[lo:hi]`` (ascending) of a
+    :class:`~gsom_env.envs.state.KernelState`, given as its tuples ``parts`` (:func:`kernels`; module
+    doc); everything is written in place. ``law``, ``noise_mode`` and ``use_brake`` are the
+    constants of the entry point it is inlined into."""
+    r, d, av, rec, ep, out, pending, sp, rsp, live, rp = parts
     min_gap, clock, warmup_collided, step_in_row = r.min_gap_m, ep.clock, ep.warmup_collided, rec.step_in_row
     terminated, truncated, acc = out.terminated, out.truncated, ep.scratch
     use_ctrl = control and sp.external
@@ -182,18 +201,28 @@ def kernels(law: int, noise_mode: int, use_brake: bool):
     ``run(ids, n_steps, phase, control, record, stream_from, st)`` over the envs ``ids`` (ascending,
     distinct), block by block."""
 
-    @njit(cache=True, fastmath=_FASTMATH, error_model="numpy")
-    def run_serial(ids, n_steps, phase, control, record, stream_from, st):  # pragma: no cover - compiled
-        for lo in range(0, ids.size, BLOCK):
-            hi = min(ids.size, lo + BLOCK)
-            run_block(law, noise_mode, use_brake, ids, lo, hi, n_steps, phase, control, record, stream_from, st)
+    @njit(cache=True, fastmath=_FASTMATH, error_model="numpy", **NO_REFCOUNT)
+    def blocks(ids, lo, hi, n_steps, phase, control, record, stream_from, parts):  # pragma: no cover - compiled
+        for b in range(lo, hi, BLOCK):
+            run_block(law, noise_mode, use_brake, ids, b, min(hi, b + BLOCK), n_steps, phase, control, record,
+                      stream_from, parts)  # fmt: skip
 
-    @njit(cache=True, parallel=True, fastmath=_FASTMATH, error_model="numpy")
+    # the entry points take the structref (reading it needs numba's runtime) and hand its tuples to
+    # the block loop compiled without reference counting (gsom_env.jitopts): once per call (serial)
+    # or once per block (parallel: numba's parallel loop takes arrays and scalars, not tuples)
+    @njit(cache=True)
+    def run_serial(ids, n_steps, phase, control, record, stream_from, st):  # pragma: no cover - compiled
+        blocks(ids, 0, ids.size, n_steps, phase, control, record, stream_from, kernel_parts(st))
+
+    @njit(cache=True, parallel=True)
     def run_parallel(ids, n_steps, phase, control, record, stream_from, st):  # pragma: no cover - compiled
         n_blocks = (ids.size + BLOCK - 1) // BLOCK
         for b in prange(n_blocks):
             lo = b * BLOCK
-            hi = min(ids.size, lo + BLOCK)
-            run_block(law, noise_mode, use_brake, ids, lo, hi, n_steps, phase, control, record, stream_from, st)
+            _state_blocks(ids, lo, min(ids.size, lo + BLOCK), n_steps, phase, control, record, stream_from, st)
+
+    @njit(cache=True)
+    def _state_blocks(ids, lo, hi, n_steps, phase, control, record, stream_from, st):  # pragma: no cover - compiled
+        blocks(ids, lo, hi, n_steps, phase, control, record, stream_from, kernel_parts(st))
 
     return run_serial, run_parallel

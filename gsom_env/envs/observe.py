@@ -25,6 +25,8 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from ..jitopts import NO_REFCOUNT
+
 __all__ = ["OBS_MODES", "observe_block", "slot_size", "obs_bounds"]
 
 OBS_MODES = {"local": 0, "macro": 1, "local+macro": 2, "global": 3}
@@ -60,7 +62,7 @@ def _clip(x, lo, hi):  # pragma: no cover - compiled
     return lo if x < lo else (hi if x > hi else x)
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", **NO_REFCOUNT)
 def observe_block(ids, lo, hi, mask, r, av, rec, out, sp, dx):  # pragma: no cover - compiled
     """Write the observation rows ``out[e]`` of the envs ``ids[lo:hi]`` with ``mask[e]`` (module
     doc); ``dx`` the cell length (m)."""

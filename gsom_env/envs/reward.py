@@ -48,6 +48,7 @@ from typing import NamedTuple
 import numpy as np
 from numba import literal_unroll, njit
 
+from ..jitopts import NO_REFCOUNT
 from ..recon.streaming import ROW
 from .metrics import BRAKE_THRESHOLD_MPS2, fuel_rate_scalar
 from .state import EP, TIME_GAP_BIN_S, TIME_GAP_BINS
@@ -177,7 +178,7 @@ TERM_FUNCS = tuple(_FUNCS)
 T = collections.namedtuple("TermIndex", REWARD_TERMS)(*range(len(REWARD_TERMS)))
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", **NO_REFCOUNT)
 def reward_block(ids, lo, hi, live, r, av, rec, ep, out, sp, acc):  # pragma: no cover - compiled
     """Reward terms, per-AV rewards and running episode statistics of the envs ``ids[lo:hi]``
     (ascending) with ``live[e]`` after their step. ``acc`` is (4, E) scratch."""

@@ -40,6 +40,7 @@ from typing import NamedTuple
 import numpy as np
 from numba import literally, njit
 
+from ..jitopts import NO_REFCOUNT
 from .laws import KERNEL_SLOTS, kernel_params, law_accel, law_of_params
 from .noise import normal_draw
 from .ovm import OVMParams, ovm_accel_scalar
@@ -249,7 +250,7 @@ def _braked_step(x, v, g, vl, amin, amax, dt, hgap):  # pragma: no cover - compi
     return ballistic_step(x, v, max(min(amax, (us - v) / dt), amin), dt)
 
 
-@njit(cache=True, fastmath=_FASTMATH, error_model="numpy")
+@njit(cache=True, fastmath=_FASTMATH, error_model="numpy", **NO_REFCOUNT)
 def _step_column(
     law,
     noise_mode,
@@ -458,7 +459,7 @@ def ring_kernels(law: int, noise_mode: int, use_ctrl: bool, use_brake: bool):
     freezes the closure's constants, so each combination is its own loop without the others' work
     (compiled once, cached on disk). Returns ``(step_all, simulate_loop)``."""
 
-    @njit(cache=True, fastmath=_FASTMATH, error_model="numpy")
+    @njit(cache=True, fastmath=_FASTMATH, error_model="numpy", **NO_REFCOUNT)
     def step_all(r, d, ext, controlled, live, clock, p):  # pragma: no cover - compiled
         n_env = r.position_m.shape[0]
         if n_env >= COLUMN_CALL_MIN_ENVS:

@@ -57,6 +57,7 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit
 
+from ..jitopts import NO_REFCOUNT
 from ..micro.laws import equilibrium_speed, free_speed, kernel_params, law_of_params
 from .fd.error import efd_accumulate
 
@@ -113,6 +114,8 @@ class ReconArrays(NamedTuple):
     veh_x: np.ndarray  # (E, N, n_x) and distance (m)
     tot_t: np.ndarray  # (E, n_x) scratch: cell totals at row completion
     tot_x: np.ndarray  # (E, n_x)
+    cell_acc: np.ndarray  # (E, 6, n_x) scratch: per-cell sums over the drivers at row completion
+    row_err_acc: np.ndarray  # (E, len(ERR_FIELDS)) scratch: the row's E_FD sums
     feat: np.ndarray  # (E, N, n_x, 8) sums, or (1, 1, 1, 8) when features are off
     accel_prev: np.ndarray  # (E, N) last step's accelerations (features only; else (1, 1))
     n_cells: np.ndarray  # (E,) int64
@@ -163,6 +166,8 @@ def new_recon_arrays(
         z((n_env, n_veh, n_x)),
         z((n_env, n_x)),
         z((n_env, n_x)),
+        z((n_env, 6, n_x)),
+        z((n_env, len(ERR_FIELDS))),
         z((n_env, n_veh, n_x, N_FEATURE_SUMS) if use_feat else (1, 1, 1, N_FEATURE_SUMS)),
         f() if use_feat else z((1, 1), order="F"),
         z(n_env, dtype=np.int64),
@@ -223,7 +228,7 @@ def _edge(g, nc, ring, dx):  # pragma: no cover - compiled
     return lap * ring + ((c + 1) * dx if c < nc - 1 else ring)
 
 
-@njit(cache=True)
+@njit(cache=True, **NO_REFCOUNT)
 def start_stream_env(e, rec, pos, accel, ring_length, sp):  # pragma: no cover - compiled
     """Start env ``e``'s first row of streaming at the vehicles' positions ``pos[e]`` (row time 0);
     ``accel[e]`` the accelerations before its first step (the first jerk sample's)."""
@@ -277,7 +282,7 @@ def _cross_edges(e, k, x, t_step, dt, pos_prev, ring_length, rec, dx):  # pragma
     x_in[e, k] = xi
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", **NO_REFCOUNT)
 def stream_block(ids, lo, hi, live, pos_prev, pos, speed, accel, ring_length, rec, sp):  # pragma: no cover - compiled
     """Add one step of every vehicle of the envs ``ids[lo:hi]`` (ascending) with ``live[e]`` to
     their current rows (module doc), and count the step in ``rec.step_in_row``.
@@ -326,7 +331,7 @@ def stream_block(ids, lo, hi, live, pos_prev, pos, speed, accel, ring_length, re
         step_in_row[e] += 1
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", **NO_REFCOUNT)
 def complete_row_env(e, rec, pos, ring_length, kp, length, controlled, sp):  # pragma: no cover - compiled
     """Close env ``e``'s row: Edie density, flow, speed per cell, the oracle omega and the
     predictive omega (module doc). ``kp`` / ``length`` the drivers' law parameters, ``controlled``
@@ -367,7 +372,10 @@ def complete_row_env(e, rec, pos, ring_length, kp, length, controlled, sp):  # p
     vf_pop = pop_fd[0]
     # per cell: Edie's fields and V_pop(rho) (acc row 5), then the sums over the drivers present
     # (acc rows 0-4: time-weighted predicted speed, drivers, their free speeds, weights, weighted deviations)
-    acc = np.zeros((6, n_x))
+    acc = rec.cell_acc[e]
+    for j in range(6):
+        for i in range(n_x):
+            acc[j, i] = 0.0
     for i in range(n_x):
         width = dx if i < nc - 1 else (ring_length[e] - (nc - 1) * dx if i == nc - 1 else 0.0)
         T = TT[i]
@@ -412,7 +420,7 @@ def complete_row_env(e, rec, pos, ring_length, kp, length, controlled, sp):  # p
             row_om[e, i] = acc[2, i] / acc[1, i] + acc[4, i] / acc[3, i] if acc[1, i] > 0 else 0.0
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", **NO_REFCOUNT)
 def finish_row_env(e, rec, record, sp):  # pragma: no cover - compiled
     """Row statistics, the episode history and the E_FD sums of env ``e`` (module doc)."""
     row_rho, row_q, row_v, row_om, row_pred, row_ok = (
@@ -438,7 +446,9 @@ def finish_row_env(e, rec, record, sp):  # pragma: no cover - compiled
     so = 0.0
     so2 = 0.0
     dev2 = 0.0
-    row_err = np.zeros(6)
+    row_err = rec.row_err_acc[e]
+    for j in range(row_err.size):
+        row_err[j] = 0.0
     for i in range(n_x):
         if row_ok[e, i]:
             n += 1.0
@@ -487,7 +497,7 @@ def finish_row_env(e, rec, record, sp):  # pragma: no cover - compiled
         rec.hist_rows[e] = r + 1
 
 
-@njit(cache=True)
+@njit(cache=True, **NO_REFCOUNT)
 def clear_row_env(e, rec, use_feat):  # pragma: no cover - compiled
     """Zero env ``e``'s per-vehicle cell sums and feature sums: its next row starts (after a
     completed row has been finished; :func:`complete_row_env` already consumed the cell sums)."""

@@ -66,6 +66,27 @@ def test_vector_seeds_share_no_stream_and_results_do_not_depend_on_the_batch():
     np.testing.assert_array_equal(alone.ring.position_m[0], batch.ring.position_m[1])
 
 
+def test_the_parallel_kernel_gives_the_serial_kernels_numbers():
+    """Envs are independent, so the kernel on numba's threads (blocks of envs in prange, compiled
+    without reference counting like the serial one) writes exactly what the serial kernel does."""
+    from gsom_env.envs.core import PARALLEL_MIN_ENVS
+
+    E = 2 * PARALLEL_MIN_ENVS + 3  # two full blocks and a partial one
+    serial, parallel = RingCore(E, NOISY, threads=1), RingCore(E, NOISY, threads=2)
+    for c in (serial, parallel):
+        c.seed(3)
+        c.reset()
+    rng = np.random.default_rng(0)
+    for _ in range(120):  # past a row completion (cell_dt_s 5 s = 50 steps)
+        a = rng.uniform(-1, 1, (E, serial.slots))
+        serial.step(a)
+        parallel.step(a)
+        np.testing.assert_array_equal(parallel.obs, serial.obs)
+        np.testing.assert_array_equal(parallel.reward, serial.reward)
+    np.testing.assert_array_equal(parallel.recon.err, serial.recon.err)
+    np.testing.assert_array_equal(parallel.episode.stats, serial.episode.stats)
+
+
 PROTOCOL_LENGTHS = {
     "sugiyama22": [200.0, 220.0, 245.0, 270.0, 300.0],
     "paper600": [540.0, 600.0, 660.0],
