@@ -37,6 +37,7 @@ from __future__ import annotations
 
 import functools
 
+import numba
 from numba import njit, prange
 
 from ..jitopts import NO_REFCOUNT
@@ -201,6 +202,10 @@ def kernels(law: int, noise_mode: int, use_brake: bool):
     ``run(ids, n_steps, phase, control, record, stream_from, st)`` over the envs ``ids`` (ascending,
     distinct), block by block."""
 
+    max_threads = (
+        numba.config.NUMBA_NUM_THREADS
+    )  # a constant of the closure (numba's get_num_threads() defeats the cache)
+
     @njit(cache=True, fastmath=_FASTMATH, error_model="numpy", **NO_REFCOUNT)
     def blocks(ids, lo, hi, n_steps, phase, control, record, stream_from, parts):  # pragma: no cover - compiled
         for b in range(lo, hi, BLOCK):
@@ -209,17 +214,21 @@ def kernels(law: int, noise_mode: int, use_brake: bool):
 
     # the entry points take the structref (reading it needs numba's runtime) and hand its tuples to
     # the block loop compiled without reference counting (gsom_env.jitopts): once per call (serial)
-    # or once per block (parallel: numba's parallel loop takes arrays and scalars, not tuples)
+    # or per thread (parallel: numba's parallel loop takes arrays and scalars, not tuples)
     @njit(cache=True)
     def run_serial(ids, n_steps, phase, control, record, stream_from, st):  # pragma: no cover - compiled
         blocks(ids, 0, ids.size, n_steps, phase, control, record, stream_from, kernel_parts(st))
 
     @njit(cache=True, parallel=True)
     def run_parallel(ids, n_steps, phase, control, record, stream_from, st):  # pragma: no cover - compiled
+        # one contiguous run of blocks per thread: the tuples are taken out (reference-counted, on
+        # counters both threads share) once per thread and call, not once per block
         n_blocks = (ids.size + BLOCK - 1) // BLOCK
-        for b in prange(n_blocks):
-            lo = b * BLOCK
-            _state_blocks(ids, lo, min(ids.size, lo + BLOCK), n_steps, phase, control, record, stream_from, st)
+        n_runs = min(max_threads, n_blocks)
+        for c in prange(n_runs):
+            lo = (c * n_blocks // n_runs) * BLOCK
+            hi = min(ids.size, ((c + 1) * n_blocks // n_runs) * BLOCK)
+            _state_blocks(ids, lo, hi, n_steps, phase, control, record, stream_from, st)
 
     @njit(cache=True)
     def _state_blocks(ids, lo, hi, n_steps, phase, control, record, stream_from, st):  # pragma: no cover - compiled
