@@ -202,9 +202,8 @@ def kernels(law: int, noise_mode: int, use_brake: bool):
     ``run(ids, n_steps, phase, control, record, stream_from, st)`` over the envs ``ids`` (ascending,
     distinct), block by block."""
 
-    max_threads = (
-        numba.config.NUMBA_NUM_THREADS
-    )  # a constant of the closure (numba's get_num_threads() defeats the cache)
+    # a constant of the closure: numba's get_num_threads() in a kernel defeats the disk cache
+    max_threads = int(numba.config.NUMBA_NUM_THREADS)  # type: ignore[attr-defined]
 
     @njit(cache=True, fastmath=_FASTMATH, error_model="numpy", **NO_REFCOUNT)
     def blocks(ids, lo, hi, n_steps, phase, control, record, stream_from, parts):  # pragma: no cover - compiled
