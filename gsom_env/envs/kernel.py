@@ -21,9 +21,11 @@ recorded), streaming only its last row, observing at the end.
 threads: envs are independent, the results are the same) for one combination of what a
 configuration uses: the car-following law, noise, the humans' emergency brake. They are closures
 over those constants (numba freezes them), compiled once per combination and cached on disk; the
-block body (:func:`run_block`) and the ring step are inlined into them, so a configuration
-without noise or brake runs loops without them, and the warm-up and control steps each get their
-own ring loop (with and without external control).
+block body (:func:`run_block`) and the ring step are inlined into their block loop, so a
+configuration without noise or brake runs loops without them, and the warm-up and control steps
+each get their own ring loop (with and without external control). The block loop and the phases
+it calls are compiled without numba's reference counting (:mod:`gsom_env.jitopts`); the entry
+points read the structref and hand its tuples (:func:`kernel_parts`) to it.
 
 **Phases** (:data:`PHASE_FULL`, :data:`PHASE_TO_ROW`, :data:`PHASE_FINISH`) split a step where
 Python work must sit between row completion and the rest (the data-driven omega mapping is a
