@@ -4,8 +4,9 @@
 makes and every array it takes out of a tuple or a structref: an atomic increment and decrement
 each, which numba's pruning pass removes only within simple control flow. The step's column
 loops make views per column (``speed[start:stop, k]``), so one control step of a block of 64
-envs did about 1000 of them (counted with breakpoints on ``NRT_incref`` / ``NRT_decref``), at
-~7 ns each: about a quarter of the env kernel. The kernels allocate nothing (their scratch
+envs did about 1100 of them (496 increments and 600 decrements, counted with breakpoints on
+``NRT_incref`` / ``NRT_decref``), and a kernel call that steps nothing spent 86 % of its 20 µs
+(1024 envs) in their two atomic adds (``perf``). The kernels allocate nothing (their scratch
 arrays live in the state), so they are compiled without the runtime: no reference counting, and
 numba refuses at compile time any allocation in them (``np.zeros`` in a kernel is a typing
 error, not a leak). Every array they touch belongs to the caller for the whole call.
