@@ -103,28 +103,17 @@ def phase_loops(law: int):
                 hi = min(ids.size, lo + BLOCK)
                 observe_block(ids, lo, hi, live, r, av, rec, out.obs, sp, rsp.dx_m)
 
-    # entered as the kernel is: the structref from Python, its tuples taken out once per call
-    @njit
-    def ring_st(st, ids, n, brake):
-        ring(kernel_parts(st), ids, n, brake)
+    return tuple(_entered(loop) for loop in (ring, stream, actions, reward, observe))
+
+
+def _entered(loop):
+    """``loop`` entered as the kernel is: the structref from Python, its tuples taken out once per call."""
 
     @njit
-    def stream_st(st, ids, n):
-        stream(kernel_parts(st), ids, n)
+    def run(st, *args):
+        loop(kernel_parts(st), *args)
 
-    @njit
-    def actions_st(st, ids, n):
-        actions(kernel_parts(st), ids, n)
-
-    @njit
-    def reward_st(st, ids, n):
-        reward(kernel_parts(st), ids, n)
-
-    @njit
-    def observe_st(st, ids, n):
-        observe(kernel_parts(st), ids, n)
-
-    return ring_st, stream_st, actions_st, reward_st, observe_st
+    return run
 
 
 def main():

@@ -116,8 +116,8 @@ def kernel_parts(st):  # pragma: no cover - compiled
 def run_block(law, noise_mode, use_brake, ids, lo, hi, n_steps, phase, control, record, stream_from, parts):
     # pragma: no cover - compiled
     """``n_steps`` steps of the envs ``ids[lo:hi]`` (ascending) of a
-    :class:`~gsom_env.envs.state.KernelState`, given as its tuples ``parts`` (:func:`kernels`; module
-    doc); everything is written in place. ``law``, ``noise_mode`` and ``use_brake`` are the
+    :class:`~gsom_env.envs.state.KernelState`, given as its tuples ``parts`` (:func:`kernel_parts`;
+    module doc); everything is written in place. ``law``, ``noise_mode`` and ``use_brake`` are the
     constants of the entry point it is inlined into."""
     r, d, av, rec, ep, out, pending, sp, rsp, live, rp = parts
     min_gap, clock, warmup_collided, step_in_row = r.min_gap_m, ep.clock, ep.warmup_collided, rec.step_in_row
