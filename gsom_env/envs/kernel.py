@@ -21,9 +21,11 @@ recorded), streaming only its last row, observing at the end.
 threads: envs are independent, the results are the same) for one combination of what a
 configuration uses: the car-following law, noise, the humans' emergency brake. They are closures
 over those constants (numba freezes them), compiled once per combination and cached on disk; the
-block body (:func:`run_block`) and the ring step are inlined into their block loop, so a
-configuration without noise or brake runs loops without them, and the warm-up and control steps
-each get their own ring loop (with and without external control). The block loop and the phases
+block body (:func:`run_block`) is inlined into their block loop, and the ring step of a block is a
+compiled function of its own per combination (``ring_ctrl`` for control steps, ``ring_free`` for
+the warm-up), so a configuration without noise or brake runs loops without them. (Inlined into
+the block loop nest, the ring step's vehicle loop ran scalar: LLVM kept branches there that it
+turns into selects in the function alone; measured by sampling the kernel with ``perf``.) The block loop and the phases
 it calls are compiled without numba's reference counting (:mod:`gsom_env.jitopts`); the entry
 points read the structref and hand its tuples (:func:`kernel_parts`) to it.
 
@@ -113,7 +115,7 @@ def kernel_parts(st):  # pragma: no cover - compiled
 
 
 @njit(inline="always", error_model="numpy")
-def run_block(law, noise_mode, use_brake, ids, lo, hi, n_steps, phase, control, record, stream_from, parts):
+def run_block(ring_ctrl, ring_free, ids, lo, hi, n_steps, phase, control, record, stream_from, parts):
     # pragma: no cover - compiled
     """``n_steps`` steps of the envs ``ids[lo:hi]`` (ascending) of a
     :class:`~gsom_env.envs.state.KernelState`, given as its tuples ``parts`` (:func:`kernel_parts`;
@@ -157,15 +159,9 @@ def run_block(law, noise_mode, use_brake, ids, lo, hi, n_steps, phase, control, 
                     start_stream_env(e, rec, r.position_m, r.accel_mps2, r.ring_length_m, rsp)
         if use_ctrl:
             av_accelerations_block(ids, lo, hi, live, r, av, sp)
-            step_ring_block(
-                law, noise_mode, True, use_brake, True, False, start, stop, r, d, av.ext_accel, av.controlled, live,
-                ep.episode, clock, rp,
-            )  # fmt: skip
+            ring_ctrl(start, stop, r, d, av.ext_accel, av.controlled, live, ep.episode, clock, rp)
         else:
-            step_ring_block(
-                law, noise_mode, False, use_brake, True, False, start, stop, r, d, av.ext_accel, av.controlled, live,
-                ep.episode, clock, rp,
-            )  # fmt: skip
+            ring_free(start, stop, r, d, av.ext_accel, av.controlled, live, ep.episode, clock, rp)
         for t in range(lo, hi):
             e = ids[t]
             if live[e]:
@@ -207,10 +203,23 @@ def kernels(law: int, noise_mode: int, use_brake: bool):
     # a constant of the closure: numba's get_num_threads() in a kernel defeats the disk cache
     max_threads = int(numba.config.NUMBA_NUM_THREADS)  # type: ignore[attr-defined]
 
+    # the ring step of a block, with and without external control: functions of their own (one
+    # call per block and step), because inlined into the block loop nest LLVM left its vehicle
+    # loop scalar (branches it did not turn into selects there), while alone it vectorises
+    @njit(cache=True, fastmath=_FASTMATH, error_model="numpy", **NO_REFCOUNT)
+    def ring_ctrl(start, stop, r, d, ext, controlled, live, episode, clock, rp):  # pragma: no cover - compiled
+        step_ring_block(law, noise_mode, True, use_brake, True, False, start, stop, r, d, ext, controlled, live,
+                        episode, clock, rp)  # fmt: skip
+
+    @njit(cache=True, fastmath=_FASTMATH, error_model="numpy", **NO_REFCOUNT)
+    def ring_free(start, stop, r, d, ext, controlled, live, episode, clock, rp):  # pragma: no cover - compiled
+        step_ring_block(law, noise_mode, False, use_brake, True, False, start, stop, r, d, ext, controlled, live,
+                        episode, clock, rp)  # fmt: skip
+
     @njit(cache=True, fastmath=_FASTMATH, error_model="numpy", **NO_REFCOUNT)
     def blocks(ids, lo, hi, n_steps, phase, control, record, stream_from, parts):  # pragma: no cover - compiled
         for b in range(lo, hi, BLOCK):
-            run_block(law, noise_mode, use_brake, ids, b, min(hi, b + BLOCK), n_steps, phase, control, record,
+            run_block(ring_ctrl, ring_free, ids, b, min(hi, b + BLOCK), n_steps, phase, control, record,
                       stream_from, parts)  # fmt: skip
 
     # the entry points take the structref (reading it needs numba's runtime) and hand its tuples to

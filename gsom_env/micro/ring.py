@@ -105,6 +105,7 @@ def ring_gaps(position_m: np.ndarray, length_m: np.ndarray, ring_length_m: np.nd
 # allowed (results differ from the reference by round-off only); no-NaN / no-inf are NOT assumed,
 # because acceleration bounds may be +-inf and bad inputs must stay visible.
 _FASTMATH = {"contract", "arcp", "reassoc", "nsz", "afn"}
+_TINY_ACCEL = 1e-300  # m/s^2: ballistic_step's divisor bound (below any acceleration that stops a vehicle)
 
 
 @njit(inline="always", fastmath=_FASTMATH, error_model="numpy")
@@ -113,7 +114,10 @@ def ballistic_step(x, v, a, dt):  # pragma: no cover - compiled
     returns (x', v', a_effective). Branch-free (selects), so loops over it vectorise."""
     vn = v + a * dt
     stop = vn < 0.0
-    d_stop = (v * v) / (-2.0 * a) if a < 0.0 else 0.0
+    # v^2 / (-2 a), read only where the vehicle stops (then a < 0, as v >= 0): the divisor is
+    # kept below zero instead of a branch on a < 0, which LLVM did not turn into a select
+    # inside the env kernel's loop nest (the ring loop then ran scalar)
+    d_stop = (v * v) / (-2.0 * min(a, -_TINY_ACCEL))
     xn = x + (d_stop if stop else 0.5 * (v + vn) * dt)
     an = (-v / dt) if stop else a
     return xn, (0.0 if stop else vn), an
@@ -139,7 +143,8 @@ class RingArrays(NamedTuple):
     (column N: the ghost of vehicle 0 one lap ahead). ``gap_m[e, k]`` is vehicle k's gap to its
     leader after the last step, ``min_gap_m`` the smallest per env, ``step_distance_m`` the
     distance all vehicles of the env drove in it, ``position_prev_m`` the positions before it and
-    ``capped[e, k]`` whether the emergency brake lowered vehicle k's acceleration in it (steps with a brake)."""
+    ``capped[e, k]`` whether the emergency brake lowered vehicle k's acceleration in it (steps with a brake);
+    ``scratch_accel`` holds the step's accelerations between the two passes of a column (the block step)."""
 
     position_m: np.ndarray
     speed_mps: np.ndarray
@@ -153,6 +158,7 @@ class RingArrays(NamedTuple):
     step_distance_m: np.ndarray
     scratch_noise: np.ndarray
     capped: np.ndarray
+    scratch_accel: np.ndarray
 
 
 class DriverArrays(NamedTuple):
@@ -196,6 +202,7 @@ def new_ring_arrays(E: int, N: int, ring_length_m=0.0) -> RingArrays:
         np.zeros(E),
         f(),
         np.zeros((E, N), dtype=np.bool_, order="F"),
+        f(),
     )
 
 
@@ -222,7 +229,9 @@ def _brake_binds(a, g, v, vl, amin, amax, dt, hgap):  # pragma: no cover - compi
     disc = 0.25 * dt * dt + 2.0 * room * inv_b
     y = v + min(a, amax) * dt
     w = y * inv_b + 0.5 * dt
-    return a > amin and y > 0.0 and (disc <= 0.0 or w * w > disc)
+    # bitwise, not `and` / `or`: short-circuit operators are branches, which kept the ring loop
+    # from vectorising
+    return (a > amin) & (y > 0.0) & ((disc <= 0.0) | (w * w > disc))
 
 
 @njit(inline="always", fastmath=_FASTMATH, error_model="numpy")
@@ -237,7 +246,7 @@ def _vehicle_step(use_ctrl, use_brake, a, x, v, vl, g, ctrl, ext_a, amin, amax, 
     fix = cap
     if use_ctrl:
         a = ext_a if ctrl else a
-        fix = cap and not ctrl
+        fix = cap & (not ctrl)
     xn, vn, an = ballistic_step(x, v, min(max(a, amin), amax), dt)
     return xn, vn, an, cap, fix
 
@@ -304,7 +313,7 @@ def _step_column(
         xn, vn, an, cap, fix = _vehicle_step(use_ctrl, use_brake, a, x, v, vl, g, CT[i], EXT[i], amin, amax, dt, hgap)
         if use_brake:
             CAP[i] = cap
-        keep = not LV[i] or fix  # selects, not branches: the loop stays vectorisable
+        keep = (not LV[i]) | fix  # selects, not branches (`or` is one): the loop stays vectorisable
         n_fix += fix
         if save_prev:
             PR[i] = x
@@ -368,6 +377,7 @@ def step_ring_block(
     amin, amax, dt, hgap = p.accel_min_mps2, p.accel_max_mps2, p.dt_s, p.human_min_gap_m
     n = accel.shape[1]
     m = hi - lo
+    ulo = np.uint64(lo)
     # every loop runs i = 0 .. m-1 over views starting at env lo: an index numba can prove
     # non-negative needs no wrap-around select, so the loops vectorise (a loop from lo did not:
     # 1.5-1.8x slower, measured)
@@ -401,36 +411,68 @@ def step_ring_block(
             speed_x[lo:hi, k + 1],
             len_x[lo:hi, k + 1],
         )
-        A, PR, NZ, CT, EXT, CAP, KP = (
+        A, PR, NZ, CT, EXT, CAP, KP, AT = (
             accel[lo:hi, k],
             prev[lo:hi, k],
             nz[lo:hi, k],
             controlled[lo:hi, k],
             ext[lo:hi, k],
             capped[lo:hi, k],
-            kp[k][:, lo:hi],
+            kp[k],
+            r.scratch_accel[lo:hi, k],
         )
-        for i in range(m):
-            x = X[i]
-            v = V[i]
-            vl = VL[i]
-            g = XL[i] - x - LL[i]
-            a = law_accel(law, g, v, vl, KP, i)
-            if noise_mode != NOISE_NONE:
-                a += NZ[i]
-            xn, vn, an, cap, fix = _vehicle_step(
-                use_ctrl, use_brake, a, x, v, vl, g, CT[i], EXT[i], amin, amax, dt, hgap
-            )  # fmt: skip
-            if use_brake:  # a binding human keeps its state here; the pass below steps it
+        if use_ctrl and use_brake:
+            # two passes over the column, each a vector loop: (1) the law, the brake test and the
+            # AV's external acceleration, (2) the ballistic step; in one loop LLVM's cost model
+            # found the vector loop not worth it with both control and brake (it ran scalar)
+            for i in range(m):
+                x = X[i]
+                v = V[i]
+                vl = VL[i]
+                g = XL[i] - x - LL[i]
+                a = law_accel(law, g, v, vl, KP, ulo + np.uint64(i))
+                if noise_mode != NOISE_NONE:
+                    a += NZ[i]
+                cap = _brake_binds(a, g, v, vl, amin, amax, dt, hgap)
+                ct = CT[i]
                 CAP[i] = cap
-            keep = not LV[i] or fix  # selects, not branches: the loop stays vectorisable
-            n_fix += fix
-            if save_prev:
-                PR[i] = x
-            X[i] = x if keep else xn
-            V[i] = v if keep else vn
-            A[i] = A[i] if keep else an
-            DI[i] += 0.0 if keep else xn - x
+                AT[i] = EXT[i] if ct else a
+                n_fix += cap & (not ct)
+            for i in range(m):
+                x = X[i]
+                v = V[i]
+                xn, vn, an = ballistic_step(x, v, min(max(AT[i], amin), amax), dt)
+                keep = (not LV[i]) | (CAP[i] & (not CT[i]))
+                if save_prev:
+                    PR[i] = x
+                X[i] = x if keep else xn
+                V[i] = v if keep else vn
+                A[i] = A[i] if keep else an
+                DI[i] += 0.0 if keep else xn - x
+        else:
+            for i in range(m):
+                x = X[i]
+                v = V[i]
+                vl = VL[i]
+                g = XL[i] - x - LL[i]
+                # the parameters at the unsigned index lo + i of the C-contiguous kp[k] (a slice
+                # kp[k][:, lo:hi] has a stride numba does not know: strided loads, no vector loop)
+                a = law_accel(law, g, v, vl, KP, ulo + np.uint64(i))
+                if noise_mode != NOISE_NONE:
+                    a += NZ[i]
+                xn, vn, an, cap, fix = _vehicle_step(
+                    use_ctrl, use_brake, a, x, v, vl, g, CT[i], EXT[i], amin, amax, dt, hgap
+                )  # fmt: skip
+                if use_brake:  # a binding human keeps its state here; the pass below steps it
+                    CAP[i] = cap
+                keep = (not LV[i]) | fix  # selects, not branches (`or` is one): the loop stays vectorisable
+                n_fix += fix
+                if save_prev:
+                    PR[i] = x
+                X[i] = x if keep else xn
+                V[i] = v if keep else vn
+                A[i] = A[i] if keep else an
+                DI[i] += 0.0 if keep else xn - x
         if use_brake and n_fix > 0:  # the braking vehicles, stepped at top (their leader not moved yet)
             n_fix = 0
             for i in range(m):
