@@ -25,9 +25,10 @@ block body (:func:`run_block`) is inlined into their block loop, and the ring st
 compiled function of its own per combination (``ring_ctrl`` for control steps, ``ring_free`` for
 the warm-up), so a configuration without noise or brake runs loops without them. (Inlined into
 the block loop nest, the ring step's vehicle loop ran scalar: LLVM kept branches there that it
-turns into selects in the function alone; measured by sampling the kernel with ``perf``.) The block loop and the phases
-it calls are compiled without numba's reference counting (:mod:`gsom_env.jitopts`); the entry
-points read the structref and hand its tuples (:func:`kernel_parts`) to it.
+turns into selects in the function alone; found by sampling the kernel with ``perf``.) The
+block loop and the phases it calls are compiled without numba's reference counting
+(:mod:`gsom_env.jitopts`); the entry points read the structref and hand its tuples
+(:func:`kernel_parts`) to it.
 
 **Phases** (:data:`PHASE_FULL`, :data:`PHASE_TO_ROW`, :data:`PHASE_FINISH`) split a step where
 Python work must sit between row completion and the rest (the data-driven omega mapping is a
@@ -119,8 +120,9 @@ def run_block(ring_ctrl, ring_free, ids, lo, hi, n_steps, phase, control, record
     # pragma: no cover - compiled
     """``n_steps`` steps of the envs ``ids[lo:hi]`` (ascending) of a
     :class:`~gsom_env.envs.state.KernelState`, given as its tuples ``parts`` (:func:`kernel_parts`;
-    module doc); everything is written in place. ``law``, ``noise_mode`` and ``use_brake`` are the
-    constants of the entry point it is inlined into."""
+    module doc); everything is written in place. ``ring_ctrl`` / ``ring_free`` are the ring step
+    of a block with and without external control, compiled for the constants of the entry point it
+    is inlined into."""
     r, d, av, rec, ep, out, pending, sp, rsp, live, rp = parts
     min_gap, clock, warmup_collided, step_in_row = r.min_gap_m, ep.clock, ep.warmup_collided, rec.step_in_row
     terminated, truncated, acc = out.terminated, out.truncated, ep.scratch

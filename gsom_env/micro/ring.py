@@ -144,7 +144,7 @@ class RingArrays(NamedTuple):
     leader after the last step, ``min_gap_m`` the smallest per env, ``step_distance_m`` the
     distance all vehicles of the env drove in it, ``position_prev_m`` the positions before it and
     ``capped[e, k]`` whether the emergency brake lowered vehicle k's acceleration in it (steps with a brake);
-    ``scratch_accel`` holds the step's accelerations between the two passes of a column (the block step)."""
+    ``scratch_accel`` holds the step's accelerations between the two passes of a column (with control and brake)."""
 
     position_m: np.ndarray
     speed_mps: np.ndarray
@@ -259,69 +259,72 @@ def _braked_step(x, v, g, vl, amin, amax, dt, hgap):  # pragma: no cover - compi
     return ballistic_step(x, v, max(min(amax, (us - v) / dt), amin), dt)
 
 
-@njit(cache=True, fastmath=_FASTMATH, error_model="numpy", **NO_REFCOUNT)
-def _step_column(
-    law,
-    noise_mode,
-    use_ctrl,
-    use_brake,
-    save_prev,
-    X,
-    V,
-    XL,
-    VL,
-    LL,
-    A,
-    PR,
-    NZ,
-    CT,
-    EXT,
-    CAP,
-    kpk,
-    lo,
-    LV,
-    DI,
-    amin,
-    amax,
-    dt,
-    hgap,
-):  # pragma: no cover - compiled
-    """Vehicle k of the envs lo .. lo + m - 1 as :func:`step_ring_block`'s inner loop does it,
-    from the column's contiguous 1-D views (``X`` its positions, ``XL`` its leaders', ...), in a
-    function of its own compiled for each combination of the literal flags: LLVM vectorises it
-    alone. On long columns (the simulator's whole batch) it ran 1.5-2.5x faster than the loop
-    inlined into the block step's loop nest; a call costs about half a microsecond more
-    (measured), so the env kernel's blocks of 64 keep the inlined loop. The parameters are read
-    from ``kpk = kp[k]`` at the unsigned index lo + i (the slice ``kp[k][:, lo:hi]``, whose
-    stride numba does not know, made the loads gathers here)."""
-    literally(law)
-    literally(noise_mode)
-    literally(use_ctrl)
-    literally(use_brake)
-    literally(save_prev)
+@njit(inline="always", fastmath=_FASTMATH, error_model="numpy")
+def _column_step(
+    law, noise_mode, use_ctrl, use_brake, save_prev,
+    X, V, XL, VL, LL, A, PR, NZ, CT, EXT, CAP, AT, kpk, lo, LV, DI, amin, amax, dt, hgap,
+):  # fmt: skip  # pragma: no cover - compiled
+    """Vehicle k of the envs lo .. lo + m - 1 (one column of :func:`step_ring_block`), from the
+    column's contiguous 1-D views (``X`` its positions, ``XL`` its leaders', ..., ``AT`` scratch),
+    in place; the flags are literal. The parameters are read from ``kpk = kp[k]`` at the unsigned
+    index lo + i (a slice ``kp[k][:, lo:hi]`` has a stride numba does not know: strided loads, no
+    vector loop). Every loop here is a vector loop: tests are bitwise (``&``, ``|``; ``and`` and
+    ``or`` are branches) and state is written through selects; with both control and brake the
+    step takes two passes (the law, the brake test and the AV's external acceleration into
+    ``AT``, then the ballistic step), because in one loop LLVM's cost model judged the vector loop
+    not worth it and it ran scalar. The humans the brake binds on keep their state in those passes
+    and are stepped at top in a last pass (their leader has not moved yet)."""
     ulo = np.uint64(lo)
     m = X.shape[0]
     n_fix = 0
-    for i in range(m):
-        x = X[i]
-        v = V[i]
-        vl = VL[i]
-        g = XL[i] - x - LL[i]
-        a = law_accel(law, g, v, vl, kpk, ulo + np.uint64(i))
-        if noise_mode != NOISE_NONE:
-            a += NZ[i]
-        xn, vn, an, cap, fix = _vehicle_step(use_ctrl, use_brake, a, x, v, vl, g, CT[i], EXT[i], amin, amax, dt, hgap)
-        if use_brake:
+    if use_ctrl and use_brake:
+        for i in range(m):
+            x = X[i]
+            v = V[i]
+            vl = VL[i]
+            g = XL[i] - x - LL[i]
+            a = law_accel(law, g, v, vl, kpk, ulo + np.uint64(i))
+            if noise_mode != NOISE_NONE:
+                a += NZ[i]
+            cap = _brake_binds(a, g, v, vl, amin, amax, dt, hgap)
+            ct = CT[i]
             CAP[i] = cap
-        keep = (not LV[i]) | fix  # selects, not branches (`or` is one): the loop stays vectorisable
-        n_fix += fix
-        if save_prev:
-            PR[i] = x
-        X[i] = x if keep else xn
-        V[i] = v if keep else vn
-        A[i] = A[i] if keep else an
-        DI[i] += 0.0 if keep else xn - x
-    if use_brake and n_fix > 0:  # the braking vehicles, stepped at top (their leader not moved yet)
+            AT[i] = EXT[i] if ct else a
+            n_fix += cap & (not ct)
+        for i in range(m):
+            x = X[i]
+            v = V[i]
+            xn, vn, an = ballistic_step(x, v, min(max(AT[i], amin), amax), dt)
+            keep = (not LV[i]) | (CAP[i] & (not CT[i]))
+            if save_prev:
+                PR[i] = x
+            X[i] = x if keep else xn
+            V[i] = v if keep else vn
+            A[i] = A[i] if keep else an
+            DI[i] += 0.0 if keep else xn - x
+    else:
+        for i in range(m):
+            x = X[i]
+            v = V[i]
+            vl = VL[i]
+            g = XL[i] - x - LL[i]
+            a = law_accel(law, g, v, vl, kpk, ulo + np.uint64(i))
+            if noise_mode != NOISE_NONE:
+                a += NZ[i]
+            xn, vn, an, cap, fix = _vehicle_step(
+                use_ctrl, use_brake, a, x, v, vl, g, CT[i], EXT[i], amin, amax, dt, hgap
+            )
+            if use_brake:
+                CAP[i] = cap
+            keep = (not LV[i]) | fix
+            n_fix += fix
+            if save_prev:
+                PR[i] = x
+            X[i] = x if keep else xn
+            V[i] = v if keep else vn
+            A[i] = A[i] if keep else an
+            DI[i] += 0.0 if keep else xn - x
+    if use_brake and n_fix > 0:
         for i in range(m):
             if CAP[i] and LV[i] and not (use_ctrl and CT[i]):
                 x = X[i]
@@ -330,6 +333,26 @@ def _step_column(
                 V[i] = vn
                 A[i] = an
                 DI[i] += xn - x
+
+
+@njit(cache=True, fastmath=_FASTMATH, error_model="numpy", **NO_REFCOUNT)
+def _step_column(
+    law, noise_mode, use_ctrl, use_brake, save_prev,
+    X, V, XL, VL, LL, A, PR, NZ, CT, EXT, CAP, AT, kpk, lo, LV, DI, amin, amax, dt, hgap,
+):  # fmt: skip  # pragma: no cover - compiled
+    """:func:`_column_step` in a function of its own, compiled for each combination of the literal
+    flags. On long columns (the simulator's whole batch) it ran 1.5-2.5x faster than the loop
+    inlined into the block step's loop nest; a call costs about half a microsecond more
+    (measured), so blocks of 64 envs keep the inlined loop."""
+    literally(law)
+    literally(noise_mode)
+    literally(use_ctrl)
+    literally(use_brake)
+    literally(save_prev)
+    _column_step(
+        law, noise_mode, use_ctrl, use_brake, save_prev,
+        X, V, XL, VL, LL, A, PR, NZ, CT, EXT, CAP, AT, kpk, lo, LV, DI, amin, amax, dt, hgap,
+    )  # fmt: skip
 
 
 @njit(inline="always", fastmath=_FASTMATH, error_model="numpy")
@@ -377,7 +400,6 @@ def step_ring_block(
     amin, amax, dt, hgap = p.accel_min_mps2, p.accel_max_mps2, p.dt_s, p.human_min_gap_m
     n = accel.shape[1]
     m = hi - lo
-    ulo = np.uint64(lo)
     # every loop runs i = 0 .. m-1 over views starting at env lo: an index numba can prove
     # non-negative needs no wrap-around select, so the loops vectorise (a loop from lo did not:
     # 1.5-1.8x slower, measured)
@@ -394,95 +416,23 @@ def step_ring_block(
                 e = lo + i
                 std = SD[i]
                 NZ[i] = std * normal_draw(keys[e], episode[e], clock[e], k) if std > 0.0 and LV[i] else 0.0
-    n_fix = 0
+    at = r.scratch_accel
     for k in range(n):
+        X, V, XL, VL, LL, A, PR, NZ, CT, EXT, CAP, AT = (
+            pos_x[lo:hi, k], speed_x[lo:hi, k], pos_x[lo:hi, k + 1], speed_x[lo:hi, k + 1], len_x[lo:hi, k + 1],
+            accel[lo:hi, k], prev[lo:hi, k], nz[lo:hi, k], controlled[lo:hi, k], ext[lo:hi, k], capped[lo:hi, k],
+            at[lo:hi, k],
+        )  # fmt: skip
         if column_calls:
             _step_column(
                 law, noise_mode, use_ctrl, use_brake, save_prev,
-                pos_x[lo:hi, k], speed_x[lo:hi, k], pos_x[lo:hi, k + 1], speed_x[lo:hi, k + 1], len_x[lo:hi, k + 1],
-                accel[lo:hi, k], prev[lo:hi, k], nz[lo:hi, k], controlled[lo:hi, k], ext[lo:hi, k], capped[lo:hi, k],
-                kp[k], lo, LV, DI, amin, amax, dt, hgap,
+                X, V, XL, VL, LL, A, PR, NZ, CT, EXT, CAP, AT, kp[k], lo, LV, DI, amin, amax, dt, hgap,
             )  # fmt: skip
-            continue
-        X, V, XL, VL, LL = (
-            pos_x[lo:hi, k],
-            speed_x[lo:hi, k],
-            pos_x[lo:hi, k + 1],
-            speed_x[lo:hi, k + 1],
-            len_x[lo:hi, k + 1],
-        )
-        A, PR, NZ, CT, EXT, CAP, KP, AT = (
-            accel[lo:hi, k],
-            prev[lo:hi, k],
-            nz[lo:hi, k],
-            controlled[lo:hi, k],
-            ext[lo:hi, k],
-            capped[lo:hi, k],
-            kp[k],
-            r.scratch_accel[lo:hi, k],
-        )
-        if use_ctrl and use_brake:
-            # two passes over the column, each a vector loop: (1) the law, the brake test and the
-            # AV's external acceleration, (2) the ballistic step; in one loop LLVM's cost model
-            # found the vector loop not worth it with both control and brake (it ran scalar)
-            for i in range(m):
-                x = X[i]
-                v = V[i]
-                vl = VL[i]
-                g = XL[i] - x - LL[i]
-                a = law_accel(law, g, v, vl, KP, ulo + np.uint64(i))
-                if noise_mode != NOISE_NONE:
-                    a += NZ[i]
-                cap = _brake_binds(a, g, v, vl, amin, amax, dt, hgap)
-                ct = CT[i]
-                CAP[i] = cap
-                AT[i] = EXT[i] if ct else a
-                n_fix += cap & (not ct)
-            for i in range(m):
-                x = X[i]
-                v = V[i]
-                xn, vn, an = ballistic_step(x, v, min(max(AT[i], amin), amax), dt)
-                keep = (not LV[i]) | (CAP[i] & (not CT[i]))
-                if save_prev:
-                    PR[i] = x
-                X[i] = x if keep else xn
-                V[i] = v if keep else vn
-                A[i] = A[i] if keep else an
-                DI[i] += 0.0 if keep else xn - x
         else:
-            for i in range(m):
-                x = X[i]
-                v = V[i]
-                vl = VL[i]
-                g = XL[i] - x - LL[i]
-                # the parameters at the unsigned index lo + i of the C-contiguous kp[k] (a slice
-                # kp[k][:, lo:hi] has a stride numba does not know: strided loads, no vector loop)
-                a = law_accel(law, g, v, vl, KP, ulo + np.uint64(i))
-                if noise_mode != NOISE_NONE:
-                    a += NZ[i]
-                xn, vn, an, cap, fix = _vehicle_step(
-                    use_ctrl, use_brake, a, x, v, vl, g, CT[i], EXT[i], amin, amax, dt, hgap
-                )  # fmt: skip
-                if use_brake:  # a binding human keeps its state here; the pass below steps it
-                    CAP[i] = cap
-                keep = (not LV[i]) | fix  # selects, not branches (`or` is one): the loop stays vectorisable
-                n_fix += fix
-                if save_prev:
-                    PR[i] = x
-                X[i] = x if keep else xn
-                V[i] = v if keep else vn
-                A[i] = A[i] if keep else an
-                DI[i] += 0.0 if keep else xn - x
-        if use_brake and n_fix > 0:  # the braking vehicles, stepped at top (their leader not moved yet)
-            n_fix = 0
-            for i in range(m):
-                if CAP[i] and LV[i] and not (use_ctrl and CT[i]):
-                    x = X[i]
-                    xn, vn, an = _braked_step(x, V[i], XL[i] - x - LL[i], VL[i], amin, amax, dt, hgap)
-                    X[i] = xn
-                    V[i] = vn
-                    A[i] = an
-                    DI[i] += xn - x
+            _column_step(
+                law, noise_mode, use_ctrl, use_brake, save_prev,
+                X, V, XL, VL, LL, A, PR, NZ, CT, EXT, CAP, AT, kp[k], lo, LV, DI, amin, amax, dt, hgap,
+            )  # fmt: skip
     for i in range(m):
         XN[i] = X0[i] + RG[i]
         VN[i] = V0[i]
