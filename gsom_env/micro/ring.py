@@ -260,6 +260,31 @@ def _braked_step(x, v, g, vl, amin, amax, dt, hgap):  # pragma: no cover - compi
 
 
 @njit(inline="always", fastmath=_FASTMATH, error_model="numpy")
+def _law_at(law, noise_mode, X, V, XL, VL, LL, NZ, kpk, ulo, i):  # pragma: no cover - compiled
+    """Vehicle i of a column (:func:`_column_step`): (x, v, leader's v, gap, the law's
+    acceleration plus the noise)."""
+    x = X[i]
+    v = V[i]
+    vl = VL[i]
+    g = XL[i] - x - LL[i]
+    a = law_accel(law, g, v, vl, kpk, ulo + np.uint64(i))
+    if noise_mode != NOISE_NONE:
+        a += NZ[i]
+    return x, v, vl, g, a
+
+
+@njit(inline="always", fastmath=_FASTMATH, error_model="numpy")
+def _store_step(save_prev, keep, x, v, xn, vn, an, X, V, A, PR, DI, i):  # pragma: no cover - compiled
+    """Vehicle i's new state (x', v', a'), or its old one where ``keep``, through selects."""
+    if save_prev:
+        PR[i] = x
+    X[i] = x if keep else xn
+    V[i] = v if keep else vn
+    A[i] = A[i] if keep else an
+    DI[i] += 0.0 if keep else xn - x
+
+
+@njit(inline="always", fastmath=_FASTMATH, error_model="numpy")
 def _column_step(
     law, noise_mode, use_ctrl, use_brake, save_prev,
     X, V, XL, VL, LL, A, PR, NZ, CT, EXT, CAP, AT, kpk, lo, LV, DI, amin, amax, dt, hgap,
@@ -279,13 +304,7 @@ def _column_step(
     n_fix = 0
     if use_ctrl and use_brake:
         for i in range(m):
-            x = X[i]
-            v = V[i]
-            vl = VL[i]
-            g = XL[i] - x - LL[i]
-            a = law_accel(law, g, v, vl, kpk, ulo + np.uint64(i))
-            if noise_mode != NOISE_NONE:
-                a += NZ[i]
+            x, v, vl, g, a = _law_at(law, noise_mode, X, V, XL, VL, LL, NZ, kpk, ulo, i)
             cap = _brake_binds(a, g, v, vl, amin, amax, dt, hgap)
             ct = CT[i]
             CAP[i] = cap
@@ -296,21 +315,10 @@ def _column_step(
             v = V[i]
             xn, vn, an = ballistic_step(x, v, min(max(AT[i], amin), amax), dt)
             keep = (not LV[i]) | (CAP[i] & (not CT[i]))
-            if save_prev:
-                PR[i] = x
-            X[i] = x if keep else xn
-            V[i] = v if keep else vn
-            A[i] = A[i] if keep else an
-            DI[i] += 0.0 if keep else xn - x
+            _store_step(save_prev, keep, x, v, xn, vn, an, X, V, A, PR, DI, i)
     else:
         for i in range(m):
-            x = X[i]
-            v = V[i]
-            vl = VL[i]
-            g = XL[i] - x - LL[i]
-            a = law_accel(law, g, v, vl, kpk, ulo + np.uint64(i))
-            if noise_mode != NOISE_NONE:
-                a += NZ[i]
+            x, v, vl, g, a = _law_at(law, noise_mode, X, V, XL, VL, LL, NZ, kpk, ulo, i)
             xn, vn, an, cap, fix = _vehicle_step(
                 use_ctrl, use_brake, a, x, v, vl, g, CT[i], EXT[i], amin, amax, dt, hgap
             )
@@ -318,12 +326,7 @@ def _column_step(
                 CAP[i] = cap
             keep = (not LV[i]) | fix
             n_fix += fix
-            if save_prev:
-                PR[i] = x
-            X[i] = x if keep else xn
-            V[i] = v if keep else vn
-            A[i] = A[i] if keep else an
-            DI[i] += 0.0 if keep else xn - x
+            _store_step(save_prev, keep, x, v, xn, vn, an, X, V, A, PR, DI, i)
     if use_brake and n_fix > 0:
         for i in range(m):
             if CAP[i] and LV[i] and not (use_ctrl and CT[i]):
