@@ -63,10 +63,10 @@ def phase_loops(law: int):
             for lo in range(0, ids.size, BLOCK):
                 hi = min(ids.size, lo + BLOCK)
                 if brake:
-                    step_ring_block(law, 0, True, True, True, False, lo, hi, r, d, av.ext_accel, av.controlled, live,
+                    step_ring_block(law, 0, True, True, True, False, False, lo, hi, r, d, av.ext_accel, av.controlled, live,
                                     ep.episode, ep.clock, rp)  # fmt: skip
                 else:
-                    step_ring_block(law, 0, True, False, True, False, lo, hi, r, d, av.ext_accel, av.controlled, live,
+                    step_ring_block(law, 0, True, False, True, False, False, lo, hi, r, d, av.ext_accel, av.controlled, live,
                                     ep.episode, ep.clock, rp)  # fmt: skip
 
     @njit(fastmath=_FASTMATH, error_model="numpy", **NO_REFCOUNT)
@@ -75,7 +75,7 @@ def phase_loops(law: int):
         for _ in range(n):
             for lo in range(0, ids.size, BLOCK):
                 hi = min(ids.size, lo + BLOCK)
-                step_ring_block(law, 0, True, True, True, False, lo, hi, r, d, av.ext_accel, av.controlled, live,
+                step_ring_block(law, 0, True, True, True, False, False, lo, hi, r, d, av.ext_accel, av.controlled, live,
                                 ep.episode, ep.clock, rp)  # fmt: skip
                 stream_block(ids, lo, hi, live, r.position_prev_m, r.position_m, r.speed_mps, r.accel_mps2,
                              r.ring_length_m, rec, rsp)  # fmt: skip

@@ -210,12 +210,12 @@ def kernels(law: int, noise_mode: int, use_brake: bool):
     # loop scalar (branches it did not turn into selects there), while alone it vectorises
     @njit(cache=True, fastmath=_FASTMATH, error_model="numpy", **NO_REFCOUNT)
     def ring_ctrl(start, stop, r, d, ext, controlled, live, episode, clock, rp):  # pragma: no cover - compiled
-        step_ring_block(law, noise_mode, True, use_brake, True, False, start, stop, r, d, ext, controlled, live,
+        step_ring_block(law, noise_mode, True, use_brake, True, False, False, start, stop, r, d, ext, controlled, live,
                         episode, clock, rp)  # fmt: skip
 
     @njit(cache=True, fastmath=_FASTMATH, error_model="numpy", **NO_REFCOUNT)
     def ring_free(start, stop, r, d, ext, controlled, live, episode, clock, rp):  # pragma: no cover - compiled
-        step_ring_block(law, noise_mode, False, use_brake, True, False, start, stop, r, d, ext, controlled, live,
+        step_ring_block(law, noise_mode, False, use_brake, True, False, False, start, stop, r, d, ext, controlled, live,
                         episode, clock, rp)  # fmt: skip
 
     @njit(cache=True, fastmath=_FASTMATH, error_model="numpy", **NO_REFCOUNT)

@@ -34,9 +34,11 @@ without a brake runs a loop without them. The readable reference it must match l
 from __future__ import annotations
 
 import functools
+import operator
 from dataclasses import dataclass
 from typing import NamedTuple
 
+import numba
 import numpy as np
 from numba import literally, njit
 
@@ -286,7 +288,7 @@ def _store_step(save_prev, keep, x, v, xn, vn, an, X, V, A, PR, DI, i):  # pragm
 
 @njit(inline="always", fastmath=_FASTMATH, error_model="numpy")
 def _column_step(
-    law, noise_mode, use_ctrl, use_brake, save_prev,
+    law, noise_mode, use_ctrl, use_brake, save_prev, all_live,
     X, V, XL, VL, LL, A, PR, NZ, CT, EXT, CAP, AT, kpk, lo, LV, DI, amin, amax, dt, hgap,
 ):  # fmt: skip  # pragma: no cover - compiled
     """Vehicle k of the envs lo .. lo + m - 1 (one column of :func:`step_ring_block`), from the
@@ -314,7 +316,7 @@ def _column_step(
             x = X[i]
             v = V[i]
             xn, vn, an = ballistic_step(x, v, min(max(AT[i], amin), amax), dt)
-            keep = (not LV[i]) | (CAP[i] & (not CT[i]))
+            keep = (not (all_live | LV[i])) | (CAP[i] & (not CT[i]))
             _store_step(save_prev, keep, x, v, xn, vn, an, X, V, A, PR, DI, i)
     else:
         for i in range(m):
@@ -324,12 +326,12 @@ def _column_step(
             )
             if use_brake:
                 CAP[i] = cap
-            keep = (not LV[i]) | fix
+            keep = (not (all_live | LV[i])) | fix
             n_fix += fix
             _store_step(save_prev, keep, x, v, xn, vn, an, X, V, A, PR, DI, i)
     if use_brake and n_fix > 0:
         for i in range(m):
-            if CAP[i] and LV[i] and not (use_ctrl and CT[i]):
+            if CAP[i] and (all_live or LV[i]) and not (use_ctrl and CT[i]):
                 x = X[i]
                 xn, vn, an = _braked_step(x, V[i], XL[i] - x - LL[i], VL[i], amin, amax, dt, hgap)
                 X[i] = xn
@@ -340,7 +342,7 @@ def _column_step(
 
 @njit(cache=True, fastmath=_FASTMATH, error_model="numpy", **NO_REFCOUNT)
 def _step_column(
-    law, noise_mode, use_ctrl, use_brake, save_prev,
+    law, noise_mode, use_ctrl, use_brake, save_prev, all_live,
     X, V, XL, VL, LL, A, PR, NZ, CT, EXT, CAP, AT, kpk, lo, LV, DI, amin, amax, dt, hgap,
 ):  # fmt: skip  # pragma: no cover - compiled
     """:func:`_column_step` in a function of its own, compiled for each combination of the literal
@@ -352,10 +354,21 @@ def _step_column(
     literally(use_ctrl)
     literally(use_brake)
     literally(save_prev)
+    literally(all_live)
     _column_step(
-        law, noise_mode, use_ctrl, use_brake, save_prev,
+        law, noise_mode, use_ctrl, use_brake, save_prev, all_live,
         X, V, XL, VL, LL, A, PR, NZ, CT, EXT, CAP, AT, kpk, lo, LV, DI, amin, amax, dt, hgap,
     )  # fmt: skip
+
+
+@njit(inline="always", fastmath=_FASTMATH, error_model="numpy")
+def _gap_column(X, XL, LL, G, MG):  # pragma: no cover - compiled
+    """Gaps G = XL - X - LL of one column (vehicle k of the block's envs, its leader's position
+    ``XL`` and length ``LL``) after the step, and the running minimum ``MG`` per env."""
+    for i in range(X.shape[0]):
+        g = XL[i] - X[i] - LL[i]
+        G[i] = g
+        MG[i] = min(MG[i], g)
 
 
 @njit(inline="always", fastmath=_FASTMATH, error_model="numpy")
@@ -365,6 +378,7 @@ def step_ring_block(
     use_ctrl,
     use_brake,
     save_prev,
+    all_live,
     column_calls,
     lo,
     hi,
@@ -389,6 +403,8 @@ def step_ring_block(
     stopping point (both braking at up to -accel_min; it binds only where the law's own braking
     would not suffice); ``save_prev``: keep the positions before the step in
     ``r.position_prev_m`` (the streaming reconstruction interpolates edge crossings with them);
+    ``all_live``: every env of the range steps, ``live`` is not read (the simulator: the vector
+    loops then write the new state without reading the old acceleration for a select);
     ``column_calls``: each column is a call of :func:`_step_column` (long ranges: the
     simulator's whole batch) instead of the inlined loop (the env kernel's blocks). Fills ``r.gap_m``, ``r.min_gap_m`` and (live envs) ``r.step_distance_m``.
 
@@ -396,7 +412,9 @@ def step_ring_block(
     before that one moves; the last one reads the ghost column (vehicle 0's old state). The inner
     loop runs over one column's contiguous 1-D views with every scalar in a local (the compiler
     then sees plain vectors and vectorises; 2-D indexing or scalars read through a tuple inside
-    the loop measured 2-9x slower)."""
+    the loop measured 2-9x slower). Vehicle k - 1's gap is taken right after column k's step (both
+    columns still in cache; a separate pass over the block's positions afterwards re-read them
+    from memory on the simulator's long columns), the last vehicle's from the ghost column."""
     pos_x, speed_x, accel, gap, prev = r.position_ext, r.speed_ext, r.accel_mps2, r.gap_m, r.position_prev_m
     ring, min_gap, dist, nz, capped = r.ring_length_m, r.min_gap_m, r.step_distance_m, r.scratch_noise, r.capped
     kp, len_x, noise_std, keys = d.kp, d.length_ext, d.noise_std_mps2, d.noise_key
@@ -411,14 +429,15 @@ def step_ring_block(
     for i in range(m):
         XN[i] = X0[i] + RG[i]
         VN[i] = V0[i]
-        DI[i] = 0.0 if LV[i] else DI[i]
+        DI[i] = 0.0 if (all_live | LV[i]) else DI[i]
+        MG[i] = np.inf
     if noise_mode == NOISE_COUNTER:
         for k in range(n):
             NZ, SD = nz[lo:hi, k], noise_std[lo:hi, k]
             for i in range(m):
                 e = lo + i
                 std = SD[i]
-                NZ[i] = std * normal_draw(keys[e], episode[e], clock[e], k) if std > 0.0 and LV[i] else 0.0
+                NZ[i] = std * normal_draw(keys[e], episode[e], clock[e], k) if std > 0.0 and (all_live | LV[i]) else 0.0
     at = r.scratch_accel
     for k in range(n):
         X, V, XL, VL, LL, A, PR, NZ, CT, EXT, CAP, AT = (
@@ -428,44 +447,42 @@ def step_ring_block(
         )  # fmt: skip
         if column_calls:
             _step_column(
-                law, noise_mode, use_ctrl, use_brake, save_prev,
+                law, noise_mode, use_ctrl, use_brake, save_prev, all_live,
                 X, V, XL, VL, LL, A, PR, NZ, CT, EXT, CAP, AT, kp[k], lo, LV, DI, amin, amax, dt, hgap,
             )  # fmt: skip
         else:
             _column_step(
-                law, noise_mode, use_ctrl, use_brake, save_prev,
+                law, noise_mode, use_ctrl, use_brake, save_prev, all_live,
                 X, V, XL, VL, LL, A, PR, NZ, CT, EXT, CAP, AT, kp[k], lo, LV, DI, amin, amax, dt, hgap,
             )  # fmt: skip
+        if k > 0:  # vehicle k - 1's gap after the step: both it and its leader k have moved
+            _gap_column(pos_x[lo:hi, k - 1], X, len_x[lo:hi, k], gap[lo:hi, k - 1], MG)
     for i in range(m):
         XN[i] = X0[i] + RG[i]
         VN[i] = V0[i]
-        MG[i] = np.inf
-    for k in range(n):
-        X, XL, LL, G = pos_x[lo:hi, k], pos_x[lo:hi, k + 1], len_x[lo:hi, k + 1], gap[lo:hi, k]
-        for i in range(m):
-            g = XL[i] - X[i] - LL[i]
-            G[i] = g
-            MG[i] = min(MG[i], g)
+    _gap_column(pos_x[lo:hi, n - 1], XN, len_x[lo:hi, n], gap[lo:hi, n - 1], MG)
 
 
 @functools.cache
-def ring_kernels(law: int, noise_mode: int, use_ctrl: bool, use_brake: bool):
+def ring_kernels(law: int, noise_mode: int, use_ctrl: bool, use_brake: bool, every_env: bool = False):
     """The simulator's compiled loops for one combination of the step's flags (module doc): numba
     freezes the closure's constants, so each combination is its own loop without the others' work
-    (compiled once, cached on disk). Returns ``(step_all, simulate_loop)``."""
+    (compiled once, cached on disk). Returns ``(step_all, simulate_loop)``; ``step_all(r, d, ext,
+    controlled, live, clock, p)`` steps the envs with ``live[e]`` or, with ``every_env``, every
+    env (``live`` unread: :class:`RingBuffers`); ``simulate_loop`` steps every env."""
 
     @njit(cache=True, fastmath=_FASTMATH, error_model="numpy", **NO_REFCOUNT)
     def step_all(r, d, ext, controlled, live, clock, p):  # pragma: no cover - compiled
         n_env = r.position_m.shape[0]
         if n_env >= COLUMN_CALL_MIN_ENVS:
             step_ring_block(
-                law, noise_mode, use_ctrl, use_brake, False, True, 0, n_env, r, d, ext, controlled, live, clock,
-                clock, p,
+                law, noise_mode, use_ctrl, use_brake, False, every_env, True, 0, n_env, r, d, ext, controlled, live,
+                clock, clock, p,
             )  # fmt: skip
         else:
             step_ring_block(
-                law, noise_mode, use_ctrl, use_brake, False, False, 0, n_env, r, d, ext, controlled, live, clock,
-                clock, p,
+                law, noise_mode, use_ctrl, use_brake, False, every_env, False, 0, n_env, r, d, ext, controlled, live,
+                clock, clock, p,
             )  # fmt: skip
 
     @njit(cache=True, fastmath=_FASTMATH, error_model="numpy")
@@ -483,12 +500,12 @@ def ring_kernels(law: int, noise_mode: int, use_ctrl: bool, use_brake: bool):
                 r.scratch_noise[:, :] = noise[step]
             if n_env >= COLUMN_CALL_MIN_ENVS:
                 step_ring_block(
-                    law, noise_mode, use_ctrl, use_brake, False, True, 0, n_env, r, d, ext, controlled, live, clock,
+                    law, noise_mode, use_ctrl, use_brake, False, True, True, 0, n_env, r, d, ext, controlled, live, clock,
                     clock, p,
                 )  # fmt: skip
             else:
                 step_ring_block(
-                    law, noise_mode, use_ctrl, use_brake, False, False, 0, n_env, r, d, ext, controlled, live, clock,
+                    law, noise_mode, use_ctrl, use_brake, False, True, False, 0, n_env, r, d, ext, controlled, live, clock,
                     clock, p,
                 )  # fmt: skip
             for e in range(n_env):
@@ -543,11 +560,27 @@ class RingBuffers:
         self.gap_m = self.arrays.gap_m
         self._live = np.ones(n_env, dtype=np.bool_)
         self._clock = np.zeros(n_env, dtype=np.int64)
+        self._compiled = None  # (flags, argument objects, compiled step): see _compiled_step
 
     def new_state(self) -> RingState:
         """The buffers' own (E, N) state arrays (Fortran order): :meth:`step` on them copies nothing."""
         r = self.arrays
         return RingState(r.position_m, r.speed_mps, r.accel_mps2)
+
+    def _compiled_step(self, args):
+        """The compiled step (``ring_kernels``' ``step_all``) for these arguments' numba types,
+        resolved once and reused while the flags and the argument objects stay the same: a call
+        then skips numba's per-call type dispatch (the typing of every array in the tuples, about
+        6 of a 50 microsecond step at 1024 rings, measured). ``Dispatcher.compile`` returns the
+        same compiled function the dispatcher would call (it loads the disk cache or compiles)."""
+        key = (self.law.code, NOISE_GIVEN if self.use_noise else NOISE_NONE, self.use_control)
+        hit = self._compiled
+        if hit is not None and hit[0] == key and all(map(operator.is_, args, hit[1])):
+            return hit[2]
+        step_all, _ = ring_kernels(*key, False, True)
+        fn = step_all.compile(tuple(numba.typeof(a) for a in args))
+        self._compiled = (key, args, fn)
+        return fn
 
     def step(self, position_m: np.ndarray, speed_mps: np.ndarray, accel_mps2: np.ndarray, dt_s: float) -> None:
         """Advance the given (E, N) state arrays in place by ``dt_s``; fills gap/collision buffers."""
@@ -559,19 +592,9 @@ class RingBuffers:
             r.accel_mps2[:] = accel_mps2
         if self.step_params.dt_s != dt_s:
             self.step_params = self.step_params._replace(dt_s=float(dt_s))
-        step_all, _ = ring_kernels(
-            self.law.code, NOISE_GIVEN if self.use_noise else NOISE_NONE, self.use_control, False
-        )
-        step_all(
-            r,
-            self.drivers,
-            self.external_accel_mps2,
-            self.controlled,
-            self._live,
-            self._clock,
-            self.step_params,
-        )
-        self.collided[:] = r.min_gap_m < 0.0
+        args = (r, self.drivers, self.external_accel_mps2, self.controlled, self._live, self._clock, self.step_params)
+        self._compiled_step(args)(*args)
+        np.less(r.min_gap_m, 0.0, out=self.collided)
         if not own:
             position_m[:] = r.position_m
             speed_mps[:] = r.speed_mps

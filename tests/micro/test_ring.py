@@ -161,6 +161,37 @@ def test_capped_means_the_brake_lowered_the_acceleration_not_the_actuation_limit
     assert r.accel_mps2[1, 0] == pytest.approx(amin)
 
 
+@pytest.mark.parametrize("n_env", [5, 260])
+def test_every_env_step_equals_the_masked_step_with_all_live(rng, n_env):
+    """``every_env`` (the simulator's loops, ``live`` unread) steps exactly as the masked step with
+    every env live: the same bits, inlined (5 envs) and by column calls (260), with noise, AVs and
+    the brake."""
+    from gsom_env.micro.laws import OVM
+    from gsom_env.micro.ring import NOISE_GIVEN, RingStepParams, driver_arrays, new_ring_arrays, ring_kernels
+
+    state, p, ring_len = random_batch(rng, n_env=n_env, n_veh=7, ring=80.0)
+    E, N = p.shape
+    d = driver_arrays(p)
+    controlled = np.asfortranarray(rng.random((E, N)) < 0.3)
+    ext = np.asfortranarray(rng.uniform(-4, 2, (E, N)))
+    sp = RingStepParams(-6.0, 3.0, 0.1, 2.0)
+    runs = []
+    for every in (False, True):
+        r = new_ring_arrays(E, N, ring_len)
+        r.position_m[:], r.speed_mps[:] = state.position_m, state.speed_mps
+        step_all, _ = ring_kernels(OVM, NOISE_GIVEN, True, True, every)
+        live = np.ones(E, dtype=np.bool_) if not every else np.zeros(E, dtype=np.bool_)  # unread with every_env
+        clock = np.zeros(E, dtype=np.int64)
+        noise_rng = np.random.default_rng(3)
+        for _ in range(15):
+            r.scratch_noise[:] = noise_rng.normal(0, 0.5, (E, N))
+            step_all(r, d, ext, controlled, live, clock, sp)
+        runs.append(r)
+    assert runs[0].capped.any()  # the brake bound somewhere: its pass ran
+    for f in ("position_m", "speed_mps", "accel_mps2", "gap_m", "min_gap_m", "step_distance_m", "capped"):
+        np.testing.assert_array_equal(getattr(runs[1], f), getattr(runs[0], f), err_msg=f)
+
+
 def test_pure_step_does_not_modify_inputs(rng):
     state, p, ring_len = random_batch(rng)
     before = state.copy()
