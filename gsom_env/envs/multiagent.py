@@ -25,7 +25,7 @@ from stable_baselines3.common.vec_env.base_vec_env import VecEnv
 from ..errors import GsomError
 from .config import ConfigError, make_env_config
 from .core import RingCore
-from .sb3 import CoreEnvView, CoreVecEnvMixin
+from .sb3 import CoreEnvView, CoreVecEnvMixin, empty_infos
 
 __all__ = ["RingMultiAgentEnv", "SharedPolicyVecEnv", "agent_rewards"]
 
@@ -186,7 +186,7 @@ class SharedPolicyVecEnv(CoreVecEnvMixin, VecEnv):
         term, trunc = c.terminated.copy(), c.truncated.copy()
         ring_done = term | trunc
         dones = np.repeat(ring_done, self.A)
-        infos = [{} for _ in range(self.num_envs)]
+        infos = empty_infos(self.num_envs)
         done_rings = np.flatnonzero(ring_done)
         if done_rings.size:
             for r in done_rings:

@@ -251,6 +251,17 @@ def test_sb3_vec_env_same_step_reset_and_truncation_flags():
     assert len({id(i) for i in infos}) == 3  # every env its own info dict
 
 
+def test_sb3_vec_env_infos_are_fresh_empty_dicts_every_step():
+    venv = RingMixedSB3VecEnv(3, config=SHORT)
+    venv.reset()
+    _, _, dones, infos = venv.step(np.zeros((3, 1), np.float32))
+    assert not dones.any() and infos == [{}, {}, {}]
+    assert len({id(i) for i in infos}) == 3
+    infos[0]["mine"] = 1  # a caller's own entry stays in its dict: not in the next step's, not in others
+    _, _, _, later = venv.step(np.zeros((3, 1), np.float32))
+    assert later == [{}, {}, {}] and infos[1:] == [{}, {}]
+
+
 @pytest.mark.parametrize(
     "cfg, kwargs, match",
     [
