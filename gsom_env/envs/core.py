@@ -60,6 +60,7 @@ from .state import (
     new_episode_arrays,
     new_kernel_state,
     new_outputs,
+    time_gap_counts,
 )
 
 __all__ = ["RingCore", "ResetNeeded", "PARALLEL_MIN_ENVS", "default_threads"]
@@ -470,6 +471,7 @@ class RingCore:
         for f in ("min_gap", "time_gap_min", "ttc_min"):
             ep.stats[ids, getattr(EP, f)] = np.inf
         ep.time_gap_hist[ids] = 0.0
+        ep.time_gap_pending_n[ids] = 0
         ep.control_step[ids] = 0
         ep.clock[ids] = 0
         ep.warmup_collided[ids] = False
@@ -925,7 +927,7 @@ class RingCore:
         st = self.episode.stats[e]
         n_av = st[EP.av_steps]
         n_tg = st[EP.time_gap_n]
-        hist = self.episode.time_gap_hist[e]
+        hist = time_gap_counts(self.episode, e)
         p5 = None
         if n_tg > 0:
             c = np.cumsum(hist)

@@ -51,7 +51,7 @@ from numba import literal_unroll, njit
 from ..jitopts import NO_REFCOUNT
 from ..recon.streaming import ROW
 from .metrics import BRAKE_THRESHOLD_MPS2, fuel_rate_scalar
-from .state import EP, TIME_GAP_BIN_S, TIME_GAP_BINS
+from .state import EP, TIME_GAP_BIN_S, TIME_GAP_BINS, TIME_GAP_PENDING
 
 __all__ = [
     "reward_block",
@@ -193,7 +193,13 @@ def reward_block(ids, lo, hi, live, r, av, rec, ep, out, sp, acc):  # pragma: no
         av.accel_prev,
     )
     row_stats = rec.row_stats
-    v_eq, stats, tg_hist = ep.v_eq, ep.stats, ep.time_gap_hist
+    v_eq, stats, tg_hist, tg_pend, tg_pend_n = (
+        ep.v_eq,
+        ep.stats,
+        ep.time_gap_hist,
+        ep.time_gap_pending,
+        ep.time_gap_pending_n,
+    )
     t_out, reward, agent, terminated = out.terms, out.reward, out.agent_reward, out.terminated
     w = sp.weights
     n_veh = speed.shape[1]
@@ -274,7 +280,14 @@ def reward_block(ids, lo, hi, live, r, av, rec, ep, out, sp, acc):  # pragma: no
                 if tg < stats[e, EP.time_gap_min]:
                     stats[e, EP.time_gap_min] = tg
                 b = int(tg / TIME_GAP_BIN_S) if tg > 0.0 else 0
-                tg_hist[e, min(b, TIME_GAP_BINS - 1)] += 1.0
+                n_pend = tg_pend_n[e]
+                tg_pend[e, n_pend] = min(b, TIME_GAP_BINS - 1)
+                n_pend += 1
+                if n_pend == TIME_GAP_PENDING:  # count the batch (state.TIME_GAP_PENDING)
+                    for u in range(TIME_GAP_PENDING):
+                        tg_hist[e, tg_pend[e, u]] += 1.0
+                    n_pend = 0
+                tg_pend_n[e] = n_pend
             vl = speed[e, j + 1] if j + 1 < n_veh else speed[e, 0]
             if v > vl:
                 ttc = g / (v - vl)

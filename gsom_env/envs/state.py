@@ -39,6 +39,8 @@ __all__ = [
     "EP",
     "TIME_GAP_BINS",
     "TIME_GAP_BIN_S",
+    "TIME_GAP_PENDING",
+    "time_gap_counts",
     "new_av_arrays",
     "new_episode_arrays",
     "new_outputs",
@@ -95,11 +97,17 @@ EP_FIELDS = (
 EP = _index("EpIndex", EP_FIELDS)
 TIME_GAP_BINS = 400  # histogram of the AV time gaps (5th percentile): bins of ...
 TIME_GAP_BIN_S = 0.025  # ... 0.025 s over [0, 10) s, the last bin open-ended
+# the kernel counts the time-gap bins in batches of this many per env (time_gap_pending): one
+# random write into an env's 3.2 KB histogram per AV step missed the cache at almost every step
+# (a quarter of the tail's samples, measured with perf); a batch's bins are close together
+TIME_GAP_PENDING = 32
 
 
 class EpisodeArrays(NamedTuple):
     stats: np.ndarray  # (E, len(EP_FIELDS)) running sums, see EP_FIELDS
-    time_gap_hist: np.ndarray  # (E, TIME_GAP_BINS) counts of AV time gaps
+    time_gap_hist: np.ndarray  # (E, TIME_GAP_BINS) counts of AV time gaps (the pending bins not yet in them)
+    time_gap_pending: np.ndarray  # (E, TIME_GAP_PENDING) int16: the latest bins, not yet counted
+    time_gap_pending_n: np.ndarray  # (E,) int64 how many of them
     control_step: np.ndarray  # (E,) int64 steps since the warm-up
     clock: np.ndarray  # (E,) int64 steps since the episode began (noise counter)
     episode: np.ndarray  # (E,) int64 episodes this env has started (noise counter)
@@ -167,10 +175,21 @@ def new_av_arrays(E: int, N: int, slots: int, mem_steps: int) -> AVArrays:
     )
 
 
+def time_gap_counts(ep: EpisodeArrays, e: int) -> np.ndarray:
+    """Env ``e``'s histogram of AV time gaps (TIME_GAP_BINS bins of TIME_GAP_BIN_S): the counted
+    bins plus the pending ones."""
+    hist = ep.time_gap_hist[e].copy()
+    n = int(ep.time_gap_pending_n[e])
+    np.add.at(hist, ep.time_gap_pending[e, :n].astype(np.intp), 1.0)
+    return hist
+
+
 def new_episode_arrays(E: int) -> EpisodeArrays:
     return EpisodeArrays(
         np.zeros((E, len(EP_FIELDS))),
         np.zeros((E, TIME_GAP_BINS)),
+        np.zeros((E, TIME_GAP_PENDING), dtype=np.int16),
+        np.zeros(E, dtype=np.int64),
         np.zeros(E, dtype=np.int64),
         np.zeros(E, dtype=np.int64),
         np.zeros(E, dtype=np.int64),

@@ -235,3 +235,36 @@ def test_calibrated_populations_drive_humans_and_avs(tmp_path):
     for _ in range(100):
         core.step(np.zeros((2, core.slots)))
     assert np.isfinite(core.ring.position_m).all() and not core.terminated.any()
+
+
+def test_time_gap_safety_figures_equal_those_of_the_recorded_gaps():
+    """The AV time-gap figures of ``safety_summary`` (min, 5th percentile, share below 0.8 s) from
+    the kernel's histogram, whose bins it counts in batches of TIME_GAP_PENDING, equal the same
+    figures computed from the AV's gap / speed recorded after every step at speeds above 1 m/s,
+    with bins still pending at the end (a count that is not a multiple of the batch)."""
+    from gsom_env.envs.state import TIME_GAP_BIN_S, TIME_GAP_BINS, TIME_GAP_PENDING, time_gap_counts
+
+    core = RingCore(2, SHORT)
+    core.seed(4)
+    core.reset(None, None)
+    rng = np.random.default_rng(1)
+    tgs = []
+    for _ in range(173):
+        core.step(rng.uniform(-1, 1, (2, core.slots)))
+        if core.terminated[0] or core.truncated[0]:
+            break
+        j = core.av.av_idx[0, 0]
+        v, g = core.ring.speed_mps[0, j], core.ring.gap_m[0, j]
+        if v > 1.0:
+            tgs.append(g / v)
+    tgs = np.array(tgs)
+    assert tgs.size > TIME_GAP_PENDING and core.episode.time_gap_pending_n[0] == tgs.size % TIME_GAP_PENDING > 0
+    bins = np.minimum(np.where(tgs > 0, (tgs / TIME_GAP_BIN_S).astype(int), 0), TIME_GAP_BINS - 1)
+    counts = np.bincount(bins, minlength=TIME_GAP_BINS)
+    p5 = (np.searchsorted(np.cumsum(counts), 0.05 * tgs.size) + 0.5) * TIME_GAP_BIN_S
+    np.testing.assert_array_equal(time_gap_counts(core.episode, 0), counts)  # every bin, pending ones included
+    s = core.safety_summary(0)
+    assert s["time_gap_p5_s"] == pytest.approx(p5, abs=1e-12)
+    assert s["time_gap_min_s"] == pytest.approx(tgs.min(), rel=1e-12)
+    assert s["time_gap_below_0_8s_share"] == pytest.approx(np.mean(tgs < 0.8), abs=1e-12)
+    assert np.ptp(bins) > 0  # the gaps moved through several bins
