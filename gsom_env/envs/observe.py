@@ -62,25 +62,10 @@ def _clip(x, lo, hi):  # pragma: no cover - compiled
     return lo if x < lo else (hi if x > hi else x)
 
 
-@njit(cache=True, inline="always")
-def _cell_obs(OUT, o, ok, rho, v, om, rho_jam, v_max, om_scale):  # pragma: no cover - compiled
-    """One cell's (density, speed, omega) at ``OUT[o:o + 3]``, or (0, 1, 0) where no vehicle visited it."""
-    if ok:
-        OUT[o] = _clip(rho / rho_jam, 0.0, 1.0)
-        OUT[o + 1] = _clip(v / v_max, 0.0, 1.0)
-        OUT[o + 2] = _clip(om / om_scale, -1.0, 1.0)
-    else:
-        OUT[o] = 0.0
-        OUT[o + 1] = 1.0
-        OUT[o + 2] = 0.0
-
-
 @njit(cache=True, error_model="numpy", **NO_REFCOUNT)
 def observe_block(ids, lo, hi, mask, r, av, rec, out, sp, dx):  # pragma: no cover - compiled
     """Write the observation rows ``out[e]`` of the envs ``ids[lo:hi]`` with ``mask[e]`` (module
-    doc); ``dx`` the cell length (m). Each env's row and latest cell row are read through 1-D
-    views, and the cells are walked from the AV's one a step at a time (wrapping at the ring's
-    last cell), downstream then upstream."""
+    doc); ``dx`` the cell length (m)."""
     pos, speed, gap = r.position_m, r.speed_mps, r.gap_m
     av_idx, mem_mean = av.av_idx, av.mem_mean
     row_rho, row_v, row_om, row_ok, n_cells = rec.row_rho, rec.row_v, rec.row_om, rec.row_ok, rec.n_cells
@@ -90,58 +75,63 @@ def observe_block(ids, lo, hi, mask, r, av, rec, out, sp, dx):  # pragma: no cov
     n_x_max = row_rho.shape[1]
     per = out.shape[1] // n_slot
     inv_dx = 1.0 / dx
-    mode = sp.obs_mode
-    k = sp.macro_cells
-    v_max, gap_scale, rho_jam, om_scale = sp.v_scale, sp.gap_scale, sp.rho_jam, sp.om_scale
-    use_mean_speed, present_flag = sp.use_mean_speed, sp.present_flag
     for tt in range(lo, hi):
         e = ids[tt]
         if not mask[e]:
             continue
-        OUT = out[e]
         L = ring_length[e]
         nc = n_cells[e]
-        RHO, VV, OM, OK = row_rho[e], row_v[e], row_om[e], row_ok[e]
+        mode = sp.obs_mode
+        k = sp.macro_cells
+        v_max = sp.v_scale
         for s in range(n_slot):
             base = s * per
             j = av_idx[e, s]
             if j < 0:
                 for q in range(per):
-                    OUT[base + q] = 0.0
+                    out[e, base + q] = 0.0
                 continue
             o = base
             if mode != 1:
                 ld = j + 1 if j + 1 < n_veh else 0
                 v = speed[e, j]
-                OUT[o] = _clip(v / v_max, 0.0, 1.0)
-                OUT[o + 1] = _clip((speed[e, ld] - v) / v_max, -1.0, 1.0)
-                OUT[o + 2] = _clip(gap[e, j] / gap_scale, 0.0, 1.0)
+                out[e, o] = _clip(v / v_max, 0.0, 1.0)
+                out[e, o + 1] = _clip((speed[e, ld] - v) / v_max, -1.0, 1.0)
+                out[e, o + 2] = _clip(gap[e, j] / sp.gap_scale, 0.0, 1.0)
                 o += 3
             if mode != 0:
                 x = pos[e, j]
                 xr = x - np.floor(x / L) * L
                 c = int(xr * inv_dx) if xr == xr else 0
-                c = min(max(c, 0), nc - 1)
-                if mode == 3:  # the whole row from the AV's cell on, padded beyond the ring's cells
-                    cell = c
-                    for m in range(n_x_max):
-                        ok = m < nc and OK[cell]
-                        _cell_obs(OUT, o, ok, RHO[cell], VV[cell], OM[cell], rho_jam, v_max, om_scale)
-                        o += 3
-                        cell = cell + 1 if cell + 1 < nc else 0
-                else:  # K cells downstream from the AV's own, then K upstream
-                    cell = c
-                    for _ in range(k):
-                        _cell_obs(OUT, o, OK[cell], RHO[cell], VV[cell], OM[cell], rho_jam, v_max, om_scale)
-                        o += 3
-                        cell = cell + 1 if cell + 1 < nc else 0
-                    cell = c
-                    for _ in range(k):
-                        cell = cell - 1 if cell > 0 else nc - 1
-                        _cell_obs(OUT, o, OK[cell], RHO[cell], VV[cell], OM[cell], rho_jam, v_max, om_scale)
-                        o += 3
-            if use_mean_speed:
-                OUT[o] = _clip(mem_mean[e, s] / v_max, 0.0, 1.0)
+                if c >= nc:
+                    c = nc - 1
+                if c < 0:
+                    c = 0
+                count = n_x_max if mode == 3 else 2 * k
+                for m in range(count):
+                    valid_slot = True
+                    if mode == 3:
+                        cell = c + m
+                        valid_slot = m < nc
+                    elif m < k:
+                        cell = c + m
+                    else:
+                        cell = c - (m - k + 1)
+                    while cell >= nc:  # cell mod nc (within a lap or two: cheaper than an integer division)
+                        cell -= nc
+                    while cell < 0:
+                        cell += nc
+                    if valid_slot and row_ok[e, cell]:
+                        out[e, o] = _clip(row_rho[e, cell] / sp.rho_jam, 0.0, 1.0)
+                        out[e, o + 1] = _clip(row_v[e, cell] / v_max, 0.0, 1.0)
+                        out[e, o + 2] = _clip(row_om[e, cell] / sp.om_scale, -1.0, 1.0)
+                    else:
+                        out[e, o] = 0.0
+                        out[e, o + 1] = 1.0
+                        out[e, o + 2] = 0.0
+                    o += 3
+            if sp.use_mean_speed:
+                out[e, o] = _clip(mem_mean[e, s] / v_max, 0.0, 1.0)
                 o += 1
-            if present_flag:
-                OUT[o] = 1.0
+            if sp.present_flag:
+                out[e, o] = 1.0
