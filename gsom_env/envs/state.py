@@ -97,9 +97,10 @@ EP_FIELDS = (
 EP = _index("EpIndex", EP_FIELDS)
 TIME_GAP_BINS = 400  # histogram of the AV time gaps (5th percentile): bins of ...
 TIME_GAP_BIN_S = 0.025  # ... 0.025 s over [0, 10) s, the last bin open-ended
-# the kernel counts the time-gap bins in batches of this many per env (time_gap_pending): one
-# random write into an env's 3.2 KB histogram per AV step missed the cache at almost every step
-# (a quarter of the tail's samples, measured with perf); a batch's bins are close together
+# the kernel counts the time-gap bins in batches of this many per env (time_gap_pending): the
+# one random write per AV step into an env's 3.2 KB histogram (3.3 MB over 1024 envs, evicted by
+# the rest of a step) was the tail's hottest instruction, 23 % of its perf samples; a batch's bins
+# lie close together (a time gap changes slowly)
 TIME_GAP_PENDING = 32
 
 
