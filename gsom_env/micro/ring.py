@@ -71,7 +71,9 @@ __all__ = [
 
 NOISE_NONE, NOISE_GIVEN, NOISE_COUNTER = 0, 1, 2  # noise modes of the step (module doc of step_ring_block)
 # batches of at least this many envs step each column in a call of its own (step_ring_block's
-# column_calls): 1.5-2.5x faster at 1024-4096 rings, slower at 64 (each call's fixed cost; measured)
+# column_calls): 1.5-2.5x faster at 1024-4096 rings, slower at 64 (each call's fixed cost; measured
+# when the inlined loop still took a second pass for the gaps and read the live mask; since then
+# the two ran within noise of each other at 256-4096 rings, three alternated pairs)
 COLUMN_CALL_MIN_ENVS = 256
 
 
@@ -348,7 +350,8 @@ def _step_column(
     """:func:`_column_step` in a function of its own, compiled for each combination of the literal
     flags. On long columns (the simulator's whole batch) it ran 1.5-2.5x faster than the loop
     inlined into the block step's loop nest; a call costs about half a microsecond more
-    (measured), so blocks of 64 envs keep the inlined loop."""
+    (measured), so blocks of 64 envs keep the inlined loop (see COLUMN_CALL_MIN_ENVS for the
+    later measurement)."""
     literally(law)
     literally(noise_mode)
     literally(use_ctrl)
