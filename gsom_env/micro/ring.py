@@ -34,7 +34,6 @@ without a brake runs a loop without them. The readable reference it must match l
 from __future__ import annotations
 
 import functools
-import operator
 from dataclasses import dataclass
 from typing import NamedTuple
 
@@ -43,6 +42,7 @@ import numpy as np
 from numba import literally, njit
 
 from ..jitopts import NO_REFCOUNT
+from .handle import new_ring_handle
 from .laws import KERNEL_SLOTS, kernel_params, law_accel, law_of_params
 from .noise import normal_draw
 from .ovm import OVMParams, ovm_accel_scalar
@@ -527,6 +527,24 @@ def ring_kernels(law: int, noise_mode: int, use_ctrl: bool, use_brake: bool, eve
     return step_all, simulate_loop
 
 
+@functools.cache
+def ring_handle_step(law: int, noise_mode: int, use_ctrl: bool, use_brake: bool):
+    """``step(h)``: ``ring_kernels``' ``step_all`` (every env) of the arrays of a
+    :class:`~gsom_env.micro.handle.RingHandle`, then ``h.collided`` = min_gap_m < 0 per env; one
+    pointer to unbox per call from Python instead of every array (:mod:`gsom_env.micro.handle`)."""
+    step_all, _ = ring_kernels(law, noise_mode, use_ctrl, use_brake, True)
+
+    @njit(cache=True)
+    def step(h):  # pragma: no cover - compiled
+        r = h.ring
+        step_all(r, h.drivers, h.ext, h.controlled, h.live, h.clock, h.params)
+        min_gap, collided = r.min_gap_m, h.collided
+        for e in range(collided.size):
+            collided[e] = min_gap[e] < 0.0
+
+    return step
+
+
 class RingBuffers:
     """Preallocated arrays for stepping a batch in place (the simulator's state holder).
 
@@ -563,27 +581,44 @@ class RingBuffers:
         self.gap_m = self.arrays.gap_m
         self._live = np.ones(n_env, dtype=np.bool_)
         self._clock = np.zeros(n_env, dtype=np.int64)
-        self._compiled = None  # (flags, argument objects, compiled step): see _compiled_step
+        self._compiled = None  # (compiled step, handle): see _compiled_step
 
     def new_state(self) -> RingState:
         """The buffers' own (E, N) state arrays (Fortran order): :meth:`step` on them copies nothing."""
         r = self.arrays
         return RingState(r.position_m, r.speed_mps, r.accel_mps2)
 
-    def _compiled_step(self, args):
-        """The compiled step (``ring_kernels``' ``step_all``) for these arguments' numba types,
-        resolved once and reused while the flags and the argument objects stay the same: a call
-        then skips numba's per-call type dispatch (the typing of every array in the tuples, about
-        6 of a 50 microsecond step at 1024 rings, measured). ``Dispatcher.compile`` returns the
-        same compiled function the dispatcher would call (it loads the disk cache or compiles)."""
-        key = (self.law.code, NOISE_GIVEN if self.use_noise else NOISE_NONE, self.use_control)
+    def __setattr__(self, name, value):
+        # any attribute given a new object (an array, the flags, the step's scalars) drops the
+        # compiled step's handle, which holds the objects it was built from (_compiled_step)
+        object.__setattr__(self, name, value)
+        if name != "_compiled":
+            object.__setattr__(self, "_compiled", None)
+
+    def _compiled_step(self):
+        """(the compiled step, its handle): the handle (:mod:`gsom_env.micro.handle`) of the
+        buffers' current objects and the step resolved once for its numba type, both kept until
+        an attribute is assigned (:meth:`__setattr__`; arrays written in place keep them). A call
+        then unboxes one pointer and skips numba's per-call type dispatch (one ring: 2.5-2.6
+        against 0.9 µs per step, measured). ``Dispatcher.compile`` returns the same compiled
+        function the dispatcher would call (it loads the disk cache or compiles)."""
         hit = self._compiled
-        if hit is not None and hit[0] == key and all(map(operator.is_, args, hit[1])):
-            return hit[2]
-        step_all, _ = ring_kernels(*key, False, True)
-        fn = step_all.compile(tuple(numba.typeof(a) for a in args))
-        self._compiled = (key, args, fn)
-        return fn
+        if hit is not None:
+            return hit
+        key = (self.law.code, NOISE_GIVEN if self.use_noise else NOISE_NONE, self.use_control, False)
+        handle = new_ring_handle(
+            self.arrays,
+            self.drivers,
+            self.external_accel_mps2,
+            self.controlled,
+            self._live,
+            self._clock,
+            self.step_params,
+            self.collided,
+        )
+        hit = (ring_handle_step(*key).compile((numba.typeof(handle),)), handle)
+        self._compiled = hit
+        return hit
 
     def step(self, position_m: np.ndarray, speed_mps: np.ndarray, accel_mps2: np.ndarray, dt_s: float) -> None:
         """Advance the given (E, N) state arrays in place by ``dt_s``; fills gap/collision buffers."""
@@ -595,9 +630,8 @@ class RingBuffers:
             r.accel_mps2[:] = accel_mps2
         if self.step_params.dt_s != dt_s:
             self.step_params = self.step_params._replace(dt_s=float(dt_s))
-        args = (r, self.drivers, self.external_accel_mps2, self.controlled, self._live, self._clock, self.step_params)
-        self._compiled_step(args)(*args)
-        np.less(r.min_gap_m, 0.0, out=self.collided)
+        fn, handle = self._compiled_step()
+        fn(handle)  # fills collided (min_gap_m < 0)
         if not own:
             position_m[:] = r.position_m
             speed_mps[:] = r.speed_mps

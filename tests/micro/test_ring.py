@@ -200,6 +200,53 @@ def test_pure_step_does_not_modify_inputs(rng):
     np.testing.assert_array_equal(state.speed_mps, before.speed_mps)
 
 
+def test_ring_buffers_follow_every_change_between_steps(rng):
+    """RingBuffers keeps one compiled handle on its arrays (gsom_env.micro.handle): a new array, new
+    flags or a new dt given between steps must reach the next step, as in the pure ring_step."""
+    from gsom_env.micro.ring import RingBuffers
+
+    state, p, ring_len = random_batch(rng, n_env=4, n_veh=7)
+    buf = RingBuffers(p, ring_len, -6.0, 3.0)
+    s = buf.new_state()
+    for dst, src in zip(
+        (s.position_m, s.speed_mps, s.accel_mps2), (state.position_m, state.speed_mps, state.accel_mps2)
+    ):
+        dst[:] = src
+    ref = state.copy()
+    shape = ref.position_m.shape
+    for step in range(12):
+        dt = 0.1 if step < 4 else 0.05  # the step's scalars change (a new RingStepParams)
+        kw = {}
+        if step >= 6:  # new control arrays and flags, then values written in place
+            if step == 6:
+                buf.controlled = rng.random(shape) < 0.4
+                buf.external_accel_mps2 = np.asfortranarray(rng.uniform(-3.0, 1.0, shape))
+                buf.use_control = True
+            if step == 9:
+                buf.external_accel_mps2[:] = -2.0
+            kw = {"controlled": buf.controlled, "external_accel_mps2": buf.external_accel_mps2.copy()}
+        buf.step(s.position_m, s.speed_mps, s.accel_mps2, dt)
+        ref, rep = ring_step(ref, p, ring_len, dt, accel_min_mps2=-6.0, accel_max_mps2=3.0, **kw)
+        np.testing.assert_array_equal(s.position_m, ref.position_m)
+        np.testing.assert_array_equal(s.speed_mps, ref.speed_mps)
+        np.testing.assert_array_equal(s.accel_mps2, ref.accel_mps2)
+        np.testing.assert_array_equal(buf.collided, rep.collided)
+        np.testing.assert_array_equal(buf.collided, buf.min_gap_m < 0)
+
+
+def test_ring_buffers_report_collisions():
+    from gsom_env.micro.ring import RingBuffers
+
+    p = OVMParams.of(
+        tau_s=1.0, beta_per_s=0.5, s0_m=2.0, time_gap_s=1.0, v_free_mps=30.0, length_m=np.full((2, 4), 5.0)
+    )
+    buf = RingBuffers(p, np.array([200.0, 200.0]))
+    s = buf.new_state()
+    s.position_m[:] = [[0.0, 50.0, 100.0, 150.0], [0.0, 50.0, 100.0, 103.0]]  # env 1: a 3 m gap behind 5 m cars
+    buf.step(s.position_m, s.speed_mps, s.accel_mps2, 0.1)
+    assert buf.collided.tolist() == [False, True]
+
+
 def test_simulate_equals_repeated_steps(rng):
     state, p, ring_len = random_batch(rng, n_env=3, n_veh=6)
     sim = simulate(state, p, ring_len, 0.05, 300, record_every=3)
