@@ -27,8 +27,9 @@ the warm-up), so a configuration without noise or brake runs loops without them.
 the block loop nest, the ring step's vehicle loop ran scalar: LLVM kept branches there that it
 turns into selects in the function alone; found by sampling the kernel with ``perf``.) The
 block loop and the phases it calls are compiled without numba's reference counting
-(:mod:`gsom_env.jitopts`); the entry points read the structref and hand its tuples
-(:func:`kernel_parts`) to it.
+(:mod:`gsom_env.jitopts`); the entry points hand it the structref's payload address, and it reads
+the tuples there without reference counts (:mod:`gsom_env.borrow`; :func:`kernel_parts` is the
+same tuple read the counted way, for tools that call single phases).
 
 **Phases** (:data:`PHASE_FULL`, :data:`PHASE_TO_ROW`, :data:`PHASE_FINISH`) split a step where
 Python work must sit between row completion and the rest (the data-driven omega mapping is a
@@ -45,6 +46,7 @@ import functools
 import numba
 from numba import njit, prange
 
+from ..borrow import borrowed_fields, payload_pointer
 from ..jitopts import NO_REFCOUNT
 from ..micro.ring import _FASTMATH, step_ring_block
 from ..recon.streaming import clear_row_env, complete_row_env, finish_row_env, start_stream_env, stream_block
@@ -224,17 +226,23 @@ def kernels(law: int, noise_mode: int, use_brake: bool):
             run_block(ring_ctrl, ring_free, ids, b, min(hi, b + BLOCK), n_steps, phase, control, record,
                       stream_from, parts)  # fmt: skip
 
-    # the entry points take the structref (reading it needs numba's runtime) and hand its tuples to
-    # the block loop compiled without reference counting (gsom_env.jitopts): once per call (serial)
-    # or per thread (parallel: numba's parallel loop takes arrays and scalars, not tuples)
+    # the block loop reads the structref's tuples borrowed (gsom_env.borrow: no reference counts;
+    # 6 NRT calls per kernel call instead of 166, counted); the entry points, compiled with numba's
+    # runtime, only find the payload's address: once per call (serial) or per thread (parallel:
+    # numba's parallel loop takes arrays and scalars, not tuples)
+    @njit(cache=True, fastmath=_FASTMATH, error_model="numpy", **NO_REFCOUNT)
+    def borrowed_blocks(ids, lo, hi, n_steps, phase, control, record, stream_from, st, ptr):  # pragma: no cover
+        blocks(ids, lo, hi, n_steps, phase, control, record, stream_from, borrowed_fields(st, ptr))
+
     @njit(cache=True)
     def run_serial(ids, n_steps, phase, control, record, stream_from, st):  # pragma: no cover - compiled
-        blocks(ids, 0, ids.size, n_steps, phase, control, record, stream_from, kernel_parts(st))
+        borrowed_blocks(ids, 0, ids.size, n_steps, phase, control, record, stream_from, st, payload_pointer(st))
 
     @njit(cache=True, parallel=True)
     def run_parallel(ids, n_steps, phase, control, record, stream_from, st):  # pragma: no cover - compiled
-        # one contiguous run of blocks per thread: the tuples are taken out (reference-counted, on
-        # counters both threads share) once per thread and call, not once per block
+        # one contiguous run of blocks per thread: the payload's address is taken once per thread
+        # and call (when the tuples were read reference-counted, per block, the counts on counters
+        # both threads share cost more than the blocks)
         n_blocks = (ids.size + BLOCK - 1) // BLOCK
         n_runs = min(max_threads, n_blocks)
         for c in prange(n_runs):
@@ -244,6 +252,6 @@ def kernels(law: int, noise_mode: int, use_brake: bool):
 
     @njit(cache=True)
     def _state_blocks(ids, lo, hi, n_steps, phase, control, record, stream_from, st):  # pragma: no cover - compiled
-        blocks(ids, lo, hi, n_steps, phase, control, record, stream_from, kernel_parts(st))
+        borrowed_blocks(ids, lo, hi, n_steps, phase, control, record, stream_from, st, payload_pointer(st))
 
     return run_serial, run_parallel
