@@ -230,7 +230,7 @@ def kernels(law: int, noise_mode: int, use_brake: bool):
     # 6 NRT calls per kernel call instead of 166, counted); the entry points, compiled with numba's
     # runtime, only find the payload's address: once per call (serial) or per thread (parallel:
     # numba's parallel loop takes arrays and scalars, not tuples)
-    @njit(cache=True, fastmath=_FASTMATH, error_model="numpy", **NO_REFCOUNT)
+    @njit(cache=True, **NO_REFCOUNT)
     def borrowed_blocks(ids, lo, hi, n_steps, phase, control, record, stream_from, st, ptr):  # pragma: no cover
         blocks(ids, lo, hi, n_steps, phase, control, record, stream_from, borrowed_fields(st, ptr))
 
