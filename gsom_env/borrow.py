@@ -3,10 +3,10 @@
 
 Reading a field of a structref in compiled code increments the reference count of every array in
 the value (its tuples' arrays included) and decrements them when the value goes out of scope: for
-the env kernel's :class:`~gsom_env.envs.state.KernelState`, about 80 atomic read-modify-writes on
-the arrays' MemInfo records per call. Those records live in Python's heap, away from the arrays,
-and a step of 1024 envs evicts them from the caches, so each costs a cache miss: ``perf`` put
-4.2 % of the control step's samples on the two atomic adds of ``NRT_incref`` / ``NRT_decref``.
+the env kernel's :class:`~gsom_env.envs.state.KernelState`, 166 calls of numba's ``NRT_incref`` /
+``NRT_decref`` per kernel call (counted with gdb), each an atomic read-modify-write on a MemInfo
+record in Python's heap. Read borrowed, 6 remain (measured; no change of the kernel's speed at
+1024 envs could be told apart from this machine's noise: docs/architecture.md, fifth session).
 
 The structref itself keeps its arrays alive for as long as the caller holds it (the Python
 caller holds it for the whole call), so a kernel may read them as borrowed references:
