@@ -20,6 +20,7 @@ import numpy as np
 from gsom_env.envs.config import make_env_config
 from gsom_env.envs.core import RingCore
 from gsom_env.envs.metrics import fuel_rate_mlps
+from gsom_env.envs.state import time_gap_counts
 from gsom_env.errors import GsomError
 
 from .policies import load_policy, policy_budget, policy_interface
@@ -190,7 +191,7 @@ def _run_batch(probe, jobs: list[tuple[str, float, int]], cfg, task: str) -> lis
         ended = (core.terminated | core.truncated) & ~done
         for e in np.flatnonzero(ended):
             summaries[e] = core.episode_summary(int(e))
-            hists[e] = core.episode.time_gap_hist[e].copy()
+            hists[e] = time_gap_counts(core.episode, int(e))  # the counted bins and the pending ones
         done |= ended
         if done.all():
             break

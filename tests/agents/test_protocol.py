@@ -7,8 +7,8 @@ import sys
 import numpy as np
 import pytest
 
-from agents.evaluate import evaluate, run_episodes
-from agents.protocol import LENGTHS, PROTOCOL_VERSION, episode_score
+from agents.evaluate import TIME_GAP_HIST_KEY, evaluate, run_episodes
+from agents.protocol import LENGTHS, PROTOCOL_VERSION, entry_safety, episode_score
 from gsom_env.cli import main
 from gsom_env.envs.config import make_config, make_env_config
 from gsom_env.envs.core import RingCore
@@ -133,3 +133,17 @@ def test_checkpoints_evaluate_with_their_normalisation_or_are_refused(tmp_path):
     jobs = [("in_range", 230.0, 1000)]
     eps = run_episodes("sugiyama22", str(tmp_path / "run"), jobs, {"obs": "local", "control_steps": 50})
     assert eps[0]["steps"] == 50
+
+
+@pytest.mark.parametrize("policy", ["human", "pi_saturation"])
+def test_pooled_time_gap_histogram_holds_every_time_gap_of_the_episode(policy):
+    """The entry's pooled time-gap percentile reads each episode's histogram: it must hold every AV
+    time gap the episode counted, the last steps' included (the kernel counts bins in batches of
+    state.TIME_GAP_PENDING), so the final seconds of an episode are not outside the safety verdict."""
+    jobs = [("in_range", 230.0, 1000), ("in_range", 245.0, 1001)]
+    eps = run_episodes("sugiyama22", policy, jobs, {"control_steps": 75}, with_hists=True, isolate=False)
+    for ep in eps:
+        h = ep[TIME_GAP_HIST_KEY]
+        assert ep["time_gap_steps"] % 32 != 0  # a batch is pending at the episode's end
+        assert h.sum() == ep["time_gap_steps"]
+        assert entry_safety([ep], h)["time_gap_p5_s"] == pytest.approx(ep["time_gap_p5_s"], abs=1e-12)
