@@ -20,6 +20,7 @@ import gymnasium as gym  # noqa: E402
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
 from stable_baselines3 import PPO  # noqa: E402
+from stable_baselines3.common.logger import Logger  # noqa: E402
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecMonitor  # noqa: E402
 
 import gsom_env  # noqa: E402,F401
@@ -44,6 +45,7 @@ def run(venv, timesteps, seed=0):
         verbose=0,
         policy_kwargs={"net_arch": [64, 64]},
     )
+    model.set_logger(Logger(None, []))  # SB3's default logger makes a folder in the system temp dir
     t0 = time.perf_counter()
     model.learn(total_timesteps=timesteps)
     return timesteps / (time.perf_counter() - t0)

@@ -101,9 +101,16 @@ def _tiny_ppo(tmp_path, obs="local", steps=2048):
     return train(cfg, tmp_path / "run", progress=False)
 
 
-def test_training_saves_everything_and_resumes(tmp_path):
+def test_training_saves_everything_and_resumes(tmp_path, monkeypatch):
+    import tempfile
+
+    system_tmp = tmp_path / "system_tmp"  # the run writes in its own folder only, not in the system's
+    system_tmp.mkdir()
+    monkeypatch.setattr(tempfile, "tempdir", str(system_tmp))
     s = _tiny_ppo(tmp_path)
     run = tmp_path / "run"
+    # torch's own compile cache (torchinductor_<user>, shared by every torch program) may appear
+    assert not [p.name for p in system_tmp.iterdir() if not p.name.startswith("torchinductor_")]
     for f in ("policy.safetensors", "normalization.json", "config.json", "train_summary.json"):
         assert (run / f).exists()
     assert not list(run.rglob("*.zip")) and not list(run.rglob("*.pkl"))  # nothing pickled
@@ -212,6 +219,7 @@ def test_learning_sanity_tiny_ppo_improves_return():
     sets its target speed (action 0 -> 7.5 m/s, a bottleneck) and the reward is the mean speed, so
     the optimum is "drive as fast as the leader allows" (+78 % here over seeds 0-7, each reaching it)."""
     from stable_baselines3 import PPO
+    from stable_baselines3.common.logger import Logger
 
     from gsom_env.envs.sb3 import RingMixedSB3VecEnv
 
@@ -247,6 +255,7 @@ def test_learning_sanity_tiny_ppo_improves_return():
         device="cpu",
         policy_kwargs={"net_arch": [32, 32]},
     )
+    model.set_logger(Logger(None, []))  # SB3's default logger makes a folder in the system temp dir
     before = mean_return(model)
     model.learn(total_timesteps=8 * 150 * 20)
     after = mean_return(model)
