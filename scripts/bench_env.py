@@ -30,9 +30,7 @@ import os
 import time
 
 os.environ.setdefault("NUMBA_NUM_THREADS", "2")  # the core runs on 1 (default) or, when asked, 2 of them
-# GNU OpenMP spin-waits by default: with another process on the second core the parallel region
-# stalls (measured 0.12x of one thread under load); passive waiting keeps it honest (0.75x there)
-os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+# OpenMP's wait policy: the package's (gsom_env.envs.core, short spin), unless set here by the caller
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 import gymnasium as gym  # noqa: E402
@@ -138,6 +136,8 @@ def main():
     out["env_steps_per_s_vector_2_threads"] = float(np.median(rates[2]))
     out["thread_speedup"] = out["env_steps_per_s_vector_2_threads"] / out["env_steps_per_s_vector"]
     out["numba_threads_available"] = numba.config.NUMBA_NUM_THREADS
+    out["omp_wait_policy"] = os.environ.get("OMP_WAIT_POLICY")
+    out["gomp_spincount"] = os.environ.get("GOMP_SPINCOUNT")
     out["bare_sim_ring_steps_per_s"] = float(np.median(rates["bare"]))
     out["vector_over_bare_sim"] = out["env_steps_per_s_vector"] / out["bare_sim_ring_steps_per_s"]
 

@@ -68,11 +68,18 @@ __all__ = ["RingCore", "ResetNeeded", "PARALLEL_MIN_ENVS", "default_threads"]
 PARALLEL_MIN_ENVS = 64  # batches at least this large may run on numba's threads
 
 
-# GNU OpenMP (numba's default threading layer here) spin-waits for its threads: with a core busy
-# elsewhere a 2-thread step stalled to 0.12-0.23x of one thread (measured on this project's 2-core
-# machine); passive waiting gave 0.8-1.3x. Set before numba's OpenMP pool starts (its first
-# parallel call); a value the user set is kept.
-os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+# How GNU OpenMP's workers (numba's threading layer here) wait between parallel regions: they spin
+# GOMP_SPINCOUNT times, then sleep. libgomp's default (about 3 ms of spinning) stalled a 2-thread
+# step to 0.09-0.23x of one thread with a busy process beside it (this project's 2-core machine);
+# sleeping at once (PASSIVE, 0 spins) held 1.0-1.1x there but paid a sleeping worker's wake-up at
+# every step: 1.0-1.4x on a quiet machine. About 0.1 ms of spinning (10 000 spins) covers the gap
+# between two steps of a tight loop: 1.5-1.7x quiet, 0.5x beside a busy process
+# (scripts/bench_ceilings.py --wait-policies; docs/architecture.md). Threads are opt-in (one by
+# default, ``default_threads``) and meant for a machine with a core to spare, so the short spin.
+# Set before numba's OpenMP pool starts (its first parallel call); a policy the user set is kept.
+if "OMP_WAIT_POLICY" not in os.environ and "GOMP_SPINCOUNT" not in os.environ:
+    os.environ["OMP_WAIT_POLICY"] = "PASSIVE"
+    os.environ["GOMP_SPINCOUNT"] = "10000"
 
 
 def default_threads() -> int:

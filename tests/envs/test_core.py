@@ -87,6 +87,25 @@ def test_the_parallel_kernel_gives_the_serial_kernels_numbers():
     np.testing.assert_array_equal(parallel.episode.stats, serial.episode.stats)
 
 
+def test_openmp_wait_policy_is_a_short_spin_unless_the_user_set_one():
+    """Importing the env core sets OpenMP's wait (before numba's pool starts) to about 0.1 ms of
+    spinning then sleep; a wait policy or spin count the user set is left as it is."""
+    import os
+    import subprocess
+    import sys
+
+    show = "import os, gsom_env.envs.core; print(os.environ.get('OMP_WAIT_POLICY'), os.environ.get('GOMP_SPINCOUNT'))"
+    base = {k: v for k, v in os.environ.items() if k not in ("OMP_WAIT_POLICY", "GOMP_SPINCOUNT")}
+
+    def seen(**env):
+        return subprocess.run([sys.executable, "-c", show], env={**base, **env}, capture_output=True, text=True,
+                              check=True).stdout.split()  # fmt: skip
+
+    assert seen() == ["PASSIVE", "10000"]
+    assert seen(OMP_WAIT_POLICY="ACTIVE") == ["ACTIVE", "None"]
+    assert seen(GOMP_SPINCOUNT="0") == ["None", "0"]
+
+
 PROTOCOL_LENGTHS = {
     "sugiyama22": [200.0, 220.0, 245.0, 270.0, 300.0],
     "paper600": [540.0, 600.0, 660.0],
