@@ -30,7 +30,7 @@ import os
 import time
 
 os.environ.setdefault("NUMBA_NUM_THREADS", "2")  # the core runs on 1 (default) or, when asked, 2 of them
-# OpenMP's wait policy: the package's (gsom_env.envs.core, short spin), unless set here by the caller
+# OpenMP's wait: the package's (gsom_env/openmp.py, 0 spins) unless the caller's environment sets one
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 import gymnasium as gym  # noqa: E402
@@ -138,6 +138,7 @@ def main():
     out["numba_threads_available"] = numba.config.NUMBA_NUM_THREADS
     out["omp_wait_policy"] = os.environ.get("OMP_WAIT_POLICY")
     out["gomp_spincount"] = os.environ.get("GOMP_SPINCOUNT")
+    out["openmp_wait_missed"] = gsom_env.openmp.MISSED  # set after torch's libgomp read its own (then unused)
     out["bare_sim_ring_steps_per_s"] = float(np.median(rates["bare"]))
     out["vector_over_bare_sim"] = out["env_steps_per_s_vector"] / out["bare_sim_ring_steps_per_s"]
 

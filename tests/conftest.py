@@ -6,6 +6,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+import gsom_env  # noqa: F401  (first: it sets OpenMP's wait before a test module imports torch, gsom_env/openmp.py)
+
 DATA_DIR = Path(
     os.environ.get("GSOM_ENV_DATA", Path(__file__).resolve().parents[1] / ".." / "shared" / "data")
 ).resolve()

@@ -25,8 +25,10 @@ cannot move, a collision in the warm-up) is refused with the reason and the fix.
 
 from __future__ import annotations
 
+import functools
 import math
 import os
+import warnings
 
 import numpy as np
 
@@ -68,18 +70,19 @@ __all__ = ["RingCore", "ResetNeeded", "PARALLEL_MIN_ENVS", "default_threads"]
 PARALLEL_MIN_ENVS = 64  # batches at least this large may run on numba's threads
 
 
-# How GNU OpenMP's workers (numba's threading layer here) wait between parallel regions: they spin
-# GOMP_SPINCOUNT times, then sleep. libgomp's default (about 3 ms of spinning) stalled a 2-thread
-# step to 0.09-0.23x of one thread with a busy process beside it (this project's 2-core machine);
-# sleeping at once (PASSIVE, 0 spins) held 1.0-1.1x there but paid a sleeping worker's wake-up at
-# every step: 1.0-1.4x on a quiet machine. About 0.1 ms of spinning (10 000 spins) covers the gap
-# between two steps of a tight loop: 1.5-1.7x quiet, 0.5x beside a busy process
-# (scripts/bench_ceilings.py --wait-policies; docs/architecture.md). Threads are opt-in (one by
-# default, ``default_threads``) and meant for a machine with a core to spare, so the short spin.
-# Set before numba's OpenMP pool starts (its first parallel call); a policy the user set is kept.
-if "OMP_WAIT_POLICY" not in os.environ and "GOMP_SPINCOUNT" not in os.environ:
-    os.environ["OMP_WAIT_POLICY"] = "PASSIVE"
-    os.environ["GOMP_SPINCOUNT"] = "10000"
+@functools.cache
+def _warn_if_wait_missed() -> None:
+    """Once per process: the package's OpenMP wait (gsom_env/openmp.py) came after torch's libgomp read its own."""
+    from .. import openmp
+
+    if openmp.MISSED:
+        warnings.warn(
+            "torch was imported before gsom_env, so numba's OpenMP workers keep libgomp's default wait (about 3 ms "
+            "of spinning: beside a busy process 2 threads can run at a tenth of one's speed; gsom_env/openmp.py): "
+            "import gsom_env first, or set OMP_WAIT_POLICY=PASSIVE before Python starts",
+            RuntimeWarning,
+            stacklevel=3,
+        )
 
 
 def default_threads() -> int:
@@ -88,8 +91,6 @@ def default_threads() -> int:
     One thread by default: on a shared or busy machine a parallel region waits for its slowest
     thread, so a descheduled worker makes a step orders of magnitude slower; on a quiet machine
     ``GSOM_ENV_NUM_THREADS=2`` (or ``threads=2``) runs the envs of a step in parallel."""
-    import os
-
     from ..validate import integer
 
     raw = os.environ.get("GSOM_ENV_NUM_THREADS", "1")
@@ -510,6 +511,7 @@ class RingCore:
         if parallel:
             import numba
 
+            _warn_if_wait_missed()
             numba.set_num_threads(min(self.threads, numba.config.NUMBA_NUM_THREADS))  # type: ignore[attr-defined]
             return par
         return serial
@@ -526,8 +528,6 @@ class RingCore:
         # the first call compiles (or loads the cache): numba notes that the reward terms' tuple of
         # compiled functions uses an experimental feature, a notice for numba's developers, not for
         # a user running with warnings as errors
-        import warnings
-
         from numba.core.errors import NumbaExperimentalFeatureWarning
 
         with warnings.catch_warnings():

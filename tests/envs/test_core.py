@@ -87,23 +87,34 @@ def test_the_parallel_kernel_gives_the_serial_kernels_numbers():
     np.testing.assert_array_equal(parallel.episode.stats, serial.episode.stats)
 
 
-def test_openmp_wait_policy_is_a_short_spin_unless_the_user_set_one():
-    """Importing the env core sets OpenMP's wait (before numba's pool starts) to about 0.1 ms of
-    spinning then sleep; a wait policy or spin count the user set is left as it is."""
+def test_openmp_wait_is_passive_in_every_libgomp_unless_the_user_set_one():
+    """Importing gsom_env sets OpenMP's wait before torch (through SB3) or numba's pool load a libgomp,
+    so every libgomp in the process reads 0 spins (OMP_DISPLAY_ENV prints what each read; without
+    it torch's libgomp spins 300 000 times); a wait policy or spin count the user set is left as
+    it is; torch imported first is noted (gsom_env/openmp.py)."""
     import os
+    import re
     import subprocess
     import sys
 
-    show = "import os, gsom_env.envs.core; print(os.environ.get('OMP_WAIT_POLICY'), os.environ.get('GOMP_SPINCOUNT'))"
-    base = {k: v for k, v in os.environ.items() if k not in ("OMP_WAIT_POLICY", "GOMP_SPINCOUNT")}
+    start_pool = (
+        "import numba; numba.set_num_threads(1); from numba.np.ufunc.parallel import _launch_threads; _launch_threads()"
+    )
+    base = {k: v for k, v in os.environ.items() if k not in ("OMP_WAIT_POLICY", "GOMP_SPINCOUNT", "OMP_DISPLAY_ENV")}
 
-    def seen(**env):
-        return subprocess.run([sys.executable, "-c", show], env={**base, **env}, capture_output=True, text=True,
-                              check=True).stdout.split()  # fmt: skip
+    def run(code, **env):
+        p = subprocess.run([sys.executable, "-c", code], env={**base, **env}, capture_output=True, text=True)
+        assert p.returncode == 0, p.stderr
+        return p
 
-    assert seen() == ["PASSIVE", "10000"]
-    assert seen(OMP_WAIT_POLICY="ACTIVE") == ["ACTIVE", "None"]
-    assert seen(GOMP_SPINCOUNT="0") == ["None", "0"]
+    p = run(f"import gsom_env.envs.sb3; {start_pool}", OMP_DISPLAY_ENV="VERBOSE")
+    spins = re.findall(r"GOMP_SPINCOUNT = '(\d+)'", p.stderr)  # torch's libgomp and the system's
+    assert len(spins) >= 1 and set(spins) == {"0"}, p.stderr
+    show = "import os, gsom_env.openmp as o; print(os.environ.get('OMP_WAIT_POLICY'), os.environ.get('GOMP_SPINCOUNT'), o.MISSED)"
+    assert run(show).stdout.split() == ["PASSIVE", "None", "False"]
+    assert run(show, OMP_WAIT_POLICY="ACTIVE").stdout.split() == ["ACTIVE", "None", "False"]
+    assert run(show, GOMP_SPINCOUNT="10000").stdout.split() == ["None", "10000", "False"]
+    assert run("import torch; " + show).stdout.split() == ["PASSIVE", "None", "True"]
 
 
 PROTOCOL_LENGTHS = {
