@@ -10,20 +10,21 @@ steps, medians (µs per step of all envs):
 - ``bare_step_us``: the bare simulator's ring step on as many 22-vehicle rings
   (``bench_env``'s ``bare_sim_ring_steps_per_s`` is 1024 / this);
 - ``step_us_1_thread`` / ``step_us_2_threads``: the SB3 VecEnv's ``step`` (what ``bench_env``
-  times), ``kernel_us_*`` the part of it inside the compiled kernel (``RingCore._run``) and
-  ``python_us_*`` the rest (action checks, copies, SB3's list of per-env info dicts, the call);
+  times), ``kernel_us_*`` the part of it inside ``RingCore._run`` (the compiled kernel and its
+  call from Python) and ``python_us_*`` the rest (action checks, copies, SB3's list of per-env
+  info dicts);
 - ``infos_us``: building the 1024 info dicts alone (the VecEnv API's, ``sb3.empty_infos``);
 - ratios: ``step_over_bare_step`` (``bench_env``'s ``vector_over_bare_sim`` is its inverse),
   ``python_over_bare_step``, ``kernel_over_bare_step``; ``thread_speedup`` and
   ``kernel_thread_speedup``; ``amdahl_ceiling_2_threads`` = (K + P) / (K / 2 + P), the step's
   speedup on two threads if the kernel K split perfectly and the Python part P stayed serial.
 
-``--wait-policies`` runs the same 1-vs-2-thread step in child processes (the policy is read when
-numba's OpenMP pool starts) under ``OMP_WAIT_POLICY=PASSIVE`` (a worker sleeps as soon as a
-parallel region ends), under spin counts of about 0.1 ms (``GOMP_SPINCOUNT=10000``, the package's
-default) and 1 ms, and under ``ACTIVE`` (spin), on the machine as it is and with one busy process
-beside it: a spinning worker skips the wake-up of a sleeping thread, and competes for its core
-under load.
+``--wait-policies`` runs the same 1-vs-2-thread step in child processes (libgomp reads the policy
+when it is loaded: ``gsom_env/openmp.py``) under ``OMP_WAIT_POLICY=PASSIVE`` with 0 spins (the
+package's default: a worker sleeps as soon as a parallel region ends), under spin counts of about
+0.1 ms (``GOMP_SPINCOUNT=10000``), 1 ms and 3 ms (libgomp's own default), and
+under ``ACTIVE`` (spin), on the machine as it is and with one busy process beside it: a spinning
+worker skips the wake-up of a sleeping thread, and competes for its core under load.
 """
 
 import argparse
@@ -43,7 +44,11 @@ import numpy as np  # noqa: E402
 SPIN_POLICIES = {"passive": {"OMP_WAIT_POLICY": "PASSIVE", "GOMP_SPINCOUNT": "0"},
                  "spin_0.1ms": {"OMP_WAIT_POLICY": "PASSIVE", "GOMP_SPINCOUNT": "10000"},
                  "spin_1ms": {"OMP_WAIT_POLICY": "PASSIVE", "GOMP_SPINCOUNT": "100000"},
+                 "libgomp_default_3ms": {"OMP_WAIT_POLICY": "PASSIVE", "GOMP_SPINCOUNT": "300000"},
                  "active": {"OMP_WAIT_POLICY": "ACTIVE"}}  # fmt: skip
+
+
+BUSY = "import time\nend = time.time() + 900\nwhile time.time() < end: pass"  # ends by itself if orphaned
 
 
 def measure(num_envs: int, steps: int, repeats: int) -> dict:
@@ -123,7 +128,7 @@ def wait_policies(a) -> dict:
     busy process on the machine (which has as many cores as threads here)."""
     res: dict = {}
     for load in ("quiet", "one_busy_process"):
-        busy = subprocess.Popen([sys.executable, "-c", "while True: pass"]) if load != "quiet" else None
+        busy = subprocess.Popen([sys.executable, "-c", BUSY]) if load != "quiet" else None
         try:
             for name, env in SPIN_POLICIES.items():
                 child_env = {k: v for k, v in os.environ.items() if k not in ("OMP_WAIT_POLICY", "GOMP_SPINCOUNT")}
@@ -149,7 +154,7 @@ def main():
     ap.add_argument("--wait-policies", action="store_true", help="also time 1 vs 2 threads per OpenMP wait policy")
     a = ap.parse_args()
     sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-    import gsom_env.envs.core  # noqa: F401  (sets the package's OpenMP wait policy unless the caller did)
+    import gsom_env  # noqa: F401  (sets the package's OpenMP wait unless the caller did: gsom_env/openmp.py)
 
     out = {"num_envs": a.num_envs, "task": "sugiyama22 (default config)",
            "omp_wait_policy": os.environ.get("OMP_WAIT_POLICY"), "gomp_spincount": os.environ.get("GOMP_SPINCOUNT")}  # fmt: skip

@@ -107,10 +107,9 @@ def test_training_saves_everything_and_resumes(tmp_path, monkeypatch):
     system_tmp = tmp_path / "system_tmp"  # the run writes in its own folder only, not in the system's
     system_tmp.mkdir()
     monkeypatch.setattr(tempfile, "tempdir", str(system_tmp))
+    monkeypatch.delenv("SB3_LOGDIR", raising=False)  # SB3's default logger would write there instead
     s = _tiny_ppo(tmp_path)
     run = tmp_path / "run"
-    # torch's own compile cache (torchinductor_<user>, shared by every torch program) may appear
-    assert not [p.name for p in system_tmp.iterdir() if not p.name.startswith("torchinductor_")]
     for f in ("policy.safetensors", "normalization.json", "config.json", "train_summary.json"):
         assert (run / f).exists()
     assert not list(run.rglob("*.zip")) and not list(run.rglob("*.pkl"))  # nothing pickled
@@ -140,6 +139,8 @@ def test_training_saves_everything_and_resumes(tmp_path, monkeypatch):
     )
     assert more["timesteps"] >= 4096 > s["timesteps"]
     assert "step_" in json.loads((run / "config.json").read_text())["resumed_from"]
+    # torch's own compile cache (torchinductor_<user>, shared by every torch program) may appear
+    assert not [p.name for p in system_tmp.iterdir() if not p.name.startswith("torchinductor_")]
 
 
 def test_a_failed_resume_leaves_the_run_folder_exactly_as_it_was(tmp_path, capsys):
