@@ -230,6 +230,9 @@ def train(
     cfg: TrainConfig, out_dir, *, resume: bool = False, progress: bool = True, command: str | None = None
 ) -> dict:
     """Train, save (safe format), return a summary (timesteps, seconds, final eval)."""
+    import gsom_env  # noqa: F401  (before torch: it sets OpenMP's wait, gsom_env/openmp.py)
+
+    # isort: split
     import torch
     from stable_baselines3 import PPO, SAC
     from stable_baselines3.common.callbacks import CallbackList, EvalCallback

@@ -78,7 +78,7 @@ def _warn_if_wait_missed() -> None:
     if openmp.MISSED:
         warnings.warn(
             "torch was imported before gsom_env, so numba's OpenMP workers keep libgomp's default wait (about 3 ms "
-            "of spinning: beside a busy process 2 threads can run at a tenth of one's speed; gsom_env/openmp.py): "
+            "of spinning: beside a busy process 2 threads ran at 0.1-0.2x of one's speed; gsom_env/openmp.py): "
             "import gsom_env first, or set OMP_WAIT_POLICY=PASSIVE before Python starts",
             RuntimeWarning,
             stacklevel=3,
