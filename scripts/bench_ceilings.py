@@ -53,21 +53,16 @@ BUSY = "import time\nend = time.time() + 900\nwhile time.time() < end: pass"  # 
 
 def measure(num_envs: int, steps: int, repeats: int) -> dict:
     from bench_env import follow_rule
-    from bench_sim import make_batch
+    from bench_sim import bare_buffers, make_batch
 
     from gsom_env.envs.config import make_env_config
     from gsom_env.envs.sb3 import RingMixedSB3VecEnv, empty_infos
-    from gsom_env.micro.ring import RingBuffers
 
     cfg = make_env_config()
     venv = RingMixedSB3VecEnv(num_envs, seed=0)
     obs = venv.reset()
     core = venv.core
-    state, p, ring = make_batch(num_envs, cfg.num_vehicles)
-    buf = RingBuffers(p, ring)
-    s = buf.new_state()
-    s.position_m[:], s.speed_mps[:] = state.position_m, state.speed_mps
-    buf.step(s.position_m, s.speed_mps, s.accel_mps2, 0.1)
+    buf, s = bare_buffers(*make_batch(num_envs, cfg.num_vehicles))
 
     in_kernel = [0.0]
     run = core._run

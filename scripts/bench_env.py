@@ -108,15 +108,9 @@ def main():
         return o[:, :3]
 
     _, obs = timed(sb3_step, obs[:, :3], cfg, 5, 1)  # warm up / compile
-    from bench_sim import make_batch
+    from bench_sim import bare_buffers, make_batch
 
-    from gsom_env.micro.ring import RingBuffers
-
-    state, p, ring = make_batch(a.num_envs, cfg.num_vehicles)
-    buf = RingBuffers(p, ring)
-    s = buf.new_state()
-    s.position_m[:], s.speed_mps[:], s.accel_mps2[:] = state.position_m, state.speed_mps, state.accel_mps2
-    buf.step(s.position_m, s.speed_mps, s.accel_mps2, 0.1)  # compile / warm
+    buf, s = bare_buffers(*make_batch(a.num_envs, cfg.num_vehicles))
 
     def bare_steps(n):
         t0 = time.perf_counter()

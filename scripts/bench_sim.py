@@ -45,6 +45,19 @@ def make_batch(n_env: int, n_veh: int, seed: int = 0):
     return RingState(pos, np.full(shape, 5.0), np.zeros(shape)), p, ring
 
 
+def bare_buffers(state, p, ring):
+    """``(buf, s)``: :class:`RingBuffers` of ``make_batch``'s rings and its own state arrays, set to
+    ``state`` and stepped once (compiled and warm): the bare ring step the benchmarks time."""
+    buf = RingBuffers(p, ring)
+    s = buf.new_state()
+    for dst, src in zip(
+        (s.position_m, s.speed_mps, s.accel_mps2), (state.position_m, state.speed_mps, state.accel_mps2)
+    ):
+        dst[:] = src
+    buf.step(s.position_m, s.speed_mps, s.accel_mps2, 0.1)
+    return buf, s
+
+
 def numpy_step(pos, speed, accel, p, ring, dt):
     """Plain numpy batched OVM step with the same physics as the compiled kernel."""
     lead_pos = np.roll(pos, -1, axis=1)
@@ -95,13 +108,7 @@ def main():
     out["numpy_malloc"] = fix_malloc_thresholds()
     for n_env in (1, 64, 1024, 4096):
         state, p, ring = make_batch(n_env, a.vehicles)
-        buf = RingBuffers(p, ring)
-        s = buf.new_state()
-        for dst, src in zip(
-            (s.position_m, s.speed_mps, s.accel_mps2), (state.position_m, state.speed_mps, state.accel_mps2)
-        ):
-            dst[:] = src
-        buf.step(s.position_m, s.speed_mps, s.accel_mps2, 0.1)  # compile / warm
+        buf, s = bare_buffers(state, p, ring)
         steps = max(a.steps, 200_000 // n_env)
         t = time_steps(lambda buf=buf, s=s: buf.step(s.position_m, s.speed_mps, s.accel_mps2, 0.1), steps, a.repeats)
         entry = {"vehicle_steps_per_s": n_env * a.vehicles * steps / t}
